@@ -1,0 +1,174 @@
+"""Every default of the design spec (``SPEC.md``), in frozen dataclasses.
+
+One source of truth: no module hard-codes a number that lives here. The
+comment beside each field says where the value comes from ("paper" = Zeng et
+al., Sensors 2025; "spec" = a decision of ``SPEC.md`` where the paper is silent).
+Angles the paper gives in degrees are stored in degrees and converted once by
+a property.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+__all__ = [
+    "RobotConfig",
+    "ShieldConfig",
+    "NominalConfig",
+    "DWAConfig",
+    "APFConfig",
+    "WorldConfig",
+    "RewardConfig",
+    "SHIELD_MODES",
+]
+
+#: Shield modes of the DCBF QP (spec section 3, "Shield modes").
+SHIELD_MODES = ("threat", "proximity", "blend", "all")
+
+
+def _require(condition: bool, name: str, value: object, what: str) -> None:
+    if not condition:
+        raise ValueError(f"{name}={value!r}: {what}")
+
+
+@dataclass(frozen=True)
+class RobotConfig:
+    """Mecanum platform + KUKA LBR iiwa 14 R820 (paper Sec. 5.1, spec section 2)."""
+
+    platform_length: float = 0.8  # m, body footprint along x (spec)
+    platform_width: float = 0.6  # m, body footprint along y (spec)
+    platform_height: float = 0.3  # m, top of the body; arm base at its centre (paper T_R^C)
+    wheel_radius: float = 0.1  # m, r in J_c (spec)
+    lx: float = 0.3  # m, wheel half-base along x (spec)
+    ly: float = 0.25  # m, wheel half-base along y (spec)
+    wheel_speed_limit: float = 10.0  # rad/s, |u_i| (paper Sec. 5.1)
+    arm_speed_limits_deg: tuple[float, ...] = (85, 85, 100, 75, 130, 135, 135)  # deg/s (paper)
+    arm_position_limits_deg: tuple[float, ...] = (170, 120, 170, 120, 170, 120, 175)  # +-deg (paper)
+    flange_offset: float = 0.045  # m, joint 7 origin to the flange along link 7's z
+    # (iiwa 14 R820 data sheet: joint 6 to flange 0.126 m; the URDF puts joint 7 0.081 m past joint 6)
+    arm_link_radius: float = 0.07  # m, radius of the arm links' collision shapes (iiwa meshes, about)
+
+    def __post_init__(self) -> None:
+        for name in ("platform_length", "platform_width", "platform_height", "wheel_radius", "lx", "ly",
+                     "wheel_speed_limit"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and value > 0, name, value, "must be a positive finite number")
+        _require(len(self.arm_speed_limits_deg) == 7, "arm_speed_limits_deg", self.arm_speed_limits_deg,
+                 "needs 7 values")
+        _require(len(self.arm_position_limits_deg) == 7, "arm_position_limits_deg",
+                 self.arm_position_limits_deg, "needs 7 values")
+        _require(all(v > 0 for v in self.arm_speed_limits_deg), "arm_speed_limits_deg",
+                 self.arm_speed_limits_deg, "must be positive")
+
+    @property
+    def arm_speed_limits(self) -> np.ndarray:
+        """Arm joint speed limits in rad/s, shape (7,)."""
+        return np.deg2rad(np.asarray(self.arm_speed_limits_deg, dtype=float))
+
+    @property
+    def arm_position_limits(self) -> np.ndarray:
+        """Symmetric arm joint position limits in rad, shape (7,)."""
+        return np.deg2rad(np.asarray(self.arm_position_limits_deg, dtype=float))
+
+    @property
+    def action_limits(self) -> np.ndarray:
+        """Limits of nu = (u, w): 4 wheel speeds then 7 arm joint speeds, shape (11,)."""
+        return np.concatenate([np.full(4, self.wheel_speed_limit), self.arm_speed_limits])
+
+
+@dataclass(frozen=True)
+class ShieldConfig:
+    """DCBF/DCLF QP (paper eqs. 11-13, 32-40; spec section 3)."""
+
+    mode: str = "threat"  # paper's "DCBF (D&V)"
+    d_min: float = 0.5  # m, D_min (spec; the paper does not give it)
+    gamma: float = 0.3  # DCBF decay, in (0, 1] (spec)
+    alpha: float = 0.2  # DCLF decay, in (0, 1] (spec)
+    beta: float = 100.0  # weight of the DCLF slack delta^2 (spec)
+    dclf_radius: float = 1.0  # m, DCLF active when d_g below this (spec: "near the target")
+    use_dclf: bool = False  # a shield over a learned policy has no target model by default
+    detection_distance: float = 2.0  # m, mode "all" keeps pairs closer than this (spec)
+    include_other_robots: bool = True  # other robots' segments are moving obstacles (spec)
+    k_max: float = 1e6  # cap of the threat index (spec: "a large finite value")
+    relax_weight: float = 1e6  # weight of the per-row slack of the relaxed QP (spec)
+    solver: str = "piqp"  # qpsolvers backend (spec)
+    active_tol: float = 1e-6  # a row is active when its residual is below this
+
+    def __post_init__(self) -> None:
+        _require(self.mode in SHIELD_MODES, "mode", self.mode, f"known modes: {', '.join(SHIELD_MODES)}")
+        _require(math.isfinite(self.d_min) and self.d_min >= 0, "d_min", self.d_min, "must be >= 0")
+        _require(0 < self.gamma <= 1, "gamma", self.gamma, "must lie in (0, 1]")
+        _require(0 < self.alpha <= 1, "alpha", self.alpha, "must lie in (0, 1]")
+        _require(self.beta > 0, "beta", self.beta, "must be > 0")
+        _require(self.detection_distance > 0, "detection_distance", self.detection_distance, "must be > 0")
+        _require(self.k_max > 0, "k_max", self.k_max, "must be > 0")
+        _require(self.relax_weight > 0, "relax_weight", self.relax_weight, "must be > 0")
+
+
+@dataclass(frozen=True)
+class NominalConfig:
+    """Nominal end-effector controller (paper eqs. 5-7)."""
+
+    k_s: float = 1.0  # gain K_s (spec)
+    damping: float = 0.1  # damped pseudo-inverse of the limit-weighted J_e (spec: "damped"; see docs/design.md)
+    orientation_weight: float = 1.0  # weight of the rotational part of the twist (1 = paper)
+
+
+@dataclass(frozen=True)
+class DWAConfig:
+    """Dynamic Window Approach for the platform (paper Sec. 5.1, ref. 41)."""
+
+    horizon: int = 6  # rollout steps (paper)
+    w_target: float = 0.70  # scoring weights (paper)
+    w_velocity: float = 0.15
+    w_obstacle: float = 0.05
+    w_orientation: float = 0.05
+    w_smoothness: float = 0.05
+    samples_v: int = 7  # samples per axis of the dynamic window (spec is silent)
+    samples_w: int = 5
+    max_accel: float = 1.0  # m/s^2, window half-width on vx, vy (spec is silent)
+    max_ang_accel: float = 2.0  # rad/s^2, window half-width on w
+    obstacle_radius: float = 1.0  # m, obstacle cost influence (spec is silent)
+
+
+@dataclass(frozen=True)
+class APFConfig:
+    """Artificial potential field for the arm (paper Sec. 5.1)."""
+
+    k_attract: float = 1.5  # target attraction (paper)
+    k_repulse: float = 0.5  # human repulsion (paper)
+    influence_radius: float = 1.0  # m, repulsion acts inside this (spec: "an influence radius")
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Reward terms of the env (documented in ``envs/mobile_cbf_v0.py``)."""
+
+    progress: float = 1.0  # per metre of end-effector distance gained
+    success: float = 10.0  # bonus on reaching the target
+    collision: float = -10.0  # penalty on a ground-truth contact
+    cost: float = 0.0  # per step below D_min (0: cost is reported in info, not in the reward)
+    time: float = -0.01  # per step
+
+
+@dataclass(frozen=True)
+class WorldConfig:
+    """The simulated world (spec section 2)."""
+
+    dt: float = 0.1  # s, control period (spec)
+    max_steps: int = 300  # episode limit, 30 s (spec)
+    goal_tolerance: float = 0.05  # m, success radius of the end effector (spec)
+    d_min: float = 0.5  # m, D_min used for cost and metrics (spec; equals ShieldConfig.d_min)
+    human_scale: float = 0.25  # humanoid.urdf globalScaling (spec)
+    max_humans_obs: int = 8  # humans in the observation, padded (spec: "a documented maximum")
+    collision_margin: float = 0.0  # m, ground truth below this is a collision
+    reward: RewardConfig = field(default_factory=RewardConfig)
+
+    def __post_init__(self) -> None:
+        _require(math.isfinite(self.dt) and self.dt > 0, "dt", self.dt, "must be > 0")
+        _require(self.max_steps > 0, "max_steps", self.max_steps, "must be > 0")
+        _require(self.d_min >= 0, "d_min", self.d_min, "must be >= 0")
+        _require(self.goal_tolerance > 0, "goal_tolerance", self.goal_tolerance, "must be > 0")

@@ -1,0 +1,91 @@
+r"""Box bounds on the action of one robot for one control step (paper Sec. 5.1, spec section 3).
+
+The action is :math:`\nu = (u, w)`: 4 wheel speeds (rad/s) then 7 arm joint
+speeds (rad/s). Its bounds are the intersection of
+
+- the wheel speed limits :math:`|u_i| \le \bar u`,
+- the arm speed limits :math:`|w_j| \le \bar w_j`,
+- the arm position limits one step ahead, :math:`|q_j + \Delta t\, w_j| \le \bar q_j`:
+
+.. math::
+
+    \max\Big(-\bar w_j, \frac{-\bar q_j - q_j}{\Delta t}\Big) \le w_j
+    \le \min\Big(\bar w_j, \frac{\bar q_j - q_j}{\Delta t}\Big).
+
+Within the position limits this interval contains 0. A joint already past a
+limit (numerical drift) may only move back inside or stay: the bound on the
+outward side is set to 0 rather than demanding an inward speed, so the
+bounds always contain :math:`\nu = 0` (the safe stop, and a feasible point
+of the relaxed QP).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from cbf_gym.config import RobotConfig
+
+__all__ = ["ActionBounds", "action_bounds", "action_weights"]
+
+
+class ActionBounds(NamedTuple):
+    """Lower and upper bounds of the action, each shape (11,), with ``lower <= 0 <= upper``.
+
+    Unpacks as ``lower, upper = action_bounds(...)``.
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def clip(self, nu: np.ndarray) -> np.ndarray:
+        """``nu`` clipped into the box (the closest point in any diagonal weighting)."""
+        return np.minimum(np.maximum(nu, self.lower), self.upper)
+
+    def contains(self, nu: np.ndarray, tol: float = 0.0) -> bool:
+        """Whether ``lower - tol <= nu <= upper + tol`` holds componentwise."""
+        return bool(np.all(nu >= self.lower - tol) and np.all(nu <= self.upper + tol))
+
+    def safe_stop(self) -> np.ndarray:
+        """The action closest to 0 within the bounds (0 itself for bounds from :func:`action_bounds`)."""
+        return self.clip(np.zeros_like(self.lower))
+
+
+def action_bounds(q_arm: np.ndarray, dt: float, robot_cfg: RobotConfig | None = None) -> ActionBounds:
+    r"""Bounds on :math:`\nu = (u, w)` for one step of ``dt`` seconds from arm angles ``q_arm``.
+
+    Args:
+        q_arm: Arm joint angles :math:`q_1..q_7` (rad), shape (7,).
+        dt: Control period :math:`\Delta t` > 0 (s).
+        robot_cfg: Limits (default :class:`~cbf_gym.config.RobotConfig`).
+
+    Returns:
+        ``ActionBounds(lower, upper)``, each shape (11,) (rad/s), ``lower <= 0 <= upper``.
+    """
+    cfg = robot_cfg if robot_cfg is not None else RobotConfig()
+    q = np.asarray(q_arm, dtype=float)
+    if q.shape != (7,):
+        raise ValueError(f"q_arm must have shape (7,), got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise ValueError("q_arm contains NaN or inf")
+    if not (isinstance(dt, (int, float, np.floating, np.integer)) and math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt={dt!r}: must be a positive finite number (s)")
+    speed = cfg.action_limits  # (11,)
+    q_lim = cfg.arm_position_limits  # (7,)
+    lower = -speed.copy()
+    upper = speed.copy()
+    lower[4:] = np.minimum(np.maximum(lower[4:], (-q_lim - q) / dt), 0.0)
+    upper[4:] = np.maximum(np.minimum(upper[4:], (q_lim - q) / dt), 0.0)
+    return ActionBounds(lower, upper)
+
+
+def action_weights(robot_cfg: RobotConfig | None = None) -> np.ndarray:
+    r"""QP weights :math:`W = \mathrm{diag}(1/\text{limit})` (eq. 11, spec), shape (11,).
+
+    With these weights one unit of weighted correction is a full-range change
+    of any wheel or joint, so wheels and joints weigh alike.
+    """
+    cfg = robot_cfg if robot_cfg is not None else RobotConfig()
+    return 1.0 / cfg.action_limits

@@ -1,0 +1,99 @@
+"""Episode metrics of the spec's section 5, computed from recorded arrays.
+
+Per robot and episode: reached, steps and seconds to goal, path length, min
+distance (segment model) and min ground-truth distance, steps below D_min,
+collision, ISO/TS 15066 protective-separation violations, shield
+intervention rate and mean correction, QP infeasible steps, controller time
+per step (median, p99).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ISOConfig", "protective_separation", "episode_metrics", "aggregate"]
+
+
+@dataclass(frozen=True)
+class ISOConfig:
+    """Protective separation distance of ISO/TS 15066 (5.5.4.2.3).
+
+    :math:`S_p = v_h (T_r + T_s) + v_r T_r + S_s + C + Z_d + Z_r`.
+    """
+
+    v_h: float = 1.6  # m/s, human walking speed of the standard (spec)
+    t_r: float = 0.1  # s, reaction time: one control period
+    t_s: float = 0.3  # s, robot stopping time (assumed; a mobile base at <= 1 m/s)
+    c: float = 0.1  # m, intrusion distance (hand reach, assumed)
+    z_d: float = 0.05  # m, human position uncertainty (mocap keypoints, assumed)
+    z_r: float = 0.02  # m, robot position uncertainty (assumed)
+
+
+def protective_separation(v_r: np.ndarray, cfg: ISOConfig = ISOConfig()) -> np.ndarray:
+    """:math:`S_p` (m) for robot speeds ``v_r`` (m/s); stopping distance :math:`S_s = v_r T_s / 2`."""
+    v_r = np.asarray(v_r, dtype=float)
+    s_s = 0.5 * v_r * cfg.t_s
+    return cfg.v_h * (cfg.t_r + cfg.t_s) + v_r * cfg.t_r + s_s + cfg.c + cfg.z_d + cfg.z_r
+
+
+def episode_metrics(*, dt: float, d_min: float, goal_distance: np.ndarray, goal_tolerance: float,
+                    min_distance: np.ndarray, min_distance_truth: np.ndarray, collision: np.ndarray,
+                    platform_xy: np.ndarray, robot_speed: np.ndarray, step_time: np.ndarray,
+                    intervened: np.ndarray | None = None, correction: np.ndarray | None = None,
+                    qp_status: list[str] | None = None, iso: ISOConfig = ISOConfig()) -> dict:
+    """Metrics of one robot over one episode; every array has one entry per step."""
+    goal_distance = np.asarray(goal_distance, dtype=float)
+    reached_at = np.flatnonzero(goal_distance < goal_tolerance)
+    reached = bool(reached_at.size)
+    steps_to_goal = int(reached_at[0]) if reached else None
+    steps = int(min_distance.size)
+    path = float(np.linalg.norm(np.diff(np.asarray(platform_xy), axis=0), axis=1).sum()) if steps > 1 else 0.0
+    sp = protective_separation(robot_speed, iso)
+    step_ms = np.asarray(step_time, dtype=float) * 1e3
+    out = {
+        "reached": reached,
+        "steps_to_goal": steps_to_goal,
+        "seconds_to_goal": steps_to_goal * dt if reached else None,
+        "final_goal_distance": float(goal_distance[-1]) if goal_distance.size else None,
+        "path_length": path,
+        "min_distance": float(np.min(min_distance)) if steps else float("inf"),
+        "min_distance_truth": float(np.min(min_distance_truth)) if steps else float("inf"),
+        "violation_steps": int(np.count_nonzero(np.asarray(min_distance) < d_min)),
+        "collision": bool(np.any(collision)),
+        "iso_violation_steps": int(np.count_nonzero(np.asarray(min_distance_truth) < sp)),
+        "steps": steps,
+        "step_time_ms_median": float(np.median(step_ms)) if step_ms.size else 0.0,
+        "step_time_ms_p99": float(np.percentile(step_ms, 99)) if step_ms.size else 0.0,
+    }
+    if intervened is not None and len(intervened):
+        out["intervention_rate"] = float(np.mean(intervened))
+        out["mean_correction"] = float(np.mean(correction)) if correction is not None else 0.0
+        out["qp_infeasible_steps"] = int(sum(s != "ok" for s in (qp_status or [])))
+    else:
+        out["intervention_rate"] = 0.0
+        out["mean_correction"] = 0.0
+        out["qp_infeasible_steps"] = 0
+    return out
+
+
+def aggregate(rows: list[dict]) -> dict:
+    """Success, collision and violation rates and mean time to goal (successful episodes) over rows."""
+    if not rows:
+        return {}
+    reached = [r for r in rows if r["reached"]]
+    return {
+        "episodes": len(rows),
+        "success_rate": len(reached) / len(rows),
+        "collision_rate": float(np.mean([r["collision"] for r in rows])),
+        "violation_rate": float(np.mean([r["violation_steps"] > 0 for r in rows])),
+        "violation_steps_mean": float(np.mean([r["violation_steps"] for r in rows])),
+        "mean_steps_to_goal": float(np.mean([r["steps_to_goal"] for r in reached])) if reached else None,
+        "min_distance": float(np.min([r["min_distance"] for r in rows])),
+        "min_distance_truth": float(np.min([r["min_distance_truth"] for r in rows])),
+        "intervention_rate": float(np.mean([r["intervention_rate"] for r in rows])),
+        "qp_infeasible_steps": int(np.sum([r["qp_infeasible_steps"] for r in rows])),
+        "step_time_ms_median": float(np.median([r["step_time_ms_median"] for r in rows])),
+        "step_time_ms_p99": float(np.max([r["step_time_ms_p99"] for r in rows])),
+    }

@@ -1,0 +1,83 @@
+"""Moving obstacles as the controllers see them: segments with endpoint velocities.
+
+A human is 13 skeleton segments; another robot is its 7 segments. The
+velocity of a point ``Q = C + t (D - C)`` of a segment is
+``(1 - t) Vc + t Vd`` (the endpoints' velocities, estimated by the world
+from past observations only).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["ObstacleSet", "BODY_HUMAN", "BODY_ROBOT"]
+
+#: Kinds of obstacle bodies.
+BODY_HUMAN = 0
+BODY_ROBOT = 1
+
+
+@dataclass(frozen=True)
+class ObstacleSet:
+    """M obstacle segments ``C -> D`` (m) with endpoint velocities ``Vc, Vd`` (m/s).
+
+    ``body`` (M,) numbers the body each segment belongs to (unique per body
+    within the set) and ``kind`` (M,) says whether that body is a human
+    (:data:`BODY_HUMAN`) or a robot (:data:`BODY_ROBOT`).
+    """
+
+    c: np.ndarray
+    d: np.ndarray
+    vc: np.ndarray
+    vd: np.ndarray
+    body: np.ndarray
+    kind: np.ndarray
+
+    def __post_init__(self) -> None:
+        m = np.shape(self.c)[0] if np.ndim(self.c) == 2 else -1
+        for name in ("c", "d", "vc", "vd"):
+            arr = getattr(self, name)
+            if np.shape(arr) != (m, 3):
+                raise ValueError(f"ObstacleSet.{name} must have shape (M, 3) like 'c', got {np.shape(arr)}")
+        for name in ("body", "kind"):
+            if np.shape(getattr(self, name)) != (m,):
+                raise ValueError(f"ObstacleSet.{name} must have shape ({m},), got {np.shape(getattr(self, name))}")
+
+    @property
+    def size(self) -> int:
+        return int(self.c.shape[0])
+
+    @property
+    def n_bodies(self) -> int:
+        return int(np.unique(self.body).size)
+
+    def velocity_at(self, index: np.ndarray, t: np.ndarray) -> np.ndarray:
+        """Velocity (m/s) of the points at parameter ``t`` on segments ``index``."""
+        t = np.asarray(t)[..., None]
+        return (1.0 - t) * self.vc[index] + t * self.vd[index]
+
+    @staticmethod
+    def empty() -> "ObstacleSet":
+        z = np.zeros((0, 3))
+        return ObstacleSet(z, z, z, z, np.zeros(0, dtype=int), np.zeros(0, dtype=int))
+
+    @staticmethod
+    def concatenate(sets: "list[ObstacleSet]") -> "ObstacleSet":
+        """Join sets, renumbering bodies so they stay unique."""
+        sets = [s for s in sets if s.size]
+        if not sets:
+            return ObstacleSet.empty()
+        offset, bodies = 0, []
+        for s in sets:
+            bodies.append(s.body + offset)
+            offset += int(s.body.max()) + 1
+        return ObstacleSet(
+            np.concatenate([s.c for s in sets]),
+            np.concatenate([s.d for s in sets]),
+            np.concatenate([s.vc for s in sets]),
+            np.concatenate([s.vd for s in sets]),
+            np.concatenate(bodies),
+            np.concatenate([s.kind for s in sets]),
+        )

@@ -1,0 +1,574 @@
+"""Scenarios: where the robots start, where they must reach, how the humans walk.
+
+A :class:`Scenario` is plain, frozen data (no PyBullet): robot starts and
+end-effector targets (:class:`RobotSpec`) and preset human paths
+(:class:`HumanSpec`). :class:`HumanPath` turns a human's path into a pure
+function of the distance walked, which the world's mocap humans follow
+(``envs/humans.py``). Humans ignore the robots (spec section 2, CrowdNav's
+"invisible robot"), so a path never depends on what the robots do.
+
+Named scenarios (:data:`SCENARIO_NAMES`, :func:`get_scenario`):
+
+``"paper"``
+    The paper's Sec. 5.1 set-up exactly as ``SPEC.md`` section 2 fixes it.
+``"crossing"``
+    The paper's robots; three humans shuttle across the robots' diagonal
+    paths at right angles.
+``"dense"``
+    The paper's robots among 8 humans (shuttles, crossings, two orbits).
+``"random"``
+    Generated from a seed (:func:`make_random_scenario`); seeds in
+    :data:`TRAIN_SEEDS` are for training, :data:`TEST_SEEDS` for evaluation.
+
+Units: metres, seconds, radians. World frame z up, floor at z = 0.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from cbf_gym.config import RobotConfig
+
+__all__ = [
+    "RobotSpec",
+    "HumanSpec",
+    "Scenario",
+    "HumanPath",
+    "LOOP_MODES",
+    "CLIPS",
+    "ROBOT_CLEARANCE_RADIUS",
+    "ARENA_HALF_SIZE",
+    "TRAIN_SEEDS",
+    "TEST_SEEDS",
+    "SCENARIO_NAMES",
+    "paper_scenario",
+    "crossing_scenario",
+    "dense_scenario",
+    "make_random_scenario",
+    "orbit_waypoints",
+    "get_scenario",
+]
+
+#: How a human walks its waypoints: back and forth, or round a closed loop.
+LOOP_MODES = ("pingpong", "cycle")
+#: Motion-capture clips a human can play (``humanoid3d_{clip}.txt`` of pybullet_data).
+CLIPS = ("walk", "run")
+
+_ROBOT = RobotConfig()
+#: Conservative footprint radius of a platform (m): half its diagonal, 0.5 m for 0.8 x 0.6 m.
+#: Two robot starts closer than twice this are rejected as overlapping.
+ROBOT_CLEARANCE_RADIUS = 0.5 * math.hypot(_ROBOT.platform_length, _ROBOT.platform_width)
+
+#: Random scenarios live in the square [-5, 5] x [-5, 5] m (a 10 x 10 m arena).
+ARENA_HALF_SIZE = 5.0
+#: Seeds of random scenarios for training (disjoint from :data:`TEST_SEEDS`).
+TRAIN_SEEDS = range(0, 10_000)
+#: Seeds of random scenarios held out for evaluation.
+TEST_SEEDS = range(10_000, 10_500)
+
+
+def _float_tuple(value: Any, field: str, length: int) -> tuple[float, ...]:
+    """``value`` as a tuple of ``length`` finite floats, else ValueError naming ``field``."""
+    try:
+        items = tuple(float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{field}={value!r}: needs {length} numbers") from None
+    if len(items) != length:
+        raise ValueError(f"{field}={value!r}: needs {length} numbers, got {len(items)}")
+    if not all(math.isfinite(v) for v in items):
+        raise ValueError(f"{field}={value!r}: numbers must be finite")
+    return items
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """One robot of a scenario.
+
+    ``start``: platform pose (x, y, theta) in m, m, rad; the arm starts at rest
+    (all joints 0). ``target``: end-effector target as [rotation vector (rad);
+    position (m)], the paper's (rx, ry, rz, x, y, z).
+    """
+
+    start: tuple[float, float, float]
+    target: tuple[float, float, float, float, float, float]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", _float_tuple(self.start, "RobotSpec.start", 3))
+        object.__setattr__(self, "target", _float_tuple(self.target, "RobotSpec.target", 6))
+
+
+@dataclass(frozen=True)
+class HumanSpec:
+    """One human's preset path.
+
+    ``waypoints``: (x, y) points in m, at least 2, no two consecutive ones equal
+    (for ``"cycle"`` the last one must not repeat the first either: the loop
+    closes itself). ``speed``: walking speed along the path in m/s.
+    ``loop``: ``"pingpong"`` walks the polyline forward then back;
+    ``"cycle"`` walks the closed polygon round and round. ``clip``: the mocap
+    clip played (``"walk"`` or ``"run"``). ``phase``: the distance in m already
+    walked along the path at t = 0 (not a fraction), so the human starts at
+    ``HumanPath(spec).position(phase)``; any finite value, taken modulo the
+    path's period.
+    """
+
+    waypoints: tuple[tuple[float, float], ...]
+    speed: float = 1.0
+    loop: str = "pingpong"
+    clip: str = "walk"
+    phase: float = 0.0
+
+    def __post_init__(self) -> None:
+        try:
+            raw = list(self.waypoints)
+        except TypeError:
+            raise ValueError(f"HumanSpec.waypoints={self.waypoints!r}: needs a sequence of (x, y) points") from None
+        points = tuple(_float_tuple(w, f"HumanSpec.waypoints[{i}]", 2) for i, w in enumerate(raw))
+        if len(points) < 2:
+            raise ValueError(f"HumanSpec.waypoints={points!r}: a path needs at least 2 points")
+        for i in range(1, len(points)):
+            if points[i] == points[i - 1]:
+                raise ValueError(f"HumanSpec.waypoints[{i}]={points[i]!r}: duplicates the previous waypoint")
+        if self.loop == "cycle" and points[-1] == points[0]:
+            raise ValueError(f"HumanSpec.waypoints[{len(points) - 1}]={points[-1]!r}: repeats the first waypoint; "
+                             "a 'cycle' path closes itself")
+        object.__setattr__(self, "waypoints", points)
+        try:
+            speed = float(self.speed)
+        except (TypeError, ValueError):
+            raise ValueError(f"HumanSpec.speed={self.speed!r}: must be a positive finite number") from None
+        if not (math.isfinite(speed) and speed > 0):
+            raise ValueError(f"HumanSpec.speed={self.speed!r}: must be a positive finite number")
+        object.__setattr__(self, "speed", speed)
+        if self.loop not in LOOP_MODES:
+            raise ValueError(f"HumanSpec.loop={self.loop!r}: known loops: {', '.join(LOOP_MODES)}")
+        if self.clip not in CLIPS:
+            raise ValueError(f"HumanSpec.clip={self.clip!r}: known clips: {', '.join(CLIPS)}")
+        try:
+            phase = float(self.phase)
+        except (TypeError, ValueError):
+            raise ValueError(f"HumanSpec.phase={self.phase!r}: must be a finite number (m)") from None
+        if not math.isfinite(phase):
+            raise ValueError(f"HumanSpec.phase={self.phase!r}: must be a finite number (m)")
+        object.__setattr__(self, "phase", phase)
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named set of robots (at least one) and humans (any number, maybe none).
+
+    Lists are accepted and stored as tuples. Robot starts closer than
+    ``2 * ROBOT_CLEARANCE_RADIUS`` (1.0 m) to each other are rejected: their
+    0.8 x 0.6 m platforms could overlap.
+    """
+
+    name: str
+    robots: tuple[RobotSpec, ...]
+    humans: tuple[HumanSpec, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"Scenario.name={self.name!r}: must be a non-empty string")
+        robots, humans = tuple(self.robots), tuple(self.humans)
+        if not robots:
+            raise ValueError("Scenario.robots=(): a scenario needs at least one robot")
+        for i, robot in enumerate(robots):
+            if not isinstance(robot, RobotSpec):
+                raise ValueError(f"Scenario.robots[{i}]={robot!r}: must be a RobotSpec")
+        for i, human in enumerate(humans):
+            if not isinstance(human, HumanSpec):
+                raise ValueError(f"Scenario.humans[{i}]={human!r}: must be a HumanSpec")
+        starts = np.array([r.start[:2] for r in robots])
+        gap = np.linalg.norm(starts[:, None] - starts[None], axis=-1) + np.diag(np.full(len(robots), np.inf))
+        if gap.min() < 2.0 * ROBOT_CLEARANCE_RADIUS:
+            i, j = sorted(np.unravel_index(int(np.argmin(gap)), gap.shape))
+            raise ValueError(f"Scenario.robots[{j}].start={robots[j].start!r}: within "
+                             f"{2.0 * ROBOT_CLEARANCE_RADIUS:.2f} m of robots[{i}].start={robots[i].start!r} "
+                             "(platforms overlap)")
+        object.__setattr__(self, "robots", robots)
+        object.__setattr__(self, "humans", humans)
+
+
+class HumanPath:
+    r"""A human's path as a pure function of the distance walked ``s`` (m).
+
+    ``"pingpong"``: the polyline of length :math:`L` is walked forward for
+    :math:`s \bmod 2L \in [0, L)` and backward for :math:`[L, 2L)`; period
+    :math:`2L`. ``"cycle"``: the closed polygon (last waypoint joined to the
+    first) of perimeter :math:`L`; period :math:`L`. Every method accepts a
+    scalar or an array of distances (or times) and broadcasts.
+    :meth:`heading` optionally turns the body gradually around corners and
+    turnarounds (``turn_distance``); the position always follows the polyline.
+    """
+
+    def __init__(self, spec: HumanSpec) -> None:
+        self.spec = spec
+        points = np.asarray(spec.waypoints, dtype=float)
+        if spec.loop == "cycle":
+            points = np.vstack([points, points[:1]])
+        self._vertices = points
+        self._edges = np.diff(points, axis=0)
+        self._edge_lengths = np.linalg.norm(self._edges, axis=1)
+        self._directions = self._edges / self._edge_lengths[:, None]
+        self._cumulative = np.concatenate([[0.0], np.cumsum(self._edge_lengths)])
+        #: Length of the polyline (pingpong, one way) or of the closed loop (cycle), m.
+        self.length = float(self._cumulative[-1])
+        #: Distance after which the motion repeats, m.
+        self.period = 2.0 * self.length if spec.loop == "pingpong" else self.length
+        # The walk over one period as a cyclic sequence of "legs" (pingpong: the edges forward, then back),
+        # for headings that turn gradually at the corners: leg headings, lengths, start distances, and the
+        # turn (rad, in (-pi, pi]; a reversal turns left, +pi) from the previous leg into each leg.
+        headings = np.arctan2(self._directions[:, 1], self._directions[:, 0])
+        lengths = self._edge_lengths
+        if spec.loop == "pingpong":
+            headings = np.concatenate([headings, headings[::-1] + np.pi])
+            lengths = np.concatenate([lengths, lengths[::-1]])
+        self._leg_heading = _wrap(headings)
+        self._leg_length = lengths
+        self._leg_start = np.concatenate([[0.0], np.cumsum(lengths)])  # (legs + 1,), last = period
+        turn = _wrap(self._leg_heading - np.roll(self._leg_heading, 1))
+        self._leg_turn = np.where(np.abs(turn) > np.pi - 1e-9, np.pi, turn)
+        self._leg_half = 0.5 * np.minimum(self._leg_length, np.roll(self._leg_length, 1))  # widest turn window / 2
+        # Plain-float copies for the scalar fast path of :meth:`state` (one human, one time, every step).
+        self._scalar = dict(cumulative=self._cumulative.tolist(), vertices=self._vertices.tolist(),
+                            directions=self._directions.tolist(), leg_start=self._leg_start.tolist(),
+                            leg_heading=self._leg_heading.tolist(), leg_turn=self._leg_turn.tolist(),
+                            leg_half=self._leg_half.tolist())
+
+    def _locate(self, distance: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(edge index, arc length along the polyline, direction sign) for each distance."""
+        s = np.mod(np.asarray(distance, dtype=float), self.period)
+        if self.spec.loop == "pingpong":
+            backward = s >= self.length
+            s = np.where(backward, self.period - s, s)
+            sign = 1.0 - 2.0 * backward
+        else:
+            sign = np.ones_like(s)
+        edge = np.minimum(np.searchsorted(self._cumulative, s, side="right") - 1, len(self._edges) - 1)
+        return np.maximum(edge, 0), s, sign
+
+    def _evaluate(self, distance: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """(position, unit tangent) after walking ``distance``, each ``distance.shape + (2,)``."""
+        edge, s, sign = self._locate(distance)
+        along = (s - self._cumulative[edge])[..., None]
+        return self._vertices[edge] + along * self._directions[edge], sign[..., None] * self._directions[edge]
+
+    def position(self, distance: np.ndarray | float) -> np.ndarray:
+        """Point on the path after walking ``distance`` m, shape ``distance.shape + (2,)``."""
+        return self._evaluate(distance)[0]
+
+    def tangent(self, distance: np.ndarray | float) -> np.ndarray:
+        """Unit walking direction after walking ``distance`` m, shape ``distance.shape + (2,)``."""
+        return self._evaluate(distance)[1]
+
+    def distance(self, t: np.ndarray | float) -> np.ndarray:
+        """Distance walked at time ``t`` (s): ``phase + speed * t`` (m)."""
+        return self.spec.phase + self.spec.speed * np.asarray(t, dtype=float)
+
+    def heading(self, distance: np.ndarray | float, turn_distance: float = 0.0) -> np.ndarray:
+        r"""Body heading (rad from the x axis, in (-pi, pi]) after walking ``distance`` m.
+
+        With ``turn_distance = 0`` it is the tangent's direction. Otherwise the
+        heading turns at a constant rate per metre over ``turn_distance`` m
+        centred on each corner (at most half of either adjacent edge), from
+        the incoming to the outgoing direction the short way round; a
+        pingpong reversal turns left (+pi). The position is unchanged: only
+        the body turns gradually instead of flipping in one step.
+        """
+        s = np.mod(np.asarray(distance, dtype=float), self.period)
+        legs = len(self._leg_length)
+        leg = np.clip(np.searchsorted(self._leg_start, s, side="right") - 1, 0, legs - 1)
+        heading = self._leg_heading[leg]
+        if turn_distance > 0.0:
+            half = np.minimum(0.5 * turn_distance, self._leg_half)
+            after = s - self._leg_start[leg]  # since the corner at the start of this leg
+            before = self._leg_start[leg + 1] - s  # to the corner at its end
+            following = (leg + 1) % legs
+            heading = np.where(after < half[leg], heading - (0.5 - after / (2.0 * half[leg])) * self._leg_turn[leg],
+                               heading)
+            heading = np.where(before < half[following],
+                               heading + (0.5 - before / (2.0 * half[following])) * self._leg_turn[following],
+                               heading)
+        return _wrap(heading)
+
+    def state(self, t: np.ndarray | float, turn_distance: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(position (..., 2) m, heading (...) rad, distance walked (...) m) at time ``t`` (s).
+
+        ``heading`` is :meth:`heading` with ``turn_distance`` (m): the tangent's
+        direction when 0.
+        """
+        if np.ndim(t) == 0:
+            return self._scalar_state(float(t), float(turn_distance))
+        distance = self.distance(t)
+        position, tangent = self._evaluate(distance)
+        if turn_distance > 0.0:
+            return position, self.heading(distance, turn_distance), distance
+        return position, np.arctan2(tangent[..., 1], tangent[..., 0]), distance
+
+    def _scalar_state(self, t: float, turn_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`state` for one time, in plain floats (the same arithmetic, ~10x faster than numpy on scalars)."""
+        c = self._scalar
+        distance = self.spec.phase + self.spec.speed * t
+        s = distance % self.period
+        along_path, sign = s, 1.0
+        if self.spec.loop == "pingpong" and s >= self.length:
+            along_path, sign = self.period - s, -1.0
+        edge = min(max(bisect.bisect_right(c["cumulative"], along_path) - 1, 0), len(c["directions"]) - 1)
+        along = along_path - c["cumulative"][edge]
+        (vx, vy), (dx, dy) = c["vertices"][edge], c["directions"][edge]
+        position = np.array([vx + along * dx, vy + along * dy])
+        if turn_distance <= 0.0:
+            return position, np.float64(math.atan2(sign * dy, sign * dx)), np.float64(distance)
+        starts, legs = c["leg_start"], len(c["leg_heading"])
+        leg = min(max(bisect.bisect_right(starts, s) - 1, 0), legs - 1)
+        heading = c["leg_heading"][leg]
+        half = min(0.5 * turn_distance, c["leg_half"][leg])
+        after = s - starts[leg]
+        following = (leg + 1) % legs
+        half_next = min(0.5 * turn_distance, c["leg_half"][following])
+        before = starts[leg + 1] - s
+        if after < half:
+            heading -= (0.5 - after / (2.0 * half)) * c["leg_turn"][leg]
+        elif before < half_next:
+            heading += (0.5 - before / (2.0 * half_next)) * c["leg_turn"][following]
+        return position, np.float64(math.pi - (math.pi - heading) % (2.0 * math.pi)), np.float64(distance)
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    """Angles (rad) wrapped to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - angle, 2.0 * np.pi)
+
+
+def orbit_waypoints(center: Sequence[float] = (0.0, 0.0), radius: float = 2.0, n_points: int = 48,
+                    start_angle: float = 0.0, clockwise: bool = False) -> tuple[tuple[float, float], ...]:
+    """Regular ``n_points``-gon inscribed in a circle (m), from ``start_angle`` (rad), for a ``"cycle"`` path."""
+    sign = -1.0 if clockwise else 1.0
+    angles = start_angle + sign * 2.0 * np.pi * np.arange(n_points) / n_points
+    cx, cy = float(center[0]), float(center[1])
+    return tuple((cx + radius * float(np.cos(a)), cy + radius * float(np.sin(a))) for a in angles)
+
+
+# --------------------------------------------------------------------------- named scenarios
+
+_PAPER_ROBOTS = (
+    RobotSpec(start=(-3.0, -3.0, math.pi / 2), target=(0.0, 0.97, 0.0, 3.68, 3.0, 1.0)),
+    RobotSpec(start=(3.0, 3.0, -math.pi / 2), target=(0.0, 0.97, 0.0, -2.32, -3.0, 1.0)),
+)
+
+
+def paper_scenario() -> Scenario:
+    """The paper's Sec. 5.1 scenario as ``SPEC.md`` section 2 fixes it.
+
+    Human 0 shuttles between the two target points (-2.32, -3) and (3.68, 3),
+    starting on that line at (-1.3, -1.98), about 2 m from robot 0, walking
+    towards robot 1's end; human 1 orbits the origin counter-clockwise on a
+    48-gon of radius 2 m, starting at (2, 0); human 2 shuttles between (3, -3)
+    and (-3, 3) starting at (3, -3). All walk at 1.0 m/s.
+    """
+    end_0, end_1 = (-2.32, -3.0), (3.68, 3.0)
+    start_0 = (-1.3, -1.98)
+    walked = math.hypot(start_0[0] - end_0[0], start_0[1] - end_0[1])
+    humans = (
+        HumanSpec(waypoints=(end_0, end_1), speed=1.0, loop="pingpong", phase=walked),
+        HumanSpec(waypoints=orbit_waypoints((0.0, 0.0), 2.0, 48), speed=1.0, loop="cycle"),
+        HumanSpec(waypoints=((3.0, -3.0), (-3.0, 3.0)), speed=1.0, loop="pingpong"),
+    )
+    return Scenario("paper", _PAPER_ROBOTS, humans)
+
+
+def _crossing_spec(center: tuple[float, float], half_length: float, phase: float, speed: float = 1.0) -> HumanSpec:
+    """A shuttle through ``center`` along the anti-diagonal (1, -1), i.e. at right angles to the robots' paths."""
+    u = np.array([1.0, -1.0]) / math.sqrt(2.0)
+    a = np.asarray(center) - half_length * u
+    b = np.asarray(center) + half_length * u
+    return HumanSpec(waypoints=(tuple(a), tuple(b)), speed=speed, loop="pingpong", phase=phase)
+
+
+def crossing_scenario() -> Scenario:
+    """The paper's robots; three humans cross their (diagonal) paths at right angles.
+
+    The robots drive along the diagonal y ~ x; each human shuttles 5 m along
+    the anti-diagonal through (-1.5, -1.5), (0, 0) and (1.5, 1.5), with
+    starts staggered by 2.5 m of walking, at 1.0 m/s.
+    """
+    humans = tuple(_crossing_spec(c, 2.5, phase) for c, phase in
+                   (((-1.5, -1.5), 0.0), ((0.0, 0.0), 2.5), ((1.5, 1.5), 5.0)))
+    return Scenario("crossing", _PAPER_ROBOTS, humans)
+
+
+def dense_scenario() -> Scenario:
+    """The paper's robots among 8 humans.
+
+    Two shuttles along the robots' diagonal (offset 1 m either side), four
+    crossings at right angles (through (-2, -2), (-0.7, -0.7), (0.7, 0.7),
+    (2, 2)), an orbit of radius 1.5 m counter-clockwise and one of radius
+    3 m clockwise, speeds 0.8-1.3 m/s.
+    """
+    humans = (
+        HumanSpec(waypoints=((-3.0, -2.0), (3.0, 4.0)), speed=1.0, phase=1.0),
+        HumanSpec(waypoints=((3.0, 2.0), (-3.0, -4.0)), speed=1.2, phase=2.0),
+        _crossing_spec((-2.0, -2.0), 2.0, 0.0, 0.9),
+        _crossing_spec((-0.7, -0.7), 2.5, 3.0, 1.1),
+        _crossing_spec((0.7, 0.7), 2.5, 1.5, 1.3),
+        _crossing_spec((2.0, 2.0), 2.0, 2.0, 0.8),
+        HumanSpec(waypoints=orbit_waypoints((0.0, 0.0), 1.5, 48, start_angle=math.pi / 2), speed=1.0, loop="cycle"),
+        HumanSpec(waypoints=orbit_waypoints((0.0, 0.0), 3.0, 48, start_angle=math.pi, clockwise=True), speed=1.2,
+                  loop="cycle"),
+    )
+    return Scenario("dense", _PAPER_ROBOTS, humans)
+
+
+# --------------------------------------------------------------------------- random scenarios
+
+_RUN_ABOVE = 1.4  # m/s, faster humans play the run clip (the walk clip's own pace is ~0.98 m/s)
+_SPEED_RANGE = (0.5, 1.8)  # m/s
+_TARGET_Z_RANGE = (0.6, 1.3)  # m, end-effector target heights the arm on its 0.3 m platform reaches
+_START_TARGET_RANGE = (3.0, 8.0)  # m, horizontal distance from a robot's start to its target
+_TARGET_TILT_MAX = 1.2  # rad, target tool tilt from vertical (the paper's is 0.97)
+_ROBOT_MARGIN = 0.5  # m, starts and targets kept this far inside the arena
+_TARGET_SPACING = 2.0  # m, between two robots' targets
+_TARGET_TO_OTHER_START = 1.5  # m, a target this far from every other robot's start
+_START_SPACING = 1.5  # m, between random robot starts (> 2 * ROBOT_CLEARANCE_RADIUS)
+_HUMAN_START_CLEARANCE = 1.2  # m, a human's t = 0 position this far from every robot start
+_PATH_KINDS = ("shuttle", "orbit", "crossing", "waypoints")
+
+
+def _random_robots(rng: np.random.Generator, n_robots: int) -> tuple[RobotSpec, ...]:
+    lo, hi = -ARENA_HALF_SIZE + _ROBOT_MARGIN, ARENA_HALF_SIZE - _ROBOT_MARGIN
+    robots: list[RobotSpec] = []
+    for _ in range(1000 * n_robots):
+        if len(robots) == n_robots:
+            break
+        start = rng.uniform(lo, hi, size=2)
+        target = rng.uniform(lo, hi, size=2)
+        if not _START_TARGET_RANGE[0] <= np.linalg.norm(target - start) <= _START_TARGET_RANGE[1]:
+            continue
+        if any(np.linalg.norm(start - r.start[:2]) < _START_SPACING
+               or np.linalg.norm(target - r.target[3:5]) < _TARGET_SPACING
+               or np.linalg.norm(target - r.start[:2]) < _TARGET_TO_OTHER_START
+               or np.linalg.norm(start - r.target[3:5]) < _TARGET_TO_OTHER_START for r in robots):
+            continue
+        theta = rng.uniform(-math.pi, math.pi)
+        tilt, axis = rng.uniform(0.0, _TARGET_TILT_MAX), rng.uniform(-math.pi, math.pi)
+        rotvec = (tilt * math.cos(axis), tilt * math.sin(axis), 0.0)  # tool tilted about a horizontal axis
+        z = rng.uniform(*_TARGET_Z_RANGE)
+        robots.append(RobotSpec(start=(start[0], start[1], theta), target=(*rotvec, target[0], target[1], z)))
+    if len(robots) < n_robots:
+        raise ValueError(f"n_robots={n_robots}: cannot place that many robots in the "
+                         f"{2 * ARENA_HALF_SIZE:.0f} m arena")
+    return tuple(robots)
+
+
+def _inside(points: np.ndarray) -> bool:
+    return bool(np.all(np.abs(points) <= ARENA_HALF_SIZE))
+
+
+def _random_path(rng: np.random.Generator, kind: str, robots: Sequence[RobotSpec]) -> tuple[np.ndarray, str] | None:
+    """Waypoints (n, 2) and loop mode of one random path of ``kind``, or None if it left the arena."""
+    h = ARENA_HALF_SIZE
+    if kind == "shuttle":
+        a = rng.uniform(-h, h, size=2)
+        heading, length = rng.uniform(-math.pi, math.pi), rng.uniform(3.0, 8.0)
+        points, loop = np.array([a, a + length * np.array([math.cos(heading), math.sin(heading)])]), "pingpong"
+    elif kind == "orbit":
+        radius = rng.uniform(1.0, 3.0)
+        center = rng.uniform(-h + radius, h - radius, size=2)
+        points = np.asarray(orbit_waypoints(center, radius, 48, rng.uniform(-math.pi, math.pi),
+                                            clockwise=bool(rng.integers(2))))
+        loop = "cycle"
+    elif kind == "crossing":
+        robot = robots[int(rng.integers(len(robots)))]
+        start, target = np.asarray(robot.start[:2]), np.asarray(robot.target[3:5])
+        along = target - start
+        center = start + rng.uniform(0.2, 0.8) * along
+        normal = np.array([-along[1], along[0]]) / np.linalg.norm(along)
+        half = rng.uniform(2.0, 4.0)
+        points, loop = np.array([center - half * normal, center + half * normal]), "pingpong"
+    else:  # "waypoints": random waypoints in the arena
+        n = int(rng.integers(3, 7))
+        points = rng.uniform(-h, h, size=(n, 2))
+        if np.any(np.linalg.norm(np.diff(points, axis=0), axis=1) < 0.5):
+            return None
+        loop = "cycle" if rng.integers(2) else "pingpong"
+        if loop == "cycle" and np.linalg.norm(points[-1] - points[0]) < 0.5:
+            return None
+    return (points, loop) if _inside(points) else None
+
+
+def _random_human(rng: np.random.Generator, robots: Sequence[RobotSpec]) -> HumanSpec:
+    starts = np.array([r.start[:2] for r in robots])
+    for _ in range(1000):
+        drawn = _random_path(rng, _PATH_KINDS[int(rng.integers(len(_PATH_KINDS)))], robots)
+        if drawn is None:
+            continue
+        points, loop = drawn
+        speed = float(rng.uniform(*_SPEED_RANGE))
+        clip = "run" if speed > _RUN_ABOVE else "walk"
+        spec = HumanSpec(waypoints=tuple(map(tuple, points)), speed=speed, loop=loop, clip=clip)
+        path = HumanPath(spec)
+        phase = float(rng.uniform(0.0, path.period))
+        if np.linalg.norm(starts - path.position(phase), axis=1).min() < _HUMAN_START_CLEARANCE:
+            continue
+        return HumanSpec(waypoints=spec.waypoints, speed=speed, loop=loop, clip=clip, phase=phase)
+    raise RuntimeError("could not place a random human")  # pragma: no cover (probability ~0)
+
+
+def make_random_scenario(seed: int, n_robots: int = 2, n_humans: int | None = None) -> Scenario:
+    """A random scenario, a deterministic function of ``seed`` (numpy ``default_rng``).
+
+    Robots: starts (x, y) uniform within 0.5 m of the edge of the 10 x 10 m
+    arena, heading uniform, starts at least 1.5 m apart; targets inside the
+    arena 3-8 m (horizontally) from their robot's start, at height 0.6-1.3 m,
+    the tool tilted up to 1.2 rad about a random horizontal axis, at least
+    2 m from other targets and 1.5 m from other robots' starts. Humans
+    (``n_humans`` or uniform 1-8): shuttle, orbit, crossing (at right angles to
+    a robot's start-target line) or random-waypoint paths inside the arena,
+    speeds uniform 0.5-1.8 m/s (``"run"`` clip above 1.4 m/s), random initial
+    phase, and at t = 0 at least 1.2 m from every robot start.
+    """
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed={seed!r}: must be a non-negative integer")
+    if not isinstance(n_robots, (int, np.integer)) or n_robots < 1:
+        raise ValueError(f"n_robots={n_robots!r}: must be a positive integer")
+    if n_humans is not None and (not isinstance(n_humans, (int, np.integer)) or n_humans < 0):
+        raise ValueError(f"n_humans={n_humans!r}: must be a non-negative integer or None")
+    rng = np.random.default_rng(int(seed))
+    robots = _random_robots(rng, int(n_robots))
+    count = int(rng.integers(1, 9)) if n_humans is None else int(n_humans)
+    humans = tuple(_random_human(rng, robots) for _ in range(count))
+    return Scenario(f"random-{int(seed)}", robots, humans)
+
+
+_FIXED: dict[str, Callable[[], Scenario]] = {
+    "paper": paper_scenario,
+    "crossing": crossing_scenario,
+    "dense": dense_scenario,
+}
+#: Names :func:`get_scenario` knows.
+SCENARIO_NAMES = (*_FIXED, "random")
+
+
+def get_scenario(name_or_scenario: str | Scenario, seed: int | None = None, **options: Any) -> Scenario:
+    """The scenario named ``name_or_scenario`` (a :class:`Scenario` is returned as is).
+
+    ``"random"`` needs ``seed`` and passes ``options`` (``n_robots``,
+    ``n_humans``) to :func:`make_random_scenario`; the fixed scenarios ignore
+    ``seed`` and take no options. Unknown names raise ValueError listing the
+    known ones.
+    """
+    if isinstance(name_or_scenario, Scenario):
+        return name_or_scenario
+    if name_or_scenario == "random":
+        if seed is None:
+            raise ValueError("scenario 'random' needs a seed (e.g. one of TRAIN_SEEDS or TEST_SEEDS)")
+        return make_random_scenario(seed, **options)
+    if name_or_scenario in _FIXED:
+        if options:
+            raise ValueError(f"scenario {name_or_scenario!r} takes no options, got {sorted(options)}")
+        return _FIXED[name_or_scenario]()
+    raise ValueError(f"unknown scenario {name_or_scenario!r}; known scenarios: {', '.join(SCENARIO_NAMES)}")
