@@ -1,0 +1,1 @@
+"""PyBullet world and the PettingZoo / Gymnasium envs of cbf-gym."""

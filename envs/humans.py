@@ -1,0 +1,401 @@
+"""Humans from real motion capture: DeepMimic clips played along preset paths.
+
+``pybullet_data`` ships DeepMimic's mocap clips (``data/motions/humanoid3d_*.txt``)
+for its ``humanoid/humanoid.urdf``. :class:`MocapClip` reads one clip and
+turns it into one gait cycle in a z-up "walker frame" (x forward along the
+clip's travel, y left, z up) with the clip's own horizontal travel removed;
+:class:`MocapHuman` poses a kinematic humanoid along a
+:class:`~cbf_gym.scenarios.HumanPath` from it (spec section 2, "Humans from
+real motion capture").
+
+Clip frame layout (44 values): frame duration (s), root position (3, y-up, m
+for the humanoid at ``globalScaling=0.25``), root quaternion (w, x, y, z),
+then chest (4), neck (4), right hip (4), right knee (1), right ankle (4),
+right shoulder (4), right elbow (1), left hip (4), left knee (1), left ankle
+(4), left shoulder (4), left elbow (1); quaternions (w, x, y, z), angles in rad.
+
+The human skeleton the controllers see (:data:`KEYPOINT_NAMES`,
+:data:`SKELETON_SEGMENTS`) joins link origins of the humanoid, plus the top of
+its head sphere.
+"""
+
+from __future__ import annotations
+
+import bisect
+import functools
+import json
+import math
+import os
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import pybullet as p
+import pybullet_data
+
+from cbf_gym.scenarios import HumanPath, HumanSpec
+
+__all__ = [
+    "CLIP_SCALE",
+    "TURN_DISTANCE",
+    "KEYPOINT_NAMES",
+    "SKELETON_SEGMENTS",
+    "ClipPose",
+    "MocapClip",
+    "MocapHuman",
+]
+
+#: ``globalScaling`` of humanoid.urdf that the clips' root positions are in metres for.
+CLIP_SCALE = 0.25
+#: Default distance walked (m) over which a human turns at a corner or turnaround of its path
+#: (:meth:`cbf_gym.scenarios.HumanPath.heading`), instead of flipping its body in one step.
+TURN_DISTANCE = 0.5
+
+#: The clip's joints after the root, in frame order: (URDF joint name, number of values).
+_CLIP_JOINTS = (
+    ("chest", 4), ("neck", 4),
+    ("right_hip", 4), ("right_knee", 1), ("right_ankle", 4), ("right_shoulder", 4), ("right_elbow", 1),
+    ("left_hip", 4), ("left_knee", 1), ("left_ankle", 4), ("left_shoulder", 4), ("left_elbow", 1),
+)
+_SPHERICAL = tuple(name for name, n in _CLIP_JOINTS if n == 4)
+_REVOLUTE = tuple(name for name, n in _CLIP_JOINTS if n == 1)
+
+#: Keypoints of a human, in the order of :meth:`MocapHuman.keypoints` (K = 16).
+KEYPOINT_NAMES = (
+    "pelvis", "chest", "neck", "head_top",
+    "left_shoulder", "left_elbow", "left_wrist",
+    "right_shoulder", "right_elbow", "right_wrist",
+    "left_hip", "left_knee", "left_ankle",
+    "right_hip", "right_knee", "right_ankle",
+)
+# Link whose frame origin is each keypoint ("head_top" is offset from the neck link).
+_KEYPOINT_LINKS = (
+    "root", "chest", "neck", "neck",
+    "left_shoulder", "left_elbow", "left_wrist",
+    "right_shoulder", "right_elbow", "right_wrist",
+    "left_hip", "left_knee", "left_ankle",
+    "right_hip", "right_knee", "right_ankle",
+)
+_HEAD_TOP = KEYPOINT_NAMES.index("head_top")
+
+
+def _k(name: str) -> int:
+    return KEYPOINT_NAMES.index(name)
+
+
+#: The 13 skeleton segments (keypoint index pairs) of spec section 2.
+SKELETON_SEGMENTS: tuple[tuple[int, int], ...] = (
+    (_k("pelvis"), _k("chest")),
+    (_k("chest"), _k("neck")),
+    (_k("neck"), _k("head_top")),
+    (_k("left_shoulder"), _k("left_elbow")),
+    (_k("right_shoulder"), _k("right_elbow")),
+    (_k("left_elbow"), _k("left_wrist")),
+    (_k("right_elbow"), _k("right_wrist")),
+    (_k("left_hip"), _k("left_knee")),
+    (_k("right_hip"), _k("right_knee")),
+    (_k("left_knee"), _k("left_ankle")),
+    (_k("right_knee"), _k("right_ankle")),
+    (_k("left_shoulder"), _k("right_shoulder")),
+    (_k("left_hip"), _k("right_hip")),
+)
+_SEG_A = np.array([a for a, _ in SKELETON_SEGMENTS])
+_SEG_B = np.array([b for _, b in SKELETON_SEGMENTS])
+
+
+# --------------------------------------------------------------------------- quaternions (x, y, z, w)
+
+def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product a * b of (..., 4) quaternions (x, y, z, w)."""
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw,
+                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
+
+
+def _qrotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
+    u, w = q[..., :3], q[..., 3:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def _qaxis(axis: np.ndarray, angle: np.ndarray | float) -> np.ndarray:
+    """Quaternions of rotations by ``angle`` (...) rad about the unit ``axis`` (3,)."""
+    half = 0.5 * np.asarray(angle, dtype=float)[..., None]
+    return np.concatenate([np.sin(half) * axis, np.cos(half)], axis=-1)
+
+
+_X, _Y, _Z = np.eye(3)
+_IDENTITY = (0.0, 0.0, 0.0, 1.0)
+_Y_UP_TO_Z_UP = _qaxis(_X, math.pi / 2)  # maps the clip's (x fwd, y up, z right) to (x fwd, z up, -y right)
+
+
+# --------------------------------------------------------------------------- the clip
+
+class ClipPose(NamedTuple):
+    """One pose of a clip in the walker frame (x forward, y left, z up).
+
+    ``root_offset`` (3,) m: the root's position minus its uniform travel
+    (surge, lateral sway, height above the floor); ``root_rotation`` (4,)
+    (x, y, z, w): the root's orientation in the walker frame; ``spherical``
+    (8, 4) (x, y, z, w) and ``revolute`` (4,) rad: joint values in the order
+    of :attr:`MocapClip.spherical_joints` / :attr:`MocapClip.revolute_joints`.
+    """
+
+    root_offset: np.ndarray
+    root_rotation: np.ndarray
+    spherical: np.ndarray
+    revolute: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class MocapClip:
+    """One gait cycle of a DeepMimic clip, frames at ``times`` (s) over ``[0, cycle_duration]``.
+
+    Arrays hold one row per frame, in the walker frame (x forward along the
+    clip's travel, y left, z up). The clip wraps: its last frame (duration 0)
+    is where the next cycle's first frame takes over, so phase 1 is phase 0.
+    Build with :meth:`load`.
+    """
+
+    name: str
+    times: np.ndarray  # (N,) s
+    root_offset: np.ndarray  # (N, 3) m, walker frame, horizontal travel removed
+    root_rotation: np.ndarray  # (N, 4) xyzw, walker frame
+    spherical: np.ndarray  # (N, 8, 4) xyzw
+    revolute: np.ndarray  # (N, 4) rad
+    distance_per_cycle: float  # m, horizontal root travel over one cycle
+    spherical_joints: tuple[str, ...] = _SPHERICAL
+    revolute_joints: tuple[str, ...] = _REVOLUTE
+
+    @property
+    def cycle_duration(self) -> float:
+        """Duration of one cycle at the clip's own pace (s)."""
+        return float(self.times[-1])
+
+    @property
+    def natural_speed(self) -> float:
+        """The clip's own walking speed, ``distance_per_cycle / cycle_duration`` (m/s)."""
+        return self.distance_per_cycle / self.cycle_duration
+
+    @staticmethod
+    def path(name: str) -> str:
+        """File of clip ``name`` in ``pybullet_data`` (local; nothing is fetched)."""
+        return os.path.join(pybullet_data.getDataPath(), "data", "motions", f"humanoid3d_{name}.txt")
+
+    @classmethod
+    def load(cls, name: str = "walk") -> MocapClip:
+        """Read ``humanoid3d_{name}.txt`` (cached; the arrays are read-only).
+
+        The root's horizontal travel is removed up to its periodic part (the
+        walk's lateral sway of +-1.8 cm and surge of a few cm), which is kept
+        with the vertical bob so that a stance foot stays put. The root's
+        orientation is kept as recorded, turned so the clip travels along the
+        walker's x axis: its heading oscillates by up to +-7 deg (walk) or
+        +-9 deg (run) about the direction of travel. The frames are played as
+        recorded (no smoothing): the clips are built from mirrored half cycles
+        whose seam makes the landing (walk) or swinging (run) foot jump 9-11 cm
+        sideways once per step; every stance foot is still to within a few mm.
+        """
+        return _load_clip(name)
+
+    def __post_init__(self) -> None:
+        # Packed copies for :meth:`sample`: the 9 quaternions (root, then spherical joints) and the 7 scalars
+        # (root offset, then revolute joints), with each frame interval's slerp angle precomputed, so one
+        # pose costs a handful of numpy calls.
+        quats = np.concatenate([self.root_rotation[:, None], self.spherical], axis=1)
+        start, end = quats[:-1], quats[1:].copy()
+        end[np.sum(start * end, axis=-1) < 0.0] *= -1.0  # the shorter arc
+        omega = np.arccos(np.clip(np.sum(start * end, axis=-1, keepdims=True), -1.0, 1.0))
+        omega = np.maximum(omega, 1e-9)  # sin(u w) / sin(w) -> u as w -> 0
+        for name, value in (("_q_start", start), ("_q_end", end), ("_omega", omega),
+                            ("_sin_omega", np.sin(omega)),
+                            ("_linear", np.concatenate([self.root_offset, self.revolute], axis=1)),
+                            ("_times_list", self.times.tolist())):
+            object.__setattr__(self, name, value)
+
+    def sample(self, phase: float) -> ClipPose:
+        """The pose at gait ``phase`` (cycles; wrapped to [0, 1)): slerp of quaternions, lerp of the rest."""
+        times = self._times_list
+        t = (phase % 1.0) * times[-1]
+        i = min(max(bisect.bisect_right(times, t) - 1, 0), len(times) - 2)
+        u = (t - times[i]) / (times[i + 1] - times[i])
+        omega = self._omega[i]
+        quats = (np.sin((1.0 - u) * omega) * self._q_start[i]
+                 + np.sin(u * omega) * self._q_end[i]) / self._sin_omega[i]
+        linear = (1.0 - u) * self._linear[i] + u * self._linear[i + 1]
+        return ClipPose(linear[:3], quats[0], quats[1:], linear[3:])
+
+
+@functools.lru_cache(maxsize=None)
+def _load_clip(name: str) -> MocapClip:
+    with open(MocapClip.path(name)) as f:
+        frames = np.asarray(json.load(f)["Frames"], dtype=float)
+    if frames.ndim != 2 or frames.shape[1] != 44 or len(frames) < 2:
+        raise ValueError(f"clip {name!r}: expected frames of 44 values, got shape {frames.shape}")
+    times = np.concatenate([[0.0], np.cumsum(frames[:-1, 0])])
+    u = times / times[-1]
+    wxyz_to_xyzw = [1, 2, 3, 0]
+
+    # Root: the clip's travel (x, z horizontal in y-up) becomes uniform motion along the walker's x.
+    root = frames[:, 1:4]
+    travel = root[-1] - root[0]
+    travel_heading = math.atan2(-travel[2], travel[0])  # about the clip's y (up) axis
+    residual = root - root[0] - u[:, None] * travel
+    residual = _qrotate(_qaxis(_Y, -travel_heading), residual)  # into the travel frame
+    root_offset = np.stack([residual[:, 0], -residual[:, 2], root[:, 1]], axis=1)  # y-up -> z-up
+
+    # Root orientation as recorded, turned about y so the travel is along x, then y-up -> z-up.
+    q_root = frames[:, 4:8][:, wxyz_to_xyzw]
+    q_root = q_root / np.linalg.norm(q_root, axis=1, keepdims=True)
+    q_root = _qmul(_Y_UP_TO_Z_UP, _qmul(_qaxis(_Y, -travel_heading), q_root))
+
+    spherical, revolute, column = [], [], 8
+    for _, n in _CLIP_JOINTS:
+        values = frames[:, column:column + n]
+        (spherical if n == 4 else revolute).append(values[:, wxyz_to_xyzw] if n == 4 else values[:, 0])
+        column += n
+    spherical_arr = np.stack(spherical, axis=1)
+    spherical_arr /= np.linalg.norm(spherical_arr, axis=-1, keepdims=True)
+    revolute_arr = np.stack(revolute, axis=1)
+    arrays = [times, root_offset, q_root, spherical_arr, revolute_arr]
+    for a in arrays:
+        a.setflags(write=False)
+    return MocapClip(name, *arrays, distance_per_cycle=float(np.hypot(travel[0], travel[2])))
+
+
+# --------------------------------------------------------------------------- the human
+
+class MocapHuman:
+    """A kinematic DeepMimic humanoid walking a preset path in one PyBullet client.
+
+    The humanoid (``humanoid/humanoid.urdf``, ``globalScaling=scale``, fixed
+    base, ``URDF_MAINTAIN_LINK_ORDER``) is never simulated: :meth:`update`
+    poses it with ``resetBasePositionAndOrientation`` and
+    ``resetJointStatesMultiDof``; its collision shapes serve
+    ``getClosestPoints``. The gait phase advances with the distance walked,
+    ``phase = distance / distance_per_cycle``, so the feet do not skate; the
+    walker frame of the clip is turned to the path's tangent, gradually over
+    ``turn_distance`` m around corners and turnarounds. Do not rely on
+    ``stepSimulation`` leaving a human in place (its links would sag under
+    gravity): the world re-poses every human with :meth:`update` each step.
+
+    At ``scale = 0.25`` the humanoid stands 1.62 m with all joints at zero
+    (sole to the top of the head); walking, the top of its head is at
+    1.58-1.61 m. Positions of the clip scale with ``scale / CLIP_SCALE``.
+    """
+
+    def __init__(self, client_id: int, spec: HumanSpec, scale: float = 0.25, clip: MocapClip | None = None,
+                 turn_distance: float = TURN_DISTANCE, rgba: tuple[float, float, float, float] | None = None) -> None:
+        if not (math.isfinite(scale) and scale > 0):
+            raise ValueError(f"scale={scale!r}: must be a positive finite number")
+        if not (math.isfinite(turn_distance) and turn_distance >= 0):
+            raise ValueError(f"turn_distance={turn_distance!r}: must be a finite number >= 0 (m)")
+        self.turn_distance = float(turn_distance)
+        self.client = int(client_id)
+        self.spec = spec
+        self.scale = float(scale)
+        self.path = HumanPath(spec)
+        self.clip = clip if clip is not None else MocapClip.load(spec.clip)
+        self._length_scale = self.scale / CLIP_SCALE
+        #: Horizontal distance of one gait cycle at this scale (m).
+        self.distance_per_cycle = self.clip.distance_per_cycle * self._length_scale
+        urdf = os.path.join(pybullet_data.getDataPath(), "humanoid", "humanoid.urdf")
+        self.body: int | None = p.loadURDF(urdf, [0.0, 0.0, 0.0], useFixedBase=True, globalScaling=self.scale,
+                                           flags=p.URDF_MAINTAIN_LINK_ORDER, physicsClientId=self.client)
+        links = {p.getJointInfo(self.body, j, physicsClientId=self.client)[12].decode(): j
+                 for j in range(p.getNumJoints(self.body, physicsClientId=self.client))}
+        self._joint_indices = [links[n] for n in self.clip.spherical_joints + self.clip.revolute_joints]
+        self._keypoint_links = [links[n] for n in _KEYPOINT_LINKS]
+        self._head_offset = self._head_top_offset(links["neck"])
+        if rgba is not None:
+            for link in range(-1, len(links)):
+                p.changeVisualShape(self.body, link, rgbaColor=rgba, physicsClientId=self.client)
+        self.time = 0.0
+        self.position = np.zeros(2)
+        self.heading = 0.0
+        self.distance = 0.0
+        self._keypoints: np.ndarray | None = None
+        self.update(0.0)
+
+    def _head_top_offset(self, neck: int) -> list[float]:
+        """Top of the head sphere in the neck link's frame (m), read from the collision shape."""
+        shape = p.getCollisionShapeData(self.body, neck, physicsClientId=self.client)[0]
+        radius = float(shape[3][0])
+        inertial = p.getDynamicsInfo(self.body, neck, physicsClientId=self.client)
+        centre, _ = p.multiplyTransforms(inertial[3], inertial[4], shape[5], shape[6])
+        return (np.asarray(centre) + radius * _Y).tolist()  # the link frames are y-up like the clip
+
+    @property
+    def phase(self) -> float:
+        """Gait phase at the last :meth:`update` (cycles, in [0, 1))."""
+        return (self.distance / self.distance_per_cycle) % 1.0
+
+    def update(self, t: float) -> None:
+        """Pose the humanoid at time ``t`` (s) of its path (any real t; the path is periodic)."""
+        if self.body is None:
+            raise RuntimeError("this human was removed")
+        position, heading, distance = self.path.state(float(t), self.turn_distance)
+        x, y, heading = float(position[0]), float(position[1]), float(heading)
+        pose = self.clip.sample(float(distance) / self.distance_per_cycle)
+        ox, oy, oz = (pose.root_offset * self._length_scale).tolist()
+        c, s = math.cos(heading), math.sin(heading)
+        base = [x + c * ox - s * oy, y + s * ox + c * oy, oz]
+        # Orientation: turn about the world z axis to the heading, then the clip's root rotation.
+        qx, qy, qz, qw = pose.root_rotation.tolist()
+        hs, hc = math.sin(0.5 * heading), math.cos(0.5 * heading)
+        orientation = [hc * qx - hs * qy, hc * qy + hs * qx, hc * qz + hs * qw, hc * qw - hs * qz]
+        p.resetBasePositionAndOrientation(self.body, base, orientation, physicsClientId=self.client)
+        values = pose.spherical.tolist() + [[a] for a in pose.revolute.tolist()]
+        p.resetJointStatesMultiDof(self.body, self._joint_indices, values, physicsClientId=self.client)
+        self.time, self.position, self.heading, self.distance = float(t), position, heading, float(distance)
+        self._keypoints = None
+
+    def keypoints(self) -> np.ndarray:
+        """World positions (K = 16, 3) m of :data:`KEYPOINT_NAMES` at the current pose.
+
+        One ``getLinkStates`` call per :meth:`update`; the array is cached
+        and read-only (copy it to modify it).
+        """
+        if self._keypoints is None:
+            if self.body is None:
+                raise RuntimeError("this human was removed")
+            states = p.getLinkStates(self.body, self._keypoint_links, computeForwardKinematics=1,
+                                     physicsClientId=self.client)
+            points = np.array([s[4] for s in states])
+            neck = states[_HEAD_TOP]
+            points[_HEAD_TOP] = p.multiplyTransforms(neck[4], neck[5], self._head_offset, _IDENTITY)[0]
+            points.setflags(write=False)
+            self._keypoints = points
+        return self._keypoints
+
+    def segments(self) -> tuple[np.ndarray, np.ndarray]:
+        """Endpoints ``(C, D)``, each (13, 3) m, of :data:`SKELETON_SEGMENTS` at the current pose."""
+        points = self.keypoints()
+        return points[_SEG_A], points[_SEG_B]
+
+    def true_velocity(self, t: float | None = None, h: float = 1e-3) -> np.ndarray:
+        """Keypoint velocities (K, 3) m/s at time ``t`` (default: the last update), central difference over ±h s.
+
+        For tests and ground truth only (controllers estimate velocities from
+        past observations). Poses the humanoid twice, then restores the pose
+        at the last update's time.
+        """
+        now = self.time
+        t = now if t is None else float(t)
+        self.update(t + h)
+        ahead = self.keypoints()
+        self.update(t - h)
+        behind = self.keypoints()
+        self.update(now)
+        return (ahead - behind) / (2.0 * h)
+
+    def remove(self) -> None:
+        """Remove the humanoid from its client (idempotent)."""
+        if self.body is not None:
+            p.removeBody(self.body, physicsClientId=self.client)
+            self.body = None
+            self._keypoints = None

@@ -1,0 +1,294 @@
+"""``mobile_cbf_v0``: mobile manipulators among mocap humans, as a PettingZoo ParallelEnv.
+
+Agents ``robot_0``, ``robot_1``, ... each drive one mecanum platform + iiwa
+arm with joint velocities ``nu = (u (4 wheels, rad/s), w (7 joints, rad/s))``;
+the action Box is exactly the limits (paper Sec. 5.1). Actions beyond the
+limits are clipped and reported as ``info["action_clipped"]``; a wrong shape,
+a non-numeric dtype, NaN or inf raise ``ValueError`` naming the agent.
+
+Observation (float32, one flat Box per agent; positions and velocities are in
+the agent's platform frame, centred on its platform origin):
+
+====================  ======  ==================================================
+block                 size    content
+====================  ======  ==================================================
+own arm               7       joint positions / position limits
+own platform          4       x, y (m, world), cos(theta), sin(theta)
+goal                  7       end-effector position error (3, m), body-frame
+                              rotation error (3, rad), goal distance (m)
+last action           11      previous applied action / limits
+other robots          10 each relative platform position (2), cos/sin of the
+                              relative heading (2), relative end-effector
+                              position (3), platform velocity (3)
+humans                (1 + 3K + 3) x ``max_humans``: present flag, the K
+                              skeleton keypoints (3 each), pelvis velocity
+                              estimated from the last two observations;
+                              zero-padded up to ``WorldConfig.max_humans_obs``
+distances             4       segment-model distance of each robot object
+                              (platform, link 1-3) to the nearest human, capped
+                              at 5 m
+====================  ======  ==================================================
+
+Reward (``RewardConfig``): ``progress`` x metres of end-effector distance
+gained, ``success`` once on reaching the target, ``collision`` on a
+ground-truth contact, ``cost`` x the step's cost, ``time`` per step.
+
+``info[agent]``: ``cost`` (1.0 when any part is closer than D_min to a human,
+segment model), ``distances`` (4,), ``min_distance``, ``min_distance_truth``
+(PyBullet collision shapes), ``min_distance_robot_truth``, ``goal_distance``,
+``reached``, ``collision``, ``action_clipped``, ``robot_index`` and ``world``
+(a :class:`~envs.world.WorldSnapshot`: robot states and Jacobians, segment
+arrays, human velocities estimated from past observations only).
+
+An agent terminates on reaching its target or on a collision; every agent is
+truncated at ``WorldConfig.max_steps``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from pettingzoo.utils.conversions import parallel_to_aec
+
+from cbf_gym.config import RobotConfig, WorldConfig
+from cbf_gym.geometry import segment_distance
+from cbf_gym.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT
+from cbf_gym.scenarios import TRAIN_SEEDS, Scenario, get_scenario
+from cbf_gym.se3 import matrix_to_rotvec
+from envs.humans import SKELETON_SEGMENTS
+from envs.world import World, WorldSnapshot
+
+__all__ = ["MobileCBFParallelEnv", "parallel_env", "env", "N_KEYPOINTS", "DISTANCE_CAP"]
+
+N_KEYPOINTS = int(np.asarray(SKELETON_SEGMENTS).max()) + 1
+DISTANCE_CAP = 5.0  # m, distances in the observation are capped here
+_N_OBJECTS = int(SEGMENT_OBJECT.max()) + 1
+_OWN = 7 + 4 + 7 + 11
+_OTHER = 10
+_HUMAN = 1 + 3 * N_KEYPOINTS + 3
+_PELVIS = 0
+
+
+def _validate_action(agent: str, action: Any, size: int) -> np.ndarray:
+    arr = np.asarray(action)
+    if arr.dtype.kind not in "fiu":
+        raise ValueError(f"action of {agent}: dtype {arr.dtype} is not a real number type")
+    if arr.shape != (size,):
+        raise ValueError(f"action of {agent}: expected shape ({size},), got {arr.shape}")
+    arr = arr.astype(float)
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"action of {agent} contains NaN or inf: {arr}")
+    return arr
+
+
+class MobileCBFParallelEnv(ParallelEnv):
+    """Two (or more) mobile manipulators reach their targets among humans."""
+
+    metadata = {"name": "mobile_cbf_v0", "render_modes": ["human", "rgb_array"], "render_fps": 10,
+                "is_parallelizable": True}
+
+    def __init__(self, scenario: str | Scenario = "paper", render_mode: str | None = None,
+                 world_config: WorldConfig | None = None, robot_config: RobotConfig | None = None,
+                 scenario_seeds: range | list[int] | None = None, n_robots: int = 2,
+                 render_size: tuple[int, int] = (480, 360)) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode={render_mode!r}: known modes {self.metadata['render_modes']}")
+        self.render_mode = render_mode
+        self.render_size = render_size
+        self.world_config = world_config or WorldConfig()
+        self.robot_config = robot_config or RobotConfig()
+        self._random = isinstance(scenario, str) and scenario == "random"
+        self.scenario_seeds = list(scenario_seeds if scenario_seeds is not None else TRAIN_SEEDS)
+        if self._random and not self.scenario_seeds:
+            raise ValueError("scenario_seeds must not be empty")
+        first = (get_scenario("random", seed=self.scenario_seeds[0], n_robots=n_robots) if self._random
+                 else get_scenario(scenario))
+        self.scenario = first
+        self.n_robots = len(first.robots)
+        self.possible_agents = [f"robot_{i}" for i in range(self.n_robots)]
+        self.agents: list[str] = []
+        self.limits = self.robot_config.action_limits
+        self.max_humans = self.world_config.max_humans_obs
+        if len(first.humans) > self.max_humans:
+            raise ValueError(f"scenario {first.name!r} has {len(first.humans)} humans; the observation holds "
+                             f"max_humans_obs={self.max_humans} (raise it in WorldConfig)")
+        self.obs_size = _OWN + _OTHER * (self.n_robots - 1) + _HUMAN * self.max_humans + _N_OBJECTS
+        box = spaces.Box(-np.inf, np.inf, shape=(self.obs_size,), dtype=np.float32)
+        act = spaces.Box(-self.limits.astype(np.float32), self.limits.astype(np.float32), dtype=np.float32)
+        self._observation_spaces = {a: box for a in self.possible_agents}
+        self._action_spaces = {a: act for a in self.possible_agents}
+        self.world = World(first, self.world_config, self.robot_config, gui=render_mode == "human")
+        self.np_random, _ = gymnasium.utils.seeding.np_random(None)
+        self._snapshot: WorldSnapshot | None = None
+
+    # -- PettingZoo API ---------------------------------------------------------
+    def observation_space(self, agent: str) -> spaces.Space:
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> spaces.Space:
+        return self._action_spaces[agent]
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.np_random, _ = gymnasium.utils.seeding.np_random(seed)
+        options = options or {}
+        if self._random:
+            scenario_seed = options.get("scenario_seed")
+            if scenario_seed is None:
+                scenario_seed = int(self.scenario_seeds[int(self.np_random.integers(len(self.scenario_seeds)))])
+            scenario = get_scenario("random", seed=int(scenario_seed), n_robots=self.n_robots)
+            if len(scenario.humans) > self.max_humans:
+                raise ValueError(f"random scenario {scenario_seed} has more humans than max_humans_obs")
+            if scenario != self.world.scenario:
+                self.world.rebuild(scenario)
+            self.scenario = scenario
+        self.agents = list(self.possible_agents)
+        self._done = np.zeros(self.n_robots, dtype=bool)
+        self._reached = np.zeros(self.n_robots, dtype=bool)
+        self._snapshot = self.world.reset()
+        self._measure()
+        self._prev_goal = self._goal_distance.copy()
+        clipped = np.zeros(self.n_robots, dtype=bool)
+        observations = {a: self._observe(i) for i, a in enumerate(self.possible_agents)}
+        infos = {a: self._info(i, clipped[i]) for i, a in enumerate(self.possible_agents)}
+        return observations, infos
+
+    def step(self, actions: dict[str, Any]):
+        if not self.agents:
+            raise RuntimeError("step() called on a finished episode; call reset()")
+        nu = np.zeros((self.n_robots, self.limits.size))
+        clipped = np.zeros(self.n_robots, dtype=bool)
+        for agent in self.agents:
+            if agent not in actions:
+                raise ValueError(f"no action for live agent {agent}")
+        for agent, action in actions.items():
+            if agent not in self.possible_agents:
+                raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
+            i = self.possible_agents.index(agent)
+            if self._done[i]:
+                continue
+            arr = _validate_action(agent, action, self.limits.size)
+            bounded = np.clip(arr, -self.limits, self.limits)
+            clipped[i] = bool(np.any(bounded != arr))
+            nu[i] = bounded
+        self._snapshot = self.world.step(nu)
+        self._measure()
+        cfg = self.world_config
+        rewards, terminations, truncations, observations, infos = {}, {}, {}, {}, {}
+        truncate = self.world.step_count >= cfg.max_steps
+        for agent in list(self.agents):
+            i = self.possible_agents.index(agent)
+            reached = bool(self._goal_distance[i] < cfg.goal_tolerance)
+            collision = bool(self._collision[i])
+            r = cfg.reward
+            reward = r.progress * (self._prev_goal[i] - self._goal_distance[i]) + r.time
+            reward += r.success * reached + r.collision * collision + r.cost * float(self._cost[i])
+            rewards[agent] = float(reward)
+            terminations[agent] = reached or collision
+            truncations[agent] = bool(truncate and not (reached or collision))
+            self._reached[i] |= reached
+            observations[agent] = self._observe(i)
+            infos[agent] = self._info(i, clipped[i])
+            if terminations[agent] or truncations[agent]:
+                self._done[i] = True
+        self._prev_goal = self._goal_distance.copy()
+        self.agents = [a for a in self.agents if not self._done[self.possible_agents.index(a)]]
+        return observations, rewards, terminations, truncations, infos
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            from envs.rendering import render_rgb
+
+            return render_rgb(self.world, *self.render_size)
+        return None
+
+    def close(self) -> None:
+        self.world.close()
+
+    def state(self) -> np.ndarray:
+        return np.concatenate([self._observe(i) for i in range(self.n_robots)])
+
+    # -- measurements -------------------------------------------------------------
+    def _measure(self) -> None:
+        snap = self._snapshot
+        n = self.n_robots
+        self._object_distance = np.full((n, _N_OBJECTS), np.inf)
+        humans = snap.human_obstacles()
+        for i, state in enumerate(snap.robots):
+            if humans.size:
+                a = state.keypoints[SEGMENT_ENDPOINTS[:, 0]][:, None]
+                b = state.keypoints[SEGMENT_ENDPOINTS[:, 1]][:, None]
+                d = segment_distance(a, b, humans.c[None], humans.d[None], check=False).distance.min(axis=1)
+                np.minimum.at(self._object_distance[i], SEGMENT_OBJECT, d)
+        self._goal_distance = np.array([np.linalg.norm(s.ee_pose[:3, 3] - t[:3, 3])
+                                        for s, t in zip(snap.robots, snap.targets)])
+        truth = [self.world.ground_truth(i) for i in range(n)]
+        self._truth_human = np.array([t[0] for t in truth])
+        self._truth_robot = np.array([t[1] for t in truth])
+        margin = self.world_config.collision_margin
+        self._collision = (self._truth_human <= margin) | (self._truth_robot <= margin)
+        self._cost = (self._object_distance.min(axis=1) < self.world_config.d_min).astype(float)
+
+    def _observe(self, i: int) -> np.ndarray:
+        snap = self._snapshot
+        state = snap.robots[i]
+        x, y, th = state.q[:3]
+        c, s = np.cos(th), np.sin(th)
+        rot = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])  # world -> platform frame
+        origin = np.array([x, y, 0.0])
+        target = snap.targets[i]
+        ee = state.ee_pose
+        error_world = target[:3, 3] - ee[:3, 3]
+        rot_err = matrix_to_rotvec(ee[:3, :3].T @ target[:3, :3])
+        own = np.concatenate([state.q[3:] / self.robot_config.arm_position_limits, [x, y, c, s],
+                              rot @ error_world, rot_err, [self._goal_distance[i]],
+                              snap.robot_velocity[i] / self.limits])
+        others = []
+        for j, other in enumerate(snap.robots):
+            if j == i:
+                continue
+            ox, oy, oth = other.q[:3]
+            rel = rot @ (np.array([ox, oy, 0.0]) - origin)
+            vel = other.keypoint_jacobians[:4].mean(axis=0) @ snap.robot_velocity[j]
+            others.append(np.concatenate([rel[:2], [np.cos(oth - th), np.sin(oth - th)],
+                                          rot @ (other.ee_pose[:3, 3] - origin), rot @ vel]))
+        humans = np.zeros((self.max_humans, _HUMAN))
+        h = snap.n_humans
+        if h:
+            kp = (snap.human_keypoints - origin) @ rot.T
+            vel = snap.human_velocity[:, _PELVIS] @ rot.T
+            humans[:h, 0] = 1.0
+            humans[:h, 1:1 + 3 * N_KEYPOINTS] = kp.reshape(h, -1)
+            humans[:h, 1 + 3 * N_KEYPOINTS:] = vel
+        dist = np.minimum(self._object_distance[i], DISTANCE_CAP)
+        obs = np.concatenate([own, *others, humans.ravel(), dist])
+        return obs.astype(np.float32)
+
+    def _info(self, i: int, clipped: bool) -> dict[str, Any]:
+        return {
+            "cost": float(self._cost[i]),
+            "distances": self._object_distance[i].copy(),
+            "min_distance": float(self._object_distance[i].min()),
+            "min_distance_truth": float(self._truth_human[i]),
+            "min_distance_robot_truth": float(self._truth_robot[i]),
+            "goal_distance": float(self._goal_distance[i]),
+            "reached": bool(self._reached[i] or self._goal_distance[i] < self.world_config.goal_tolerance),
+            "collision": bool(self._collision[i]),
+            "action_clipped": bool(clipped),
+            "robot_index": i,
+            "world": self._snapshot,
+        }
+
+
+def parallel_env(**kwargs: Any) -> MobileCBFParallelEnv:
+    """The PettingZoo ParallelEnv (see the module docstring for spaces, reward and info)."""
+    return MobileCBFParallelEnv(**kwargs)
+
+
+def env(**kwargs: Any):
+    """The AEC version, through PettingZoo's conversion."""
+    return parallel_to_aec(parallel_env(**kwargs))
