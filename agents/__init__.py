@@ -1,0 +1,62 @@
+"""Controllers and policies behind one interface (:class:`agents.base.Agent`).
+
+Make one by name with :func:`make_agent`:
+
+==================  ==========================================================
+``paper``           nominal eq. 7 + ``threat`` DCBF QP + DCLF ("DCBF (D&V)")
+``proximity``       nominal + closest-pair DCBF QP + DCLF ("DCBF (D)")
+``blend``, ``all``  nominal + the QP in that shield mode
+``dwa_apf``         DWA for the platform + APF for the arm (paper ref. 41)
+``nominal``         eq. 7 alone, no safety
+``random``          uniform actions within the limits
+``sb3:<path>``      a saved Stable-Baselines3 model (``.zip``)
+==================  ==========================================================
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from agents.base import Agent
+from agents.classical import DCBFAgent, NominalAgent, RandomAgent
+
+__all__ = ["Agent", "make_agent", "AGENT_NAMES"]
+
+
+def _dwa_apf(robot_index: int, **kw: Any) -> Agent:
+    from agents.dwa_apf import DWAAPFAgent
+
+    return DWAAPFAgent(robot_index, **kw)
+
+
+_FACTORIES: dict[str, Callable[..., Agent]] = {
+    "paper": lambda i, **kw: DCBFAgent(i, mode="threat", **kw),
+    "proximity": lambda i, **kw: DCBFAgent(i, mode="proximity", **kw),
+    "blend": lambda i, **kw: DCBFAgent(i, mode="blend", **kw),
+    "all": lambda i, **kw: DCBFAgent(i, mode="all", **kw),
+    "dwa_apf": _dwa_apf,
+    "nominal": lambda i, **kw: NominalAgent(i, **kw),
+    "random": lambda i, **kw: RandomAgent(i, **kw),
+}
+
+AGENT_NAMES = tuple(_FACTORIES) + ("sb3:<path>",)
+
+
+def make_agent(name: str, robot_index: int = 0, **kwargs: Any) -> Agent:
+    """Build the agent called ``name`` for robot ``robot_index``."""
+    if not isinstance(name, str):
+        raise ValueError(f"agent name must be a string, got {name!r}")
+    if name.startswith("sb3:"):
+        from agents.sb3_agent import SB3Agent
+
+        return SB3Agent(name[4:], robot_index=robot_index, **kwargs)
+    try:
+        factory = _FACTORIES[name]
+    except KeyError:
+        from agents.sb3_agent import MODEL_NAMES, SB3Agent
+
+        if name in MODEL_NAMES:
+            return SB3Agent(MODEL_NAMES[name], robot_index=robot_index, **kwargs)
+        known = ", ".join(list(AGENT_NAMES) + sorted(MODEL_NAMES))
+        raise ValueError(f"unknown agent {name!r}; known agents: {known}") from None
+    return factory(robot_index, **kwargs)

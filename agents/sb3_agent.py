@@ -1,0 +1,106 @@
+"""A saved Stable-Baselines3 policy behind the agent interface.
+
+``train.py`` saves ``model.zip`` beside ``config.json``; the config says which
+algorithm trained it and which shield mode it was trained through. The agent
+maps the policy's normalised action in [-1, 1] back to joint velocities and,
+when the model was trained with a shield, evaluates it through the same
+shield, so a policy is always judged as it was trained.
+
+Models committed under ``models/<name>/`` are known by name (``ppo``,
+``ppo_shielded``, ...): see :data:`MODEL_NAMES`.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agents.base import Agent
+from cbf_gym.config import RobotConfig
+
+__all__ = ["SB3Agent", "MODEL_NAMES", "MODELS_DIR", "load_model"]
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+ALGOS = ("ppo", "sac")
+
+
+def _discover() -> dict[str, Path]:
+    if not MODELS_DIR.is_dir():
+        return {}
+    return {d.name: d / "model.zip" for d in sorted(MODELS_DIR.iterdir()) if (d / "model.zip").is_file()}
+
+
+#: Committed models by name.
+MODEL_NAMES: dict[str, Path] = _discover()
+
+
+def _read_config(path: Path) -> dict[str, Any]:
+    for candidate in (path.with_suffix(".json"), path.parent / "config.json"):
+        if candidate.is_file():
+            return json.loads(candidate.read_text())
+    return {}
+
+
+def load_model(path: str | Path, algo: str | None = None):
+    """Load an SB3 model; a missing or incompatible file is a ``ValueError`` naming the path."""
+    path = Path(path)
+    if path.suffix != ".zip" and path.with_suffix(".zip").is_file():
+        path = path.with_suffix(".zip")
+    if path.is_dir():
+        path = path / "model.zip"
+    if not path.is_file():
+        raise ValueError(f"SB3 model file not found: {path}")
+    config = _read_config(path)
+    algo = (algo or config.get("algo") or "ppo").lower()
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algorithm {algo!r} for {path}; known: {', '.join(ALGOS)}")
+    try:
+        from stable_baselines3 import PPO, SAC
+    except ImportError as exc:  # pragma: no cover - the rl extra is missing
+        raise ValueError("stable-baselines3 is not installed: pip install 'cbf-gym[rl]'") from exc
+    cls = {"ppo": PPO, "sac": SAC}[algo]
+    try:
+        model = cls.load(str(path), device="cpu")
+    except Exception as exc:
+        raise ValueError(f"cannot load {path} as an SB3 {algo.upper()} model: {exc}") from exc
+    return model, config, path
+
+
+class SB3Agent(Agent):
+    """Deterministic SB3 policy; shielded at evaluation when it was trained shielded."""
+
+    def __init__(self, path: str | Path, robot_index: int = 0, algo: str | None = None,
+                 shield: str | None = "auto", deterministic: bool = True, robot: RobotConfig | None = None,
+                 dt: float = 0.1) -> None:
+        super().__init__(robot_index)
+        self.model, self.config, self.path = load_model(path, algo)
+        self.name = f"sb3:{self.path}"
+        self.limits = (robot or RobotConfig()).action_limits
+        self.deterministic = deterministic
+        expected = self.model.observation_space.shape
+        self._obs_shape = expected
+        mode = self.config.get("shield", "none") if shield == "auto" else (shield or "none")
+        self.filter = None
+        if mode and mode != "none":
+            from cbf_gym.safety_filter import SafetyFilter
+            from shields import shield_config
+
+            self.filter = SafetyFilter(shield_config(mode), robot or RobotConfig(), dt)
+
+    def act(self, observation: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        obs = np.asarray(observation, dtype=np.float32)
+        if obs.shape != self._obs_shape:
+            raise ValueError(f"{self.path}: the model expects observations of shape {self._obs_shape}, "
+                             f"got {obs.shape} (a model trained on another env layout)")
+        action, _ = self.model.predict(obs, deterministic=self.deterministic)
+        nu = np.clip(np.asarray(action, dtype=float), -1.0, 1.0) * self.limits
+        if self.filter is None:
+            return nu
+        world = info["world"]
+        i = info.get("robot_index", self.robot_index)
+        obstacles = world.obstacles(i, include_robots=self.filter.config.include_other_robots)
+        self.last = self.filter(world.robots[i], obstacles, nu, target=world.targets[i])
+        return self.last.action

@@ -1,0 +1,279 @@
+"""Evaluate agents on scenarios and seeds: a results table and the paper's Figs. 7-9.
+
+    python evaluate.py --scenario paper --agents paper,proximity,dwa_apf --seeds 0 --out results/paper
+
+Each agent drives every robot of the scenario (one agent instance per
+robot), on the same scenario and seeds. Writes to ``--out``:
+
+- ``summary.json``: one row per agent x seed x robot (the metrics of
+  :func:`cbf_gym.metrics.episode_metrics`);
+- ``summary.md``: the table aggregated over seeds;
+- ``distances_robot_<i>.png``: each robot object's distance to the nearest
+  human over time, one line per agent, D_min dashed (paper Figs. 7-8; first
+  seed);
+- ``goal_distance.png``: end-effector distance to the goal (paper Fig. 9);
+- with ``--video``: ``<agent>.mp4`` of the first seed.
+
+Seeds: ``0``, ``0,3,7``, ``0-49`` (inclusive) or ``test:50`` / ``train:50``
+(the first 50 seeds of the ``random`` scenario's test or train range).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cbf_gym.config import WorldConfig
+from cbf_gym.metrics import aggregate, episode_metrics
+from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
+
+__all__ = ["run_episode", "parse_seeds", "evaluate", "main"]
+
+DEFAULT_AGENTS = "paper,proximity,dwa_apf"
+OBJECT_NAMES = ("platform", "link 1", "link 2", "link 3")
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``"0"``, ``"0,3"``, ``"0-49"``, ``"test:50"``, ``"train:20"`` -> list of seeds."""
+    text = text.strip()
+    if ":" in text:
+        which, count = text.split(":", 1)
+        ranges = {"test": TEST_SEEDS, "train": TRAIN_SEEDS}
+        if which not in ranges:
+            raise ValueError(f"unknown seed range {which!r}; use test:N or train:N")
+        return list(ranges[which][: int(count)])
+    seeds: list[int] = []
+    for part in text.split(","):
+        if "-" in part.strip()[1:]:
+            lo, hi = part.split("-", 1)
+            seeds.extend(range(int(lo), int(hi) + 1))
+        elif part.strip():
+            seeds.append(int(part))
+    if not seeds:
+        raise ValueError(f"no seeds in {text!r}")
+    return seeds
+
+
+def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None = None,
+                video: bool = False, env_kwargs: dict | None = None) -> dict[str, Any]:
+    """Run one episode with ``agent_name`` on every robot; metrics rows and traces."""
+    from agents import make_agent
+    from envs.mobile_cbf_v0 import parallel_env
+
+    config = WorldConfig(max_steps=max_steps) if max_steps else WorldConfig()
+    kwargs = dict(env_kwargs or {})
+    options = None
+    if scenario == "random":
+        kwargs.setdefault("scenario_seeds", [seed])
+        options = {"scenario_seed": seed}
+    env = parallel_env(scenario=scenario, world_config=config, render_mode="rgb_array" if video else None,
+                       **kwargs)
+    try:
+        names = list(env.possible_agents)
+        agents = {a: make_agent(agent_name, robot_index=i) for i, a in enumerate(names)}
+        for i, a in enumerate(names):
+            agents[a].reset(seed=seed * 100 + i)
+        obs, infos = env.reset(seed=seed, options=options)
+        trace = {a: {k: [] for k in ("distances", "min_distance", "min_distance_truth", "goal_distance",
+                                     "collision", "platform_xy", "robot_speed", "step_time", "intervened",
+                                     "correction", "status")} for a in names}
+        frames = [env.render()] if video else []
+        while env.agents:
+            actions = {}
+            for a in env.agents:
+                start = time.perf_counter()
+                actions[a] = agents[a].act(obs[a], infos[a])
+                trace[a]["step_time"].append(time.perf_counter() - start)
+                last = agents[a].last
+                if last is not None and hasattr(last, "qp"):
+                    trace[a]["intervened"].append(bool(last.intervened))
+                    trace[a]["correction"].append(float(last.correction))
+                    trace[a]["status"].append(last.qp.status)
+            obs, _, _, _, infos = env.step(actions)
+            for a, info in infos.items():
+                world = info["world"]
+                i = info["robot_index"]
+                state = world.robots[i]
+                tr = trace[a]
+                tr["distances"].append(info["distances"].tolist())
+                tr["min_distance"].append(info["min_distance"])
+                tr["min_distance_truth"].append(info["min_distance_truth"])
+                tr["goal_distance"].append(info["goal_distance"])
+                tr["collision"].append(info["collision"])
+                tr["platform_xy"].append(state.q[:2].tolist())
+                tr["robot_speed"].append(float(np.linalg.norm(state.keypoint_jacobians @ world.robot_velocity[i],
+                                                              axis=1).max()))
+            if video:
+                frames.append(env.render())
+        rows = []
+        for i, a in enumerate(names):
+            tr = trace[a]
+            metrics = episode_metrics(
+                dt=config.dt, d_min=config.d_min, goal_distance=np.asarray(tr["goal_distance"]),
+                goal_tolerance=config.goal_tolerance, min_distance=np.asarray(tr["min_distance"]),
+                min_distance_truth=np.asarray(tr["min_distance_truth"]), collision=np.asarray(tr["collision"]),
+                platform_xy=np.asarray(tr["platform_xy"]).reshape(-1, 2), robot_speed=np.asarray(tr["robot_speed"]),
+                step_time=np.asarray(tr["step_time"]), intervened=tr["intervened"] or None,
+                correction=np.asarray(tr["correction"]) if tr["correction"] else None, qp_status=tr["status"])
+            rows.append({"agent": agent_name, "scenario": scenario, "seed": seed, "robot": i, **metrics})
+        return {"rows": rows, "trace": trace, "frames": frames}
+    finally:
+        env.close()
+
+
+def _job(args: tuple) -> dict:
+    agent, scenario, seed, max_steps, video = args
+    out = run_episode(agent, scenario, seed, max_steps=max_steps, video=video)
+    if not video:
+        out.pop("frames")
+    return out
+
+
+def _fmt(value: Any, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value:.{digits}f}"
+    return str(value)
+
+
+def summary_table(rows: list[dict]) -> str:
+    """Markdown table aggregated over seeds, per agent and robot."""
+    header = ("| agent | robot | episodes | success | collision | violation | mean steps to goal | "
+              "min dist (model) | min dist (truth) | intervention | QP infeasible | step ms (median) | "
+              "step ms (p99) |")
+    lines = [header, "|" + "---|" * 13]
+    agents = list(dict.fromkeys(r["agent"] for r in rows))
+    robots = sorted({r["robot"] for r in rows})
+    for agent in agents:
+        for robot in robots:
+            sel = [r for r in rows if r["agent"] == agent and r["robot"] == robot]
+            if not sel:
+                continue
+            g = aggregate(sel)
+            lines.append(
+                f"| {agent} | {robot} | {g['episodes']} | {_fmt(g['success_rate'], 2)} | "
+                f"{_fmt(g['collision_rate'], 2)} | {_fmt(g['violation_rate'], 2)} | "
+                f"{_fmt(g['mean_steps_to_goal'], 1)} | {_fmt(g['min_distance'])} | "
+                f"{_fmt(g['min_distance_truth'])} | {_fmt(g['intervention_rate'], 2)} | "
+                f"{g['qp_infeasible_steps']} | {_fmt(g['step_time_ms_median'], 2)} | "
+                f"{_fmt(g['step_time_ms_p99'], 2)} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_traces(traces: dict[str, dict], out: Path, d_min: float, dt: float) -> list[Path]:
+    """Figs. 7-9 from the traces of one seed: ``{agent: {robot_name: trace}}``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    paths = []
+    robots = list(next(iter(traces.values())).keys())
+    for i, robot in enumerate(robots):
+        fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), sharex=True)
+        for j, ax in enumerate(axes.flat):
+            for agent, per_robot in traces.items():
+                d = np.asarray(per_robot[robot]["distances"])
+                if d.size:
+                    ax.plot(np.arange(1, len(d) + 1), np.minimum(d[:, j], 5.0), label=agent)
+            ax.axhline(d_min, color="k", linestyle="--", linewidth=1, label="D_min")
+            ax.set_title(f"{robot}: {OBJECT_NAMES[j]}")
+            ax.set_ylabel("distance to nearest human (m)")
+            ax.grid(alpha=0.3)
+        for ax in axes[1]:
+            ax.set_xlabel(f"step (dt = {dt} s)")
+        axes[0, 0].legend(fontsize=8)
+        fig.tight_layout()
+        path = out / f"distances_robot_{i}.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+    fig, axes = plt.subplots(1, len(robots), figsize=(5 * len(robots), 4), squeeze=False)
+    for ax, robot in zip(axes[0], robots):
+        for agent, per_robot in traces.items():
+            g = per_robot[robot]["goal_distance"]
+            ax.plot(np.arange(1, len(g) + 1), g, label=agent)
+        ax.set_title(f"{robot}: end-effector distance to goal")
+        ax.set_xlabel(f"step (dt = {dt} s)")
+        ax.set_ylabel("m")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = out / "goal_distance.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    paths.append(path)
+    return paths
+
+
+def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, workers: int = 1,
+             max_steps: int | None = None, video: bool = False, progress: bool = True) -> list[dict]:
+    """Run every agent x seed, write the outputs, return the rows."""
+    from tqdm import tqdm
+
+    from agents import make_agent
+
+    if scenario not in SCENARIO_NAMES:
+        raise ValueError(f"unknown scenario {scenario!r}; known scenarios: {', '.join(SCENARIO_NAMES)}")
+    for name in agents:  # fail at once on an unknown name
+        make_agent(name)
+    out.mkdir(parents=True, exist_ok=True)
+    jobs = [(a, scenario, s, max_steps, video and s == seeds[0]) for a in agents for s in seeds]
+    results = []
+    bar = tqdm(total=len(jobs), desc="episodes", disable=not progress)
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            for res in pool.map(_job, jobs):
+                results.append(res)
+                bar.update()
+    else:
+        for job in jobs:
+            results.append(_job(job))
+            bar.update()
+    bar.close()
+    rows = [row for res in results for row in res["rows"]]
+    (out / "summary.json").write_text(json.dumps(rows, indent=1))
+    (out / "summary.md").write_text(f"# {scenario}: {len(seeds)} seed(s)\n\n" + summary_table(rows))
+    first = {job[0]: res["trace"] for job, res in zip(jobs, results) if job[2] == seeds[0]}
+    cfg = WorldConfig()
+    plot_traces(first, out, cfg.d_min, cfg.dt)
+    if video:
+        from envs.rendering import write_video
+
+        for job, res in zip(jobs, results):
+            if res.get("frames"):
+                write_video(res["frames"], out / f"{job[0].replace(':', '_').replace('/', '_')}.mp4")
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--scenario", default="paper", help=f"one of {', '.join(SCENARIO_NAMES)} (default: paper)")
+    parser.add_argument("--agents", default=DEFAULT_AGENTS, help=f"comma-separated agent names (default: {DEFAULT_AGENTS})")
+    parser.add_argument("--seeds", default="0", help="seeds: 0 | 0,3 | 0-49 | test:50 | train:50 (default: 0)")
+    parser.add_argument("--out", default="results/paper", help="output folder (default: results/paper)")
+    parser.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (default: 1)")
+    parser.add_argument("--max-steps", type=int, default=None, help="episode limit (default: WorldConfig.max_steps)")
+    parser.add_argument("--video", action="store_true", help="write an MP4 per agent of the first seed")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    rows = evaluate([a.strip() for a in args.agents.split(",") if a.strip()], args.scenario, parse_seeds(args.seeds),
+                    out, workers=args.workers, max_steps=args.max_steps, video=args.video,
+                    progress=not args.no_progress)
+    print((out / "summary.md").read_text())
+    print(f"{len(rows)} rows; table, summary.json and plots in {out}{os.sep}")
+
+
+if __name__ == "__main__":
+    main()
