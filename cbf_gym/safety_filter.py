@@ -38,6 +38,7 @@ from cbf_gym.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT, RobotState
 from cbf_gym.limits import action_bounds
 from cbf_gym.obstacles import ObstacleSet
 from cbf_gym.qp import QPResult, solve_safety_qp
+from cbf_gym.selection import select_rows
 from cbf_gym.threat import reduce_to_objects, select_pairs, threat_index
 
 __all__ = ["PairGeometry", "FilterResult", "SafetyFilter", "pair_geometry"]
@@ -132,23 +133,6 @@ class SafetyFilter:
         self.limits = self.robot.action_limits
         self.weights = 1.0 / self.limits
 
-    # -- pair selection -------------------------------------------------
-    def select_rows(self, pairs: PairGeometry, obstacles: ObstacleSet) -> np.ndarray:
-        """(R, 2) array of (object, obstacle segment) pairs that get a DCBF row."""
-        mode = self.config.mode
-        n_obj, m = pairs.distance.shape
-        objects = np.arange(n_obj)
-        if mode == "all":
-            i, n = np.nonzero(pairs.distance < self.config.detection_distance)
-            return np.stack([i, n], axis=1)
-        sel = select_pairs(pairs.distance, pairs.k)
-        closest = np.stack([objects, sel.closest], axis=1)
-        if mode in ("proximity", "blend"):
-            return closest
-        threatened = np.stack([objects, sel.threatened], axis=1)
-        extra = threatened[sel.threatened != sel.closest]
-        return np.concatenate([closest, extra], axis=0)
-
     def _barrier(self, pairs: PairGeometry, rows: np.ndarray, state: RobotState) -> LinearConstraint | None:
         if rows.size == 0:
             return None
@@ -193,7 +177,7 @@ class SafetyFilter:
         cfg = self.config
         if obstacles.size:
             pairs = pair_geometry(state, obstacles, nu_ref, cfg.d_min, self.dt, cfg.k_max)
-            rows = self.select_rows(pairs, obstacles)
+            rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
             barrier = self._barrier(pairs, rows, state)
             object_distance = pairs.distance.min(axis=1)
             k_bar = pairs.k.max(axis=1)
