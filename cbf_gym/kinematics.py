@@ -523,7 +523,8 @@ class MobileManipulator:
         urdf_path: URDF to parse (default :func:`mobile_manipulator_urdf` of ``cfg``).
     """
 
-    def __init__(self, cfg: RobotConfig, urdf_path: str | None = None) -> None:
+    def __init__(self, cfg: RobotConfig | None = None, urdf_path: str | None = None) -> None:
+        cfg = cfg or RobotConfig()
         self.cfg = cfg
         self.urdf_path = urdf_path or mobile_manipulator_urdf(cfg)
         chain = _parse_chain(self.urdf_path)

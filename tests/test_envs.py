@@ -157,3 +157,26 @@ def test_gym_env_co_agent_moves_robot_1():
     env.close()
     assert moved > 0.05
     assert "cost" in info and "co_agents" in info
+
+
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_write_video(tmp_path, suffix):
+    import imageio.v2 as imageio
+
+    from envs.rendering import write_video
+
+    env = parallel_env(world_config=SHORT, render_mode="rgb_array", render_size=(64, 48))
+    env.reset(seed=0)
+    frames = [env.render()]
+    for _ in range(3):
+        env.step({a: np.zeros(11) for a in env.agents})
+        frames.append(env.render())
+    env.close()
+    path = write_video(frames, tmp_path / f"episode{suffix}")
+    assert path.stat().st_size > 0
+    if suffix == ".gif":
+        assert len(imageio.mimread(path)) == 4
+    else:
+        assert path.read_bytes()[4:8] == b"ftyp"  # an MP4 container
+    with pytest.raises(ValueError, match="format"):
+        write_video(frames, tmp_path / "episode.avi")
