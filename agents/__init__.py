@@ -5,10 +5,14 @@ Make one by name with :func:`make_agent`:
 ==================  ==========================================================
 ``paper``           nominal eq. 7 + ``threat`` DCBF QP + DCLF ("DCBF (D&V)")
 ``proximity``       nominal + closest-pair DCBF QP + DCLF ("DCBF (D)")
+``ours``            nominal + the QP in ``SafetyShield``'s default mode + DCLF
+                    (``shields.safety_shield.DEFAULT_MODE``, ``docs/design.md``)
 ``blend``, ``all``  nominal + the QP in that shield mode
 ``dwa_apf``         DWA for the platform + APF for the arm (paper ref. 41)
 ``nominal``         eq. 7 alone, no safety
 ``random``          uniform actions within the limits
+``chase``           full speed at the nearest human's pelvis (adversarial)
+``bangbang``        every wheel and joint at +-its limit, random signs (adversarial)
 ``sb3:<path>``      a saved Stable-Baselines3 model (``.zip``)
 ==================  ==========================================================
 """
@@ -17,10 +21,19 @@ from __future__ import annotations
 
 from typing import Any, Callable
 
+from agents.adversarial import BangBangAgent, ChaseAgent
 from agents.base import Agent
 from agents.classical import DCBFAgent, NominalAgent, RandomAgent
 
 __all__ = ["Agent", "make_agent", "AGENT_NAMES"]
+
+
+def _ours(robot_index: int, **kw: Any) -> Agent:
+    from shields.safety_shield import DEFAULT_MODE
+
+    agent = DCBFAgent(robot_index, mode=DEFAULT_MODE, **kw)
+    agent.name = "ours"
+    return agent
 
 
 def _dwa_apf(robot_index: int, **kw: Any) -> Agent:
@@ -32,11 +45,14 @@ def _dwa_apf(robot_index: int, **kw: Any) -> Agent:
 _FACTORIES: dict[str, Callable[..., Agent]] = {
     "paper": lambda i, **kw: DCBFAgent(i, mode="threat", **kw),
     "proximity": lambda i, **kw: DCBFAgent(i, mode="proximity", **kw),
+    "ours": _ours,
     "blend": lambda i, **kw: DCBFAgent(i, mode="blend", **kw),
     "all": lambda i, **kw: DCBFAgent(i, mode="all", **kw),
     "dwa_apf": _dwa_apf,
     "nominal": lambda i, **kw: NominalAgent(i, **kw),
     "random": lambda i, **kw: RandomAgent(i, **kw),
+    "chase": lambda i, **kw: ChaseAgent(i, **kw),
+    "bangbang": lambda i, **kw: BangBangAgent(i, **kw),
 }
 
 AGENT_NAMES = tuple(_FACTORIES) + ("sb3:<path>",)

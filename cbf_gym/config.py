@@ -26,7 +26,7 @@ __all__ = [
 ]
 
 #: Shield modes of the DCBF QP (spec section 3, "Shield modes").
-SHIELD_MODES = ("threat", "proximity", "blend", "all")
+SHIELD_MODES = ("threat", "proximity", "blend", "all", "per_body", "per_body_gamma", "per_body_margin")
 
 
 def _require(condition: bool, name: str, value: object, what: str) -> None:
@@ -90,11 +90,17 @@ class ShieldConfig:
     beta: float = 100.0  # weight of the DCLF slack delta^2 (spec)
     dclf_radius: float = 1.0  # m, DCLF active when d_g below this (spec: "near the target")
     use_dclf: bool = False  # a shield over a learned policy has no target model by default
-    detection_distance: float = 2.0  # m, mode "all" keeps pairs closer than this (spec)
+    detection_distance: float = 2.0  # m, modes "all" and "per_body*" keep pairs/bodies closer than this (spec)
+    threat_gamma_gain: float = 2.0  # "per_body_gamma": row decay gamma / (1 + gain k) (issue #8, docs/safety.md)
+    threat_margin_gain: float = 0.5  # "per_body_margin": row margin min(gain k d, cap) (issue #8, docs/safety.md)
+    threat_margin_cap: float = 0.15  # m, largest threat margin of "per_body_margin" (issue #8)
     include_other_robots: bool = True  # other robots' segments are moving obstacles (spec)
+    lost_track_speed: float = 2.0  # m/s, a lost human track's margin grows at this speed, straight at the robot
+    # (ISO 13855's 1.6 m/s walking speed rounded up, above the 1.8 m/s of the fastest random human; docs/safety.md)
+    lost_track_reach: float = 1.0  # m, a never-seen keypoint lies this close to its human's seen ones (docs/safety.md)
     k_max: float = 1e6  # cap of the threat index (spec: "a large finite value")
     relax_weight: float = 1e6  # weight of the per-row slack of the relaxed QP (spec)
-    solver: str = "piqp"  # qpsolvers backend (spec)
+    solver: str = "daqp-direct"  # QP backend; spec: "piqp" (docs/design.md, "Changes to the spec's defaults")
     active_tol: float = 1e-6  # a row is active when its residual is below this
 
     def __post_init__(self) -> None:
@@ -105,7 +111,13 @@ class ShieldConfig:
         _require(self.beta > 0, "beta", self.beta, "must be > 0")
         _require(self.detection_distance > 0, "detection_distance", self.detection_distance, "must be > 0")
         _require(self.k_max > 0, "k_max", self.k_max, "must be > 0")
+        for name in ("threat_gamma_gain", "threat_margin_gain", "threat_margin_cap"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and value >= 0, name, value, "must be a finite number >= 0")
         _require(self.relax_weight > 0, "relax_weight", self.relax_weight, "must be > 0")
+        for name in ("lost_track_speed", "lost_track_reach"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and value >= 0, name, value, "must be a finite number >= 0")
 
 
 @dataclass(frozen=True)

@@ -15,6 +15,10 @@ This is the paper's Fig. 5 for one robot and one control step, on arrays:
    - ``blend``: one row per object, the two rows weighted by
      :math:`\\lambda_D = 1/(\\bar k + 1)` (eqs. 32, 35);
    - ``all``: every pair closer than the detection distance;
+   - ``per_body`` (and ``per_body_gamma``, ``per_body_margin``, the shield's
+     default): eqs. 36-37 per obstacle body within the detection distance,
+     the last two with each row tightened by its threat index
+     (:mod:`cbf_gym.selection`, :class:`~cbf_gym.barriers.TightenedBarrier`);
 
 4. the QP of eq. 11 with those rows, the DCLF row near the target
    (eqs. 38-40) and the velocity and one-step position bounds.
@@ -26,26 +30,30 @@ seen as a threat before it moves.
 
 from __future__ import annotations
 
+import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from cbf_gym.barriers import BlendedBarrier, DistanceBarrier, GoalLyapunov, LinearConstraint
+from cbf_gym.barriers import BlendedBarrier, DistanceBarrier, GoalLyapunov, LinearConstraint, TightenedBarrier
 from cbf_gym.config import RobotConfig, ShieldConfig
 from cbf_gym.geometry import segment_distance
-from cbf_gym.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT, RobotState
+from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJECT, RobotState
 from cbf_gym.limits import action_bounds
 from cbf_gym.obstacles import ObstacleSet
 from cbf_gym.qp import QPResult, solve_safety_qp
-from cbf_gym.selection import select_rows
+from cbf_gym.selection import row_tightening, select_rows
 from cbf_gym.threat import reduce_to_objects, select_pairs, threat_index
 
-__all__ = ["PairGeometry", "FilterResult", "SafetyFilter", "pair_geometry"]
+__all__ = ["PairGeometry", "FilterResult", "SafetyFilter", "pair_geometry", "with_margin"]
 
 N_OBJECTS = int(SEGMENT_OBJECT.max()) + 1
 _SEG_A = SEGMENT_ENDPOINTS[:, 0]
 _SEG_B = SEGMENT_ENDPOINTS[:, 1]
+_SEG_A3, _SEG_B3 = _SEG_A[:, None], _SEG_B[:, None]  # keypoints[_SEG_A3] is (7, 1, 3)
+_OBJECT_MEMBERS = OBJECT_SEGMENTS  # (4, 4) robot segments of each object, padded with the first
+_OBJECT_ROWS = np.arange(N_OBJECTS)[:, None]
 
 
 @dataclass(frozen=True)
@@ -72,21 +80,34 @@ class PairGeometry:
 
 def pair_geometry(state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray, d_min: float, dt: float,
                   k_max: float) -> PairGeometry:
-    """Distances and threat indices of all (object, obstacle segment) pairs, batched."""
-    a, b = state.keypoints[_SEG_A], state.keypoints[_SEG_B]
-    seg = segment_distance(a[:, None, :], b[:, None, :], obstacles.c[None], obstacles.d[None], check=False)
-    best = reduce_to_objects(seg.distance, SEGMENT_OBJECT, N_OBJECTS)  # (4, M) robot segment index
-    cols = np.arange(obstacles.size)[None, :]
-    distance = seg.distance[best, cols]
-    s, t = seg.s[best, cols], seg.t[best, cols]
-    p, q = seg.p[best, cols], seg.q[best, cols]
+    """Distances and threat indices of all (object, obstacle segment) pairs, batched.
+
+    The per-step path: one call of the segment kernel for all 7 x M segment
+    pairs, the reduction to the 4 objects by one gather and argmin
+    (:data:`~cbf_gym.kinematics.OBJECT_SEGMENTS`; the same choice as
+    :func:`~cbf_gym.threat.reduce_to_objects`), flat ``take`` gathers, and the
+    threat index without re-validating arrays built here. Raises
+    ``ValueError`` if an obstacle coordinate is not finite.
+    """
+    m = obstacles.size
+    kp = state.keypoints
+    seg = segment_distance(kp[_SEG_A3], kp[_SEG_B3], obstacles.c[None], obstacles.d[None], check=False)
+    # Robot segment realising each object's distance: argmin over the object's members, ties to the first.
+    best = _OBJECT_MEMBERS[_OBJECT_ROWS, seg.distance[_OBJECT_MEMBERS].argmin(axis=1)]  # (4, M)
+    cols = np.arange(m)
+    flat = best * m + cols
+    distance = seg.distance.take(flat)
+    if not np.isfinite(distance).all():
+        raise ValueError("pair_geometry: an obstacle segment contains NaN or inf")
+    s, t = seg.s.take(flat), seg.t.take(flat)
+    p, q = seg.p.reshape(-1, 3).take(flat, axis=0), seg.q.reshape(-1, 3).take(flat, axis=0)
     diff = p - q
     normal = diff / np.maximum(distance, 1e-12)[..., None]
     keypoint_velocity = state.keypoint_jacobians @ nu_ref  # (8, 3)
-    va, vb = keypoint_velocity[_SEG_A][best], keypoint_velocity[_SEG_B][best]
+    va, vb = keypoint_velocity[_SEG_A].take(best, axis=0), keypoint_velocity[_SEG_B].take(best, axis=0)
     v_robot = (1.0 - s)[..., None] * va + s[..., None] * vb
-    v_obstacle = obstacles.velocity_at(np.broadcast_to(cols, distance.shape), t)
-    k = threat_index(p, q, v_robot, v_obstacle, d_min, dt, k_max=k_max).k
+    v_obstacle = obstacles.velocity_at(slice(None), t)  # every segment, broadcast against t (4, M)
+    k = threat_index(p, q, v_robot, v_obstacle, d_min, dt, k_max=k_max, check=False).k
     return PairGeometry(distance, best, s, t, p, q, normal, v_robot, v_obstacle, k)
 
 
@@ -138,8 +159,9 @@ class SafetyFilter:
             return None
         i, n = rows[:, 0], rows[:, 1]
         jac = _point_jacobians(state, pairs.segment[i, n], pairs.s[i, n])
-        barrier = DistanceBarrier(pairs.distance[i, n], pairs.normal[i, n], jac, pairs.v_obstacle[i, n],
-                                  self.config.d_min)
+        args = (pairs.distance[i, n], pairs.normal[i, n], jac, pairs.v_obstacle[i, n], self.config.d_min)
+        tightening = row_tightening(pairs.k[i, n], pairs.distance[i, n], self.config)  # per-row threat margin/decay
+        barrier = DistanceBarrier(*args) if tightening is None else TightenedBarrier(*args, *tightening)
         if self.config.mode != "blend":
             return barrier.constraint(self.dt, self.config.gamma)
         sel = select_pairs(pairs.distance, pairs.k)
@@ -172,14 +194,16 @@ class SafetyFilter:
         nu_ref = np.asarray(nu_ref, dtype=float)
         if nu_ref.shape != (self.limits.size,):
             raise ValueError(f"nu_ref must have shape ({self.limits.size},), got {nu_ref.shape}")
-        if not np.all(np.isfinite(nu_ref)):
+        if not np.isfinite(nu_ref).all():
             raise ValueError(f"nu_ref contains NaN or inf: {nu_ref}")
         cfg = self.config
         if obstacles.size:
             pairs = pair_geometry(state, obstacles, nu_ref, cfg.d_min, self.dt, cfg.k_max)
+            object_distance = pairs.distance.min(axis=1)  # the segment model, before any lost-track margin
+            if obstacles.has_margin:
+                pairs = with_margin(pairs, obstacles, cfg.d_min, self.dt, cfg.k_max)
             rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
             barrier = self._barrier(pairs, rows, state)
-            object_distance = pairs.distance.min(axis=1)
             k_bar = pairs.k.max(axis=1)
         else:
             rows, barrier = np.zeros((0, 2), dtype=int), None
@@ -189,9 +213,35 @@ class SafetyFilter:
         result = solve_safety_qp(nu_ref, self.weights, lower, upper, barrier, self._dclf(state, target),
                                  beta=cfg.beta, relax_weight=cfg.relax_weight, solver=cfg.solver,
                                  active_tol=cfg.active_tol)
-        correction = float(np.linalg.norm(self.weights * (result.action - nu_ref)))
+        weighted = self.weights * (result.action - nu_ref)
+        correction = math.sqrt(weighted.dot(weighted))  # np.linalg.norm's own formula, without its overhead
         return FilterResult(result.action, nu_ref, result, rows, object_distance, k_bar, correction,
                             intervened=correction > 1e-6, time=time.perf_counter() - start)
+
+
+def with_margin(pairs: PairGeometry, obstacles: ObstacleSet, d_min: float, dt: float, k_max: float) -> PairGeometry:
+    r"""The pairs as the DCBF rows see obstacles with a margin (lost tracks, :mod:`cbf_gym.tracking`).
+
+    Obstacle segment n may be up to :math:`m_n` closer than observed, and that
+    margin grows at :math:`\dot m_n` (``obstacles.margin``, ``margin_rate``). The
+    worst case puts the obstacle point :math:`\min(m_n, d)` closer along the
+    normal and moving at :math:`\dot m_n` straight at the robot, on top of its
+    observed velocity:
+
+    .. math::
+
+        d' = \max(d - m_n, 0), \qquad q' = q + \min(m_n, d)\, n, \qquad
+        V_h' = V_h + \dot m_n\, n,
+
+    so the row of eq. 36 becomes
+    :math:`\Delta t\, n^T J_P \nu \ge -\gamma (d' - D_{min}) + \Delta t (n^T V_h + \dot m_n)`.
+    The threat index is recomputed for the worst case; the normal is unchanged.
+    """
+    m = np.minimum(obstacles.margin[None, :], pairs.distance)
+    q = pairs.q + m[..., None] * pairs.normal
+    v_obstacle = pairs.v_obstacle + obstacles.margin_rate[None, :, None] * pairs.normal
+    k = threat_index(pairs.p, q, pairs.v_robot, v_obstacle, d_min, dt, k_max=k_max, check=False).k
+    return replace(pairs, distance=pairs.distance - m, q=q, v_obstacle=v_obstacle, k=k)
 
 
 def _point_jacobians(state: RobotState, segment: np.ndarray, s: np.ndarray) -> np.ndarray:

@@ -10,13 +10,23 @@ SB3 policy runs through it as it is.
 DCBF rows at their bound), ``rows`` (number of DCBF rows), ``slack``
 (largest row slack of a relaxed solve, or the DCLF slack), ``status``
 (``ok``, ``relaxed``, ``failed``), ``invalid_action`` (the policy's action
-had NaN or inf and was replaced by the safe stop) and ``solve_time`` (s, the
-whole filter step).
+had NaN or inf and was replaced by the safe stop), ``action_clipped`` (the
+policy's action exceeded the speed limits; the QP brings it within them),
+``lost_tracks`` (humans with a keypoint not observed this step),
+``unknown_humans`` (humans never observed: the reference is replaced by the
+safe stop), ``max_track_age`` (s) and ``solve_time`` (s, the whole filter step).
 
 A policy action with NaN or inf is never forwarded: the shield replaces it by
 the safe stop (zero velocity) as the QP's reference, so the world still gets
 the safest action near a stop, and flags it. A wrong shape raises
 ``ValueError``.
+
+Lost human tracks (``envs/faults.py``, ``docs/safety.md``): the shield keeps a
+:class:`cbf_gym.tracking.TrackedWorld` per env. A keypoint that is missing
+(NaN) or flagged invalid keeps its last known position and ages; its segments
+get the margin ``lost_track_speed`` x age, growing at ``lost_track_speed``
+straight at the robot (:func:`cbf_gym.safety_filter.with_margin`). A lost
+track is never read as free space.
 """
 
 from __future__ import annotations
@@ -30,11 +40,15 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from cbf_gym.config import SHIELD_MODES, ShieldConfig
 from cbf_gym.safety_filter import FilterResult, SafetyFilter
+from cbf_gym.tracking import TrackedWorld
 
 __all__ = ["SafetyShield", "ParallelSafetyShield", "DEFAULT_MODE", "shield_config", "shield_info"]
 
-#: The mode ``SafetyShield(env)`` uses.
-DEFAULT_MODE = "threat"
+#: The mode ``SafetyShield(env)`` uses: the paper's closest and most threatening pair per robot object *and per
+#: nearby body*, each row's safe distance widened by its threat index (``cbf_gym.selection``). Not the paper's
+#: ``threat`` (kept for the ``paper`` agent): it leaves a converging second human without a row. Evidence:
+#: ``docs/design.md``, "Default shield mode: why it differs from the paper"; ``docs/safety.md``.
+DEFAULT_MODE = "per_body_margin"
 
 
 def shield_config(mode: str | None = None, **config: Any) -> ShieldConfig:
@@ -58,29 +72,39 @@ def _reference(action: Any, size: int, who: str) -> tuple[np.ndarray, bool]:
     return np.zeros(size), True
 
 
-def shield_info(result: FilterResult, invalid: bool) -> dict[str, Any]:
+def shield_info(result: FilterResult, invalid: bool, clipped: bool = False,
+                tracks: dict[str, Any] | None = None) -> dict[str, Any]:
     qp = result.qp
     slack = float(qp.row_slack.max()) if qp.row_slack.size else 0.0
+    tracks = tracks or {"lost_tracks": 0, "unknown_humans": 0, "max_track_age": 0.0}
     return {
-        "intervened": bool(result.intervened or invalid),
+        "intervened": bool(result.intervened or invalid or tracks["unknown_humans"]),
         "correction": result.correction,
         "active_rows": int(np.count_nonzero(qp.active)),
         "rows": int(qp.n_rows),
         "slack": max(slack, float(qp.slack)),
         "status": qp.status,
         "invalid_action": invalid,
+        "action_clipped": bool(clipped),
+        **tracks,
         "solve_time": result.time,
         "min_distance_model": result.min_distance,
     }
 
 
-def _filter_step(filt: SafetyFilter, info: dict, action: Any, size: int, who: str) -> tuple[np.ndarray, dict]:
-    world = info["world"]
+def _filter_step(filt: SafetyFilter, tracked: TrackedWorld, info: dict, action: Any, size: int,
+                 who: str) -> tuple[np.ndarray, dict]:
+    world, tracks = tracked(info["world"])
     i = info["robot_index"]
     nu_ref, invalid = _reference(action, size, who)
-    obstacles = world.obstacles(i, include_robots=filt.config.include_other_robots)
+    # beyond the limits, float32 rounding of the env's Box bounds aside
+    clipped = not invalid and bool(np.any(np.abs(nu_ref) > np.maximum(filt.limits, filt.limits.astype(np.float32))))
+    if tracks["unknown_humans"]:
+        nu_ref = np.zeros(size)  # someone is out there and was never seen: stop (the QP may still evade others)
+    obstacles = world.obstacles(i, include_robots=filt.config.include_other_robots,
+                                lost_track_speed=filt.config.lost_track_speed)
     result = filt(world.robots[i], obstacles, nu_ref, target=world.targets[i])
-    return result.action, shield_info(result, invalid)
+    return result.action, shield_info(result, invalid, clipped, tracks)
 
 
 class SafetyShield(gym.Wrapper):
@@ -97,18 +121,20 @@ class SafetyShield(gym.Wrapper):
         base = env.unwrapped
         dt = base.parallel.world_config.dt
         self.filter = SafetyFilter(self.config, base.parallel.robot_config, dt)
+        self.tracked = TrackedWorld(self.config.lost_track_speed, self.config.lost_track_reach)
         self._info: dict | None = None
         self._size = int(np.prod(env.action_space.shape))
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
+        self.tracked.reset()
         self._info = info
         return obs, info
 
     def step(self, action: Any):
         if self._info is None:
             raise RuntimeError("SafetyShield.step() before reset()")
-        safe, report = _filter_step(self.filter, self._info, action, self._size, "the policy")
+        safe, report = _filter_step(self.filter, self.tracked, self._info, action, self._size, "the policy")
         obs, reward, terminated, truncated, info = self.env.step(safe.astype(self.env.action_space.dtype))
         info = dict(info)
         info["shield"] = report
@@ -126,10 +152,12 @@ class ParallelSafetyShield(BaseParallelWrapper):
         self.mode = self.config.mode
         base = env.unwrapped
         self.filter = SafetyFilter(self.config, base.robot_config, base.world_config.dt)
+        self.tracked = TrackedWorld(self.config.lost_track_speed, self.config.lost_track_reach)
         self._infos: dict[str, dict] = {}
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         obs, infos = self.env.reset(seed=seed, options=options)
+        self.tracked.reset()
         self._infos = infos
         return obs, infos
 
@@ -139,7 +167,8 @@ class ParallelSafetyShield(BaseParallelWrapper):
         safe, reports = {}, {}
         for agent, action in actions.items():
             size = int(np.prod(self.env.action_space(agent).shape))
-            safe[agent], reports[agent] = _filter_step(self.filter, self._infos[agent], action, size, agent)
+            safe[agent], reports[agent] = _filter_step(self.filter, self.tracked, self._infos[agent], action, size,
+                                                       agent)
         obs, rewards, terms, truncs, infos = self.env.step(safe)
         for agent in infos:
             if agent in reports:

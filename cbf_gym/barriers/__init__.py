@@ -8,7 +8,7 @@ the QP (:mod:`cbf_gym.qp`) only ever sees those rows.
 from __future__ import annotations
 
 from cbf_gym.barriers.barrier import Barrier, LinearConstraint
-from cbf_gym.barriers.dcbf import BlendedBarrier, DistanceBarrier
+from cbf_gym.barriers.dcbf import BlendedBarrier, DistanceBarrier, TightenedBarrier
 from cbf_gym.barriers.dclf import GoalLyapunov
 
-__all__ = ["Barrier", "LinearConstraint", "DistanceBarrier", "BlendedBarrier", "GoalLyapunov"]
+__all__ = ["Barrier", "LinearConstraint", "DistanceBarrier", "TightenedBarrier", "BlendedBarrier", "GoalLyapunov"]

@@ -43,10 +43,10 @@ __all__ = ["LinearConstraint", "Barrier", "check_finite_array", "check_step"]
 def check_finite_array(name: str, value: Any, shape: tuple[int | None, ...]) -> np.ndarray:
     """``value`` as a float array of ``shape`` (``None`` = any size), finite, else ``ValueError`` naming it."""
     array = np.asarray(value, dtype=float)
-    if array.ndim != len(shape) or any(s is not None and s != a for s, a in zip(shape, array.shape)):
+    if array.ndim != len(shape) or not all(s is None or s == a for s, a in zip(shape, array.shape)):
         want = "(" + ", ".join("m" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
         raise ValueError(f"{name} must have shape {want}, got {array.shape}")
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise ValueError(f"{name} contains NaN or inf")
     return array
 
@@ -87,7 +87,7 @@ class LinearConstraint:
             raise ValueError(f"G must have shape (m, n_nu), got {G.shape}")
         if h.shape != (G.shape[0],):
             raise ValueError(f"h must have shape ({G.shape[0]},) to match G {G.shape}, got {h.shape}")
-        if not (np.all(np.isfinite(G)) and np.all(np.isfinite(h))):
+        if not (np.isfinite(G).all() and np.isfinite(h).all()):
             raise ValueError("G and h must be finite (NaN or inf found)")
         if self.labels is not None and len(self.labels) != G.shape[0]:
             raise ValueError(f"labels has {len(self.labels)} entries for {G.shape[0]} rows")

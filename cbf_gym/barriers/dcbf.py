@@ -19,7 +19,9 @@ the discrete-time condition :math:`d_{k+1} - d_k \ge -\gamma (d_k - D_{min})`
     -\Delta t \, n^T J_P \nu \le \gamma (d_k - D_{min}) - \Delta t \, n^T V_h .
 
 Eq. 36 applies it to the closest pair of a robot object, eq. 37 to its most
-threatening pair; :class:`BlendedBarrier` mixes the two (eqs. 32, 35).
+threatening pair; :class:`BlendedBarrier` mixes the two (eqs. 32, 35);
+:class:`TightenedBarrier` gives every row its own margin and decay rate (the
+threat-aware tightening of :func:`cbf_gym.selection.row_tightening`).
 """
 
 from __future__ import annotations
@@ -29,9 +31,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from cbf_gym.barriers.barrier import Barrier, check_finite_array
+from cbf_gym.barriers.barrier import Barrier, LinearConstraint, check_finite_array, check_step
 
-__all__ = ["DistanceBarrier", "BlendedBarrier"]
+__all__ = ["DistanceBarrier", "TightenedBarrier", "BlendedBarrier"]
 
 _UNIT_TOL = 1e-5  # |  ||n|| - 1 | allowed for a "unit" normal (float32 inputs stay within it)
 _TOUCH_DISTANCE = 1e-9  # m: below this the direction P - Q is undefined and any ||n|| <= 1 is accepted
@@ -62,19 +64,27 @@ class DistanceBarrier(Barrier):
                  obstacle_velocity: np.ndarray, d_min: float, labels: Sequence[str] | None = None) -> None:
         if not (isinstance(d_min, (int, float, np.floating, np.integer)) and math.isfinite(d_min) and d_min >= 0):
             raise ValueError(f"d_min={d_min!r}: must be a finite number >= 0 (m)")
-        d = check_finite_array("distance", distance, (None,))
+        d = np.asarray(distance, dtype=float)
+        if d.ndim != 1:
+            raise ValueError(f"distance must have shape (m,), got {d.shape}")
         m = d.shape[0]
-        n = check_finite_array("normal", normal, (m, 3))
+        n = np.asarray(normal, dtype=float)
+        if n.shape != (m, 3):
+            raise ValueError(f"normal must have shape ({m}, 3), got {n.shape}")
         jac = np.asarray(jacobian, dtype=float)
         if jac.ndim != 3 or jac.shape[:2] != (m, 3):
             raise ValueError(f"jacobian must have shape ({m}, 3, n_nu), got {jac.shape}")
-        jac = check_finite_array("jacobian", jac, (m, 3, None))
-        v_h = check_finite_array("obstacle_velocity", obstacle_velocity, (m, 3))
-        if np.any(d < 0):
+        v_h = np.asarray(obstacle_velocity, dtype=float)
+        if v_h.shape != (m, 3):
+            raise ValueError(f"obstacle_velocity must have shape ({m}, 3), got {v_h.shape}")
+        for name, array in (("distance", d), ("normal", n), ("jacobian", jac), ("obstacle_velocity", v_h)):
+            if not np.isfinite(array).all():
+                raise ValueError(f"{name} contains NaN or inf")
+        if (d < 0).any():
             raise ValueError("distance must be >= 0")
         norms = np.sqrt(np.einsum("mi,mi->m", n, n))
         touching = (d <= _TOUCH_DISTANCE) & (norms <= 1.0 + _UNIT_TOL)
-        if np.any((np.abs(norms - 1.0) > _UNIT_TOL) & ~touching):
+        if ((np.abs(norms - 1.0) > _UNIT_TOL) & ~touching).any():
             raise ValueError("normal rows must be unit vectors (shorter only for a touching pair, d <= 1e-9 m)")
         if labels is not None and len(labels) != m:
             raise ValueError(f"labels has {len(labels)} entries for {m} rows")
@@ -107,6 +117,49 @@ class DistanceBarrier(Barrier):
     def drift(self) -> np.ndarray:
         r""":math:`n^T V_h`, shape (m,) (m/s): the rate at which the obstacle closes the distance."""
         return self._drift
+
+
+class TightenedBarrier(DistanceBarrier):
+    r"""Distance rows with a margin :math:`m_r \ge 0` and a decay factor :math:`s_r \in (0, 1]` per row.
+
+    .. math::
+
+        B_r = d_r - D_{min} - m_r, \qquad
+        -\Delta t \, n_r^T J_{P,r} \nu \le \gamma s_r B_r - \Delta t \, n_r^T V_{h,r},
+
+    i.e. eq. 9 with the decay rate :math:`\gamma s_r` and the safe distance
+    :math:`D_{min} + m_r` for row :math:`r`. A smaller :math:`s_r` makes the
+    robot give way earlier (the distance may shrink by at most
+    :math:`\gamma s_r B_r` per period); a margin keeps the row that much
+    farther out. :math:`m_r = 0, s_r = 1` is :class:`DistanceBarrier`.
+
+    Args:
+        distance, normal, jacobian, obstacle_velocity, d_min, labels: as
+            :class:`DistanceBarrier`.
+        margin: :math:`m_r` >= 0 per row, shape (m,) (m).
+        decay_scale: :math:`s_r \in (0, 1]` per row, shape (m,).
+    """
+
+    def __init__(self, distance: np.ndarray, normal: np.ndarray, jacobian: np.ndarray,
+                 obstacle_velocity: np.ndarray, d_min: float, margin: np.ndarray, decay_scale: np.ndarray,
+                 labels: Sequence[str] | None = None) -> None:
+        super().__init__(distance, normal, jacobian, obstacle_velocity, d_min, labels)
+        self.margin = check_finite_array("margin", margin, (self.n_rows,))
+        self.decay_scale = check_finite_array("decay_scale", decay_scale, (self.n_rows,))
+        if np.any(self.margin < 0):
+            raise ValueError("margin must be >= 0 (m)")
+        if np.any((self.decay_scale <= 0) | (self.decay_scale > 1)):
+            raise ValueError("decay_scale must lie in (0, 1]")
+
+    def value(self) -> np.ndarray:
+        r""":math:`B = d - D_{min} - m`, shape (m,) (m)."""
+        return self.distance - self.d_min - self.margin
+
+    def constraint(self, dt: float, gamma: float) -> LinearConstraint:
+        r"""The rows :math:`-\Delta t J_B \nu \le \gamma s B - \Delta t b` (eq. 12 with per-row decay)."""
+        dt, gamma = check_step(dt, gamma, "gamma")
+        return LinearConstraint(-dt * self.jacobian(), gamma * self.decay_scale * self.value() - dt * self.drift(),
+                                self.labels)
 
 
 class BlendedBarrier(Barrier):
