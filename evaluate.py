@@ -37,7 +37,7 @@ from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
 
 __all__ = ["run_episode", "parse_seeds", "evaluate", "main"]
 
-DEFAULT_AGENTS = "paper,proximity,dwa_apf"
+DEFAULT_AGENTS = "paper,ours,proximity,dwa_apf"
 OBJECT_NAMES = ("platform", "link 1", "link 2", "link 3")
 
 

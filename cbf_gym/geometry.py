@@ -64,6 +64,7 @@ ZERO_LENGTH_SQ = 1e-30
 PARALLEL_SIN_SQ = 1e-13
 
 _TINY = np.finfo(np.float64).tiny
+_min, _max = np.minimum, np.maximum
 
 
 class SegmentDistance(NamedTuple):
@@ -221,9 +222,10 @@ def _closest_points(a: np.ndarray, b: np.ndarray, c: np.ndarray, d: np.ndarray) 
     alpha_eps = alpha * eps
     # Floored denominator: (near-)parallel lines get the end their numerator points to.
     denom = np.maximum(alpha_eps - beta * beta, PARALLEL_SIN_SQ * alpha_eps + _TINY)
-    s = np.clip((beta * phi - gamma * eps) / denom, 0.0, 1.0)  # lines' stationary point, clamped
-    t = np.clip((beta * s + phi) / eps_div, 0.0, 1.0)  # best t for it, clamped
-    s = np.clip((beta * t - gamma) / alpha_div, 0.0, 1.0)  # re-projection onto the first segment
+    # np.minimum(np.maximum(x, 0), 1) is np.clip(x, 0, 1) without its Python wrapper (same values).
+    s = _min(_max((beta * phi - gamma * eps) / denom, 0.0), 1.0)  # lines' stationary point, clamped
+    t = _min(_max((beta * s + phi) / eps_div, 0.0), 1.0)  # best t for it, clamped
+    s = _min(_max((beta * t - gamma) / alpha_div, 0.0), 1.0)  # re-projection onto the first segment
     p = s[..., None] * u
     p += a
     q = t[..., None] * v

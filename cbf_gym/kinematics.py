@@ -49,6 +49,7 @@ __all__ = [
     "SEGMENT_ENDPOINTS",
     "SEGMENT_OBJECT",
     "OBJECT_NAMES",
+    "OBJECT_SEGMENTS",
     "JOINT_NAMES",
     "PLATFORM_LINK",
     "FLANGE_LINK",
@@ -83,6 +84,13 @@ SEGMENT_OBJECT = np.array([0, 0, 0, 0, 1, 2, 3], dtype=int)
 SEGMENT_OBJECT.flags.writeable = False
 #: The paper's four robot objects (Sec. 5.1).
 OBJECT_NAMES = ("platform", "link1", "link2", "link3")
+#: Segments of every object, ascending, padded with the object's first segment, shape (4, 4) here: for
+#: distances ``d`` (7, ...) of the segments, ``d[OBJECT_SEGMENTS].min(axis=1)`` is each object's distance
+#: and ``argmin(axis=1)`` picks its segment (ties and padding going to the smallest segment index).
+_MEMBERS = [np.flatnonzero(SEGMENT_OBJECT == i) for i in range(len(OBJECT_NAMES))]
+_WIDTH = max(m.size for m in _MEMBERS)
+OBJECT_SEGMENTS = np.array([np.concatenate([m, np.full(_WIDTH - m.size, m[0])]) for m in _MEMBERS])
+OBJECT_SEGMENTS.flags.writeable = False
 
 #: Arm description inside ``pybullet_data``.
 ARM_URDF = os.path.join("kuka_iiwa", "model.urdf")
@@ -143,6 +151,21 @@ def mecanum_jacobian(cfg: RobotConfig) -> np.ndarray:
     """
     k = 1.0 / (cfg.lx + cfg.ly)
     return cfg.wheel_radius / 4.0 * np.array([[1.0, 1.0, 1.0, 1.0], [-1.0, 1.0, 1.0, -1.0], [-k, k, -k, k]])
+
+
+@lru_cache(maxsize=16)
+def _mecanum_jacobian(cfg: RobotConfig) -> np.ndarray:
+    """:func:`mecanum_jacobian`, computed once per config (read-only; the per-step path)."""
+    jc = mecanum_jacobian(cfg)
+    jc.flags.writeable = False
+    return jc
+
+
+@lru_cache(maxsize=16)
+def _arm_position_limits(cfg: RobotConfig) -> np.ndarray:
+    limit = cfg.arm_position_limits
+    limit.flags.writeable = False
+    return limit
 
 
 def platform_velocity_map(theta: float | np.ndarray, cfg: RobotConfig) -> np.ndarray:
@@ -664,7 +687,7 @@ def integrate(q: np.ndarray, nu: np.ndarray, dt: float, cfg: RobotConfig,
     dt = _positive("dt", dt)
     if method not in ("exact", "euler"):
         raise ValueError(f"method={method!r}: known methods 'exact', 'euler'")
-    vx, vy, w = mecanum_jacobian(cfg) @ nu[:4]
+    vx, vy, w = _mecanum_jacobian(cfg) @ nu[:4]
     phi = w * dt
     if method == "exact" and abs(phi) > 1e-9:
         a, b = math.sin(phi) / phi, (1.0 - math.cos(phi)) / phi
@@ -676,8 +699,8 @@ def integrate(q: np.ndarray, nu: np.ndarray, dt: float, cfg: RobotConfig,
     out[0] += c * bx - s * by
     out[1] += s * bx + c * by
     out[2] = (q[2] + phi + math.pi) % (2.0 * math.pi) - math.pi
-    limit = cfg.arm_position_limits
-    out[3:] = np.clip(q[3:] + nu[4:] * dt, -limit, limit)
+    limit = _arm_position_limits(cfg)
+    out[3:] = np.minimum(np.maximum(q[3:] + nu[4:] * dt, -limit), limit)  # np.clip, without its wrapper
     return out
 
 

@@ -21,6 +21,7 @@ of the relaxed QP).
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -53,6 +54,18 @@ class ActionBounds(NamedTuple):
         return self.clip(np.zeros_like(self.lower))
 
 
+_DEFAULT_ROBOT = RobotConfig()
+
+
+@functools.lru_cache(maxsize=64)
+def _limits(cfg: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
+    """``(cfg.action_limits, cfg.arm_position_limits)``, computed once per config (read-only)."""
+    speed, q_lim = cfg.action_limits, cfg.arm_position_limits
+    speed.flags.writeable = False
+    q_lim.flags.writeable = False
+    return speed, q_lim
+
+
 def action_bounds(q_arm: np.ndarray, dt: float, robot_cfg: RobotConfig | None = None) -> ActionBounds:
     r"""Bounds on :math:`\nu = (u, w)` for one step of ``dt`` seconds from arm angles ``q_arm``.
 
@@ -64,17 +77,15 @@ def action_bounds(q_arm: np.ndarray, dt: float, robot_cfg: RobotConfig | None = 
     Returns:
         ``ActionBounds(lower, upper)``, each shape (11,) (rad/s), ``lower <= 0 <= upper``.
     """
-    cfg = robot_cfg if robot_cfg is not None else RobotConfig()
     q = np.asarray(q_arm, dtype=float)
     if q.shape != (7,):
         raise ValueError(f"q_arm must have shape (7,), got {q.shape}")
-    if not np.all(np.isfinite(q)):
+    if not np.isfinite(q).all():
         raise ValueError("q_arm contains NaN or inf")
     if not (isinstance(dt, (int, float, np.floating, np.integer)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt={dt!r}: must be a positive finite number (s)")
-    speed = cfg.action_limits  # (11,)
-    q_lim = cfg.arm_position_limits  # (7,)
-    lower = -speed.copy()
+    speed, q_lim = _limits(robot_cfg if robot_cfg is not None else _DEFAULT_ROBOT)  # (11,), (7,)
+    lower = -speed
     upper = speed.copy()
     lower[4:] = np.minimum(np.maximum(lower[4:], (-q_lim - q) / dt), 0.0)
     upper[4:] = np.maximum(np.minimum(upper[4:], (q_lim - q) / dt), 0.0)

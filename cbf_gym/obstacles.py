@@ -26,6 +26,13 @@ class ObstacleSet:
     ``body`` (M,) numbers the body each segment belongs to (unique per body
     within the set) and ``kind`` (M,) says whether that body is a human
     (:data:`BODY_HUMAN`) or a robot (:data:`BODY_ROBOT`).
+
+    ``margin`` (M,) (m, default 0) is an extra clearance a segment must keep
+    beyond D_min, and ``margin_rate`` (M,) (m/s, default 0) how fast that margin
+    grows: the safety filter uses the clearance :math:`\\max(d - m, 0)` and adds
+    the rate to the obstacle's approach speed along the normal. A lost human
+    track gets :math:`m = v_{lost}\\,a` and rate :math:`v_{lost}` (age :math:`a`,
+    :mod:`cbf_gym.tracking`).
     """
 
     c: np.ndarray
@@ -34,6 +41,8 @@ class ObstacleSet:
     vd: np.ndarray
     body: np.ndarray
     kind: np.ndarray
+    margin: np.ndarray | None = None
+    margin_rate: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         m = np.shape(self.c)[0] if np.ndim(self.c) == 2 else -1
@@ -44,10 +53,24 @@ class ObstacleSet:
         for name in ("body", "kind"):
             if np.shape(getattr(self, name)) != (m,):
                 raise ValueError(f"ObstacleSet.{name} must have shape ({m},), got {np.shape(getattr(self, name))}")
+        for name in ("margin", "margin_rate"):
+            value = getattr(self, name)
+            if value is None:
+                object.__setattr__(self, name, np.zeros(max(m, 0)))
+                continue
+            arr = np.asarray(value, dtype=float)
+            if arr.shape != (m,) or not np.all(np.isfinite(arr)) or np.any(arr < 0):
+                raise ValueError(f"ObstacleSet.{name} must be finite, >= 0, shape ({m},), got {arr!r}")
+            object.__setattr__(self, name, arr)
 
     @property
     def size(self) -> int:
         return int(self.c.shape[0])
+
+    @property
+    def has_margin(self) -> bool:
+        """Whether any segment has a margin or a margin rate (a lost track)."""
+        return bool(self.margin.any() or self.margin_rate.any())
 
     @property
     def n_bodies(self) -> int:
@@ -80,4 +103,6 @@ class ObstacleSet:
             np.concatenate([s.vd for s in sets]),
             np.concatenate(bodies),
             np.concatenate([s.kind for s in sets]),
+            np.concatenate([s.margin for s in sets]),
+            np.concatenate([s.margin_rate for s in sets]),
         )

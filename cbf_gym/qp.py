@@ -36,8 +36,9 @@ Every returned action lies within the bounds.
 Backends: ``solver`` is a :mod:`qpsolvers` name (``"piqp"``, ``"daqp"``,
 ``"quadprog"``, ``"osqp"``, ...), a name registered with
 :func:`register_backend` (``"piqp-dense"`` keeps a :class:`piqp.DenseSolver`
-alive between calls), or any callable with the :class:`QPBackend` signature,
-which is how tests inject a failing solver.
+alive between calls; ``"daqp-direct"`` calls DAQP without the qpsolvers
+layer), or any callable with the :class:`QPBackend` signature, which is how
+tests inject a failing solver.
 """
 
 from __future__ import annotations
@@ -57,6 +58,7 @@ __all__ = [
     "QPResult",
     "QPBackend",
     "PiqpDenseBackend",
+    "DaqpBackend",
     "solve_safety_qp",
     "check_solution",
     "register_backend",
@@ -153,23 +155,69 @@ class PiqpDenseBackend:
         return np.array(solver.result.x)
 
 
+class DaqpBackend:
+    r"""DAQP's dual active-set solver (Arnström, Bemporad & Axehill 2022) called without :mod:`qpsolvers`.
+
+    The same ``daqp.solve`` call as qpsolvers' ``"daqp"`` interface makes (the
+    box as DAQP's simple bounds, then the rows :math:`G x \le h` with lower
+    bound -1e30), so it returns the same solution, without qpsolvers'
+    problem checks and conversions (about 30 us a call, ``bench_shield.py``).
+    An active-set method ends on an exact KKT point (to rounding), so
+    ``QPResult.active`` is crisp. Registered as ``"daqp-direct"``.
+    """
+
+    __name__ = "daqp-direct"
+
+    def __init__(self, **settings: Any) -> None:
+        self.settings = dict(settings)
+
+    @staticmethod
+    def check_available() -> None:
+        """``ValueError`` when the ``daqp`` package is missing (checked once, when the name is resolved)."""
+        try:
+            import daqp  # noqa: F401
+        except ImportError:
+            raise ValueError("solver='daqp-direct' needs the 'daqp' package (pip install daqp)") from None
+
+    def __call__(self, P: np.ndarray, c: np.ndarray, G: np.ndarray | None, h: np.ndarray | None,
+                 lb: np.ndarray, ub: np.ndarray) -> np.ndarray | None:
+        import daqp
+
+        n = c.shape[0]
+        if G is None:
+            G, h = np.zeros((0, n)), np.zeros(0)
+        m = G.shape[0]
+        upper = np.concatenate([ub, h])
+        lower = np.concatenate([lb, np.full(m, -1e30)])
+        x, _, exitflag, _ = daqp.solve(P, c, G, upper, lower, np.zeros(n + m, dtype=np.intc), **self.settings)
+        return x if exitflag > 0 else None
+
+
 #: Named backends that are not plain :mod:`qpsolvers` names.
-BACKENDS: dict[str, QPBackend] = {"piqp-dense": PiqpDenseBackend()}
+BACKENDS: dict[str, QPBackend] = {"piqp-dense": PiqpDenseBackend(), "daqp-direct": DaqpBackend()}
 
 
 def register_backend(name: str, backend: QPBackend) -> None:
     """Make ``backend`` available as ``solve_safety_qp(..., solver=name)`` (and ``ShieldConfig.solver``)."""
     BACKENDS[name] = backend
+    _CHECKED.discard(name)
 
 
 _BACKEND_CACHE: dict[str, QPBackend] = {}
+_CHECKED: set[str] = set()
 
 
 def _resolve(solver: str | QPBackend, options: Mapping[str, Any] | None) -> tuple[QPBackend, str]:
     if callable(solver):
         return solver, getattr(solver, "__name__", type(solver).__name__)
     if solver in BACKENDS:
-        return BACKENDS[solver], solver
+        backend = BACKENDS[solver]
+        if solver not in _CHECKED:  # a missing package must not turn into "failed" at every step
+            check = getattr(backend, "check_available", None)
+            if check is not None:
+                check()
+            _CHECKED.add(solver)
+        return backend, solver
     if solver not in _BACKEND_CACHE:
         import qpsolvers
 
@@ -355,6 +403,10 @@ class _Problem:
         s = m if relax_weight is not None else 0
         nd = 1 if k else 0
         nx = n + nd + s
+        if nx == n:  # DCBF rows and bounds only (the common case): the same data, assembled in fewer steps
+            G_only = self.G_b / self.w if m else None
+            return self._call(backend, np.eye(n), -self.z_ref, G_only, self.h_b.copy() if m else None,
+                              self.w * self.lo, self.w * self.hi)
         c = np.zeros(nx)
         c[:n] = -self.z_ref
         lb = np.zeros(nx)
@@ -381,15 +433,20 @@ class _Problem:
             P[slack, slack] = scale * scale
             G[np.arange(m), slack] = -1.0 / scale
             ub[n + nd:] = scale * self._slack_cap(self.G_b, self.h_b)
+        return self._call(backend, P, c, G if m + k else None, h if m + k else None, lb, ub)
+
+    def _call(self, backend: QPBackend, P: np.ndarray, c: np.ndarray, G: np.ndarray | None, h: np.ndarray | None,
+              lb: np.ndarray, ub: np.ndarray) -> np.ndarray | None:
         try:
-            x = backend(P, c, G if m + k else None, h if m + k else None, lb, ub)
+            x = backend(P, c, G, h, lb, ub)
         except Exception:  # noqa: BLE001 - any solver error means "no solution"; the caller falls back
             return None
         if x is None:
             return None
         x = np.asarray(x, dtype=float)
-        if x.shape != (nx,) or not np.isfinite(x).all():
+        if x.shape != c.shape or not np.isfinite(x).all():
             return None
+        n = self.n
         return np.minimum(np.maximum(x[:n] / self.w, self.lo), self.hi)
 
 

@@ -171,19 +171,23 @@ def threat_index(p: ArrayLike, q: ArrayLike, v_robot: ArrayLike, v_human: ArrayL
     moving = vv > v_tol * v_tol
     touching = d <= TOUCH_DISTANCE
     approaching = moving & (vw > 0.0) & ~touching
-    # Miss distance of the straight-line relative motion: d sin(theta) if approaching, else d.
-    proj = np.where(approaching, vw / np.where(approaching, vv, 1.0), 0.0)
+    # Miss distance of the straight-line relative motion: d sin(theta) if approaching, else d
+    # (proj = 0 leaves perp = w exactly, so the norm below is d there).
+    proj = np.divide(vw, vv, out=np.zeros(vw.shape), where=approaching)
     perp = w - proj[..., None] * v
-    miss = np.where(approaching, np.sqrt(_dot(perp, perp)), d)
+    miss = np.sqrt(_dot(perp, perp))
     if d_min >= _TINY:  # a subnormal D_min would overflow; it is 0 for every purpose
         k_a = 1.0 - miss / d_min
     else:
         k_a = np.where(miss > 0.0, -np.inf, 1.0)
     # k_I = |v|^2 dt / (v.w), the denominator floored so the cap applies without overflow.
-    k_i = np.where(approaching, vv * dt / np.maximum(np.where(approaching, vw, 1.0), vv * (dt / k_max)), 0.0)
-    k_i = np.where(touching & moving, k_max, np.minimum(k_i, k_max))
-    k = np.where(k_a >= 0.0, k_i * (np.maximum(k_a, 0.0) + 1.0), 0.0)
-    k = np.minimum(k, k_max)
+    k_i = np.divide(vv * dt, np.maximum(vw, vv * (dt / k_max)), out=np.zeros(vw.shape), where=approaching)
+    np.minimum(k_i, k_max, out=k_i)
+    if touching.any():
+        k_i[touching & moving] = k_max
+    # k = k_I (k_A + 1) where k_A >= 0, else 0 (eq. 27).
+    k = np.multiply(k_i, k_a + 1.0, out=np.zeros(vw.shape), where=k_a >= 0.0)
+    k = np.minimum(k, k_max, out=k) if k.ndim else np.minimum(k, k_max)  # a scalar pair gives a scalar
     return ThreatIndex(k, k_i, k_a)
 
 
@@ -250,7 +254,7 @@ def select_pairs(distance: ArrayLike, k: ArrayLike, valid: ArrayLike | None = No
     if kk.shape != dist.shape:
         raise ValueError(f"{func}: argument 'k' of shape {kk.shape} differs from 'distance' {dist.shape}")
     if valid is None:
-        mask = np.ones(dist.shape, dtype=bool)
+        return _select_all_pairs(dist, kk)
     else:
         mask = np.asarray(valid)
         if mask.dtype != np.bool_ or mask.shape != dist.shape:
@@ -280,6 +284,26 @@ def select_pairs(distance: ArrayLike, k: ArrayLike, valid: ArrayLike | None = No
     d_min = np.where(has_pair, dist[rows, np.maximum(closest, 0)], np.inf)
     d_threat = np.where(has_pair, dist[rows, np.maximum(threatened, 0)], np.inf)
     return PairSelection(closest, d_min, threatened, k_bar, lambda_d(k_bar), d_threat, has_pair)
+
+
+def _select_all_pairs(dist: np.ndarray, kk: np.ndarray) -> PairSelection:
+    """:func:`select_pairs` when every pair is valid: the same result without the mask (the per-step path)."""
+    if np.isnan(dist).any():
+        raise ValueError("select_pairs: argument 'distance' contains NaN in a valid pair")
+    if not (kk >= 0).all():
+        raise ValueError("select_pairs: argument 'k' must be >= 0 and not NaN in valid pairs")
+    n_obj, n_seg = dist.shape
+    if n_seg == 0:
+        none, inf, zero = np.full(n_obj, -1), np.full(n_obj, np.inf), np.zeros(n_obj)
+        return PairSelection(none, inf, none.copy(), zero, lambda_d(zero), inf.copy(), np.zeros(n_obj, bool))
+    rows = np.arange(n_obj)
+    dm = np.minimum(dist, _BIG)  # inf distances tie at the largest float, as with the mask
+    at_min = dm == dm.min(axis=1, keepdims=True)
+    closest = np.argmax(np.where(at_min, kk, -np.inf), axis=1)  # eqs. 30-31: ties -> larger k
+    k_bar = kk.max(axis=1)  # eq. 28
+    threatened = np.argmin(np.where(kk == k_bar[:, None], dm, np.inf), axis=1)  # eq. 29: ties -> smaller d
+    return PairSelection(closest, dist[rows, closest], threatened, k_bar, 1.0 / (k_bar + 1.0),
+                         dist[rows, threatened], np.ones(n_obj, dtype=bool))
 
 
 def reduce_to_objects(distance: ArrayLike, segment_object: ArrayLike, n_objects: int) -> np.ndarray:

@@ -43,6 +43,7 @@ __all__ = [
     "ClipPose",
     "MocapClip",
     "MocapHuman",
+    "link_aabbs",
 ]
 
 #: ``globalScaling`` of humanoid.urdf that the clips' root positions are in metres for.
@@ -101,6 +102,19 @@ SKELETON_SEGMENTS: tuple[tuple[int, int], ...] = (
 )
 _SEG_A = np.array([a for a, _ in SKELETON_SEGMENTS])
 _SEG_B = np.array([b for _, b in SKELETON_SEGMENTS])
+
+
+def link_aabbs(client_id: int, body: int, links: tuple[int, ...]) -> np.ndarray:
+    """World axis-aligned bounding boxes of ``links`` of ``body``, shape (L, 2, 3) (min, max corners, m), read-only.
+
+    PyBullet's boxes enclose each link's collision shape with its margin, so
+    the distance between two boxes is a lower bound of the distance
+    ``getClosestPoints`` reports for those links.
+    """
+    flat = [x for link in links for corner in p.getAABB(body, link, physicsClientId=client_id) for x in corner]
+    boxes = np.array(flat, dtype=float).reshape(len(links), 2, 3)
+    boxes.setflags(write=False)
+    return boxes
 
 
 # --------------------------------------------------------------------------- quaternions (x, y, z, w)
@@ -311,6 +325,10 @@ class MocapHuman:
         self._joint_indices = [links[n] for n in self.clip.spherical_joints + self.clip.revolute_joints]
         self._keypoint_links = [links[n] for n in _KEYPOINT_LINKS]
         self._head_offset = self._head_top_offset(links["neck"])
+        #: Links that carry a collision shape (for per-link ground-truth queries).
+        self.collision_links = tuple(link for link in range(-1, len(links))
+                                     if p.getCollisionShapeData(self.body, link, physicsClientId=self.client))
+        self._aabbs: np.ndarray | None = None
         if rgba is not None:
             for link in range(-1, len(links)):
                 p.changeVisualShape(self.body, link, rgbaColor=rgba, physicsClientId=self.client)
@@ -353,6 +371,7 @@ class MocapHuman:
         p.resetJointStatesMultiDof(self.body, self._joint_indices, values, physicsClientId=self.client)
         self.time, self.position, self.heading, self.distance = float(t), position, heading, float(distance)
         self._keypoints = None
+        self._aabbs = None
 
     def keypoints(self) -> np.ndarray:
         """World positions (K = 16, 3) m of :data:`KEYPOINT_NAMES` at the current pose.
@@ -371,6 +390,17 @@ class MocapHuman:
             points.setflags(write=False)
             self._keypoints = points
         return self._keypoints
+
+    def link_aabbs(self) -> np.ndarray:
+        """World AABBs of :attr:`collision_links` at the current pose, shape (L, 2, 3) (min, max corners, m).
+
+        One ``getAABB`` per link per :meth:`update`; cached and read-only.
+        """
+        if self._aabbs is None:
+            if self.body is None:
+                raise RuntimeError("this human was removed")
+            self._aabbs = link_aabbs(self.client, self.body, self.collision_links)
+        return self._aabbs
 
     def segments(self) -> tuple[np.ndarray, np.ndarray]:
         """Endpoints ``(C, D)``, each (13, 3) m, of :data:`SKELETON_SEGMENTS` at the current pose."""
@@ -399,3 +429,4 @@ class MocapHuman:
             p.removeBody(self.body, physicsClientId=self.client)
             self.body = None
             self._keypoints = None
+            self._aabbs = None

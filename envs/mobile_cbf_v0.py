@@ -42,6 +42,12 @@ arrays, human velocities estimated from past observations only).
 
 An agent terminates on reaching its target or on a collision; every agent is
 truncated at ``WorldConfig.max_steps``.
+
+Lifetime: ``close()`` disconnects the PyBullet client and may be called any
+number of times, before or after ``reset()``. A closed env is not reopened:
+``reset()``, ``step()`` and ``render()`` after ``close()`` raise
+``RuntimeError`` (make a new env instead). Any number of envs may live in
+one process, each with its own PyBullet client.
 """
 
 from __future__ import annotations
@@ -56,7 +62,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 from cbf_gym.config import RobotConfig, WorldConfig
 from cbf_gym.geometry import segment_distance
-from cbf_gym.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT
+from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJECT
 from cbf_gym.scenarios import TRAIN_SEEDS, Scenario, get_scenario
 from cbf_gym.se3 import matrix_to_rotvec
 from envs.humans import SKELETON_SEGMENTS
@@ -112,6 +118,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         self.possible_agents = [f"robot_{i}" for i in range(self.n_robots)]
         self.agents: list[str] = []
         self.limits = self.robot_config.action_limits
+        self._arm_position_limits = self.robot_config.arm_position_limits
         self.max_humans = self.world_config.max_humans_obs
         if len(first.humans) > self.max_humans:
             raise ValueError(f"scenario {first.name!r} has {len(first.humans)} humans; the observation holds "
@@ -119,6 +126,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         self.obs_size = _OWN + _OTHER * (self.n_robots - 1) + _HUMAN * self.max_humans + _N_OBJECTS
         box = spaces.Box(-np.inf, np.inf, shape=(self.obs_size,), dtype=np.float32)
         act = spaces.Box(-self.limits.astype(np.float32), self.limits.astype(np.float32), dtype=np.float32)
+        self._box_limit = np.maximum(act.high.astype(float), self.limits)
         self._observation_spaces = {a: box for a in self.possible_agents}
         self._action_spaces = {a: act for a in self.possible_agents}
         self.world = World(first, self.world_config, self.robot_config, gui=render_mode == "human")
@@ -133,6 +141,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         return self._action_spaces[agent]
 
     def reset(self, seed: int | None = None, options: dict | None = None):
+        self._require_open("reset")
         if seed is not None:
             self.np_random, _ = gymnasium.utils.seeding.np_random(seed)
         options = options or {}
@@ -158,6 +167,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         return observations, infos
 
     def step(self, actions: dict[str, Any]):
+        self._require_open("step")
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset()")
         nu = np.zeros((self.n_robots, self.limits.size))
@@ -173,7 +183,9 @@ class MobileCBFParallelEnv(ParallelEnv):
                 continue
             arr = _validate_action(agent, action, self.limits.size)
             bounded = np.clip(arr, -self.limits, self.limits)
-            clipped[i] = bool(np.any(bounded != arr))
+            # Flagged when outside the (float32) action Box: a float32 action at the Box's bound may round
+            # past the float64 limit by ~1e-7 relative; it is clipped to the limit but is a valid action.
+            clipped[i] = bool(np.any(np.abs(arr) > self._box_limit))
             nu[i] = bounded
         self._snapshot = self.world.step(nu)
         self._measure()
@@ -200,6 +212,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         return observations, rewards, terminations, truncations, infos
 
     def render(self):
+        self._require_open("render")
         if self.render_mode == "rgb_array":
             from envs.rendering import render_rgb
 
@@ -207,7 +220,13 @@ class MobileCBFParallelEnv(ParallelEnv):
         return None
 
     def close(self) -> None:
+        """Disconnect the PyBullet client. Idempotent; any later ``reset``/``step``/``render`` raises."""
         self.world.close()
+
+    def _require_open(self, method: str) -> None:
+        if self.world.closed:
+            raise RuntimeError(f"mobile_cbf_v0: {method}() after close(); a closed env cannot be reopened, "
+                               "make a new one")
 
     def state(self) -> np.ndarray:
         return np.concatenate([self._observe(i) for i in range(self.n_robots)])
@@ -216,14 +235,15 @@ class MobileCBFParallelEnv(ParallelEnv):
     def _measure(self) -> None:
         snap = self._snapshot
         n = self.n_robots
-        self._object_distance = np.full((n, _N_OBJECTS), np.inf)
         humans = snap.human_obstacles()
-        for i, state in enumerate(snap.robots):
-            if humans.size:
-                a = state.keypoints[SEGMENT_ENDPOINTS[:, 0]][:, None]
-                b = state.keypoints[SEGMENT_ENDPOINTS[:, 1]][:, None]
-                d = segment_distance(a, b, humans.c[None], humans.d[None], check=False).distance.min(axis=1)
-                np.minimum.at(self._object_distance[i], SEGMENT_OBJECT, d)
+        if humans.size:  # every robot's segments against every human segment, in one kernel call
+            keypoints = np.stack([state.keypoints for state in snap.robots])  # (R, 8, 3)
+            a = keypoints[:, SEGMENT_ENDPOINTS[:, 0]].reshape(-1, 1, 3)
+            b = keypoints[:, SEGMENT_ENDPOINTS[:, 1]].reshape(-1, 1, 3)
+            d = segment_distance(a, b, humans.c[None], humans.d[None], check=False).distance.min(axis=1)
+            self._object_distance = d.reshape(n, -1)[:, OBJECT_SEGMENTS].min(axis=2)  # (R, 4)
+        else:
+            self._object_distance = np.full((n, _N_OBJECTS), np.inf)
         self._goal_distance = np.array([np.linalg.norm(s.ee_pose[:3, 3] - t[:3, 3])
                                         for s, t in zip(snap.robots, snap.targets)])
         truth = [self.world.ground_truth(i) for i in range(n)]
@@ -244,7 +264,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         ee = state.ee_pose
         error_world = target[:3, 3] - ee[:3, 3]
         rot_err = matrix_to_rotvec(ee[:3, :3].T @ target[:3, :3])
-        own = np.concatenate([state.q[3:] / self.robot_config.arm_position_limits, [x, y, c, s],
+        own = np.concatenate([state.q[3:] / self._arm_position_limits, [x, y, c, s],
                               rot @ error_world, rot_err, [self._goal_distance[i]],
                               snap.robot_velocity[i] / self.limits])
         others = []

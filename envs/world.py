@@ -25,12 +25,16 @@ from cbf_gym.kinematics import (SEGMENT_ENDPOINTS, MobileManipulator, RobotState
 from cbf_gym.nominal import target_pose
 from cbf_gym.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.scenarios import Scenario
-from envs.humans import SKELETON_SEGMENTS, MocapHuman
+from envs.humans import SKELETON_SEGMENTS, MocapHuman, link_aabbs
 
 __all__ = ["World", "WorldSnapshot", "GROUND_TRUTH_RANGE"]
 
 #: Ground-truth distances are searched up to this range (m); farther reads as inf.
 GROUND_TRUTH_RANGE = 3.0
+#: Slack (m) of the AABB lower bound in :meth:`World.ground_truth`: a link pair whose boxes are
+#: this much farther apart than the best distance so far is not queried (margins and GJK's
+#: tolerance are far below it, so the pruning never drops the minimum).
+_AABB_SLACK = 0.01
 
 _H_A = np.asarray(SKELETON_SEGMENTS)[:, 0]
 _H_B = np.asarray(SKELETON_SEGMENTS)[:, 1]
@@ -47,7 +51,13 @@ class WorldSnapshot:
     ``human_velocity`` their finite difference over the last two
     observations (m/s). ``robot_velocity`` (R, 11) is each robot's last
     applied action. ``valid`` (H, K) marks keypoints observed this step
-    (a lost track holds its last known position and reads False).
+    (a lost track holds its last known position and reads False) and ``age``
+    (H, K) is the time since each keypoint was last observed (s; 0 when
+    observed now). The world always observes everything (all valid, age 0);
+    sensor faults (``envs/faults.py``) and the shields' tracker
+    (:mod:`cbf_gym.tracking`) produce the other cases. A snapshot with NaN
+    keypoints (a raw dropout) has no obstacle set: :meth:`human_obstacles`
+    raises until a tracker has filled them in.
     """
 
     step: int
@@ -59,11 +69,19 @@ class WorldSnapshot:
     human_keypoints: np.ndarray
     human_velocity: np.ndarray
     valid: np.ndarray = field(default=None)  # type: ignore[assignment]
+    age: np.ndarray = field(default=None)  # type: ignore[assignment]
+
+    def __post_init__(self) -> None:
+        shape = np.shape(self.human_keypoints)[:2]
+        if self.valid is None:
+            object.__setattr__(self, "valid", np.ones(shape, dtype=bool))
+        if self.age is None:
+            object.__setattr__(self, "age", np.zeros(shape))
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, WorldSnapshot):
             return NotImplemented
-        arrays = ("targets", "robot_velocity", "human_keypoints", "human_velocity", "valid")
+        arrays = ("targets", "robot_velocity", "human_keypoints", "human_velocity", "valid", "age")
         return (self.step == other.step and self.time == other.time and self.robots == other.robots
                 and all(np.array_equal(getattr(self, k), getattr(other, k)) for k in arrays))
 
@@ -77,16 +95,34 @@ class WorldSnapshot:
     def n_humans(self) -> int:
         return int(self.human_keypoints.shape[0])
 
-    def human_obstacles(self) -> ObstacleSet:
-        """Every human skeleton segment, bodies numbered by human."""
+    def human_obstacles(self, lost_track_speed: float = 0.0) -> ObstacleSet:
+        """Every human skeleton segment, bodies numbered by human.
+
+        A segment with a stale endpoint (age ``a`` > 0, the older endpoint's)
+        gets the margin ``lost_track_speed * a`` (m) growing at
+        ``lost_track_speed`` (m/s): the human may have moved that far since it
+        was seen (:class:`~cbf_gym.obstacles.ObstacleSet`). Raises
+        ``ValueError`` on NaN or inf keypoints: a lost track must be held by a
+        tracker (:class:`cbf_gym.tracking.HumanTracker`), never dropped.
+        """
         h = self.n_humans
         if h == 0:
             return ObstacleSet.empty()
         kp, vel = self.human_keypoints, self.human_velocity
+        if not (np.isfinite(kp).all() and np.isfinite(vel).all()):
+            bad = np.flatnonzero(~(np.isfinite(kp).all(axis=(1, 2)) & np.isfinite(vel).all(axis=(1, 2)))).tolist()
+            raise ValueError(f"human_obstacles: humans {bad} have NaN or inf keypoints or velocities (a lost "
+                             "track); hold them with cbf_gym.tracking.HumanTracker (the shields do) instead of "
+                             "reading them as free space")
         n_seg = _H_A.size
+        margin = rate = None
+        if lost_track_speed > 0 and self.age.any():
+            age = np.maximum(self.age[:, _H_A], self.age[:, _H_B]).reshape(-1)
+            margin = lost_track_speed * age
+            rate = np.where(age > 0, float(lost_track_speed), 0.0)
         return ObstacleSet(kp[:, _H_A].reshape(-1, 3), kp[:, _H_B].reshape(-1, 3),
                            vel[:, _H_A].reshape(-1, 3), vel[:, _H_B].reshape(-1, 3),
-                           np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN))
+                           np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN), margin, rate)
 
     def robot_obstacles(self, robot_index: int) -> ObstacleSet:
         """The 7 segments of every robot other than ``robot_index``, with their velocities."""
@@ -101,9 +137,10 @@ class WorldSnapshot:
                                      np.full(n, BODY_ROBOT)))
         return ObstacleSet.concatenate(parts)
 
-    def obstacles(self, robot_index: int, include_robots: bool = True) -> ObstacleSet:
-        """Everything robot ``robot_index`` must keep away from."""
-        humans = self.human_obstacles()
+    def obstacles(self, robot_index: int, include_robots: bool = True,
+                  lost_track_speed: float = 0.0) -> ObstacleSet:
+        """Everything robot ``robot_index`` must keep away from (``lost_track_speed``: :meth:`human_obstacles`)."""
+        humans = self.human_obstacles(lost_track_speed)
         if not include_robots:
             return humans
         return ObstacleSet.concatenate([humans, self.robot_obstacles(robot_index)])
@@ -136,6 +173,10 @@ class World:
             body, joints = load_robot(self.client, self.robot_config, q0)
             self.robot_bodies.append(body)
             self.robot_joints = joints
+        self._robot_links = [tuple(link for link in range(p.getNumJoints(body, physicsClientId=self.client))
+                                   if p.getCollisionShapeData(body, link, physicsClientId=self.client))
+                             for body in self.robot_bodies]
+        self._robot_boxes: list[np.ndarray | None] = [None] * self.n_robots
         self.humans = [MocapHuman(self.client, spec, scale=self.config.human_scale) for spec in scenario.humans]
 
     def _start_q(self, spec) -> np.ndarray:
@@ -175,6 +216,7 @@ class World:
         self.states = tuple(self.model.forward(q) for q in self.q)
         for body, q in zip(self.robot_bodies, self.q):
             set_robot_state(self.client, body, q, self.robot_joints)
+        self._robot_boxes = [None] * self.n_robots
 
     def step(self, actions: np.ndarray) -> WorldSnapshot:
         """Apply joint-velocity actions (R, 11), already within limits, for one period."""
@@ -199,18 +241,77 @@ class World:
         """(min distance to any human, min distance to any other robot) between collision shapes (m).
 
         Negative values are penetrations; ``inf`` means nothing within ``max_range``.
+
+        The value is the minimum over every (robot link, other link) pair of what
+        ``getClosestPoints(robot, other, max_range)`` reports, found by branch and
+        bound: link pairs are queried one at a time (``linkIndexA``/``linkIndexB``)
+        in the order of their AABB distances, and the search stops at the first
+        pair whose boxes are farther apart than the best distance so far (plus
+        :data:`_AABB_SLACK`) or than ``max_range``; pairs whose boxes overlap are
+        always queried (a box does not bound a penetration depth). A box encloses
+        its link's collision shape, so no skipped pair could be closer: the result
+        is the one of the whole-body query, after a few pair queries instead of 135.
         """
-        body = self.robot_bodies[robot_index]
-        to_human = min((self._closest(body, h.body, max_range) for h in self.humans), default=np.inf)
-        to_robot = min((self._closest(body, other, max_range) for j, other in enumerate(self.robot_bodies)
-                        if j != robot_index), default=np.inf)
+        humans = [(h.body, h.collision_links, h.link_aabbs()) for h in self.humans]
+        robots = [(body, self._robot_links[j], self._boxes_of_robot(j))
+                  for j, body in enumerate(self.robot_bodies) if j != robot_index]
+        to_human, to_robot = self._closest(robot_index, [humans, robots], max_range)
         return to_human, to_robot
 
-    def _closest(self, a: int, b: int, max_range: float) -> float:
-        points = p.getClosestPoints(a, b, max_range, physicsClientId=self.client)
-        return min((pt[8] for pt in points), default=np.inf)
+    def _boxes_of_robot(self, j: int) -> np.ndarray:
+        boxes = self._robot_boxes[j]
+        if boxes is None:
+            boxes = self._robot_boxes[j] = link_aabbs(self.client, self.robot_bodies[j], self._robot_links[j])
+        return boxes
+
+    def _closest(self, robot_index: int, groups: list[list[tuple[int, tuple[int, ...], np.ndarray]]],
+                 max_range: float) -> list[float]:
+        """Per group of (body, links, link boxes): the smallest ``getClosestPoints`` distance of the robot to it.
+
+        Branch and bound (see :meth:`ground_truth`): the box distances of all link pairs in one array, then
+        one search per group over its pairs in the order of those distances.
+        """
+        a = self.robot_bodies[robot_index]
+        a_links, a_boxes = self._robot_links[robot_index], self._boxes_of_robot(robot_index)
+        others = [other for group in groups for other in group]
+        if not others or not a_links:
+            return [np.inf] * len(groups)
+        b_boxes = np.concatenate([boxes for _, _, boxes in others])  # (Lb, 2, 3)
+        # Lower bound of each pair's distance: the distance between its boxes, the norm of the per-axis gaps
+        # (coordinates first, (3, La, Lb)); -inf where the boxes overlap (nothing bounds a penetration depth),
+        # so such pairs are always queried.
+        a_lo, a_hi = a_boxes[:, 0].T[:, :, None], a_boxes[:, 1].T[:, :, None]
+        b_lo, b_hi = b_boxes[:, 0].T[:, None, :], b_boxes[:, 1].T[:, None, :]
+        gap = np.maximum(np.maximum(b_lo - a_hi, a_lo - b_hi), 0.0)
+        gap *= gap
+        bound = np.sqrt(gap[0] + gap[1] + gap[2])  # (La, Lb)
+        bound[bound == 0.0] = -np.inf
+        result, column = [], 0
+        for group in groups:
+            links = [(body, link) for body, group_links, _ in group for link in group_links]
+            width = len(links)
+            sub = bound[:, column:column + width].ravel()
+            column += width
+            candidates = np.flatnonzero(sub < max_range + _AABB_SLACK)
+            order = candidates[np.argsort(sub[candidates], kind="stable")]
+            best = np.inf
+            for index, lower in zip(order.tolist(), sub[order].tolist()):
+                if lower - _AABB_SLACK >= min(best, max_range):
+                    break
+                i, j = divmod(index, width)
+                for point in p.getClosestPoints(a, links[j][0], max_range, linkIndexA=a_links[i],
+                                                linkIndexB=links[j][1], physicsClientId=self.client):
+                    if point[8] < best:
+                        best = point[8]
+            result.append(best)
+        return result
 
     # -- lifetime -------------------------------------------------------------
+    @property
+    def closed(self) -> bool:
+        """Whether :meth:`close` has disconnected the PyBullet client (the world cannot be used again)."""
+        return self._closed
+
     def close(self) -> None:
         if not self._closed:
             self._closed = True

@@ -180,3 +180,29 @@ def test_write_video(tmp_path, suffix):
         assert path.read_bytes()[4:8] == b"ftyp"  # an MP4 container
     with pytest.raises(ValueError, match="format"):
         write_video(frames, tmp_path / "episode.avi")
+
+
+def test_ground_truth_equals_the_whole_body_query():
+    """World.ground_truth (branch and bound over link boxes) against getClosestPoints between whole bodies."""
+    robots = (RobotSpec(start=(0.0, 0.0, 0.0), target=(0.0, 0.97, 0.0, 2.0, 1.0, 1.0)),
+              RobotSpec(start=(0.0, 2.5, 0.0), target=(0.0, 0.97, 0.0, -2.0, 3.0, 1.0)))
+    humans = (HumanSpec(waypoints=((-2.5, 0.0), (2.5, 0.0))),  # walks through robot 0
+              HumanSpec(waypoints=((2.0, 2.2), (-2.0, 2.2)), speed=1.3))
+    env = parallel_env(scenario=Scenario("through", robots, humans),
+                       world_config=WorldConfig(max_steps=100, collision_margin=-np.inf))
+    env.reset(seed=0)
+    world = env.world
+
+    def whole_body(a: int, b: int) -> float:
+        return min((pt[8] for pt in p.getClosestPoints(a, b, 3.0, physicsClientId=world.client)), default=np.inf)
+
+    penetrations = 0
+    for _ in range(50):
+        env.step({a: np.zeros(11) for a in env.agents})
+        for i, body in enumerate(world.robot_bodies):
+            expected = (min(whole_body(body, h.body) for h in world.humans),
+                        min(whole_body(body, other) for j, other in enumerate(world.robot_bodies) if j != i))
+            assert world.ground_truth(i) == expected
+            penetrations += expected[0] < 0
+    env.close()
+    assert penetrations > 0  # the overlapping-box branch was exercised

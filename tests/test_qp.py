@@ -14,14 +14,14 @@ from scipy.optimize import minimize, nnls
 from cbf_gym.barriers import DistanceBarrier, GoalLyapunov, LinearConstraint
 from cbf_gym.config import RobotConfig, ShieldConfig
 from cbf_gym.limits import ActionBounds, action_bounds, action_weights
-from cbf_gym.qp import PiqpDenseBackend, QPResult, check_solution, solve_safety_qp
+from cbf_gym.qp import DaqpBackend, PiqpDenseBackend, QPResult, check_solution, solve_safety_qp
 
 CFG = ShieldConfig()
 ROBOT = RobotConfig()
 DT = 0.1
 W = action_weights(ROBOT)
 LOWER, UPPER = action_bounds(np.zeros(7), DT, ROBOT)
-BACKENDS = ["piqp", "daqp", "quadprog", "osqp", "piqp-dense"]
+BACKENDS = ["piqp", "daqp", "quadprog", "osqp", "piqp-dense", "daqp-direct"]
 TOL = 1e-6
 
 pytestmark = pytest.mark.filterwarnings("ignore::UserWarning")  # qpsolvers' sparse-conversion notes for osqp
@@ -426,3 +426,18 @@ def test_property_rows_hold_or_status_says_otherwise(seed: int, m: int, scale: f
     else:
         np.testing.assert_allclose(res.row_slack, np.maximum(con.G @ res.action - con.h, 0.0))
         assert check_solution(res, LinearConstraint(G, h + res.row_slack), 1e-9) == 0.0
+
+
+def test_daqp_direct_is_qpsolvers_daqp_without_the_layer() -> None:
+    # The same daqp.solve call as qpsolvers' "daqp": the same solution to the bit, and quadprog's to 1e-9;
+    # an infeasible problem is relaxed, as with any backend.
+    rng = np.random.default_rng(11)
+    for m in (1, 6, 8, 9):
+        con, _ = random_rows(rng, m)
+        nu_ref = violating_reference(rng, con)
+        direct = qp(nu_ref, con, solver="daqp-direct")
+        np.testing.assert_array_equal(direct.action, qp(nu_ref, con, solver="daqp").action)
+        np.testing.assert_allclose(direct.action, qp(nu_ref, con, solver="quadprog").action, atol=1e-9)
+    con, _ = random_rows(rng, 8)
+    assert qp(np.ones(11), LinearConstraint(con.G, con.h - 10.0), solver=DaqpBackend()).status == "relaxed"
+    assert ShieldConfig().solver == "daqp-direct"

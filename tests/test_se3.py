@@ -129,3 +129,15 @@ def test_wrong_shapes_raise() -> None:
         se3_exp(np.zeros(5))
     with pytest.raises(ValueError, match="T"):
         adjoint(np.eye(3))
+
+
+def test_matrix_to_rotvec_of_one_matrix_equals_the_batched_path():
+    # The single-matrix path is scalar arithmetic; it must give the batched path's bits.
+    rng = np.random.default_rng(7)
+    axes = rng.normal(size=(600, 3))
+    axes /= np.linalg.norm(axes, axis=1, keepdims=True)
+    angles = np.concatenate([rng.uniform(0, np.pi, 200), rng.uniform(0, 1e-5, 200), np.pi - rng.uniform(0, 1e-6, 200)])
+    R = rotvec_to_matrix(axes * angles[:, None])
+    batched = matrix_to_rotvec(R)
+    for k in range(len(R)):
+        np.testing.assert_array_equal(matrix_to_rotvec(R[k]), batched[k])

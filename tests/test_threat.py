@@ -364,3 +364,24 @@ def test_reduce_to_objects_gathers_the_object_minimum():
 def test_reduce_to_objects_validation(args):
     with pytest.raises(ValueError, match="reduce_to_objects"):
         reduce_to_objects(*args)
+
+
+def test_select_pairs_without_a_mask_equals_the_all_valid_mask():
+    # The unmasked per-step path against the masked one, with ties in d and in k and infinite distances.
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        d = rng.choice([0.4, 0.7, 1.0, np.inf], size=(4, 9)) + rng.choice([0.0, 0.1], size=(4, 9))
+        k = rng.choice([0.0, 0.0, 0.5, 2.0], size=(4, 9))
+        fast, masked = select_pairs(d, k), select_pairs(d, k, valid=np.ones(d.shape, dtype=bool))
+        for a, b in zip(fast, masked):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_object_segments_pick_the_segment_of_reduce_to_objects():
+    from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_OBJECT
+
+    rng = np.random.default_rng(4)
+    for _ in range(100):
+        d = rng.choice([0.3, 0.5, 0.8], size=(7, 11))  # many ties
+        best = OBJECT_SEGMENTS[np.arange(4)[:, None], d[OBJECT_SEGMENTS].argmin(axis=1)]
+        np.testing.assert_array_equal(best, reduce_to_objects(d, SEGMENT_OBJECT, 4))

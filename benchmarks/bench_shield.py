@@ -1,0 +1,314 @@
+"""The shield's step per robot on states recorded from the paper scenario, by stage, against the alternatives.
+
+One episode of the ``paper`` scenario is run with the ``paper`` agent on both
+robots; every robot step is recorded (its :class:`~cbf_gym.kinematics.RobotState`,
+the :class:`~cbf_gym.obstacles.ObstacleSet` of ``info["world"].obstacles(i)``,
+the nominal action ``DCBFAgent.reference`` and the target). On those steps,
+side by side in one run:
+
+1. **Stages** of :class:`~cbf_gym.safety_filter.SafetyFilter` (the ``threat``
+   shield of ``shields.ParallelSafetyShield``, and the paper agent's filter with
+   the DCLF row): segment distances (the batched kernel), pair geometry
+   (kernel + reduction to the 4 robot objects + threat index), threat index,
+   row selection, rows (DCBF/DCLF rows and bounds), QP, and the whole step.
+2. **Distances**: the batched kernel against the paper-style route, program
+   (16) solved pair by pair with a general solver (``scipy.optimize.minimize``,
+   L-BFGS-B with the analytic gradient, as the paper did with ``fmincon``), on
+   a subset of the steps; and against PyBullet's ``getClosestPoints`` between
+   the robot's and the obstacles' collision shapes (whole bodies, as the
+   ground truth did before this benchmark existed) and the branch-and-bound
+   ground truth of :meth:`envs.world.World.ground_truth`, measured on the live
+   world at every recorded step.
+3. **QP backends** on the recorded QPs that need a solver (the clipped
+   reference violates a row): ``piqp`` (qpsolvers), ``piqp-dense`` (a
+   ``piqp.DenseSolver`` kept alive, ``update``), ``daqp`` (qpsolvers),
+   ``daqp-direct`` (DAQP without qpsolvers), ``quadprog``, ``osqp``; actions
+   compared to quadprog's.
+
+Prints medians and p99 per call (us) and the ratios; writes
+``benchmarks/results/bench_shield.json``.
+
+Run: ``python benchmarks/bench_shield.py`` (about 1-2 min; ``--quick``: a
+100-step episode, fewer passes, about 20 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+import warnings
+
+import numpy as np
+
+from common import RobotStep, interleaved, machine, record_paper_episode, summary, write_json
+
+from cbf_gym.config import ShieldConfig
+from cbf_gym.geometry import segment_distance
+from cbf_gym.kinematics import SEGMENT_ENDPOINTS
+from cbf_gym.limits import action_bounds
+from cbf_gym.qp import solve_safety_qp
+from cbf_gym.safety_filter import SafetyFilter, pair_geometry
+from cbf_gym.selection import select_rows
+from cbf_gym.threat import threat_index
+
+BACKENDS = ("piqp", "piqp-dense", "daqp", "daqp-direct", "quadprog", "osqp")
+_A, _B = SEGMENT_ENDPOINTS[:, 0], SEGMENT_ENDPOINTS[:, 1]
+
+
+# -- distances ---------------------------------------------------------------------------------------------
+def kernel_distances(step: RobotStep) -> np.ndarray:
+    """All 7 x M segment distances of one robot step in one call (what the shield computes)."""
+    kp, ob = step.state.keypoints, step.obstacles
+    return segment_distance(kp[_A][:, None], kp[_B][:, None], ob.c[None], ob.d[None], check=False).distance
+
+
+def scipy_distances(step: RobotStep) -> np.ndarray:
+    """Program (16) pair by pair: min ||A + s(B-A) - C - t(D-C)||^2 over [0, 1]^2 with L-BFGS-B."""
+    from scipy.optimize import minimize
+
+    kp, ob = step.state.keypoints, step.obstacles
+    a, b = kp[_A], kp[_B]
+    out = np.empty((a.shape[0], ob.size))
+    for i in range(a.shape[0]):
+        for n in range(ob.size):
+            u, v, r = b[i] - a[i], ob.d[n] - ob.c[n], a[i] - ob.c[n]
+
+            def f(x, u=u, v=v, r=r):
+                g = r + x[0] * u - x[1] * v
+                return g @ g, np.array([2.0 * (u @ g), -2.0 * (v @ g)])
+
+            sol = minimize(f, (0.5, 0.5), jac=True, method="L-BFGS-B", bounds=[(0.0, 1.0), (0.0, 1.0)],
+                           options={"ftol": 1e-14, "gtol": 1e-10, "maxiter": 200})
+            out[i, n] = math.sqrt(max(float(sol.fun), 0.0))
+    return out
+
+
+def live_distance_timings(repeats: int):
+    """An ``on_step`` hook timing, on the live world, the kernel vs PyBullet's queries for one robot."""
+    import pybullet as p
+
+    times: dict[str, list[float]] = {"segment kernel (7 x M pairs)": [],
+                                     "getClosestPoints, whole bodies": [],
+                                     "ground truth, branch and bound": []}
+    names = list(times)
+    counter = [0]
+
+    def on_step(world, step: RobotStep) -> None:
+        i, state, obstacles = step.robot_index, step.state, step.obstacles
+        body = world.robot_bodies[i]
+        others = [h.body for h in world.humans] + [b for j, b in enumerate(world.robot_bodies) if j != i]
+
+        def kernel() -> None:
+            kp = state.keypoints
+            segment_distance(kp[_A][:, None], kp[_B][:, None], obstacles.c[None], obstacles.d[None], check=False)
+
+        def whole_bodies() -> None:
+            for other in others:
+                min((pt[8] for pt in p.getClosestPoints(body, other, 3.0, physicsClientId=world.client)),
+                    default=np.inf)
+
+        def branch_and_bound() -> None:
+            world._robot_boxes = [None] * world.n_robots  # fresh link boxes, as at the first query of a step
+            for human in world.humans:
+                human._aabbs = None
+            world.ground_truth(i)
+
+        fns = {names[0]: kernel, names[1]: whole_bodies, names[2]: branch_and_bound}
+        for r in range(repeats):
+            order = names[(counter[0] + r) % 3:] + names[: (counter[0] + r) % 3]
+            for name in order:
+                start = time.perf_counter()
+                fns[name]()
+                times[name].append(time.perf_counter() - start)
+        counter[0] += 1
+
+    return on_step, times
+
+
+# -- the filter's stages -------------------------------------------------------------------------------------
+def stage_methods(filt: SafetyFilter, steps: list[RobotStep]):
+    cfg, dt = filt.config, filt.dt
+    items = []
+    for st in steps:
+        pairs = pair_geometry(st.state, st.obstacles, st.nu_ref, cfg.d_min, dt, cfg.k_max)
+        rows = select_rows(pairs.distance, pairs.k, st.obstacles.body, cfg)
+        items.append((st, pairs, rows, filt._barrier(pairs, rows, st.state),
+                      action_bounds(st.state.q[3:], dt, filt.robot), filt._dclf(st.state, st.target)))
+
+    def qp(item):
+        st, _, _, barrier, (lo, hi), dclf = item
+        return solve_safety_qp(st.nu_ref, filt.weights, lo, hi, barrier, dclf, cfg.beta, cfg.relax_weight,
+                               cfg.solver, cfg.active_tol)
+
+    methods = {
+        "segment distances": lambda item: kernel_distances(item[0]),
+        "pair geometry": lambda item: pair_geometry(item[0].state, item[0].obstacles, item[0].nu_ref, cfg.d_min,
+                                                    dt, cfg.k_max),
+        "threat index": lambda item: threat_index(item[1].p, item[1].q, item[1].v_robot, item[1].v_obstacle,
+                                                  cfg.d_min, dt, cfg.k_max, check=False),
+        "selection": lambda item: select_rows(item[1].distance, item[1].k, item[0].obstacles.body, cfg),
+        "rows": lambda item: (filt._barrier(item[1], item[2], item[0].state),
+                              action_bounds(item[0].state.q[3:], dt, filt.robot), filt._dclf(item[0].state,
+                                                                                             item[0].target)),
+        "qp": qp,
+        "step (total)": lambda item: filt(item[0].state, item[0].obstacles, item[0].nu_ref, item[0].target),
+    }
+    return methods, items
+
+
+def recorded_qps(filt: SafetyFilter, steps: list[RobotStep]) -> list[tuple]:
+    """The QPs of the recorded steps that need a solver: (nu_ref, lower, upper, barrier, dclf)."""
+    cfg, dt = filt.config, filt.dt
+    qps = []
+    for st in steps:
+        pairs = pair_geometry(st.state, st.obstacles, st.nu_ref, cfg.d_min, dt, cfg.k_max)
+        rows = select_rows(pairs.distance, pairs.k, st.obstacles.body, cfg)
+        barrier = filt._barrier(pairs, rows, st.state)
+        lo, hi = action_bounds(st.state.q[3:], dt, filt.robot)
+        dclf = filt._dclf(st.state, st.target)
+        if solve_safety_qp(st.nu_ref, filt.weights, lo, hi, barrier, dclf, cfg.beta, cfg.relax_weight,
+                           "quadprog").solver != "none":
+            qps.append((st.nu_ref, lo, hi, barrier, dclf))
+    return qps
+
+
+def qp_backends(filt: SafetyFilter, qps: list[tuple], passes: int) -> dict[str, dict]:
+    cfg = filt.config
+
+    def runner(name: str):
+        def run(qp):
+            nu_ref, lo, hi, barrier, dclf = qp
+            return solve_safety_qp(nu_ref, filt.weights, lo, hi, barrier, dclf, cfg.beta, cfg.relax_weight, name,
+                                   cfg.active_tol)
+        return run
+
+    methods = {name: runner(name) for name in BACKENDS}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        results = {name: [fn(qp) for qp in qps] for name, fn in methods.items()}
+        times = interleaved(methods, qps, passes)
+    reference = results["quadprog"]
+    out = {}
+    for name in BACKENDS:
+        res = results[name]
+        out[name] = {**summary(times[name]),
+                     "max_abs_diff_vs_quadprog": max((float(np.abs(r.action - q.action).max())
+                                                      for r, q in zip(res, reference)), default=0.0),
+                     "status_differs_from_quadprog": sum(r.status != q.status for r, q in zip(res, reference)),
+                     "relaxed": sum(r.status == "relaxed" for r in res),
+                     "failed": sum(r.status == "failed" for r in res)}
+    return out
+
+
+def print_table(title: str, rows: dict[str, dict], base: str | None = None, extra: tuple[str, ...] = ()) -> None:
+    print(f"\n== {title} ==")
+    head = f"{'':38s} {'median us':>10s} {'p99 us':>10s}"
+    if base:
+        head += f" {'x ' + base[:14]:>17s}"
+    for key in extra:
+        head += f" {key:>14s}"
+    print(head)
+    for name, row in rows.items():
+        line = f"{name:38s} {row['median_us']:10.1f} {row['p99_us']:10.1f}"
+        if base:
+            line += f" {row['median_us'] / rows[base]['median_us']:17.2f}"
+        for key in extra:
+            value = row.get(key)
+            line += f" {value:14.3g}" if isinstance(value, float) else f" {value!s:>14s}"
+        print(line)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="a 100-step episode, fewer passes (about 20 s)")
+    parser.add_argument("--passes", type=int, default=None, help="interleaved passes over the recorded steps")
+    parser.add_argument("--scipy-steps", type=int, default=None, help="robot steps timed with the scipy route")
+    parser.add_argument("--out", default=None)
+    args = parser.parse_args()
+    passes = args.passes or (3 if args.quick else 7)
+    scipy_steps = args.scipy_steps or (3 if args.quick else 12)
+    started = time.time()
+    report: dict = {"machine_start": machine(), "quick": args.quick, "passes": passes}
+
+    on_step, live = live_distance_timings(repeats=1 if args.quick else 3)
+    steps = record_paper_episode(max_steps=100 if args.quick else None, on_step=on_step)
+    n_obstacles = sorted({st.obstacles.size for st in steps})
+    print(f"recorded {len(steps)} robot steps of the paper scenario (obstacle segments per robot: {n_obstacles}; "
+          f"7 robot segments)")
+    report["robot_steps"] = len(steps)
+    report["obstacle_segments"] = n_obstacles
+
+    # 1. Stages, for the shield and for the paper agent's filter (with the DCLF row).
+    report["stages"] = {}
+    configs = {"threat shield (ShieldConfig())": ShieldConfig(mode="threat"),
+               "paper agent (threat + DCLF)": ShieldConfig(mode="threat", use_dclf=True)}
+    for label, cfg in configs.items():
+        filt = SafetyFilter(cfg)
+        methods, items = stage_methods(filt, steps)
+        cpu: dict[str, list[float]] = {}
+        times = interleaved(methods, items, passes, cpu=cpu)
+        rows = {name: summary(t) for name, t in times.items()}
+        for name, row in rows.items():
+            row["cpu_median_us"] = float(np.median(cpu[name]) * 1e6)
+            row["cpu_p99_us"] = float(np.percentile(cpu[name], 99) * 1e6)
+        solved = sum(filt(st.state, st.obstacles, st.nu_ref, st.target).qp.solver != "none" for st in steps)
+        rows["step (total)"]["qp_solved_fraction"] = solved / len(steps)
+        print_table(f"{label}, solver {cfg.solver!r}: per robot step ({len(steps)} steps x {passes} passes; "
+                    f"a solver runs on {solved / len(steps):.0%} of them)", rows, base="step (total)",
+                    extra=("cpu_median_us", "cpu_p99_us"))
+        report["stages"][label] = {"solver": cfg.solver, "stages": rows}
+
+    # 2a. Distances: kernel vs program (16) pair by pair with scipy, on evenly spaced steps.
+    subset = [steps[k] for k in np.linspace(0, len(steps) - 1, scipy_steps).round().astype(int)]
+    times = interleaved({"segment kernel": kernel_distances, "scipy L-BFGS-B pair by pair": scipy_distances},
+                        subset, passes=1, warmup=0)
+    agree = max(float(np.abs(scipy_distances(st) - kernel_distances(st)).max()) for st in subset[:2])
+    dist_rows = {name: summary(t) for name, t in times.items()}
+    kernel_us = dist_rows["segment kernel"]["median_us"]
+    scipy_us = dist_rows["scipy L-BFGS-B pair by pair"]["median_us"]
+    shield_rows = report["stages"]["threat shield (ShieldConfig())"]["stages"]
+    step_us = shield_rows["step (total)"]["median_us"]
+    paper_style_step = scipy_us + step_us - shield_rows["segment distances"]["median_us"]
+    print_table(f"distances of one robot step ({7 * steps[0].obstacles.size} pairs), {len(subset)} steps; "
+                f"max |d_scipy - d_kernel| = {agree:.1e} m", dist_rows, base="segment kernel")
+    print(f"paper-style shield step (scipy distances + the rest of the step): {paper_style_step / 1e3:.1f} ms "
+          f"= {paper_style_step / step_us:.0f} x our step ({step_us:.0f} us); distances alone "
+          f"{scipy_us / kernel_us:.0f} x")
+    report["distances_vs_scipy"] = {"rows": dist_rows, "max_abs_diff_m": agree,
+                                    "kernel_speedup": scipy_us / kernel_us,
+                                    "paper_style_step_us": paper_style_step,
+                                    "step_speedup": paper_style_step / step_us}
+
+    # 2b. Distances: kernel vs PyBullet's queries, on the live world at every recorded step.
+    live_rows = {name: summary(t) for name, t in live.items()}
+    print_table("distances of one robot step on the live world: segment model vs PyBullet collision shapes",
+                live_rows, base="segment kernel (7 x M pairs)")
+    report["distances_vs_pybullet"] = live_rows
+
+    # 3. QP backends on the recorded QPs that need a solver.
+    report["qp_backends"] = {}
+    for label, cfg in configs.items():
+        filt = SafetyFilter(cfg)
+        qps = recorded_qps(filt, steps)
+        rows = qp_backends(filt, qps, passes)
+        fastest = min(rows, key=lambda n: rows[n]["median_us"])
+        print_table(f"QP backends, {label}: {len(qps)} recorded QPs that need a solver", rows, base=fastest,
+                    extra=("max_abs_diff_vs_quadprog", "status_differs_from_quadprog", "relaxed"))
+        report["qp_backends"][label] = {"qps": len(qps), "rows": rows, "fastest": fastest}
+    agreeing = [n for n in BACKENDS if all(r["rows"][n]["status_differs_from_quadprog"] == 0
+                                           and r["rows"][n]["max_abs_diff_vs_quadprog"] < 1e-5
+                                           and r["rows"][n]["failed"] == 0
+                                           for r in report["qp_backends"].values())]
+    choice = min(agreeing, key=lambda n: sum(r["rows"][n]["median_us"] for r in report["qp_backends"].values()))
+    print(f"\nfastest backend that agrees with quadprog on every recorded QP: {choice!r} "
+          f"(ShieldConfig.solver default: {ShieldConfig().solver!r})")
+    report["fastest_agreeing_backend"] = choice
+    report["default_solver"] = ShieldConfig().solver
+    report["machine_end"] = {"load_average_1_5_15": list(__import__("os").getloadavg())}
+    report["seconds"] = time.time() - started
+    print(f"wrote {write_json('bench_shield', report, args.out)} ({report['seconds']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
