@@ -19,6 +19,7 @@ from agents.base import Agent
 from cbf_gym.config import NominalConfig, RobotConfig, ShieldConfig
 from cbf_gym.nominal import nominal_action
 from cbf_gym.safety_filter import SafetyFilter
+from cbf_gym.tracking import TrackedWorld
 
 __all__ = ["NominalAgent", "DCBFAgent", "RandomAgent"]
 
@@ -53,12 +54,18 @@ class DCBFAgent(NominalAgent):
         self.shield = replace(base, mode=mode)
         self.name = mode if mode != "threat" else "paper"
         self.filter = SafetyFilter(self.shield, self.robot, dt)
+        self.tracked = TrackedWorld(self.shield.lost_track_speed, self.shield.lost_track_reach)
+
+    def reset(self, seed: int | None = None) -> None:
+        self.tracked.reset()
 
     def act(self, observation: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        world = info["world"]
+        # Lost human tracks are held and aged as in the shields (cbf_gym.tracking, docs/safety.md).
+        world, tracks = self.tracked(info["world"])
         i = info.get("robot_index", self.robot_index)
-        nu_ref = self.reference(info)
-        obstacles = world.obstacles(i, include_robots=self.shield.include_other_robots)
+        nu_ref = np.zeros(self.robot.action_limits.size) if tracks["unknown_humans"] else self.reference(info)
+        obstacles = world.obstacles(i, include_robots=self.shield.include_other_robots,
+                                    lost_track_speed=self.shield.lost_track_speed)
         self.last = self.filter(world.robots[i], obstacles, nu_ref, target=world.targets[i])
         return self.last.action
 

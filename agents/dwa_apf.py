@@ -28,6 +28,7 @@ import numpy as np
 from agents.base import Agent
 from cbf_gym.config import APFConfig, DWAConfig, RobotConfig
 from cbf_gym.kinematics import mecanum_jacobian
+from cbf_gym.tracking import TrackedWorld
 
 __all__ = ["DWAAPFAgent"]
 
@@ -52,9 +53,13 @@ class DWAAPFAgent(Agent):
         self.jc = mecanum_jacobian(self.robot)
         self.jc_pinv = np.linalg.pinv(self.jc)
         self.limits = self.robot.action_limits
+        self.tracked = TrackedWorld()
+
+    def reset(self, seed: int | None = None) -> None:
+        self.tracked.reset()
 
     def act(self, observation: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        world = info["world"]
+        world, _ = self.tracked(info["world"])  # lost human tracks: the last known positions (no margin)
         i = info.get("robot_index", self.robot_index)
         state = world.robots[i]
         target = world.targets[i][:3, 3]
