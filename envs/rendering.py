@@ -11,7 +11,7 @@ import pybullet as p
 __all__ = ["render_rgb", "write_video"]
 
 #: Camera that frames the paper's 8 x 8 m scene from above and to the side.
-CAMERA = dict(target=(0.0, 0.0, 0.4), distance=10.5, yaw=30.0, pitch=-55.0, fov=55.0)
+CAMERA = dict(target=(0.3, 0.0, 0.0), distance=9.5, yaw=0.0, pitch=-65.0, fov=55.0)
 
 
 def render_rgb(world, width: int = 480, height: int = 360) -> np.ndarray:
