@@ -82,7 +82,7 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
         for i, a in enumerate(names):
             agents[a].reset(seed=seed * 100 + i)
         obs, infos = env.reset(seed=seed, options=options)
-        trace = {a: {k: [] for k in ("distances", "min_distance", "min_distance_truth", "goal_distance",
+        trace = {a: {k: [] for k in ("distances", "min_distance", "min_distance_truth", "robot_distance_truth", "goal_distance",
                                      "collision", "platform_xy", "robot_speed", "step_time", "intervened",
                                      "correction", "status")} for a in names}
         frames = [env.render()] if video else []
@@ -106,6 +106,7 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
                 tr["distances"].append(info["distances"].tolist())
                 tr["min_distance"].append(info["min_distance"])
                 tr["min_distance_truth"].append(info["min_distance_truth"])
+                tr["robot_distance_truth"].append(info["min_distance_robot_truth"])
                 tr["goal_distance"].append(info["goal_distance"])
                 tr["collision"].append(info["collision"])
                 tr["platform_xy"].append(state.q[:2].tolist())
@@ -123,6 +124,10 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
                 platform_xy=np.asarray(tr["platform_xy"]).reshape(-1, 2), robot_speed=np.asarray(tr["robot_speed"]),
                 step_time=np.asarray(tr["step_time"]), intervened=tr["intervened"] or None,
                 correction=np.asarray(tr["correction"]) if tr["correction"] else None, qp_status=tr["status"])
+            robot_truth = np.asarray(tr["robot_distance_truth"])
+            metrics["min_distance_robot_truth"] = float(robot_truth.min()) if robot_truth.size else float("inf")
+            metrics["collision_robot"] = bool(np.any(robot_truth <= config.collision_margin))
+            metrics["collision_human"] = bool(np.any(np.asarray(tr["min_distance_truth"]) <= config.collision_margin))
             rows.append({"agent": agent_name, "scenario": scenario, "seed": seed, "robot": i, **metrics})
         return {"rows": rows, "trace": trace, "frames": frames}
     finally:
@@ -147,10 +152,10 @@ def _fmt(value: Any, digits: int = 3) -> str:
 
 def summary_table(rows: list[dict]) -> str:
     """Markdown table aggregated over seeds, per agent and robot."""
-    header = ("| agent | robot | episodes | success | collision | violation | mean steps to goal | "
+    header = ("| agent | robot | episodes | success | collision | with a human | violation | mean steps to goal | "
               "min dist (model) | min dist (truth) | intervention | QP infeasible | step ms (median) | "
               "step ms (p99) |")
-    lines = [header, "|" + "---|" * 13]
+    lines = [header, "|" + "---|" * 14]
     agents = list(dict.fromkeys(r["agent"] for r in rows))
     robots = sorted({r["robot"] for r in rows})
     for agent in agents:
@@ -161,7 +166,7 @@ def summary_table(rows: list[dict]) -> str:
             g = aggregate(sel)
             lines.append(
                 f"| {agent} | {robot} | {g['episodes']} | {_fmt(g['success_rate'], 2)} | "
-                f"{_fmt(g['collision_rate'], 2)} | {_fmt(g['violation_rate'], 2)} | "
+                f"{_fmt(g['collision_rate'], 2)} | {_fmt(g['human_collision_rate'], 2)} | {_fmt(g['violation_rate'], 2)} | "
                 f"{_fmt(g['mean_steps_to_goal'], 1)} | {_fmt(g['min_distance'])} | "
                 f"{_fmt(g['min_distance_truth'])} | {_fmt(g['intervention_rate'], 2)} | "
                 f"{g['qp_infeasible_steps']} | {_fmt(g['step_time_ms_median'], 2)} | "

@@ -87,6 +87,7 @@ def aggregate(rows: list[dict]) -> dict:
         "episodes": len(rows),
         "success_rate": len(reached) / len(rows),
         "collision_rate": float(np.mean([r["collision"] for r in rows])),
+        "human_collision_rate": float(np.mean([r.get("collision_human", r["collision"]) for r in rows])),
         "violation_rate": float(np.mean([r["violation_steps"] > 0 for r in rows])),
         "violation_steps_mean": float(np.mean([r["violation_steps"] for r in rows])),
         "mean_steps_to_goal": float(np.mean([r["steps_to_goal"] for r in reached])) if reached else None,
