@@ -66,7 +66,6 @@ __all__ = [
     "MobileManipulator",
     "segment_point_jacobian",
     "integrate",
-    "velocity_bounds",
 ]
 
 N_Q = 10  #: generalised coordinates (x, y, theta, q1..q7)
@@ -702,30 +701,3 @@ def integrate(q: np.ndarray, nu: np.ndarray, dt: float, cfg: RobotConfig,
     limit = _arm_position_limits(cfg)
     out[3:] = np.minimum(np.maximum(q[3:] + nu[4:] * dt, -limit), limit)  # np.clip, without its wrapper
     return out
-
-
-def velocity_bounds(q: np.ndarray, dt: float, cfg: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
-    r"""Box bounds on the action: speed limits intersected with the position limits one step ahead.
-
-    .. math:: \max\bigl(-\bar w, \tfrac{-q_{lim} - q}{\delta_t}\bigr) \le w \le
-              \min\bigl(\bar w, \tfrac{q_{lim} - q}{\delta_t}\bigr), \qquad |u_i| \le \bar u
-
-    Each bound is clipped to :math:`[-\bar w, \bar w]`, so ``lower <= upper``
-    always, 0 is inside whenever q is within its limits, and a joint found
-    beyond a limit may only move back.
-
-    Args:
-        q: Generalised coordinates, shape (10,).
-        dt: Period (s).
-        cfg: Robot limits.
-
-    Returns:
-        ``(lower, upper)``, each shape (11,) (rad/s).
-    """
-    q = _vector("q", q, N_Q)
-    dt = _positive("dt", dt)
-    speed, limit = cfg.arm_speed_limits, cfg.arm_position_limits
-    wheel = np.full(4, cfg.wheel_speed_limit)
-    lower = np.concatenate([-wheel, np.clip((-limit - q[3:]) / dt, -speed, speed)])
-    upper = np.concatenate([wheel, np.clip((limit - q[3:]) / dt, -speed, speed)])
-    return lower, upper

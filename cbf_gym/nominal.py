@@ -36,7 +36,8 @@ from __future__ import annotations
 import numpy as np
 
 from cbf_gym.config import NominalConfig, RobotConfig
-from cbf_gym.kinematics import RobotState, velocity_bounds
+from cbf_gym.kinematics import RobotState
+from cbf_gym.limits import action_bounds
 from cbf_gym.se3 import pose_from_rotvec_position, se3_inverse, se3_log
 
 __all__ = ["target_pose", "pose_error", "goal_distance", "nominal_action"]
@@ -84,7 +85,7 @@ def nominal_action(state: RobotState, target: np.ndarray, robot_cfg: RobotConfig
     Without ``dt`` this is eq. 7 as written: the damped weighted
     pseudo-inverse, then uniform scaling to the speed limits. With the
     control period ``dt`` the action also respects the arm position limits
-    one step ahead (:func:`cbf_gym.kinematics.velocity_bounds`, the same
+    one step ahead (:func:`cbf_gym.limits.action_bounds`, the same
     bounds as the QP): a joint whose velocity would leave its bounds is
     clamped to the bound and the task is re-solved with the remaining joints
     (the clamping loop of Baerlocher & Boulic 2004, a simple form of
@@ -113,7 +114,7 @@ def nominal_action(state: RobotState, target: np.ndarray, robot_cfg: RobotConfig
     task = weight * twist
     damping = cfg.damping ** 2 * np.eye(6)
     if dt is not None:
-        lower, upper = velocity_bounds(state.q, dt, robot_cfg)
+        lower, upper = action_bounds(state.q[3:], dt, robot_cfg)
     free = np.ones(limits.size, dtype=bool)
     clamped = np.zeros(limits.size)  # velocities of the clamped joints (zero where free)
     for _ in range(limits.size):

@@ -19,8 +19,7 @@ import pytest
 from cbf_gym.config import RobotConfig
 from cbf_gym.kinematics import (JOINT_NAMES, OBJECT_NAMES, SEGMENT_ENDPOINTS, SEGMENT_OBJECT, MobileManipulator,
                                 integrate, load_robot, mecanum_jacobian, mobile_manipulator_urdf,
-                                platform_velocity_map, robot_links, segment_point_jacobian, set_robot_state,
-                                velocity_bounds)
+                                platform_velocity_map, robot_links, segment_point_jacobian, set_robot_state)
 from cbf_gym.se3 import se3_inverse, se3_log
 
 CFG = RobotConfig()
@@ -263,22 +262,6 @@ def test_integrate_arm_and_limits() -> None:
     assert -np.pi <= yaw < np.pi  # wrapped
 
 
-def test_velocity_bounds_contain_zero_and_respect_position_limits() -> None:
-    dt = 0.1
-    speed = CFG.arm_speed_limits
-    for q in list(_random_q(50)) + [np.concatenate([np.zeros(3), LIMITS]), np.concatenate([np.zeros(3), -LIMITS])]:
-        lower, upper = velocity_bounds(q, dt, CFG)
-        assert np.all(lower <= 0) and np.all(upper >= 0)
-        np.testing.assert_allclose(lower[:4], -CFG.wheel_speed_limit)
-        np.testing.assert_allclose(upper[:4], CFG.wheel_speed_limit)
-        assert np.all(upper[4:] <= speed) and np.all(lower[4:] >= -speed)
-        assert np.all(q[3:] + upper[4:] * dt <= LIMITS + 1e-12)
-        assert np.all(q[3:] + lower[4:] * dt >= -LIMITS - 1e-12)
-    q = np.concatenate([np.zeros(3), LIMITS + 0.5])  # beyond the limit: may only move back
-    lower, upper = velocity_bounds(q, dt, CFG)
-    assert np.all(lower[4:] <= upper[4:]) and np.all(upper[4:] < 0)
-
-
 # -- validation -----------------------------------------------------------------
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
 def test_bad_input_raises_naming_the_argument(model: MobileManipulator, bad: float) -> None:
@@ -303,8 +286,6 @@ def test_wrong_shapes_and_periods_raise(model: MobileManipulator, bullet) -> Non
         integrate(np.zeros(10), np.zeros(10), 0.1, CFG)
     with pytest.raises(ValueError, match="dt"):
         integrate(np.zeros(10), np.zeros(11), 0.0, CFG)
-    with pytest.raises(ValueError, match="dt"):
-        velocity_bounds(np.zeros(10), -0.1, CFG)
     with pytest.raises(ValueError, match="method"):
         integrate(np.zeros(10), np.zeros(11), 0.1, CFG, method="rk4")  # type: ignore[arg-type]
     client, body, joints, _ = bullet

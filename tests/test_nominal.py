@@ -7,7 +7,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from cbf_gym.config import NominalConfig, RobotConfig
-from cbf_gym.kinematics import MobileManipulator, integrate, velocity_bounds
+from cbf_gym.kinematics import MobileManipulator, integrate
+from cbf_gym.limits import action_bounds
 from cbf_gym.nominal import goal_distance, nominal_action, pose_error, target_pose
 from cbf_gym.se3 import se3_exp
 
@@ -89,7 +90,7 @@ def test_action_respects_position_bounds_given_dt(model: MobileManipulator) -> N
         st = model.forward(q)
         target = target_pose(np.concatenate([RNG.normal(size=3), RNG.uniform(-3, 3, 2), [1.0]]))
         nu = nominal_action(st, target, ROBOT, NOMINAL, dt=DT)
-        lower, upper = velocity_bounds(q, DT, ROBOT)
+        lower, upper = action_bounds(q[3:], DT, ROBOT)
         assert np.all(nu >= lower - 1e-12) and np.all(nu <= upper + 1e-12)
 
 
