@@ -28,12 +28,14 @@ robot closed), ``human`` (the robot did not, the human did), ``beyond_evasion``
 
 Episodes are appended to ``--log`` (JSON lines) as they finish; a rerun
 skips the episodes already there, so the campaign can be stopped and resumed.
+A finished run gzips the log (``<log>.gz``, which a later run resumes from).
 The report goes to ``--summary`` (JSON) and ``--figures``.
 """
 
 from __future__ import annotations
 
 import argparse
+import gzip
 import json
 import os
 import sys
@@ -179,10 +181,16 @@ def make_jobs(policies, modes, named_seeds: int, random_seeds: int, max_steps: i
     return jobs
 
 
+def _gz(path: Path) -> Path:
+    return path.with_name(path.name + ".gz")
+
+
 def load_log(path: Path) -> dict[str, dict]:
+    """Episodes of the log (JSON lines), or of its gzipped copy when only that exists."""
     done: dict[str, dict] = {}
-    if path.exists():
-        for line in path.read_text().splitlines():
+    text = path.read_text() if path.exists() else gzip.open(_gz(path), "rt").read() if _gz(path).exists() else ""
+    if text:
+        for line in text.splitlines():
             try:
                 rec = json.loads(line)
             except json.JSONDecodeError:  # a line cut short by an interrupted run: that episode runs again
@@ -192,6 +200,8 @@ def load_log(path: Path) -> dict[str, dict]:
 
 
 def run_campaign(jobs: list[tuple], log: Path, workers: int) -> None:
+    if not log.exists() and _gz(log).exists():  # resume from the committed copy
+        log.write_bytes(gzip.decompress(_gz(log).read_bytes()))
     done = load_log(log)
     todo = [j for j in jobs if job_key(*j[:4]) not in done]
     print(f"{len(jobs)} episodes, {len(jobs) - len(todo)} already in {log}, {len(todo)} to run", flush=True)
@@ -418,6 +428,9 @@ def main(argv: list[str] | None = None) -> None:
                          args.named_seeds, args.random_seeds, args.max_steps, args.random_max_steps,
                          args.random_seeds_other)
         run_campaign(jobs, log, args.workers)
+        # The complete log is kept gzipped (about 5x smaller); a later run resumes from it.
+        _gz(log).write_bytes(gzip.compress(log.read_bytes(), 9))
+        log.unlink()
     report(log, Path(args.summary), Path(args.figures))
 
 

@@ -44,7 +44,7 @@ if str(ROOT) not in sys.path:
 from cbf_gym.violations import CLOSING_TOL, closing_speeds  # noqa: E402
 
 CATEGORIES = ("relaxed", "no row", "human moved otherwise", "linearisation")
-SHIELD_MODES = ("threat", "proximity", "blend", "all")
+SHIELD_MODES = ("threat", "proximity", "blend", "all", "per_body_margin")
 
 
 def _pair(state, obstacles, nu, i: int, n: int, cfg, dt: float) -> dict[str, Any]:
@@ -137,9 +137,10 @@ def _job(args: tuple) -> dict[str, Any]:
 
 def pick(log: Path, per_mode: int) -> list[tuple]:
     """Up to ``per_mode`` shielded episodes per mode with a robot-caused step below D_min, contacts first."""
+    from experiments.adversarial_campaign import load_log
+
     candidates = []
-    for line in log.read_text().splitlines():
-        rec = json.loads(line)
+    for rec in load_log(log).values():
         row0 = rec["rows"][0]
         if row0["mode"] == "none" or not any(r["classes"].get("robot", 0) for r in rec["rows"]):
             continue

@@ -155,9 +155,13 @@ def _k(p, q, vr, vh, d_min=D_MIN, dt=DT):
 
 def _off_tangent(p, q, vr, vh) -> bool:
     # k_I = |v| dt / (d cos theta) jumps from 0 (cos <= 0) to the cap as cos -> 0+ (eq. 25 with the spec's
-    # receding rule): a rounding-level change of the frame can flip a tangential motion. Keep clear of it.
+    # receding rule): a rounding-level change of the frame can flip a tangential motion. Keep clear of it,
+    # and of relative speeds near the absolute rest tolerance v_tol (1e-9 m/s), which no rescaling keeps.
     v, w = vr - vh, q - p
-    return abs(float(v @ w)) > 1e-6 * float(np.linalg.norm(v) * np.linalg.norm(w)) or float(np.linalg.norm(v)) < 1e-12
+    speed = float(np.linalg.norm(v))
+    if speed == 0.0:
+        return True
+    return speed > 1e-4 and abs(float(v @ w)) > 1e-6 * speed * float(np.linalg.norm(w))
 
 
 @SETTINGS
