@@ -1,27 +1,45 @@
 """Train a Stable-Baselines3 agent on MobileCBF-v0, with or without the safety shield.
 
-    python train.py --algo ppo --shield threat --timesteps 200000 --out runs/ppo_threat
+    python train.py --algo ppo --shield threat --timesteps 300000 --out runs/ppo_threat
+    python train.py --algo ppo --shield none --multi-agent --out runs/ppo_shared
 
-Reads top to bottom: flags, env factory, model, callbacks, learn, save. Every
-hyper-parameter is a flag with its default shown by ``--help``.
+Reads top to bottom: flags, env pipeline, multi-agent VecEnv, callbacks, model,
+outputs, ``main``. Every hyper-parameter is a flag; ``--help`` shows its default.
 
-Pipeline of one training env (innermost first): ``MobileCBF-v0`` (the
-learner drives ``robot_0``; ``robot_1`` follows ``--co-agent``) ->
-``SafetyShield`` (``--shield``) -> intervention penalty (``--intervention-
-penalty`` x the shield's correction) -> episode statistics (``is_success``,
-episode cost) -> actions rescaled to [-1, 1] -> SB3 ``Monitor``.
+Pipeline of one training env (innermost first):
+
+1. ``MobileCBF-v0``: the learner drives ``robot_0``; the other robot follows
+   ``--co-agent`` (``none``: it stands still);
+2. ``SafetyShield`` (``--shield``, default :data:`shields.DEFAULT_MODE`): the
+   policy's action is projected through the DCBF QP before it reaches the world;
+3. ``InterventionPenalty``: reward -= ``--intervention-penalty`` x the shield's
+   correction :math:`\\|W(\\nu - \\nu_{ref})\\|`;
+4. ``EpisodeStats``: ``is_success``, ``episode_cost``, ``final_goal_distance``; drops the heavy
+   ``info["world"]`` and keeps ``applied_action`` (what the world applied);
+5. ``RescaleAction``: the policy acts in [-1, 1], mapped to the joint limits;
+6. SB3 ``Monitor`` (episode return, length, success, cost to ``monitor/*.csv``);
+
+then the VecEnv (``DummyVecEnv``, or ``SubprocVecEnv`` for ``--n-envs`` > 1)
+and ``VecNormalize`` (observations, ``--normalize-obs``; training rewards,
+``--normalize-reward``).
 
 ``--multi-agent`` trains one policy shared by all robots on the PettingZoo
-env instead (parameter sharing: every robot is one slot of a VecEnv).
+env instead (parameter sharing, :class:`SharedPolicyVecEnv`).
 
-Writes to ``--out``: ``model.zip``, ``config.json``, ``monitor/`` CSVs,
-``evaluations.npz`` (EvalCallback on held-out test seeds) and
-``learning_curve.png`` (return, success rate and cost rate against steps).
+Writes to ``--out``: ``model.zip``, ``obs_norm.npz`` (observation mean and
+variance; :class:`agents.sb3_agent.SB3Agent` applies them), ``config.json``
+(the flags, throughput, wall time, the shield audit), ``monitor/*.monitor.csv``,
+``progress.csv`` (SB3's logger; TensorBoard files too when it is installed),
+``evaluations.npz`` and ``evaluations_safety.npz`` (EvalCallback on held-out
+``TEST_SEEDS``) and ``learning_curve.png`` (return, success rate, cost rate and
+final goal distance against steps).
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import importlib.util
 import json
 import time
 from pathlib import Path
@@ -29,55 +47,126 @@ from typing import Any
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.vec_env import VecEnv
 
 import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
-from cbf_gym.config import SHIELD_MODES, WorldConfig
+from cbf_gym.config import SHIELD_MODES, RewardConfig, WorldConfig
 from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
 
 ALGOS = ("ppo", "sac")
 SHIELDS = ("none",) + SHIELD_MODES
+INFO_KEYWORDS = ("is_success", "episode_cost", "final_goal_distance")  # extra Monitor columns
 
 
+# ---------------------------------------------------------------------------------------------- flags
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     from shields import DEFAULT_MODE
 
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    reward, world = RewardConfig(), WorldConfig()
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--algo", default="ppo", help=f"one of {', '.join(ALGOS)}")
     p.add_argument("--shield", default=DEFAULT_MODE, help=f"one of {', '.join(SHIELDS)}")
-    p.add_argument("--timesteps", type=int, default=200_000, help="environment steps of training")
-    p.add_argument("--n-envs", type=int, default=2, help="parallel training envs")
-    p.add_argument("--vec-env", default="subproc", choices=("subproc", "dummy"), help="SB3 VecEnv class")
+    p.add_argument("--timesteps", type=int, default=300_000,
+                   help="env steps of training (robot steps with --multi-agent)")
+    p.add_argument("--n-envs", type=int, default=1, help="parallel training envs")
+    p.add_argument("--vec-env", default="subproc", choices=("subproc", "dummy"),
+                   help="VecEnv class when --n-envs > 1")
     p.add_argument("--seed", type=int, default=0, help="seed of the model and the envs")
-    p.add_argument("--scenario", default="random", help=f"one of {', '.join(SCENARIO_NAMES)}; 'random' trains on "
-                   f"TRAIN_SEEDS {TRAIN_SEEDS.start}-{TRAIN_SEEDS.stop - 1}")
+    p.add_argument("--scenario", default="random",
+                   help=f"one of {', '.join(SCENARIO_NAMES)}; 'random' trains on TRAIN_SEEDS "
+                        f"{TRAIN_SEEDS.start}-{TRAIN_SEEDS.stop - 1}")
     p.add_argument("--co-agent", default="paper", help="agent driving the other robots ('none': they stand still)")
-    p.add_argument("--max-steps", type=int, default=WorldConfig().max_steps, help="episode limit")
-    p.add_argument("--intervention-penalty", type=float, default=0.0, help="reward -= this x shield correction")
     p.add_argument("--multi-agent", action="store_true", help="one policy shared by all robots (PettingZoo env)")
+    # the task (WorldConfig / RewardConfig fields)
+    p.add_argument("--max-steps", type=int, default=world.max_steps, help="episode limit (steps)")
+    p.add_argument("--goal-tolerance", type=float, default=world.goal_tolerance, help="success radius (m)")
+    p.add_argument("--reward-progress", type=float, default=reward.progress, help="per metre of goal distance gained")
+    p.add_argument("--reward-success", type=float, default=reward.success, help="once, on reaching the target")
+    p.add_argument("--reward-collision", type=float, default=reward.collision, help="on a ground-truth contact")
+    p.add_argument("--reward-cost", type=float, default=reward.cost, help="per step closer than D_min to a human")
+    p.add_argument("--reward-time", type=float, default=reward.time, help="per step")
+    p.add_argument("--intervention-penalty", type=float, default=0.0, help="reward -= this x shield correction")
+    # the learner
+    p.add_argument("--normalize-obs", action=argparse.BooleanOptionalAction, default=True,
+                   help="running mean/variance normalisation of observations (VecNormalize)")
+    p.add_argument("--normalize-reward", action=argparse.BooleanOptionalAction, default=True,
+                   help="training rewards scaled by the running std of the return (VecNormalize)")
+    p.add_argument("--net", default="128,128", help="hidden layer sizes of the policy and value nets")
     p.add_argument("--learning-rate", type=float, default=3e-4)
-    p.add_argument("--gamma", type=float, default=0.99)
-    p.add_argument("--n-steps", type=int, default=1024, help="PPO: rollout length per env")
-    p.add_argument("--batch-size", type=int, default=256)
+    p.add_argument("--gamma", type=float, default=0.99, help="discount")
+    p.add_argument("--batch-size", type=int, default=256, help="minibatch size")
+    p.add_argument("--n-steps", type=int, default=2048, help="PPO: rollout length per env")
     p.add_argument("--n-epochs", type=int, default=10, help="PPO: epochs per update")
+    p.add_argument("--gae-lambda", type=float, default=0.95, help="PPO: GAE lambda")
+    p.add_argument("--clip-range", type=float, default=0.2, help="PPO: policy clip range")
     p.add_argument("--ent-coef", type=float, default=0.0, help="PPO: entropy coefficient")
-    p.add_argument("--buffer-size", type=int, default=200_000, help="SAC: replay buffer")
-    p.add_argument("--learning-starts", type=int, default=2_000, help="SAC: random steps before learning")
-    p.add_argument("--net", default="256,256", help="hidden layer sizes of policy and value nets")
-    p.add_argument("--eval-freq", type=int, default=10_000, help="steps between evaluations (0: none)")
-    p.add_argument("--eval-episodes", type=int, default=5, help="held-out TEST_SEEDS episodes per evaluation")
-    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="SB3 progress bar")
+    p.add_argument("--log-std-init", type=float, default=-1.0, help="PPO: initial log std of the Gaussian policy")
+    p.add_argument("--target-kl", type=float, default=0.03, help="PPO: stop an update's epochs past this KL (0: never)")
+    p.add_argument("--max-grad-norm", type=float, default=0.5, help="gradient clipping (PPO)")
+    p.add_argument("--buffer-size", type=int, default=100_000, help="SAC: replay buffer (transitions)")
+    p.add_argument("--learning-starts", type=int, default=5_000, help="SAC: random steps before learning")
+    p.add_argument("--train-freq", type=int, default=1, help="SAC: env steps between updates")
+    p.add_argument("--gradient-steps", type=int, default=1, help="SAC: gradient steps per update")
+    p.add_argument("--tau", type=float, default=0.005, help="SAC: target network update rate")
+    # evaluation, output, machine
+    p.add_argument("--eval-freq", type=int, default=20_000, help="env steps between evaluations (0: none)")
+    p.add_argument("--eval-episodes", type=int, default=10,
+                   help="episodes per evaluation, on the last TEST_SEEDS (disjoint from evaluate.py's test:N)")
+    p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar")
+    p.add_argument("--torch-threads", type=int, default=1, help="torch CPU threads (the machine is shared)")
+    p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (1: training stats on stdout)")
     p.add_argument("--out", default=None, help="output folder (default: runs/<algo>_<shield>_<seed>)")
     args = p.parse_args(argv)
+
     if args.algo not in ALGOS:
         p.error(f"unknown algorithm {args.algo!r}; known: {', '.join(ALGOS)}")
     if args.shield not in SHIELDS:
         p.error(f"unknown shield {args.shield!r}; known: {', '.join(SHIELDS)}")
     if args.scenario not in SCENARIO_NAMES:
         p.error(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIO_NAMES)}")
+    if args.co_agent != "none":
+        from agents import make_agent
+
+        try:
+            make_agent(args.co_agent)
+        except ValueError as exc:
+            p.error(f"--co-agent: {exc}")
+    for name in ("timesteps", "n_envs", "max_steps", "batch_size", "n_steps", "eval_episodes", "torch_threads"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1")
+    if not all(x.strip().isdigit() for x in args.net.split(",")):
+        p.error(f"--net {args.net!r}: comma-separated layer sizes, e.g. 128,128")
     if args.out is None:
         args.out = f"runs/{args.algo}_{args.shield}_{args.seed}"
     return args
+
+
+def world_config(args: argparse.Namespace) -> WorldConfig:
+    reward = RewardConfig(progress=args.reward_progress, success=args.reward_success,
+                          collision=args.reward_collision, cost=args.reward_cost, time=args.reward_time)
+    return WorldConfig(max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, reward=reward)
+
+
+def train_seeds(args: argparse.Namespace) -> list[int]:
+    return list(TRAIN_SEEDS) if args.scenario == "random" else [0]
+
+
+def eval_seeds(args: argparse.Namespace) -> list[int]:
+    """The last ``--eval-episodes`` test seeds: held out from training, disjoint from ``evaluate.py --seeds test:N``."""
+    return list(TEST_SEEDS[-args.eval_episodes:]) if args.scenario == "random" else [0]
+
+
+# ---------------------------------------------------------------------------------------------- env pipeline
+def light_info(info: dict[str, Any]) -> dict[str, Any]:
+    """``info`` without the world snapshot (heavy in SB3 buffers and subprocess pipes), plus ``applied_action``."""
+    info = dict(info)
+    world = info.pop("world", None)
+    info.pop("co_agents", None)
+    if world is not None:
+        info["applied_action"] = world.robot_velocity[info["robot_index"]].copy()
+    return info
 
 
 class InterventionPenalty(gym.Wrapper):
@@ -88,34 +177,46 @@ class InterventionPenalty(gym.Wrapper):
         self.coef = coef
 
     def step(self, action):
-        obs, reward, term, trunc, info = self.env.step(action)
+        obs, reward, terminated, truncated, info = self.env.step(action)
         if self.coef and "shield" in info:
             reward -= self.coef * info["shield"]["correction"]
-        return obs, reward, term, trunc, info
+        return obs, reward, terminated, truncated, info
 
 
 class EpisodeStats(gym.Wrapper):
-    """Adds ``is_success`` (for SB3), ``episode_cost`` and ``episode_unsafe_actions`` at episode end."""
+    """At episode end ``is_success`` (read by SB3's EvalCallback), ``episode_cost`` and ``final_goal_distance``."""
 
     def reset(self, **kwargs):
         self.cost = 0.0
-        self.unsafe = 0
-        return self.env.reset(**kwargs)
+        obs, info = self.env.reset(**kwargs)
+        return obs, light_info(info)
 
     def step(self, action):
-        obs, reward, term, trunc, info = self.env.step(action)
-        self.cost += info.get("cost", 0.0)
-        info = dict(info)
-        info.pop("world", None)  # keep SB3's buffers and subprocess pipes light
-        info.pop("co_agents", None)
-        if term or trunc:
-            info["is_success"] = bool(info.get("reached", False))
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self.cost += info["cost"]
+        info = light_info(info)
+        if terminated or truncated:
+            info["is_success"] = bool(info["reached"])
             info["episode_cost"] = self.cost
-        return obs, reward, term, trunc, info
+            info["final_goal_distance"] = info["goal_distance"]
+        return obs, reward, terminated, truncated, info
 
 
-def make_env(args: argparse.Namespace, rank: int, seeds: range | list[int], monitor_dir: str | None):
-    """Factory of one training (or evaluation) env."""
+class CycleScenarios(gym.Wrapper):
+    """Evaluation: every reset plays the next of ``seeds`` (random scenario), so each evaluation sees the same set."""
+
+    def __init__(self, env: gym.Env, seeds: list[int]) -> None:
+        super().__init__(env)
+        self.seeds, self.k = list(seeds), 0
+
+    def reset(self, *, seed=None, options=None):
+        options = {**(options or {}), "scenario_seed": self.seeds[self.k % len(self.seeds)]}
+        self.k += 1
+        return self.env.reset(seed=seed, options=options)
+
+
+def make_env(args: argparse.Namespace, seeds: list[int], monitor_file: str | None, cycle: bool = False):
+    """Factory of one single-agent training (or, with ``cycle``, evaluation) env."""
 
     def _init() -> gym.Env:
         from gymnasium.wrappers import RescaleAction
@@ -123,211 +224,425 @@ def make_env(args: argparse.Namespace, rank: int, seeds: range | list[int], moni
 
         from shields import SafetyShield
 
-        co = None if args.co_agent == "none" else args.co_agent
-        env = gym.make("MobileCBF-v0", co_agent=co, scenario=args.scenario, scenario_seeds=seeds,
-                       world_config=WorldConfig(max_steps=args.max_steps), disable_env_checker=True)
+        co_agent = None if args.co_agent == "none" else args.co_agent
+        env = gym.make("MobileCBF-v0", co_agent=co_agent, scenario=args.scenario, scenario_seeds=seeds,
+                       world_config=world_config(args), disable_env_checker=True)
+        if cycle and args.scenario == "random":
+            env = CycleScenarios(env, seeds)
         if args.shield != "none":
             env = SafetyShield(env, mode=args.shield)
             env = InterventionPenalty(env, args.intervention_penalty)
         env = EpisodeStats(env)
-        env = RescaleAction(env, -1.0, 1.0)
-        env = Monitor(env, f"{monitor_dir}/{rank}" if monitor_dir else None,
-                      info_keywords=("is_success", "episode_cost"))
-        env.reset(seed=args.seed * 1000 + rank)
-        return env
+        env = RescaleAction(env, np.float32(-1.0), np.float32(1.0))
+        return Monitor(env, monitor_file, info_keywords=INFO_KEYWORDS)
 
     return _init
 
 
-def make_vec_env(args: argparse.Namespace, n: int, seeds, monitor_dir: str | None, rank0: int = 0):
+def make_vec_env(args: argparse.Namespace, n: int, seeds: list[int], monitor_dir: str | None,
+                 evaluation: bool = False) -> VecEnv:
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    fns = [make_env(args, rank0 + k, seeds, monitor_dir) for k in range(n)]
     if args.multi_agent:
-        return SharedPolicyVecEnv(args, n, seeds, rank0)
+        return SharedPolicyVecEnv(args, n, seeds, monitor_dir, cycle=evaluation)
+    fns = [make_env(args, seeds, f"{monitor_dir}/{k}" if monitor_dir else None, cycle=evaluation) for k in range(n)]
     if args.vec_env == "subproc" and n > 1:
         return SubprocVecEnv(fns, start_method="spawn")
     return DummyVecEnv(fns)
 
 
+# ---------------------------------------------------------------------------------------------- multi-agent
 class SharedPolicyVecEnv(VecEnv):
-    """Parameter sharing: every robot of ``n`` PettingZoo envs is one slot of an SB3 VecEnv.
+    """Parameter sharing: robot ``j`` of PettingZoo env ``e`` is slot ``e * R + j`` of one SB3 VecEnv.
 
-    A robot that finishes before the others reports ``done`` once, then
-    "black death" (zero observation, zero reward) until its env's episode
-    ends and every slot of the env restarts.
+    SB3 steps every slot every time. A robot that finishes before the others
+    ("black death", as in SuperSuit) reports ``done`` with its terminal
+    observation, then sees zero observations and zero rewards while the
+    others go on (its robot stands still, still an obstacle). When the env's
+    episode ends, the slot reports ``done`` a second time, without
+    ``is_success`` or ``episode``: the black-death steps form a zero-return
+    pseudo-episode that neither bootstraps into nor leaks into the next real
+    one. Then every slot of the env restarts. Episode statistics are reported
+    Monitor-style (``info["episode"]``) and written to ``monitor_dir``.
+
+    Actions are normalised to [-1, 1] and mapped to the joint limits; with a
+    shield, every robot's action goes through :class:`shields.ParallelSafetyShield`.
     """
 
-    def __init__(self, args, n, seeds, rank0):
+    def __init__(self, args: argparse.Namespace, n: int, seeds: list[int], monitor_dir: str | None = None,
+                 cycle: bool = False) -> None:
         from gymnasium import spaces
+        from stable_baselines3.common.monitor import ResultsWriter
 
         from envs.mobile_cbf_v0 import parallel_env
         from shields import ParallelSafetyShield
 
-        cfg = WorldConfig(max_steps=args.max_steps)
         self.envs = []
-        for k in range(n):
-            env = parallel_env(scenario=args.scenario, scenario_seeds=seeds, world_config=cfg)
+        for _ in range(n):
+            env = parallel_env(scenario=args.scenario, scenario_seeds=seeds, world_config=world_config(args))
             if args.shield != "none":
                 env = ParallelSafetyShield(env, mode=args.shield)
             self.envs.append(env)
         base = self.envs[0].unwrapped
         self.names = list(base.possible_agents)
-        self.limits = base.limits
-        self.seed0 = args.seed * 1000 + rank0
+        self.r = len(self.names)
+        self.limits = base.limits.astype(np.float32)
         self.coef = args.intervention_penalty
-        self.episode = 0
+        self.cycle = list(seeds) if cycle and args.scenario == "random" else None
+        self.k = 0
         obs_space = base.observation_space(self.names[0])
-        super().__init__(n * len(self.names), obs_space, spaces.Box(-1.0, 1.0, (self.limits.size,), np.float32))
+        super().__init__(n * self.r, obs_space, spaces.Box(-1.0, 1.0, self.limits.shape, np.float32))
         self._obs = np.zeros((self.num_envs,) + obs_space.shape, np.float32)
+        self._alive = np.zeros(self.num_envs, dtype=bool)
         self._ret = np.zeros(self.num_envs)
         self._len = np.zeros(self.num_envs, dtype=int)
         self._cost = np.zeros(self.num_envs)
+        self._start = time.time()
+        self.writer = (ResultsWriter(f"{monitor_dir}/0", header={"t_start": self._start}, extra_keys=INFO_KEYWORDS)
+                       if monitor_dir else None)
 
-    def _reset_env(self, e):
-        obs, _ = self.envs[e].reset(seed=self.seed0 + self.episode)
-        self.episode += 1
+    def _reset_env(self, e: int, seed: int | None = None) -> None:
+        options = None
+        if self.cycle is not None:
+            options = {"scenario_seed": self.cycle[self.k % len(self.cycle)]}
+            self.k += 1
+        obs, infos = self.envs[e].reset(seed=seed, options=options)
         for j, a in enumerate(self.names):
-            self._obs[e * len(self.names) + j] = obs[a]
+            slot = e * self.r + j
+            self._obs[slot] = obs[a]
+            self._alive[slot] = True
+            self.reset_infos[slot] = light_info(infos[a])
+            self._ret[slot] = self._len[slot] = self._cost[slot] = 0
 
-    def reset(self):
+    def reset(self) -> np.ndarray:
         for e in range(len(self.envs)):
-            self._reset_env(e)
+            self._reset_env(e, self._seeds[e * self.r])
+        self._reset_seeds()
+        self._reset_options()
         return self._obs.copy()
 
-    def step_async(self, actions):
-        self._actions = np.asarray(actions)
+    def step_async(self, actions: np.ndarray) -> None:
+        self._actions = np.clip(np.asarray(actions, dtype=np.float32), -1.0, 1.0) * self.limits
 
     def step_wait(self):
-        r_n = len(self.names)
         rewards = np.zeros(self.num_envs, np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
-        infos = [{} for _ in range(self.num_envs)]
+        infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for e, env in enumerate(self.envs):
-            acts = {a: np.clip(self._actions[e * r_n + j], -1, 1) * self.limits
-                    for j, a in enumerate(self.names) if a in env.agents}
-            obs, rew, term, trunc, inf = env.step(acts)
-            for j, a in enumerate(self.names):
-                slot = e * r_n + j
-                if a not in obs:
-                    self._obs[slot] = 0.0
+            slots = range(e * self.r, (e + 1) * self.r)
+            actions = {a: self._actions[s] for a, s in zip(self.names, slots) if self._alive[s]}
+            obs, rew, term, trunc, inf = env.step(actions)
+            for a, s in zip(self.names, slots):
+                if a not in obs:  # black death
                     continue
                 reward = rew[a]
                 if self.coef and "shield" in inf[a]:
                     reward -= self.coef * inf[a]["shield"]["correction"]
-                rewards[slot] = reward
-                self._obs[slot] = obs[a]
-                self._ret[slot] += reward
-                self._len[slot] += 1
-                self._cost[slot] += inf[a]["cost"]
+                rewards[s] = reward
+                self._ret[s] += reward
+                self._len[s] += 1
+                self._cost[s] += inf[a]["cost"]
+                infos[s] = light_info(inf[a])
+                self._obs[s] = obs[a]
                 if term[a] or trunc[a]:
-                    dones[slot] = True
-                    infos[slot] = {"terminal_observation": obs[a].copy(), "is_success": inf[a]["reached"],
-                                   "TimeLimit.truncated": bool(trunc[a] and not term[a]),
-                                   "episode": {"r": self._ret[slot], "l": int(self._len[slot]), "t": 0.0},
-                                   "episode_cost": self._cost[slot]}
-                    self._ret[slot] = self._len[slot] = self._cost[slot] = 0
-            if not env.agents:
+                    dones[s] = True
+                    self._alive[s] = False
+                    episode = {"r": round(float(self._ret[s]), 6), "l": int(self._len[s]),
+                               "t": round(time.time() - self._start, 6)}
+                    stats = {"is_success": bool(inf[a]["reached"]), "episode_cost": float(self._cost[s]),
+                             "final_goal_distance": float(inf[a]["goal_distance"])}
+                    infos[s].update(stats, episode=episode, terminal_observation=obs[a].copy())
+                    infos[s]["TimeLimit.truncated"] = bool(trunc[a] and not term[a])
+                    if self.writer is not None:
+                        self.writer.write_row({**episode, **stats})
+                    self._obs[s] = 0.0
+            if not env.agents:  # the env's episode is over: close the black-death pseudo-episodes, restart
+                for s in slots:
+                    if not dones[s]:
+                        dones[s] = True
+                        infos[s] = {"terminal_observation": np.zeros_like(self._obs[s]),
+                                    "TimeLimit.truncated": False}
                 self._reset_env(e)
         return self._obs.copy(), rewards, dones, infos
 
-    def close(self):
+    def close(self) -> None:
         for env in self.envs:
             env.close()
+        if self.writer is not None:
+            self.writer.close()
 
-    def get_attr(self, attr_name, indices=None):
-        return [getattr(self.envs[0].unwrapped, attr_name, None)] * len(self._idx(indices))
+    # VecEnv's attribute access, by slot (a slot's env is slot // R)
+    def _envs_of(self, indices) -> list:
+        return [self.envs[s // self.r] for s in self._get_indices(indices)]
 
-    def set_attr(self, attr_name, value, indices=None):
-        pass
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [getattr(env.unwrapped, attr_name) for env in self._envs_of(indices)]
 
-    def env_method(self, method_name, *args, indices=None, **kwargs):
-        return [None] * len(self._idx(indices))
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        for env in self._envs_of(indices):
+            setattr(env.unwrapped, attr_name, value)
 
-    def env_is_wrapped(self, wrapper_class, indices=None):
-        return [False] * len(self._idx(indices))
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        return [getattr(env, method_name)(*method_args, **method_kwargs) for env in self._envs_of(indices)]
 
-    def _idx(self, indices):
-        if indices is None:
-            return range(self.num_envs)
-        return [indices] if isinstance(indices, int) else list(indices)
+    def env_is_wrapped(self, wrapper_class: type, indices=None) -> list[bool]:
+        # Episode statistics are Monitor-style (info["episode"] at real episode ends only), so SB3's
+        # evaluate_policy must count episodes by them, as it does for Monitor-wrapped envs.
+        from stable_baselines3.common.monitor import Monitor
+
+        return [wrapper_class is Monitor] * len(self._get_indices(indices))
 
 
-def build_model(args: argparse.Namespace, env):
+# ---------------------------------------------------------------------------------------------- callbacks
+class ShieldAudit(BaseCallback):
+    """Counts the shield's QP statuses during training and checks every applied action is the shield's.
+
+    ``applied_action`` (what the world applied, :func:`light_info`) must equal
+    ``info["safe_action"]`` at every step; ``unsafe_applied`` counts the steps
+    where it did not.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.status: dict[str, int] = {}
+        self.steps = self.intervened = self.unsafe_applied = 0
+        self.correction = 0.0
+
+    def _on_step(self) -> bool:
+        for info in self.locals["infos"]:
+            report = info.get("shield")
+            if report is None:  # a black-death slot
+                continue
+            self.steps += 1
+            self.status[report["status"]] = self.status.get(report["status"], 0) + 1
+            self.intervened += bool(report["intervened"])
+            self.correction += report["correction"]
+            self.unsafe_applied += not np.allclose(info["applied_action"], info["safe_action"], atol=1e-6)
+        return True
+
+    def summary(self) -> dict[str, Any]:
+        return {"steps": self.steps, "status": self.status, "unsafe_applied": self.unsafe_applied,
+                "intervention_rate": self.intervened / max(self.steps, 1),
+                "mean_correction": self.correction / max(self.steps, 1)}
+
+
+class SafetyEvalCallback(EvalCallback):
+    """SB3's EvalCallback, also recording each evaluation's cost rate and final goal distance (episode means).
+
+    They go to ``evaluations_safety.npz`` (``timesteps``, ``cost_rate``, ``final_goal_distance``) and to the
+    logger as ``eval/cost_rate`` and ``eval/final_goal_distance``.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.safety: dict[str, list[float]] = {"cost_rate": [], "final_goal_distance": []}
+        self._episodes: dict[str, list[float]] = {}
+
+    def _log_success_callback(self, locals_: dict[str, Any], globals_: dict[str, Any]) -> None:
+        super()._log_success_callback(locals_, globals_)
+        info = locals_["info"]
+        if locals_["done"] and "episode" in info:  # a real episode end (not a black-death one)
+            self._episodes["cost_rate"].append(info["episode_cost"] / max(info["episode"]["l"], 1))
+            self._episodes["final_goal_distance"].append(info["final_goal_distance"])
+
+    def _on_step(self) -> bool:
+        n = len(self.evaluations_timesteps)
+        self._episodes = {k: [] for k in self.safety}
+        keep_going = super()._on_step()
+        if len(self.evaluations_timesteps) > n:
+            for key, values in self._episodes.items():
+                self.safety[key].append(float(np.mean(values)) if values else float("nan"))
+                self.logger.record(f"eval/{key}", self.safety[key][-1])
+            np.savez(Path(self.log_path).parent / "evaluations_safety.npz", timesteps=self.evaluations_timesteps,
+                     **{k: np.asarray(v) for k, v in self.safety.items()})
+        return keep_going
+
+
+class TqdmProgress(BaseCallback):
+    """Plain-tqdm progress bar, used when SB3's own (tqdm + rich) cannot be, because rich is missing."""
+
+    def _on_training_start(self) -> None:
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=self.locals["total_timesteps"] - self.model.num_timesteps, unit="step",
+                        mininterval=5.0)
+
+    def _on_step(self) -> bool:
+        self.bar.update(self.training_env.num_envs)
+        return True
+
+    def _on_training_end(self) -> None:
+        self.bar.close()
+
+
+# ---------------------------------------------------------------------------------------------- model
+def build_model(args: argparse.Namespace, env: VecEnv):
     from stable_baselines3 import PPO, SAC
 
-    net = [int(x) for x in args.net.split(",") if x]
-    tb = None
-    try:
-        import tensorboard  # noqa: F401
-
-        tb = str(Path(args.out) / "tb")
-    except ImportError:
-        pass
-    common = dict(learning_rate=args.learning_rate, gamma=args.gamma, seed=args.seed, verbose=0,
-                  tensorboard_log=tb, device="cpu")
+    net = [int(x) for x in args.net.split(",")]
+    common = dict(learning_rate=args.learning_rate, gamma=args.gamma, batch_size=args.batch_size,
+                  seed=args.seed, verbose=args.verbose, device="cpu")
     if args.algo == "ppo":
-        return PPO("MlpPolicy", env, n_steps=args.n_steps, batch_size=args.batch_size, n_epochs=args.n_epochs,
-                   ent_coef=args.ent_coef, policy_kwargs=dict(net_arch=dict(pi=net, vf=net)), **common)
-    return SAC("MlpPolicy", env, buffer_size=args.buffer_size, batch_size=args.batch_size,
-               learning_starts=args.learning_starts, policy_kwargs=dict(net_arch=net), **common)
+        return PPO("MlpPolicy", env, n_steps=args.n_steps, n_epochs=args.n_epochs, gae_lambda=args.gae_lambda,
+                   clip_range=args.clip_range, ent_coef=args.ent_coef, target_kl=args.target_kl or None,
+                   max_grad_norm=args.max_grad_norm,
+                   policy_kwargs=dict(net_arch=dict(pi=net, vf=net), log_std_init=args.log_std_init), **common)
+    return SAC("MlpPolicy", env, buffer_size=args.buffer_size, learning_starts=args.learning_starts,
+               train_freq=args.train_freq, gradient_steps=args.gradient_steps, tau=args.tau,
+               policy_kwargs=dict(net_arch=net), **common)
 
 
-def plot_learning_curve(out: Path) -> Path:
-    """Return, success rate and cost rate against steps, from the monitor CSVs."""
+# ---------------------------------------------------------------------------------------------- outputs
+def read_monitor(folder: Path) -> dict[str, np.ndarray]:
+    """Episodes of every ``*.monitor.csv`` in ``folder``, in wall-clock order (columns r, l, t, ...)."""
+    rows: list[dict[str, str]] = []
+    for path in sorted(folder.glob("*.monitor.csv")):
+        with path.open() as f:
+            f.readline()  # the JSON header
+            rows.extend(csv.DictReader(f))
+    rows.sort(key=lambda row: float(row["t"]))
+    columns = ("r", "l", "t", *INFO_KEYWORDS)
+    parse = {"is_success": lambda v: float(v == "True"), "l": int}
+    return {c: np.array([parse.get(c, float)(row[c]) for row in rows]) for c in columns}
+
+
+def episode_end_steps(out: Path, ep: dict[str, np.ndarray]) -> np.ndarray:
+    """Training steps at each episode's end: its wall-clock time mapped through SB3's ``progress.csv``.
+
+    (The sum of episode lengths would miss the black-death steps of ``--multi-agent``.) Falls back to the
+    cumulative episode lengths when ``progress.csv`` has fewer than two rows.
+    """
+    times, steps = [0.0], [0.0]
+    if (out / "progress.csv").is_file():
+        with (out / "progress.csv").open() as f:
+            for row in csv.DictReader(f):
+                if row.get("time/time_elapsed") and row.get("time/total_timesteps"):
+                    times.append(float(row["time/time_elapsed"]))
+                    steps.append(float(row["time/total_timesteps"]))
+    if len(times) < 3:
+        return np.cumsum(ep["l"]).astype(float)
+    order = np.argsort(times)
+    return np.interp(ep["t"], np.asarray(times)[order], np.asarray(steps)[order])
+
+
+def plot_learning_curve(out: Path, title: str = "") -> Path:
+    """Return, success rate, cost rate and final goal distance against steps: training (smoothed), evaluations."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from stable_baselines3.common.monitor import load_results
 
-    df = load_results(str(out / "monitor")).sort_values("t")
-    steps = df["l"].cumsum().to_numpy()
-    window = max(1, len(df) // 20)
-    smooth = lambda s: s.rolling(window, min_periods=1).mean().to_numpy()  # noqa: E731
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    axes[0].plot(steps, smooth(df["r"]))
-    axes[0].set_title("episode return")
-    axes[1].plot(steps, smooth(df["is_success"].astype(float)))
-    axes[1].set_title("success rate")
-    axes[2].plot(steps, smooth(df["episode_cost"] / df["l"]))
-    axes[2].set_title("cost rate (steps below D_min / steps)")
-    for ax in axes:
-        ax.set_xlabel("environment steps")
+    ep = read_monitor(out / "monitor")
+    steps = episode_end_steps(out, ep)
+    window = max(1, len(steps) // 25)
+    smooth = lambda x: np.convolve(x, np.ones(window) / window, mode="valid")  # noqa: E731
+    train = {"episode return": ep["r"], "success rate": ep["is_success"],
+             "cost rate (steps below D_min / steps)": ep["episode_cost"] / np.maximum(ep["l"], 1),
+             "final goal distance (m)": ep["final_goal_distance"]}
+    evals: dict[str, np.ndarray] = {}
+    if (out / "evaluations.npz").is_file():
+        data = np.load(out / "evaluations.npz")
+        evals = {"t": data["timesteps"], "episode return": data["results"].mean(axis=1)}
+        if data["successes"].size:
+            evals["success rate"] = data["successes"].mean(axis=1)
+        if (out / "evaluations_safety.npz").is_file():
+            safety = np.load(out / "evaluations_safety.npz")
+            evals["cost rate (steps below D_min / steps)"] = safety["cost_rate"]
+            evals["final goal distance (m)"] = safety["final_goal_distance"]
+    fig, axes = plt.subplots(1, 4, figsize=(16, 3.6))
+    for ax, (name, values) in zip(axes, train.items()):
+        if len(values) >= window:
+            ax.plot(steps[window - 1:], smooth(values), label=f"training (mean of {window} episodes)")
+        if name in evals and len(evals[name]) == len(evals["t"]):
+            ax.plot(evals["t"], evals[name], "o-", markersize=3, label="evaluation (held-out seeds)")
+        ax.set_title(name)
+        ax.set_xlabel("training steps")
         ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     path = out / "learning_curve.png"
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
+# ---------------------------------------------------------------------------------------------- main
+def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = None) -> dict[str, Any]:
+    """Train, save and plot; returns the saved config. ``callbacks``: extra SB3 callbacks (tests use them)."""
     args = parse_args(argv)
-    from stable_baselines3.common.callbacks import EvalCallback
+    import stable_baselines3
+    import torch
+    from stable_baselines3.common.logger import configure
+    from stable_baselines3.common.vec_env import VecNormalize
 
+    torch.set_num_threads(args.torch_threads)
     out = Path(args.out)
     (out / "monitor").mkdir(parents=True, exist_ok=True)
-    env = make_vec_env(args, args.n_envs, TRAIN_SEEDS if args.scenario == "random" else [0], str(out / "monitor"))
-    model = build_model(args, env)
-    callbacks = []
+    for stale in out.glob("monitor/*.monitor.csv"):
+        stale.unlink()
+
+    # envs: training, and evaluation on held-out test seeds
+    env = make_vec_env(args, args.n_envs, train_seeds(args), str(out / "monitor"))
+    if args.normalize_obs or args.normalize_reward:
+        env = VecNormalize(env, norm_obs=args.normalize_obs, norm_reward=args.normalize_reward, gamma=args.gamma)
+    callbacks = list(callbacks or [])
+    evaluation = None
     if args.eval_freq > 0:
-        eval_env = make_vec_env(argparse.Namespace(**{**vars(args), "vec_env": "dummy"}), 1,
-                                TEST_SEEDS if args.scenario == "random" else [0], None, rank0=10_000)
-        callbacks.append(EvalCallback(eval_env, n_eval_episodes=args.eval_episodes,
-                                      eval_freq=max(1, args.eval_freq // args.n_envs), log_path=str(out),
-                                      best_model_save_path=None, deterministic=True, verbose=0))
+        eval_env = make_vec_env(args, 1, eval_seeds(args), None, evaluation=True)
+        if isinstance(env, VecNormalize):  # statistics are synced from the training env at every evaluation
+            eval_env = VecNormalize(eval_env, norm_obs=args.normalize_obs, norm_reward=False, training=False)
+        evaluation = SafetyEvalCallback(eval_env, n_eval_episodes=args.eval_episodes,
+                                         eval_freq=max(1, args.eval_freq // env.num_envs), log_path=str(out),
+                                         deterministic=True, verbose=0)
+        callbacks.append(evaluation)
+    audit = ShieldAudit() if args.shield != "none" else None
+    if audit is not None:
+        callbacks.append(audit)
+    sb3_bar = args.progress and importlib.util.find_spec("rich") is not None
+    if args.progress and not sb3_bar:
+        print("rich is not installed: plain tqdm progress bar instead of SB3's (pip install rich)")
+        callbacks.append(TqdmProgress())
+
+    # model, logger (CSV; TensorBoard when installed)
+    model = build_model(args, env)
+    formats = ["csv"] + (["stdout"] if args.verbose else [])
+    if importlib.util.find_spec("tensorboard") is not None:
+        formats.append("tensorboard")
+    model.set_logger(configure(str(out), formats))
+
     start = time.perf_counter()
-    model.learn(total_timesteps=args.timesteps, callback=callbacks or None, progress_bar=args.progress)
+    model.learn(total_timesteps=args.timesteps, callback=callbacks, progress_bar=sb3_bar)
     wall = time.perf_counter() - start
+
+    # outputs
     model.save(str(out / "model.zip"))
-    config = {**vars(args), "wall_time_s": wall, "steps_per_second": args.timesteps / wall,
-              "observation_shape": list(env.observation_space.shape), "action": "normalised to [-1, 1]"}
+    if args.normalize_obs:
+        rms = env.obs_rms
+        np.savez(out / "obs_norm.npz", mean=rms.mean, var=rms.var, clip=env.clip_obs, epsilon=env.epsilon)
+    steps = int(model.num_timesteps)
+    config = {**vars(args), "env_steps": steps, "wall_time_s": round(wall, 1),
+              "steps_per_second": round(steps / wall, 1),
+              "observation_shape": list(env.observation_space.shape), "action": "normalised to [-1, 1]",
+              "obs_norm": "obs_norm.npz" if args.normalize_obs else None,
+              "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__}}
+    if audit is not None:
+        config["shield_audit"] = audit.summary()
+    if evaluation is not None and evaluation.evaluations_results:
+        config["final_eval"] = {"timesteps": int(evaluation.evaluations_timesteps[-1]),
+                                "mean_return": float(np.mean(evaluation.evaluations_results[-1])),
+                                "success_rate": (float(np.mean(evaluation.evaluations_successes[-1]))
+                                                 if evaluation.evaluations_successes else None),
+                                **{k: v[-1] for k, v in evaluation.safety.items()}, "seeds": eval_seeds(args)}
     (out / "config.json").write_text(json.dumps(config, indent=1))
     env.close()
-    if not args.multi_agent:
-        plot_learning_curve(out)
-    print(f"saved {out / 'model.zip'} ({args.timesteps} steps in {wall:.0f} s, {args.timesteps / wall:.0f} steps/s)")
+    if evaluation is not None:
+        evaluation.eval_env.close()
+    if len(read_monitor(out / "monitor")["r"]):
+        shared = ", shared policy (--multi-agent)" if args.multi_agent else ""
+        plot_learning_curve(out, f"{args.algo.upper()}, shield {args.shield}{shared}")
+    print(f"saved {out / 'model.zip'}: {steps} steps in {wall:.0f} s ({steps / wall:.0f} steps/s)")
     return config
 
 

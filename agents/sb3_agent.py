@@ -2,9 +2,11 @@
 
 ``train.py`` saves ``model.zip`` beside ``config.json``; the config says which
 algorithm trained it and which shield mode it was trained through. The agent
-maps the policy's normalised action in [-1, 1] back to joint velocities and,
-when the model was trained with a shield, evaluates it through the same
-shield, so a policy is always judged as it was trained.
+normalises observations with the saved running statistics (``obs_norm.npz``,
+when the model was trained with ``--normalize-obs``), maps the policy's
+normalised action in [-1, 1] back to joint velocities and, when the model was
+trained with a shield, evaluates it through the same shield, so a policy is
+always judged as it was trained.
 
 Models committed under ``models/<name>/`` are known by name (``ppo``,
 ``ppo_shielded``, ...): see :data:`MODEL_NAMES`.
@@ -21,7 +23,7 @@ import numpy as np
 from agents.base import Agent
 from cbf_gym.config import RobotConfig
 
-__all__ = ["SB3Agent", "MODEL_NAMES", "MODELS_DIR", "load_model"]
+__all__ = ["SB3Agent", "MODEL_NAMES", "MODELS_DIR", "load_model", "load_obs_norm"]
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 ALGOS = ("ppo", "sac")
@@ -40,8 +42,15 @@ MODEL_NAMES: dict[str, Path] = _discover()
 def _read_config(path: Path) -> dict[str, Any]:
     for candidate in (path.with_suffix(".json"), path.parent / "config.json"):
         if candidate.is_file():
-            return json.loads(candidate.read_text())
+            try:
+                return json.loads(candidate.read_text())
+            except ValueError as exc:
+                raise ValueError(f"{candidate} (the config of {path}) is not valid JSON: {exc}") from None
     return {}
+
+
+#: Loaded models by (path, modification time, algorithm): evaluate.py builds one agent per robot and episode.
+_LOADED: dict[tuple[str, int, str], Any] = {}
 
 
 def load_model(path: str | Path, algo: str | None = None):
@@ -58,15 +67,36 @@ def load_model(path: str | Path, algo: str | None = None):
     if algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r} for {path}; known: {', '.join(ALGOS)}")
     try:
+        import torch
         from stable_baselines3 import PPO, SAC
     except ImportError as exc:  # pragma: no cover - the rl extra is missing
         raise ValueError("stable-baselines3 is not installed: pip install 'cbf-gym[rl]'") from exc
+    # A policy this small runs fastest on one thread; more threads only contend with the simulation's numpy
+    # and the other evaluation workers (median act() 13-30 ms with torch's default, 0.3 ms with one; docs/rl.md).
+    torch.set_num_threads(1)
     cls = {"ppo": PPO, "sac": SAC}[algo]
-    try:
-        model = cls.load(str(path), device="cpu")
-    except Exception as exc:
-        raise ValueError(f"cannot load {path} as an SB3 {algo.upper()} model: {exc}") from exc
-    return model, config, path
+    key = (str(path.resolve()), path.stat().st_mtime_ns, algo)
+    if key not in _LOADED:
+        try:
+            _LOADED[key] = cls.load(str(path), device="cpu")
+        except Exception as exc:
+            raise ValueError(f"cannot load {path} as an SB3 {algo.upper()} model: {exc}") from exc
+    return _LOADED[key], config, path
+
+
+def load_obs_norm(path: Path, config: dict[str, Any]):
+    """``normalise(obs)`` from the ``obs_norm.npz`` beside the model (identity when it was trained without)."""
+    name = config.get("obs_norm")
+    if not name:
+        return lambda obs: obs
+    file = path.parent / name
+    if not file.is_file():
+        raise ValueError(f"{path}: its config names observation statistics {file}, which is missing")
+    with np.load(file) as data:
+        mean, var = data["mean"].astype(np.float32), data["var"].astype(np.float32)
+        clip, eps = float(data["clip"]), float(data["epsilon"])
+    scale = 1.0 / np.sqrt(var + eps)
+    return lambda obs: np.clip((obs - mean) * scale, -clip, clip).astype(np.float32)
 
 
 class SB3Agent(Agent):
@@ -80,8 +110,11 @@ class SB3Agent(Agent):
         self.name = f"sb3:{self.path}"
         self.limits = (robot or RobotConfig()).action_limits
         self.deterministic = deterministic
-        expected = self.model.observation_space.shape
-        self._obs_shape = expected
+        self._obs_shape = self.model.observation_space.shape
+        if self.model.action_space.shape != self.limits.shape:
+            raise ValueError(f"{self.path}: the model's actions have shape {self.model.action_space.shape}, "
+                             f"the robot's {self.limits.shape}")
+        self.normalise = load_obs_norm(self.path, self.config)
         mode = self.config.get("shield", "none") if shield == "auto" else (shield or "none")
         self.filter = None
         if mode and mode != "none":
@@ -95,7 +128,7 @@ class SB3Agent(Agent):
         if obs.shape != self._obs_shape:
             raise ValueError(f"{self.path}: the model expects observations of shape {self._obs_shape}, "
                              f"got {obs.shape} (a model trained on another env layout)")
-        action, _ = self.model.predict(obs, deterministic=self.deterministic)
+        action, _ = self.model.predict(self.normalise(obs), deterministic=self.deterministic)
         nu = np.clip(np.asarray(action, dtype=float), -1.0, 1.0) * self.limits
         if self.filter is None:
             return nu

@@ -1,0 +1,209 @@
+"""train.py: tiny training runs of every algorithm with the shield on and off, parameter sharing, the shield audit."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+import train  # noqa: E402
+from agents import make_agent  # noqa: E402
+from cbf_gym.config import WorldConfig  # noqa: E402
+from cbf_gym.qp import QP_STATUSES, check_solution  # noqa: E402
+from cbf_gym.safety_filter import SafetyFilter  # noqa: E402
+from cbf_gym.scenarios import RobotSpec, Scenario, paper_scenario  # noqa: E402
+from evaluate import run_episode  # noqa: E402
+
+TINY = ["--timesteps", "64", "--n-steps", "32", "--batch-size", "32", "--learning-starts", "16", "--net", "16",
+        "--max-steps", "20", "--n-envs", "1", "--eval-freq", "0", "--no-progress"]
+
+
+def _train(tmp_path, *flags: str, callbacks=None) -> tuple[dict, str]:
+    out = str(tmp_path / "run")
+    config = train.main([*TINY, *flags, "--out", out], callbacks=callbacks)
+    return config, out
+
+
+class InfoRecorder(train.BaseCallback):
+    """Every training step's info (of every VecEnv slot)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.infos: list[dict] = []
+
+    def _on_step(self) -> bool:
+        self.infos.extend(self.locals["infos"])
+        return True
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_unshielded_training_saves_a_loadable_model(tmp_path, algo):
+    config, out = _train(tmp_path, "--algo", algo, "--shield", "none", "--co-agent", "none")
+    assert config["env_steps"] >= 64 and config["algo"] == algo
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert saved["shield"] == "none" and saved["steps_per_second"] > 0
+    assert (tmp_path / "run" / "monitor" / "0.monitor.csv").is_file()
+    agent = make_agent(f"sb3:{out}/model.zip")
+    assert agent.filter is None
+    rows = run_episode(f"sb3:{out}/model.zip", "random", 10_000, max_steps=5)["rows"]
+    assert len(rows) == 2 and all(r["seed"] == 10_000 for r in rows)
+    with pytest.raises(ValueError, match="model.zip"):  # an observation of another env layout
+        agent.act(np.zeros(10, np.float32), {})
+    (tmp_path / "run" / "obs_norm.npz").unlink()
+    with pytest.raises(ValueError, match="obs_norm.npz"):
+        make_agent(f"sb3:{out}/model.zip")
+
+
+class RecordingFilter(SafetyFilter):
+    """The shield's filter, keeping every step's result and its DCBF rows."""
+
+    log: list = []
+
+    def _barrier(self, *args):
+        self._rows = super()._barrier(*args)
+        return self._rows
+
+    def __call__(self, *args, **kwargs):
+        self._rows = None
+        result = super().__call__(*args, **kwargs)
+        RecordingFilter.log.append((result, self._rows))
+        return result
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_shielded_training_applies_only_safe_actions(tmp_path, monkeypatch, algo):
+    import shields.safety_shield
+
+    RecordingFilter.log = []
+    monkeypatch.setattr(shields.safety_shield, "SafetyFilter", RecordingFilter)
+    recorder = InfoRecorder()
+    # the dense scenario (8 humans) and a random early policy: the shield has work to do
+    config, out = _train(tmp_path, "--algo", algo, "--shield", "threat", "--scenario", "dense", "--co-agent", "none",
+                         "--max-steps", "40", callbacks=[recorder])
+    infos, log = recorder.infos, RecordingFilter.log
+    assert len(infos) == len(log) == config["env_steps"]
+    assert sum(r.intervened for r, _ in log) > 0
+    for info, (result, rows) in zip(infos, log):
+        status = info["shield"]["status"]
+        assert status in QP_STATUSES and status == result.status
+        applied = info["applied_action"]  # what the world applied (its snapshot's robot velocity)
+        np.testing.assert_allclose(applied, info["safe_action"], atol=1e-6)
+        np.testing.assert_allclose(info["safe_action"], result.action)
+        if status == "ok" and rows is not None:
+            assert np.max(rows.G @ applied - rows.h) <= 1e-6
+            assert check_solution(result.qp, rows, tol=1e-9) == 0.0
+    audit = config["shield_audit"]
+    assert audit["unsafe_applied"] == 0 and audit["steps"] == len(infos)
+    assert sum(audit["status"].values()) == len(infos)
+    agent = make_agent(f"sb3:{out}")  # a folder holding model.zip
+    assert agent.filter is not None and agent.filter.config.mode == "threat"
+    rows = run_episode(f"sb3:{out}/model.zip", "random", 10_001, max_steps=5)["rows"]
+    assert len(rows) == 2
+
+
+def test_multi_agent_training(tmp_path):
+    config, out = _train(tmp_path, "--algo", "ppo", "--shield", "threat", "--multi-agent", "--eval-freq", "32",
+                         "--eval-episodes", "2", "--max-steps", "10")
+    assert config["multi_agent"] and config["shield_audit"]["unsafe_applied"] == 0
+    assert (tmp_path / "run" / "evaluations.npz").is_file()
+    assert (tmp_path / "run" / "learning_curve.png").is_file()
+    rows = run_episode(f"sb3:{out}/model.zip", "paper", 0, max_steps=3)["rows"]
+    assert len(rows) == 2
+
+
+def _one_robot_at_its_target() -> Scenario:
+    """The paper's scenario, robot 0's target moved to where its end effector starts (it succeeds at once)."""
+    from envs.mobile_cbf_v0 import parallel_env
+
+    scenario = paper_scenario()
+    env = parallel_env(scenario=scenario)
+    _, infos = env.reset(seed=0)
+    ee = infos["robot_0"]["world"].robots[0].ee_pose[:3, 3]
+    env.close()
+    robots = (RobotSpec(scenario.robots[0].start, (0.0, 0.0, 0.0, *ee)), scenario.robots[1])
+    return Scenario("robot-0-done", robots, scenario.humans)
+
+
+def test_shared_policy_vec_env_meets_sb3_expectations():
+    """Shapes, dones, terminal observations, black death and the second ``done`` that closes it."""
+    args = argparse.Namespace(scenario=_one_robot_at_its_target(), max_steps=5, shield="none",
+                              intervention_penalty=0.0, **{f"reward_{k}": v for k, v in
+                                                           vars(WorldConfig().reward).items()},
+                              goal_tolerance=WorldConfig().goal_tolerance)
+    venv = train.SharedPolicyVecEnv(args, 2, [0])
+    assert venv.num_envs == 4 and venv.action_space.shape == (11,)
+    venv.seed(3)
+    obs = venv.reset()
+    assert obs.shape == (4,) + venv.observation_space.shape and obs.dtype == np.float32
+    assert venv.get_attr("render_mode") == [None] * 4
+    zero = np.zeros((4, 11), np.float32)
+    obs, rewards, dones, infos = venv.step(zero)
+    assert obs.shape == (4, 459) and rewards.shape == (4,) and dones.dtype == bool and len(infos) == 4
+    # robot 0 of each env reached its target: done once, its episode reported, black death from now on
+    np.testing.assert_array_equal(dones, [True, False, True, False])
+    for s in (0, 2):
+        assert infos[s]["is_success"] and infos[s]["episode"]["l"] == 1 and not infos[s]["TimeLimit.truncated"]
+        assert infos[s]["terminal_observation"].shape == (459,)
+        np.testing.assert_array_equal(obs[s], 0.0)
+    for _ in range(3):
+        obs, rewards, dones, infos = venv.step(zero)
+        assert not dones.any() and rewards[0] == rewards[2] == 0.0
+        np.testing.assert_array_equal(obs[[0, 2]], 0.0)
+    obs, rewards, dones, infos = venv.step(zero)  # max_steps: robot 1 truncated, every env restarts
+    assert dones.all()
+    for s in (1, 3):
+        assert infos[s]["TimeLimit.truncated"] and not infos[s]["is_success"] and infos[s]["episode"]["l"] == 5
+    for s in (0, 2):  # the black-death pseudo-episode ends without statistics
+        assert "episode" not in infos[s] and "is_success" not in infos[s]
+        np.testing.assert_array_equal(infos[s]["terminal_observation"], 0.0)
+    assert np.all(np.abs(obs).sum(axis=1) > 0)  # fresh episodes
+    from stable_baselines3.common.monitor import Monitor
+
+    assert venv.env_is_wrapped(Monitor) == [True] * 4  # episodes are counted by info["episode"], as with Monitor
+    venv.close()
+
+
+def test_single_agent_pipeline_passes_sb3_check_env(tmp_path):
+    from stable_baselines3.common.env_checker import check_env
+
+    args = train.parse_args([*TINY, "--co-agent", "none", "--out", str(tmp_path)])
+    env = train.make_env(args, [0, 1], None)()
+    assert env.action_space.low.min() == -1.0 and env.action_space.high.max() == 1.0
+    check_env(env, warn=False)
+    env.close()
+
+
+@pytest.mark.parametrize("flag, value, known", [("--algo", "dqn", "ppo, sac"), ("--shield", "cbf", "threat"),
+                                                ("--scenario", "maze", "paper")])
+def test_unknown_names_fail_listing_the_known_ones(capsys, flag, value, known):
+    with pytest.raises(SystemExit):
+        train.parse_args([flag, value])
+    err = capsys.readouterr().err
+    assert value in err and known in err
+
+
+def test_default_shield_is_the_shields_default():
+    from shields import DEFAULT_MODE
+
+    assert train.parse_args([]).shield == DEFAULT_MODE
+
+
+def test_bad_model_files_name_the_path(tmp_path):
+    missing = tmp_path / "nothing" / "model.zip"
+    with pytest.raises(ValueError, match=str(missing)):
+        make_agent(f"sb3:{missing}")
+    corrupt = tmp_path / "corrupt" / "model.zip"
+    corrupt.parent.mkdir()
+    corrupt.write_bytes(b"not a zip")
+    with pytest.raises(ValueError, match=str(corrupt)):
+        make_agent(f"sb3:{corrupt}")
+    unknown = tmp_path / "weird"
+    unknown.mkdir()
+    (unknown / "model.zip").write_bytes(b"x")
+    (unknown / "config.json").write_text(json.dumps({"algo": "dqn"}))
+    with pytest.raises(ValueError, match="unknown algorithm 'dqn'"):
+        make_agent(f"sb3:{unknown}/model.zip")
