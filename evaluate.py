@@ -35,7 +35,7 @@ from cbf_gym.config import WorldConfig
 from cbf_gym.metrics import aggregate, episode_metrics
 from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
 
-__all__ = ["run_episode", "parse_seeds", "evaluate", "main"]
+__all__ = ["make_episode_env", "run_episode", "parse_seeds", "evaluate", "main"]
 
 DEFAULT_AGENTS = "paper,ours,proximity,dwa_apf"
 OBJECT_NAMES = ("platform", "link 1", "link 2", "link 3")
@@ -62,20 +62,29 @@ def parse_seeds(text: str) -> list[int]:
     return seeds
 
 
-def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None = None,
-                video: bool = False, env_kwargs: dict | None = None) -> dict[str, Any]:
-    """Run one episode with ``agent_name`` on every robot; metrics rows and traces."""
-    from agents import make_agent
+def make_episode_env(scenario: str, seed: int, world_config: WorldConfig, **kwargs: Any):
+    """The parallel env of one evaluation episode and the ``reset`` options that pin its scenario.
+
+    For ``random`` the seed is also the scenario seed, so episode ``seed`` is
+    the same world for every agent.
+    """
     from envs.mobile_cbf_v0 import parallel_env
 
-    config = WorldConfig(max_steps=max_steps) if max_steps else WorldConfig()
-    kwargs = dict(env_kwargs or {})
     options = None
     if scenario == "random":
         kwargs.setdefault("scenario_seeds", [seed])
         options = {"scenario_seed": seed}
-    env = parallel_env(scenario=scenario, world_config=config, render_mode="rgb_array" if video else None,
-                       **kwargs)
+    return parallel_env(scenario=scenario, world_config=world_config, **kwargs), options
+
+
+def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None = None,
+                video: bool = False, env_kwargs: dict | None = None) -> dict[str, Any]:
+    """Run one episode with ``agent_name`` on every robot; metrics rows and traces."""
+    from agents import make_agent
+
+    config = WorldConfig(max_steps=max_steps) if max_steps else WorldConfig()
+    env, options = make_episode_env(scenario, seed, config, render_mode="rgb_array" if video else None,
+                                    **(env_kwargs or {}))
     try:
         names = list(env.possible_agents)
         agents = {a: make_agent(agent_name, robot_index=i) for i, a in enumerate(names)}

@@ -73,16 +73,11 @@ def run_episode(policy: str, scenario: str, seed: int, mode: str, max_steps: int
     """One episode; per-robot rows of the campaign's metrics."""
     from agents import make_agent
     from cbf_gym.config import WorldConfig
-    from envs.mobile_cbf_v0 import parallel_env
+    from evaluate import make_episode_env
     from shields import ParallelSafetyShield
 
     config = WorldConfig(max_steps=max_steps)
-    kwargs: dict[str, Any] = {"scenario": scenario, "world_config": config}
-    options = None
-    if scenario == "random":
-        kwargs["scenario_seeds"] = [seed]
-        options = {"scenario_seed": seed}
-    env = parallel_env(**kwargs)
+    env, options = make_episode_env(scenario, seed, config)
     if mode != "none":
         env = ParallelSafetyShield(env, mode=mode)
     start = time.perf_counter()

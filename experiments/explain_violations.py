@@ -58,17 +58,12 @@ def _pair(state, obstacles, nu, i: int, n: int, cfg, dt: float) -> dict[str, Any
 def explain_episode(policy: str, scenario: str, seed: int, mode: str, max_steps: int) -> dict[str, Any]:
     from agents import make_agent
     from cbf_gym.config import WorldConfig
-    from envs.mobile_cbf_v0 import parallel_env
+    from evaluate import make_episode_env
     from shields import shield_config
     from cbf_gym.safety_filter import SafetyFilter
 
     config = WorldConfig(max_steps=max_steps)
-    kwargs: dict[str, Any] = {"scenario": scenario, "world_config": config}
-    options = None
-    if scenario == "random":
-        kwargs["scenario_seeds"] = [seed]
-        options = {"scenario_seed": seed}
-    env = parallel_env(**kwargs)
+    env, options = make_episode_env(scenario, seed, config)
     cfg = shield_config(mode)
     filt = SafetyFilter(cfg, env.robot_config, config.dt)
     dt = config.dt
