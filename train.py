@@ -1,7 +1,9 @@
 """Train a Stable-Baselines3 agent on MobileCBF-v0, with or without the safety shield.
 
-    python train.py --algo ppo --shield threat --timesteps 300000 --out runs/ppo_threat
-    python train.py --algo ppo --shield none --multi-agent --out runs/ppo_shared
+    python train.py --algo ppo --timesteps 300000 --out runs/ppo_shielded      # shield: shields.DEFAULT_MODE
+    python train.py --algo sac --shield none --multi-agent --out runs/sac_shared
+
+The reference runs behind ``models/`` (settings, throughput, results): ``docs/rl.md``.
 
 Reads top to bottom: flags, env pipeline, multi-agent VecEnv, callbacks, model,
 outputs, ``main``. Every hyper-parameter is a flag; ``--help`` shows its default.
@@ -78,7 +80,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help=f"one of {', '.join(SCENARIO_NAMES)}; 'random' trains on TRAIN_SEEDS "
                         f"{TRAIN_SEEDS.start}-{TRAIN_SEEDS.stop - 1}")
     p.add_argument("--co-agent", default="paper", help="agent driving the other robots ('none': they stand still)")
-    p.add_argument("--multi-agent", action="store_true", help="one policy shared by all robots (PettingZoo env)")
+    p.add_argument("--multi-agent", action="store_true",
+                   help="one policy shared by all robots (PettingZoo env; --co-agent and --vec-env do not apply)")
     # the task (WorldConfig / RewardConfig fields)
     p.add_argument("--max-steps", type=int, default=world.max_steps, help="episode limit (steps)")
     p.add_argument("--goal-tolerance", type=float, default=world.goal_tolerance, help="success radius (m)")
@@ -94,7 +97,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--normalize-reward", action=argparse.BooleanOptionalAction, default=True,
                    help="training rewards scaled by the running std of the return (VecNormalize)")
     p.add_argument("--net", default="128,128", help="hidden layer sizes of the policy and value nets")
-    p.add_argument("--learning-rate", type=float, default=3e-4)
+    p.add_argument("--learning-rate", type=float, default=3e-4, help="Adam step size")
     p.add_argument("--gamma", type=float, default=0.99, help="discount")
     p.add_argument("--batch-size", type=int, default=256, help="minibatch size")
     p.add_argument("--n-steps", type=int, default=2048, help="PPO: rollout length per env")

@@ -192,6 +192,24 @@ def test_default_shield_is_the_shields_default():
     assert train.parse_args([]).shield == DEFAULT_MODE
 
 
+def test_committed_models_act_by_name():
+    """Every ``models/<name>/model.zip`` loads by name and acts on a real observation (through its shield)."""
+    from agents.sb3_agent import MODEL_NAMES
+    from envs.mobile_cbf_v0 import parallel_env
+
+    if not MODEL_NAMES:
+        pytest.skip("no committed models")
+    env = parallel_env(scenario="paper", world_config=WorldConfig(max_steps=5))
+    obs, infos = env.reset(seed=0)
+    for name in MODEL_NAMES:
+        agent = make_agent(name, robot_index=1)
+        action = agent.act(obs["robot_1"], infos["robot_1"])
+        assert action.shape == (11,) and np.all(np.isfinite(action))
+        assert np.all(np.abs(action) <= agent.limits + 1e-9)
+        assert (agent.filter is None) == (agent.config["shield"] == "none")
+    env.close()
+
+
 def test_bad_model_files_name_the_path(tmp_path):
     missing = tmp_path / "nothing" / "model.zip"
     with pytest.raises(ValueError, match=str(missing)):
