@@ -35,7 +35,7 @@ from cbf_gym.config import WorldConfig
 from cbf_gym.metrics import aggregate, episode_metrics
 from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
 
-__all__ = ["make_episode_env", "run_episode", "parse_seeds", "evaluate", "main"]
+__all__ = ["make_episode_env", "make_episode_agents", "run_episode", "parse_seeds", "evaluate", "main"]
 
 DEFAULT_AGENTS = "paper,ours,proximity,dwa_apf"
 OBJECT_NAMES = ("platform", "link 1", "link 2", "link 3")
@@ -77,19 +77,25 @@ def make_episode_env(scenario: str, seed: int, world_config: WorldConfig, **kwar
     return parallel_env(scenario=scenario, world_config=world_config, **kwargs), options
 
 
+def make_episode_agents(agent_name: str, names: list[str], seed: int) -> dict:
+    """One ``agent_name`` agent per robot, each reset with its own seed derived from the episode's."""
+    from agents import make_agent
+
+    agents = {a: make_agent(agent_name, robot_index=i) for i, a in enumerate(names)}
+    for i, a in enumerate(names):
+        agents[a].reset(seed=seed * 100 + i)
+    return agents
+
+
 def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None = None,
                 video: bool = False, env_kwargs: dict | None = None) -> dict[str, Any]:
     """Run one episode with ``agent_name`` on every robot; metrics rows and traces."""
-    from agents import make_agent
-
     config = WorldConfig(max_steps=max_steps) if max_steps else WorldConfig()
     env, options = make_episode_env(scenario, seed, config, render_mode="rgb_array" if video else None,
                                     **(env_kwargs or {}))
     try:
         names = list(env.possible_agents)
-        agents = {a: make_agent(agent_name, robot_index=i) for i, a in enumerate(names)}
-        for i, a in enumerate(names):
-            agents[a].reset(seed=seed * 100 + i)
+        agents = make_episode_agents(agent_name, names, seed)
         obs, infos = env.reset(seed=seed, options=options)
         trace = {a: {k: [] for k in ("distances", "min_distance", "min_distance_truth", "robot_distance_truth", "goal_distance",
                                      "collision", "platform_xy", "robot_speed", "step_time", "intervened",

@@ -71,9 +71,8 @@ def classify_step(world: Any, robot_index: int, d_min: float):
 
 def run_episode(policy: str, scenario: str, seed: int, mode: str, max_steps: int) -> dict[str, Any]:
     """One episode; per-robot rows of the campaign's metrics."""
-    from agents import make_agent
     from cbf_gym.config import WorldConfig
-    from evaluate import make_episode_env
+    from evaluate import make_episode_agents, make_episode_env
     from shields import ParallelSafetyShield
 
     config = WorldConfig(max_steps=max_steps)
@@ -83,9 +82,7 @@ def run_episode(policy: str, scenario: str, seed: int, mode: str, max_steps: int
     start = time.perf_counter()
     try:
         names = list(env.possible_agents)
-        agents = {a: make_agent(policy, robot_index=i) for i, a in enumerate(names)}
-        for i, a in enumerate(names):
-            agents[a].reset(seed=seed * 100 + i)
+        agents = make_episode_agents(policy, names, seed)
         obs, infos = env.reset(seed=seed, options=options)
         rec = {a: {"steps": 0, "violation_steps": 0, "human_contact_steps": 0, "robot_contact": False,
                    "first_contact_step": None, "min_distance": np.inf, "min_distance_truth": np.inf,

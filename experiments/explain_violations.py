@@ -56,9 +56,8 @@ def _pair(state, obstacles, nu, i: int, n: int, cfg, dt: float) -> dict[str, Any
 
 
 def explain_episode(policy: str, scenario: str, seed: int, mode: str, max_steps: int) -> dict[str, Any]:
-    from agents import make_agent
     from cbf_gym.config import WorldConfig
-    from evaluate import make_episode_env
+    from evaluate import make_episode_agents, make_episode_env
     from shields import shield_config
     from cbf_gym.safety_filter import SafetyFilter
 
@@ -70,9 +69,7 @@ def explain_episode(policy: str, scenario: str, seed: int, mode: str, max_steps:
     steps: list[dict[str, Any]] = []
     try:
         names = list(env.possible_agents)
-        agents = {a: make_agent(policy, robot_index=i) for i, a in enumerate(names)}
-        for i, a in enumerate(names):
-            agents[a].reset(seed=seed * 100 + i)
+        agents = make_episode_agents(policy, names, seed)
         obs, infos = env.reset(seed=seed, options=options)
         while env.agents:
             decided = {}
