@@ -18,7 +18,11 @@ Pipeline of one training env (innermost first):
    correction :math:`\\|W(\\nu - \\nu_{ref})\\|`;
 4. ``EpisodeStats``: ``is_success``, ``episode_cost``, ``final_goal_distance``; drops the heavy
    ``info["world"]`` and keeps ``applied_action`` (what the world applied);
-5. ``RescaleAction``: the policy acts in [-1, 1], mapped to the joint limits;
+5. ``RescaleAction``: the policy acts in [-1, 1], mapped to the joint limits; or, with
+   ``--residual RHO``, ``ResidualNominal``: the policy's action in [-1, 1] is a
+   correction of RHO x the limits added to the nominal controller's action
+   (eqs. 5-7), and the observation carries the nominal action
+   (:mod:`cbf_gym.residual`);
 6. SB3 ``Monitor`` (episode return, length, success, cost to ``monitor/*.csv``);
 
 then the VecEnv (``DummyVecEnv``, or ``SubprocVecEnv`` for ``--n-envs`` > 1)
@@ -43,6 +47,7 @@ import argparse
 import csv
 import importlib.util
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -54,6 +59,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
 from cbf_gym.config import SHIELD_MODES, RewardConfig, WorldConfig
+from cbf_gym.residual import ResidualController
 from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
 
 ALGOS = ("ppo", "sac")
@@ -91,6 +97,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--reward-cost", type=float, default=reward.cost, help="per step closer than D_min to a human")
     p.add_argument("--reward-time", type=float, default=reward.time, help="per step")
     p.add_argument("--intervention-penalty", type=float, default=0.0, help="reward -= this x shield correction")
+    p.add_argument("--residual", type=float, default=0.0,
+                   help="residual policy: action = nominal controller (eq. 7) + this x policy action x limits "
+                        "(0: the policy's action is the whole action)")
     # the learner
     p.add_argument("--normalize-obs", action=argparse.BooleanOptionalAction, default=True,
                    help="running mean/variance normalisation of observations (VecNormalize)")
@@ -139,6 +148,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     for name in ("timesteps", "n_envs", "max_steps", "batch_size", "n_steps", "eval_episodes", "torch_threads"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
+    if not (math.isfinite(args.residual) and args.residual >= 0):
+        p.error(f"--residual {args.residual!r} must be a finite number >= 0 (0: no residual)")
     if not all(x.strip().isdigit() for x in args.net.split(",")):
         p.error(f"--net {args.net!r}: comma-separated layer sizes, e.g. 128,128")
     if args.out is None:
@@ -184,6 +195,33 @@ class InterventionPenalty(gym.Wrapper):
         if self.coef and "shield" in info:
             reward -= self.coef * info["shield"]["correction"]
         return obs, reward, terminated, truncated, info
+
+
+class ResidualNominal(gym.Wrapper):
+    """The policy corrects the nominal controller (:mod:`cbf_gym.residual`): action in [-1, 1], obs + nu_nom.
+
+    Sits between the shield (or the env) and the policy, where ``info["world"]`` is still there.
+    """
+
+    def __init__(self, env: gym.Env, scale: float) -> None:
+        super().__init__(env)
+        self.controller = ResidualController(scale, env.unwrapped.parallel.robot_config)
+        size = self.controller.limits.size
+        n = env.observation_space.shape[0] + size
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (size,), np.float32)
+
+    def _observe(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        self._nominal = self.controller.nominal(info["world"], info["robot_index"])
+        return self.controller.observation(obs, self._nominal)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        return self._observe(obs, info), info
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(self.controller.action(self._nominal, action))
+        return self._observe(obs, info), reward, terminated, truncated, info
 
 
 class EpisodeStats(gym.Wrapper):
@@ -235,8 +273,11 @@ def make_env(args: argparse.Namespace, seeds: list[int], monitor_file: str | Non
         if args.shield != "none":
             env = SafetyShield(env, mode=args.shield)
             env = InterventionPenalty(env, args.intervention_penalty)
+        if args.residual:
+            env = ResidualNominal(env, args.residual)
         env = EpisodeStats(env)
-        env = RescaleAction(env, np.float32(-1.0), np.float32(1.0))
+        if not args.residual:
+            env = RescaleAction(env, np.float32(-1.0), np.float32(1.0))
         return Monitor(env, monitor_file, info_keywords=INFO_KEYWORDS)
 
     return _init
@@ -268,7 +309,9 @@ class SharedPolicyVecEnv(VecEnv):
     one. Then every slot of the env restarts. Episode statistics are reported
     Monitor-style (``info["episode"]``) and written to ``monitor_dir``.
 
-    Actions are normalised to [-1, 1] and mapped to the joint limits; with a
+    Actions are normalised to [-1, 1] and mapped to the joint limits (with
+    ``--residual``, added to each robot's nominal action as in
+    :class:`ResidualNominal`, whose observation layout the slots then share); with a
     shield, every robot's action goes through :class:`shields.ParallelSafetyShield`.
     """
 
@@ -293,8 +336,12 @@ class SharedPolicyVecEnv(VecEnv):
         self.coef = args.intervention_penalty
         self.cycle = list(seeds) if cycle and args.scenario == "random" else None
         self.k = 0
+        self.residual = ResidualController(args.residual, base.robot_config) if args.residual else None
         obs_space = base.observation_space(self.names[0])
+        if self.residual is not None:
+            obs_space = spaces.Box(-np.inf, np.inf, (obs_space.shape[0] + self.limits.size,), np.float32)
         super().__init__(n * self.r, obs_space, spaces.Box(-1.0, 1.0, self.limits.shape, np.float32))
+        self._nominal = np.zeros((self.num_envs, self.limits.size))
         self._obs = np.zeros((self.num_envs,) + obs_space.shape, np.float32)
         self._alive = np.zeros(self.num_envs, dtype=bool)
         self._ret = np.zeros(self.num_envs)
@@ -312,10 +359,21 @@ class SharedPolicyVecEnv(VecEnv):
         obs, infos = self.envs[e].reset(seed=seed, options=options)
         for j, a in enumerate(self.names):
             slot = e * self.r + j
-            self._obs[slot] = obs[a]
+            self._obs[slot] = self._observe(slot, obs[a], infos[a])
             self._alive[slot] = True
             self.reset_infos[slot] = light_info(infos[a])
             self._ret[slot] = self._len[slot] = self._cost[slot] = 0
+
+    def _observe(self, slot: int, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        if self.residual is None:
+            return obs
+        self._nominal[slot] = self.residual.nominal(info["world"], info["robot_index"])
+        return self.residual.observation(obs, self._nominal[slot])
+
+    def _action(self, slot: int) -> np.ndarray:
+        if self.residual is None:
+            return self._actions[slot] * self.limits
+        return self.residual.action(self._nominal[slot], self._actions[slot])
 
     def reset(self) -> np.ndarray:
         for e in range(len(self.envs)):
@@ -325,7 +383,7 @@ class SharedPolicyVecEnv(VecEnv):
         return self._obs.copy()
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.clip(np.asarray(actions, dtype=np.float32), -1.0, 1.0) * self.limits
+        self._actions = np.clip(np.asarray(actions, dtype=np.float32), -1.0, 1.0)
 
     def step_wait(self):
         rewards = np.zeros(self.num_envs, np.float32)
@@ -333,7 +391,7 @@ class SharedPolicyVecEnv(VecEnv):
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for e, env in enumerate(self.envs):
             slots = range(e * self.r, (e + 1) * self.r)
-            actions = {a: self._actions[s] for a, s in zip(self.names, slots) if self._alive[s]}
+            actions = {a: self._action(s) for a, s in zip(self.names, slots) if self._alive[s]}
             obs, rew, term, trunc, inf = env.step(actions)
             for a, s in zip(self.names, slots):
                 if a not in obs:  # black death
@@ -346,7 +404,7 @@ class SharedPolicyVecEnv(VecEnv):
                 self._len[s] += 1
                 self._cost[s] += inf[a]["cost"]
                 infos[s] = light_info(inf[a])
-                self._obs[s] = obs[a]
+                self._obs[s] = self._observe(s, obs[a], inf[a])
                 if term[a] or trunc[a]:
                     dones[s] = True
                     self._alive[s] = False
@@ -354,7 +412,7 @@ class SharedPolicyVecEnv(VecEnv):
                                "t": round(time.time() - self._start, 6)}
                     stats = {"is_success": bool(inf[a]["reached"]), "episode_cost": float(self._cost[s]),
                              "final_goal_distance": float(inf[a]["goal_distance"])}
-                    infos[s].update(stats, episode=episode, terminal_observation=obs[a].copy())
+                    infos[s].update(stats, episode=episode, terminal_observation=self._obs[s].copy())
                     infos[s]["TimeLimit.truncated"] = bool(trunc[a] and not term[a])
                     if self.writer is not None:
                         self.writer.write_row({**episode, **stats})
@@ -627,7 +685,8 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
     steps = int(model.num_timesteps)
     config = {**vars(args), "env_steps": steps, "wall_time_s": round(wall, 1),
               "steps_per_second": round(steps / wall, 1),
-              "observation_shape": list(env.observation_space.shape), "action": "normalised to [-1, 1]",
+              "observation_shape": list(env.observation_space.shape), "action": (f"residual: nominal + {args.residual} x [-1, 1] x limits" if args.residual
+                         else "normalised to [-1, 1]"),
               "obs_norm": "obs_norm.npz" if args.normalize_obs else None,
               "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__}}
     if audit is not None:

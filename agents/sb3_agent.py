@@ -6,7 +6,9 @@ normalises observations with the saved running statistics (``obs_norm.npz``,
 when the model was trained with ``--normalize-obs``), maps the policy's
 normalised action in [-1, 1] back to joint velocities and, when the model was
 trained with a shield, evaluates it through the same shield, so a policy is
-always judged as it was trained.
+always judged as it was trained. A residual model (``train.py --residual``)
+sees the nominal action in its observation and corrects it
+(:mod:`cbf_gym.residual`).
 
 Models committed under ``models/<name>/`` are known by name (``ppo``,
 ``ppo_shielded``, ...): see :data:`MODEL_NAMES`.
@@ -115,6 +117,11 @@ class SB3Agent(Agent):
             raise ValueError(f"{self.path}: the model's actions have shape {self.model.action_space.shape}, "
                              f"the robot's {self.limits.shape}")
         self.normalise = load_obs_norm(self.path, self.config)
+        self.residual = None
+        if self.config.get("residual"):
+            from cbf_gym.residual import ResidualController
+
+            self.residual = ResidualController(self.config["residual"], robot or RobotConfig())
         mode = self.config.get("shield", "none") if shield == "auto" else (shield or "none")
         self.filter = None
         if mode and mode != "none":
@@ -125,15 +132,21 @@ class SB3Agent(Agent):
 
     def act(self, observation: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         obs = np.asarray(observation, dtype=np.float32)
+        world = info.get("world")
+        i = info.get("robot_index", self.robot_index)
+        if self.residual is not None:
+            nominal = self.residual.nominal(world, i)
+            obs = self.residual.observation(obs, nominal)
         if obs.shape != self._obs_shape:
             raise ValueError(f"{self.path}: the model expects observations of shape {self._obs_shape}, "
                              f"got {obs.shape} (a model trained on another env layout)")
         action, _ = self.model.predict(self.normalise(obs), deterministic=self.deterministic)
-        nu = np.clip(np.asarray(action, dtype=float), -1.0, 1.0) * self.limits
+        if self.residual is not None:
+            nu = self.residual.action(nominal, np.asarray(action, dtype=float))
+        else:
+            nu = np.clip(np.asarray(action, dtype=float), -1.0, 1.0) * self.limits
         if self.filter is None:
             return nu
-        world = info["world"]
-        i = info.get("robot_index", self.robot_index)
         obstacles = world.obstacles(i, include_robots=self.filter.config.include_other_robots)
         self.last = self.filter(world.robots[i], obstacles, nu, target=world.targets[i])
         return self.last.action

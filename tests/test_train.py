@@ -131,7 +131,7 @@ def _one_robot_at_its_target() -> Scenario:
 def test_shared_policy_vec_env_meets_sb3_expectations():
     """Shapes, dones, terminal observations, black death and the second ``done`` that closes it."""
     args = argparse.Namespace(scenario=_one_robot_at_its_target(), max_steps=5, shield="none",
-                              intervention_penalty=0.0, **{f"reward_{k}": v for k, v in
+                              intervention_penalty=0.0, residual=0.0, **{f"reward_{k}": v for k, v in
                                                            vars(WorldConfig().reward).items()},
                               goal_tolerance=WorldConfig().goal_tolerance)
     venv = train.SharedPolicyVecEnv(args, 2, [0])
@@ -167,10 +167,11 @@ def test_shared_policy_vec_env_meets_sb3_expectations():
     venv.close()
 
 
-def test_single_agent_pipeline_passes_sb3_check_env(tmp_path):
+@pytest.mark.parametrize("residual", ["0", "0.5"])
+def test_single_agent_pipeline_passes_sb3_check_env(tmp_path, residual):
     from stable_baselines3.common.env_checker import check_env
 
-    args = train.parse_args([*TINY, "--co-agent", "none", "--out", str(tmp_path)])
+    args = train.parse_args([*TINY, "--co-agent", "none", "--residual", residual, "--out", str(tmp_path)])
     env = train.make_env(args, [0, 1], None)()
     assert env.action_space.low.min() == -1.0 and env.action_space.high.max() == 1.0
     check_env(env, warn=False)
@@ -225,3 +226,58 @@ def test_bad_model_files_name_the_path(tmp_path):
     (unknown / "config.json").write_text(json.dumps({"algo": "dqn"}))
     with pytest.raises(ValueError, match="unknown algorithm 'dqn'"):
         make_agent(f"sb3:{unknown}/model.zip")
+
+
+# ---------------------------------------------------------------------------------------------- residual policies
+def test_residual_controller_adds_a_bounded_correction_to_the_nominal_action():
+    from cbf_gym.residual import ResidualController
+
+    ctrl = ResidualController(0.5)
+    lim = ctrl.limits
+    nominal = np.linspace(-1.0, 1.0, lim.size) * lim
+    np.testing.assert_array_equal(ctrl.action(nominal, np.zeros(lim.size)), nominal)
+    a = np.full(lim.size, 0.4)
+    np.testing.assert_allclose(ctrl.action(nominal, a), np.clip(nominal + 0.2 * lim, -lim, lim))
+    np.testing.assert_allclose(ctrl.action(nominal, np.full(lim.size, 7.0)),  # the policy's action is clipped first
+                               np.clip(nominal + 0.5 * lim, -lim, lim))
+    assert np.isnan(ctrl.action(nominal, np.full(lim.size, np.nan))).all()  # passed on for the shield to flag
+    with pytest.raises(ValueError, match="shape"):
+        ctrl.action(nominal, np.zeros(3))
+    obs = ctrl.observation(np.ones(4, np.float32), nominal)
+    assert obs.dtype == np.float32 and obs.shape == (4 + lim.size,)
+    np.testing.assert_allclose(obs[4:], nominal / lim, rtol=1e-6)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="residual scale"):
+            ResidualController(bad)
+
+
+def test_bad_residual_flag_fails_at_once(capsys):
+    with pytest.raises(SystemExit):
+        train.parse_args(["--residual", "-0.5"])
+    assert "--residual" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("algo, flags", [("ppo", ("--shield", "none", "--co-agent", "none")),
+                                         ("sac", ("--shield", "threat", "--co-agent", "none")),
+                                         ("ppo", ("--shield", "threat", "--multi-agent"))])
+def test_residual_training_runs_and_its_zero_policy_is_the_nominal_controller(tmp_path, algo, flags):
+    from agents.sb3_agent import load_model
+
+    config, out = _train(tmp_path, "--algo", algo, "--residual", "0.5", *flags)
+    assert config["residual"] == 0.5 and config["observation_shape"] == [459 + 11]
+    if "--shield" in flags and "threat" in flags:
+        assert config["shield_audit"]["unsafe_applied"] == 0
+    agent = make_agent(f"sb3:{out}")
+    assert agent.residual is not None and agent.residual.scale == 0.5
+    # With the policy's action forced to zero, the residual agent is the nominal controller, step for step
+    # (unshielded: compared with the nominal agent itself).
+    model, _, _ = load_model(f"{out}/model.zip")
+    model.predict = lambda obs, deterministic=True: (np.zeros(11, np.float32), None)
+    if agent.filter is None:
+        ours = run_episode(f"sb3:{out}/model.zip", "paper", 0, max_steps=40)["rows"]
+        ref = run_episode("nominal", "paper", 0, max_steps=40)["rows"]
+        for a, b in zip(ours, ref):
+            assert a["final_goal_distance"] == b["final_goal_distance"] and a["path_length"] == b["path_length"]
+    else:
+        rows = run_episode(f"sb3:{out}/model.zip", "paper", 0, max_steps=5)["rows"]
+        assert len(rows) == 2
