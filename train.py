@@ -100,6 +100,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--residual", type=float, default=0.0,
                    help="residual policy: action = nominal controller (eq. 7) + this x policy action x limits "
                         "(0: the policy's action is the whole action)")
+    p.add_argument("--residual-fade", type=float, default=0.5,
+                   help="with --residual: the correction fades linearly to 0 within this distance (m) of the "
+                        "target, so the nominal controller settles the last centimetres (0: no fade)")
     # the learner
     p.add_argument("--normalize-obs", action=argparse.BooleanOptionalAction, default=True,
                    help="running mean/variance normalisation of observations (VecNormalize)")
@@ -150,6 +153,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if not (math.isfinite(args.residual) and args.residual >= 0):
         p.error(f"--residual {args.residual!r} must be a finite number >= 0 (0: no residual)")
+    if not (math.isfinite(args.residual_fade) and args.residual_fade >= 0):
+        p.error(f"--residual-fade {args.residual_fade!r} must be a finite number >= 0 (m; 0: no fade)")
     if not all(x.strip().isdigit() for x in args.net.split(",")):
         p.error(f"--net {args.net!r}: comma-separated layer sizes, e.g. 128,128")
     if args.out is None:
@@ -203,9 +208,9 @@ class ResidualNominal(gym.Wrapper):
     Sits between the shield (or the env) and the policy, where ``info["world"]`` is still there.
     """
 
-    def __init__(self, env: gym.Env, scale: float) -> None:
+    def __init__(self, env: gym.Env, scale: float, fade: float = 0.0) -> None:
         super().__init__(env)
-        self.controller = ResidualController(scale, env.unwrapped.parallel.robot_config)
+        self.controller = ResidualController(scale, env.unwrapped.parallel.robot_config, fade=fade)
         size = self.controller.limits.size
         n = env.observation_space.shape[0] + size
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)
@@ -213,6 +218,7 @@ class ResidualNominal(gym.Wrapper):
 
     def _observe(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         self._nominal = self.controller.nominal(info["world"], info["robot_index"])
+        self._goal_distance = self.controller.goal_distance
         return self.controller.observation(obs, self._nominal)
 
     def reset(self, **kwargs):
@@ -220,7 +226,8 @@ class ResidualNominal(gym.Wrapper):
         return self._observe(obs, info), info
 
     def step(self, action):
-        obs, reward, terminated, truncated, info = self.env.step(self.controller.action(self._nominal, action))
+        nu_ref = self.controller.action(self._nominal, action, self._goal_distance)
+        obs, reward, terminated, truncated, info = self.env.step(nu_ref)
         return self._observe(obs, info), reward, terminated, truncated, info
 
 
@@ -274,7 +281,7 @@ def make_env(args: argparse.Namespace, seeds: list[int], monitor_file: str | Non
             env = SafetyShield(env, mode=args.shield)
             env = InterventionPenalty(env, args.intervention_penalty)
         if args.residual:
-            env = ResidualNominal(env, args.residual)
+            env = ResidualNominal(env, args.residual, args.residual_fade)
         env = EpisodeStats(env)
         if not args.residual:
             env = RescaleAction(env, np.float32(-1.0), np.float32(1.0))
@@ -336,12 +343,14 @@ class SharedPolicyVecEnv(VecEnv):
         self.coef = args.intervention_penalty
         self.cycle = list(seeds) if cycle and args.scenario == "random" else None
         self.k = 0
-        self.residual = ResidualController(args.residual, base.robot_config) if args.residual else None
+        self.residual = (ResidualController(args.residual, base.robot_config, fade=args.residual_fade)
+                         if args.residual else None)
         obs_space = base.observation_space(self.names[0])
         if self.residual is not None:
             obs_space = spaces.Box(-np.inf, np.inf, (obs_space.shape[0] + self.limits.size,), np.float32)
         super().__init__(n * self.r, obs_space, spaces.Box(-1.0, 1.0, self.limits.shape, np.float32))
         self._nominal = np.zeros((self.num_envs, self.limits.size))
+        self._goal_distance = np.zeros(self.num_envs)
         self._obs = np.zeros((self.num_envs,) + obs_space.shape, np.float32)
         self._alive = np.zeros(self.num_envs, dtype=bool)
         self._ret = np.zeros(self.num_envs)
@@ -368,12 +377,13 @@ class SharedPolicyVecEnv(VecEnv):
         if self.residual is None:
             return obs
         self._nominal[slot] = self.residual.nominal(info["world"], info["robot_index"])
+        self._goal_distance[slot] = self.residual.goal_distance
         return self.residual.observation(obs, self._nominal[slot])
 
     def _action(self, slot: int) -> np.ndarray:
         if self.residual is None:
             return self._actions[slot] * self.limits
-        return self.residual.action(self._nominal[slot], self._actions[slot])
+        return self.residual.action(self._nominal[slot], self._actions[slot], self._goal_distance[slot])
 
     def reset(self) -> np.ndarray:
         for e in range(len(self.envs)):
@@ -685,7 +695,8 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
     steps = int(model.num_timesteps)
     config = {**vars(args), "env_steps": steps, "wall_time_s": round(wall, 1),
               "steps_per_second": round(steps / wall, 1),
-              "observation_shape": list(env.observation_space.shape), "action": (f"residual: nominal + {args.residual} x [-1, 1] x limits" if args.residual
+              "observation_shape": list(env.observation_space.shape), "action": (f"residual: nominal + {args.residual} x min(1, d_goal / {args.residual_fade} m) x [-1, 1] x "
+                         "limits" if args.residual
                          else "normalised to [-1, 1]"),
               "obs_norm": "obs_norm.npz" if args.normalize_obs else None,
               "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__}}

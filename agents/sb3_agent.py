@@ -121,7 +121,8 @@ class SB3Agent(Agent):
         if self.config.get("residual"):
             from cbf_gym.residual import ResidualController
 
-            self.residual = ResidualController(self.config["residual"], robot or RobotConfig())
+            self.residual = ResidualController(self.config["residual"], robot or RobotConfig(),
+                                               fade=self.config.get("residual_fade", 0.0))
         mode = self.config.get("shield", "none") if shield == "auto" else (shield or "none")
         self.filter = None
         if mode and mode != "none":
@@ -142,7 +143,7 @@ class SB3Agent(Agent):
                              f"got {obs.shape} (a model trained on another env layout)")
         action, _ = self.model.predict(self.normalise(obs), deterministic=self.deterministic)
         if self.residual is not None:
-            nu = self.residual.action(nominal, np.asarray(action, dtype=float))
+            nu = self.residual.action(nominal, np.asarray(action, dtype=float), self.residual.goal_distance)
         else:
             nu = np.clip(np.asarray(action, dtype=float), -1.0, 1.0) * self.limits
         if self.filter is None:

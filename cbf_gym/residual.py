@@ -5,21 +5,28 @@ policy does not produce the whole action. It adds a bounded correction to a
 hand-made controller, here the paper's nominal end-effector controller
 (eqs. 5-7, :func:`cbf_gym.nominal.nominal_action`):
 
-.. math:: \nu_{ref} = \mathrm{clip}\bigl(\nu_{nom} + \rho\, a \odot \bar\nu,\; -\bar\nu,\; \bar\nu\bigr),
-          \qquad a \in [-1, 1]^{11}
+.. math:: \nu_{ref} = \mathrm{clip}\bigl(\nu_{nom} + \rho(d_g)\, a \odot \bar\nu,\; -\bar\nu,\; \bar\nu\bigr),
+          \qquad a \in [-1, 1]^{11}, \qquad \rho(d_g) = \rho \min(1, d_g / r_{fade})
 
-with :math:`\bar\nu` the action limits and :math:`\rho` the residual scale
-(``train.py --residual``). :math:`a = 0` is the nominal controller, so
-learning starts from a policy that already reaches its target when nothing is
-in the way, and the policy only has to learn what the nominal controller lacks:
-getting out of the way of people. A shield, when there is one, projects
-:math:`\nu_{ref}` like any other action.
+with :math:`\bar\nu` the action limits, :math:`\rho` the residual scale
+(``train.py --residual``) and :math:`d_g` the goal distance of the flange. The
+correction fades out linearly within :math:`r_{fade}` of the target
+(``--residual-fade``; 0 keeps :math:`\rho` constant), so the nominal controller
+alone settles the last centimetres. Without the fade, a learned correction
+that is almost but not exactly zero keeps the flange from settling inside the
+5 cm success radius: in the pilot runs of ``docs/rl.md`` the share of episodes
+ending unsuccessful within 30 cm of the target grew as training went on.
 
-The policy sees the nominal action too: its observation is the env's, followed
-by :math:`\nu_{nom} / \bar\nu` (11 values in [-1, 1]).
+:math:`a = 0` is the nominal controller, so learning starts from a policy that
+already reaches its target when nothing is in the way, and the policy has to
+learn only what the nominal controller lacks: getting out of people's way. A
+shield, when there is one, projects :math:`\nu_{ref}` like any other action.
 
-``train.py`` builds the training envs with these functions and
-:class:`agents.sb3_agent.SB3Agent` evaluates a residual model with them, so a
+The policy also sees the nominal action: its observation is the env's,
+followed by :math:`\nu_{nom} / \bar\nu` (11 values in [-1, 1]).
+
+``train.py`` builds its training envs with :class:`ResidualController`, and
+:class:`agents.sb3_agent.SB3Agent` evaluates a residual model with it, so a
 model is judged exactly as it was trained.
 """
 
@@ -46,32 +53,48 @@ def check_scale(scale: float) -> float:
 class ResidualController:
     """The nominal controller of one robot, and the residual action and observation built on it."""
 
-    def __init__(self, scale: float, robot: RobotConfig | None = None, nominal: NominalConfig | None = None) -> None:
+    def __init__(self, scale: float, robot: RobotConfig | None = None, nominal: NominalConfig | None = None,
+                 fade: float = 0.0) -> None:
         self.scale = check_scale(scale)
+        self.fade = float(fade)
+        if not (math.isfinite(self.fade) and self.fade >= 0):
+            raise ValueError(f"residual fade radius {fade!r}: must be a finite number >= 0 (m; 0: no fade)")
         self.robot = robot or RobotConfig()
         self.nominal_config = nominal or NominalConfig()
         self.limits = self.robot.action_limits
+        self.goal_distance = math.inf
 
     def nominal(self, world, robot_index: int) -> np.ndarray:
-        """:math:`\\nu_{nom}` (eq. 7) of robot ``robot_index`` in a :class:`~envs.world.WorldSnapshot`."""
-        return nominal_action(world.robots[robot_index], world.targets[robot_index], self.robot,
-                              self.nominal_config)
+        r"""$\nu_{nom}$ (eq. 7) of robot ``robot_index`` in a :class:`~envs.world.WorldSnapshot`.
+
+        Also keeps that robot's goal distance in ``goal_distance``, for the fade of :meth:`action`.
+        """
+        state, target = world.robots[robot_index], world.targets[robot_index]
+        self.goal_distance = float(np.linalg.norm(target[:3, 3] - state.ee_pose[:3, 3]))
+        return nominal_action(state, target, self.robot, self.nominal_config)
+
+    def effective_scale(self, goal_distance: float) -> float:
+        r"""$\rho(d_g)$: the scale, faded linearly to 0 within ``fade`` metres of the target."""
+        if self.fade == 0.0:
+            return self.scale
+        return self.scale * min(1.0, goal_distance / self.fade)
 
     def observation(self, obs: np.ndarray, nominal: np.ndarray) -> np.ndarray:
-        """The env's observation followed by :math:`\\nu_{nom} / \\bar\\nu` (float32)."""
+        r"""The env's observation followed by $\nu_{nom} / \bar\nu$ (float32)."""
         return np.concatenate([np.asarray(obs, dtype=np.float32),
                                (nominal / self.limits).astype(np.float32)])
 
-    def action(self, nominal: np.ndarray, policy_action: np.ndarray) -> np.ndarray:
-        """:math:`\\mathrm{clip}(\\nu_{nom} + \\rho a \\bar\\nu)`; ``policy_action`` is clipped to [-1, 1] first.
+    def action(self, nominal: np.ndarray, policy_action: np.ndarray, goal_distance: float = math.inf) -> np.ndarray:
+        r"""$\mathrm{clip}(\nu_{nom} + \rho(d_g)\, a \bar\nu)$; ``policy_action`` is clipped to [-1, 1] first.
 
         A non-finite ``policy_action`` is passed on as NaN (never replaced by a
-        plausible action here), so a shield downstream flags it and stops.
+        plausible action here), so that a shield downstream flags it and stops,
+        and an unshielded env rejects it with a clear error.
         """
         a = np.asarray(policy_action, dtype=float)
         if a.shape != self.limits.shape:
             raise ValueError(f"residual action: expected shape {self.limits.shape}, got {a.shape}")
         if not np.isfinite(a).all():
             return np.full(self.limits.shape, np.nan)
-        nu = nominal + self.scale * np.clip(a, -1.0, 1.0) * self.limits
+        nu = nominal + self.effective_scale(goal_distance) * np.clip(a, -1.0, 1.0) * self.limits
         return np.clip(nu, -self.limits, self.limits)

@@ -236,6 +236,14 @@ def test_residual_controller_adds_a_bounded_correction_to_the_nominal_action():
     lim = ctrl.limits
     nominal = np.linspace(-1.0, 1.0, lim.size) * lim
     np.testing.assert_array_equal(ctrl.action(nominal, np.zeros(lim.size)), nominal)
+    faded = ResidualController(0.5, fade=0.4)  # the correction fades to zero at the target
+    np.testing.assert_array_equal(faded.action(nominal, np.ones(lim.size), goal_distance=0.0), nominal)
+    np.testing.assert_allclose(faded.action(nominal, np.full(lim.size, 0.4), goal_distance=0.1),
+                               np.clip(nominal + 0.25 * 0.2 * lim, -lim, lim))
+    np.testing.assert_allclose(faded.action(nominal, np.full(lim.size, 0.4), goal_distance=3.0),
+                               ctrl.action(nominal, np.full(lim.size, 0.4)))
+    with pytest.raises(ValueError, match="fade"):
+        ResidualController(0.5, fade=-1.0)
     a = np.full(lim.size, 0.4)
     np.testing.assert_allclose(ctrl.action(nominal, a), np.clip(nominal + 0.2 * lim, -lim, lim))
     np.testing.assert_allclose(ctrl.action(nominal, np.full(lim.size, 7.0)),  # the policy's action is clipped first
