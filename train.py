@@ -129,6 +129,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-freq", type=int, default=20_000, help="env steps between evaluations (0: none)")
     p.add_argument("--eval-episodes", type=int, default=10,
                    help="episodes per evaluation, on the last TEST_SEEDS (disjoint from evaluate.py's test:N)")
+    p.add_argument("--checkpoint-freq", type=int, default=100_000,
+                   help="env steps between saves of model, statistics and config (0: only at the end)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar")
     p.add_argument("--torch-threads", type=int, default=1, help="torch CPU threads (the machine is shared)")
     p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (1: training stats on stdout)")
@@ -148,6 +150,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             make_agent(args.co_agent)
         except ValueError as exc:
             p.error(f"--co-agent: {exc}")
+    if args.checkpoint_freq < 0:
+        p.error("--checkpoint-freq must be >= 0 (0: save only at the end)")
     for name in ("timesteps", "n_envs", "max_steps", "batch_size", "n_steps", "eval_episodes", "torch_threads"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
@@ -639,11 +643,62 @@ def plot_learning_curve(out: Path, title: str = "") -> Path:
     return path
 
 
+def save_outputs(out: Path, args: argparse.Namespace, model, env: VecEnv, wall: float,
+                 audit: ShieldAudit | None, evaluation: SafetyEvalCallback | None,
+                 checkpoint: bool = False) -> dict[str, Any]:
+    """``model.zip``, ``obs_norm.npz`` and ``config.json``: what :class:`agents.sb3_agent.SB3Agent` loads."""
+    import stable_baselines3
+    import torch
+
+    model.save(str(out / "model.zip"))
+    if args.normalize_obs:
+        rms = env.obs_rms
+        np.savez(out / "obs_norm.npz", mean=rms.mean, var=rms.var, clip=env.clip_obs, epsilon=env.epsilon)
+    steps = int(model.num_timesteps)
+    action = (f"residual: nominal + {args.residual} x min(1, d_goal / {args.residual_fade} m) x [-1, 1] x limits"
+              if args.residual else "normalised to [-1, 1]")
+    config = {**vars(args), "env_steps": steps, "wall_time_s": round(wall, 1),
+              "steps_per_second": round(steps / max(wall, 1e-9), 1), "checkpoint": checkpoint,
+              "observation_shape": list(env.observation_space.shape), "action": action,
+              "obs_norm": "obs_norm.npz" if args.normalize_obs else None,
+              "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__}}
+    if audit is not None:
+        config["shield_audit"] = audit.summary()
+    if evaluation is not None and evaluation.evaluations_results:
+        config["final_eval"] = {"timesteps": int(evaluation.evaluations_timesteps[-1]),
+                                "mean_return": float(np.mean(evaluation.evaluations_results[-1])),
+                                "success_rate": (float(np.mean(evaluation.evaluations_successes[-1]))
+                                                 if evaluation.evaluations_successes else None),
+                                **{k: v[-1] for k, v in evaluation.safety.items()}, "seeds": eval_seeds(args)}
+    (out / "config.json").write_text(json.dumps(config, indent=1))
+    return config
+
+
+class Checkpoint(BaseCallback):
+    """Every ``--checkpoint-freq`` steps, the outputs of :func:`save_outputs` (``"checkpoint": true`` in the
+    config), so that a run stopped early leaves a model that loads and evaluates like a finished one."""
+
+    def __init__(self, freq: int, out: Path, args: argparse.Namespace, audit: ShieldAudit | None,
+                 evaluation: SafetyEvalCallback | None) -> None:
+        super().__init__()
+        self.freq, self.out, self.args, self.audit, self.evaluation = freq, out, args, audit, evaluation
+        self.next = freq
+
+    def _on_training_start(self) -> None:
+        self.start = time.perf_counter()
+
+    def _on_step(self) -> bool:
+        if self.model.num_timesteps >= self.next:
+            self.next += self.freq
+            save_outputs(self.out, self.args, self.model, self.model.get_env(), time.perf_counter() - self.start,
+                         self.audit, self.evaluation, checkpoint=True)
+        return True
+
+
 # ---------------------------------------------------------------------------------------------- main
 def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = None) -> dict[str, Any]:
     """Train, save and plot; returns the saved config. ``callbacks``: extra SB3 callbacks (tests use them)."""
     args = parse_args(argv)
-    import stable_baselines3
     import torch
     from stable_baselines3.common.logger import configure
     from stable_baselines3.common.vec_env import VecNormalize
@@ -671,6 +726,8 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
     audit = ShieldAudit() if args.shield != "none" else None
     if audit is not None:
         callbacks.append(audit)
+    if args.checkpoint_freq > 0:
+        callbacks.append(Checkpoint(args.checkpoint_freq, out, args, audit, evaluation))
     sb3_bar = args.progress and importlib.util.find_spec("rich") is not None
     if args.progress and not sb3_bar:
         print("rich is not installed: plain tqdm progress bar instead of SB3's (pip install rich)")
@@ -688,33 +745,14 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
     wall = time.perf_counter() - start
 
     # outputs
-    model.save(str(out / "model.zip"))
-    if args.normalize_obs:
-        rms = env.obs_rms
-        np.savez(out / "obs_norm.npz", mean=rms.mean, var=rms.var, clip=env.clip_obs, epsilon=env.epsilon)
-    steps = int(model.num_timesteps)
-    config = {**vars(args), "env_steps": steps, "wall_time_s": round(wall, 1),
-              "steps_per_second": round(steps / wall, 1),
-              "observation_shape": list(env.observation_space.shape), "action": (f"residual: nominal + {args.residual} x min(1, d_goal / {args.residual_fade} m) x [-1, 1] x "
-                         "limits" if args.residual
-                         else "normalised to [-1, 1]"),
-              "obs_norm": "obs_norm.npz" if args.normalize_obs else None,
-              "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__}}
-    if audit is not None:
-        config["shield_audit"] = audit.summary()
-    if evaluation is not None and evaluation.evaluations_results:
-        config["final_eval"] = {"timesteps": int(evaluation.evaluations_timesteps[-1]),
-                                "mean_return": float(np.mean(evaluation.evaluations_results[-1])),
-                                "success_rate": (float(np.mean(evaluation.evaluations_successes[-1]))
-                                                 if evaluation.evaluations_successes else None),
-                                **{k: v[-1] for k, v in evaluation.safety.items()}, "seeds": eval_seeds(args)}
-    (out / "config.json").write_text(json.dumps(config, indent=1))
+    config = save_outputs(out, args, model, env, wall, audit, evaluation)
     env.close()
     if evaluation is not None:
         evaluation.eval_env.close()
     if len(read_monitor(out / "monitor")["r"]):
         shared = ", shared policy (--multi-agent)" if args.multi_agent else ""
         plot_learning_curve(out, f"{args.algo.upper()}, shield {args.shield}{shared}")
+    steps = config["env_steps"]
     print(f"saved {out / 'model.zip'}: {steps} steps in {wall:.0f} s ({steps / wall:.0f} steps/s)")
     return config
 

@@ -289,3 +289,22 @@ def test_residual_training_runs_and_its_zero_policy_is_the_nominal_controller(tm
     else:
         rows = run_episode(f"sb3:{out}/model.zip", "paper", 0, max_steps=5)["rows"]
         assert len(rows) == 2
+
+
+def test_checkpoints_load_like_a_finished_model(tmp_path):
+    """A run stopped after a checkpoint leaves model, statistics and config that evaluate.py can use."""
+    seen = []
+
+    class AfterCheckpoint(train.BaseCallback):
+        def _on_step(self) -> bool:
+            path = tmp_path / "run" / "config.json"
+            if self.model.num_timesteps == 48 and path.is_file():
+                seen.append(json.loads(path.read_text()))
+                agent = make_agent(f"sb3:{tmp_path / 'run'}")
+                assert agent.residual is not None
+            return True
+
+    config, out = _train(tmp_path, "--algo", "ppo", "--shield", "none", "--co-agent", "none", "--residual", "0.5",
+                         "--checkpoint-freq", "32", callbacks=[AfterCheckpoint()])
+    assert len(seen) == 1 and seen[0]["checkpoint"] and 32 <= seen[0]["env_steps"] < 48
+    assert not config["checkpoint"] and config["env_steps"] >= 64
