@@ -8,9 +8,12 @@ side by side in one run:
 
 1. **Stages** of :class:`~cbf_gym.safety_filter.SafetyFilter` (the ``threat``
    shield of ``shields.ParallelSafetyShield``, and the paper agent's filter with
-   the DCLF row): segment distances (the batched kernel), pair geometry
-   (kernel + reduction to the 4 robot objects + threat index), threat index,
-   row selection, rows (DCBF/DCLF rows and bounds), QP, and the whole step.
+   the DCLF row), for the numpy reference (``compiled=False``) and the
+   compiled path (:mod:`cbf_gym._kernels`, the default) interleaved in one
+   run: segment distances (numpy's batched kernel), pair geometry (distances
+   + reduction to the 4 robot objects + threat index), threat index (numpy),
+   row selection, rows (DCBF/DCLF rows and bounds), QP, and the whole step;
+   the two paths' results are compared on every step.
 2. **Distances**: the batched kernel against the paper-style route, program
    (16) solved pair by pair with a general solver (``scipy.optimize.minimize``,
    L-BFGS-B with the analytic gradient, as the paper did with ``fmincon``), on
@@ -41,7 +44,7 @@ import warnings
 
 import numpy as np
 
-from common import RobotStep, interleaved, machine, record_paper_episode, summary, write_json
+from common import ROOT, RobotStep, interleaved, machine, record_paper_episode, summary, write_json
 
 from cbf_gym.config import ShieldConfig
 from cbf_gym.geometry import segment_distance
@@ -127,34 +130,76 @@ def live_distance_timings(repeats: int):
 
 
 # -- the filter's stages -------------------------------------------------------------------------------------
-def stage_methods(filt: SafetyFilter, steps: list[RobotStep]):
-    cfg, dt = filt.config, filt.dt
+PATHS = ("numpy", "compiled")
+
+
+def stage_methods(cfg: ShieldConfig, steps: list[RobotStep]):
+    """The stages of the numpy reference and of the compiled path, keyed ``"<path>: <stage>"``, and their items.
+
+    An item holds one recorded step and what each path's earlier stages made of
+    it, so every stage is timed on its own real input. The QP stage (the same
+    code on both paths) is the filter's own call, without re-validation.
+    """
+    filters = {path: SafetyFilter(cfg, compiled=path == "compiled") for path in PATHS}
+    dt = filters["numpy"].dt
     items = []
     for st in steps:
-        pairs = pair_geometry(st.state, st.obstacles, st.nu_ref, cfg.d_min, dt, cfg.k_max)
-        rows = select_rows(pairs.distance, pairs.k, st.obstacles.body, cfg)
-        items.append((st, pairs, rows, filt._barrier(pairs, rows, st.state),
-                      action_bounds(st.state.q[3:], dt, filt.robot), filt._dclf(st.state, st.target)))
+        item = {"step": st}
+        for path, filt in filters.items():
+            pairs = pair_geometry(st.state, st.obstacles, st.nu_ref, cfg.d_min, dt, cfg.k_max,
+                                  compiled=filt.compiled)
+            rows = select_rows(pairs.distance, pairs.k, st.obstacles.body, cfg, compiled=filt.compiled)
+            item[path] = (pairs, rows, filt._barrier(pairs, rows, st.state),
+                          action_bounds(st.state.q[3:], dt, filt.robot), filt._dclf(st.state, st.target))
+        items.append(item)
 
-    def qp(item):
-        st, _, _, barrier, (lo, hi), dclf = item
-        return solve_safety_qp(st.nu_ref, filt.weights, lo, hi, barrier, dclf, cfg.beta, cfg.relax_weight,
-                               cfg.solver, cfg.active_tol)
+    def stages(path: str) -> dict:
+        filt = filters[path]
 
-    methods = {
-        "segment distances": lambda item: kernel_distances(item[0]),
-        "pair geometry": lambda item: pair_geometry(item[0].state, item[0].obstacles, item[0].nu_ref, cfg.d_min,
-                                                    dt, cfg.k_max),
-        "threat index": lambda item: threat_index(item[1].p, item[1].q, item[1].v_robot, item[1].v_obstacle,
-                                                  cfg.d_min, dt, cfg.k_max, check=False),
-        "selection": lambda item: select_rows(item[1].distance, item[1].k, item[0].obstacles.body, cfg),
-        "rows": lambda item: (filt._barrier(item[1], item[2], item[0].state),
-                              action_bounds(item[0].state.q[3:], dt, filt.robot), filt._dclf(item[0].state,
-                                                                                             item[0].target)),
-        "qp": qp,
-        "step (total)": lambda item: filt(item[0].state, item[0].obstacles, item[0].nu_ref, item[0].target),
-    }
-    return methods, items
+        def qp(item):
+            st, (_, _, barrier, (lo, hi), dclf) = item["step"], item[path]
+            return solve_safety_qp(st.nu_ref, filt.weights, lo, hi, barrier, dclf, cfg.beta, cfg.relax_weight,
+                                   cfg.solver, cfg.active_tol, check=False)
+
+        out = {
+            "pair geometry": lambda item: pair_geometry(item["step"].state, item["step"].obstacles,
+                                                        item["step"].nu_ref, cfg.d_min, dt, cfg.k_max,
+                                                        compiled=filt.compiled),
+            "selection": lambda item: select_rows(item[path][0].distance, item[path][0].k,
+                                                  item["step"].obstacles.body, cfg, compiled=filt.compiled),
+            "rows": lambda item: (filt._barrier(item[path][0], item[path][1], item["step"].state),
+                                  action_bounds(item["step"].state.q[3:], dt, filt.robot),
+                                  filt._dclf(item["step"].state, item["step"].target)),
+            "qp": qp,
+            "step (total)": lambda item: filt(item["step"].state, item["step"].obstacles, item["step"].nu_ref,
+                                              item["step"].target),
+        }
+        if path == "numpy":  # the compiled pair geometry fuses these two
+            pairs_of = lambda item: item["numpy"][0]  # noqa: E731
+            out = {"segment distances": lambda item: kernel_distances(item["step"]), **out,
+                   "threat index": lambda item: threat_index(pairs_of(item).p, pairs_of(item).q,
+                                                             pairs_of(item).v_robot, pairs_of(item).v_obstacle,
+                                                             cfg.d_min, dt, cfg.k_max, check=False)}
+        return {f"{path}: {name}": fn for name, fn in out.items()}
+
+    return {**stages("numpy"), **stages("compiled")}, items, filters
+
+
+def compare_paths(filters: dict[str, SafetyFilter], steps: list[RobotStep]) -> dict:
+    """How the numpy and the compiled path's results differ over the recorded steps (0 = bit for bit)."""
+    diff = {"action_max_abs": 0.0, "residual_max_abs": 0.0, "object_distance_max_abs": 0.0, "k_bar_max_abs": 0.0,
+            "rows_differ": 0, "status_differs": 0, "steps": len(steps)}
+    for st in steps:
+        a, b = (filters[p](st.state, st.obstacles, st.nu_ref, st.target) for p in PATHS)
+        diff["action_max_abs"] = max(diff["action_max_abs"], float(np.abs(a.action - b.action).max()))
+        diff["object_distance_max_abs"] = max(diff["object_distance_max_abs"],
+                                              float(np.abs(a.object_distance - b.object_distance).max()))
+        diff["k_bar_max_abs"] = max(diff["k_bar_max_abs"], float(np.abs(a.k_bar - b.k_bar).max()))
+        diff["rows_differ"] += not np.array_equal(a.rows, b.rows)
+        diff["status_differs"] += a.status != b.status
+        if a.qp.residual.shape == b.qp.residual.shape and a.qp.residual.size:
+            diff["residual_max_abs"] = max(diff["residual_max_abs"], float(np.abs(a.qp.residual - b.qp.residual).max()))
+    return diff
 
 
 def recorded_qps(filt: SafetyFilter, steps: list[RobotStep]) -> list[tuple]:
@@ -201,6 +246,25 @@ def qp_backends(filt: SafetyFilter, qps: list[tuple], passes: int) -> dict[str, 
     return out
 
 
+def kernel_load_times() -> dict[str, float]:
+    """Seconds to import :mod:`cbf_gym._kernels` in a fresh process: compiling (empty cache) and from the cache."""
+    import subprocess
+    import sys
+    import tempfile
+
+    code = ("import time; t = time.perf_counter(); import numba; t1 = time.perf_counter(); "
+            "import cbf_gym._kernels; print(t1 - t, time.perf_counter() - t1)")
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        for label in ("compile (empty cache)", "load (cached)"):  # the second run finds the first one's cache
+            env = {**__import__("os").environ, "NUMBA_CACHE_DIR": cache}
+            numba_s, kernels_s = map(float, subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT,
+                                                            check=True, capture_output=True, text=True).stdout.split())
+            out[f"kernels {label} s"] = kernels_s
+            out["numba import s"] = numba_s
+    return out
+
+
 def print_table(title: str, rows: dict[str, dict], base: str | None = None, extra: tuple[str, ...] = ()) -> None:
     print(f"\n== {title} ==")
     head = f"{'':38s} {'median us':>10s} {'p99 us':>10s}"
@@ -244,20 +308,29 @@ def main() -> None:
     configs = {"threat shield (ShieldConfig())": ShieldConfig(mode="threat"),
                "paper agent (threat + DCLF)": ShieldConfig(mode="threat", use_dclf=True)}
     for label, cfg in configs.items():
-        filt = SafetyFilter(cfg)
-        methods, items = stage_methods(filt, steps)
+        methods, items, filters = stage_methods(cfg, steps)
         cpu: dict[str, list[float]] = {}
         times = interleaved(methods, items, passes, cpu=cpu)
         rows = {name: summary(t) for name, t in times.items()}
         for name, row in rows.items():
             row["cpu_median_us"] = float(np.median(cpu[name]) * 1e6)
             row["cpu_p99_us"] = float(np.percentile(cpu[name], 99) * 1e6)
+        filt = filters["compiled"]
         solved = sum(filt(st.state, st.obstacles, st.nu_ref, st.target).qp.solver != "none" for st in steps)
-        rows["step (total)"]["qp_solved_fraction"] = solved / len(steps)
+        rows["compiled: step (total)"]["qp_solved_fraction"] = solved / len(steps)
+        speedup = rows["numpy: step (total)"]["median_us"] / rows["compiled: step (total)"]["median_us"]
+        agreement = compare_paths(filters, steps)
         print_table(f"{label}, solver {cfg.solver!r}: per robot step ({len(steps)} steps x {passes} passes; "
-                    f"a solver runs on {solved / len(steps):.0%} of them)", rows, base="step (total)",
+                    f"a solver runs on {solved / len(steps):.0%} of them)", rows, base="compiled: step (total)",
                     extra=("cpu_median_us", "cpu_p99_us"))
-        report["stages"][label] = {"solver": cfg.solver, "stages": rows}
+        print(f"compiled step: {speedup:.2f}x faster than the numpy reference; the two paths' results differ by "
+              f"{agreement}")
+        report["stages"][label] = {"solver": cfg.solver, "stages": rows, "compiled_speedup": speedup,
+                                   "compiled_vs_numpy": agreement}
+
+    report["kernel_load"] = kernel_load_times()
+    print("\ncompiled kernels, import in a fresh process: " +
+          ", ".join(f"{k} {v:.2f}" for k, v in report["kernel_load"].items()))
 
     # 2a. Distances: kernel vs program (16) pair by pair with scipy, on evenly spaced steps.
     subset = [steps[k] for k in np.linspace(0, len(steps) - 1, scipy_steps).round().astype(int)]
@@ -268,17 +341,21 @@ def main() -> None:
     kernel_us = dist_rows["segment kernel"]["median_us"]
     scipy_us = dist_rows["scipy L-BFGS-B pair by pair"]["median_us"]
     shield_rows = report["stages"]["threat shield (ShieldConfig())"]["stages"]
-    step_us = shield_rows["step (total)"]["median_us"]
-    paper_style_step = scipy_us + step_us - shield_rows["segment distances"]["median_us"]
+    step_us = shield_rows["compiled: step (total)"]["median_us"]
+    numpy_step_us = shield_rows["numpy: step (total)"]["median_us"]
+    # The paper-style step: program (16) pair by pair with scipy, and the rest of the numpy reference step.
+    paper_style_step = scipy_us + numpy_step_us - shield_rows["numpy: segment distances"]["median_us"]
     print_table(f"distances of one robot step ({7 * steps[0].obstacles.size} pairs), {len(subset)} steps; "
                 f"max |d_scipy - d_kernel| = {agree:.1e} m", dist_rows, base="segment kernel")
-    print(f"paper-style shield step (scipy distances + the rest of the step): {paper_style_step / 1e3:.1f} ms "
-          f"= {paper_style_step / step_us:.0f} x our step ({step_us:.0f} us); distances alone "
-          f"{scipy_us / kernel_us:.0f} x")
+    print(f"paper-style shield step (scipy distances + the rest of the numpy step): {paper_style_step / 1e3:.1f} ms "
+          f"= {paper_style_step / step_us:.0f} x our compiled step ({step_us:.0f} us), "
+          f"{paper_style_step / numpy_step_us:.0f} x the numpy step ({numpy_step_us:.0f} us); distances alone "
+          f"{scipy_us / kernel_us:.0f} x numpy's batched kernel")
     report["distances_vs_scipy"] = {"rows": dist_rows, "max_abs_diff_m": agree,
                                     "kernel_speedup": scipy_us / kernel_us,
                                     "paper_style_step_us": paper_style_step,
-                                    "step_speedup": paper_style_step / step_us}
+                                    "step_speedup": paper_style_step / step_us,
+                                    "numpy_step_speedup": paper_style_step / numpy_step_us}
 
     # 2b. Distances: kernel vs PyBullet's queries, on the live world at every recorded step.
     live_rows = {name: summary(t) for name, t in live.items()}

@@ -55,15 +55,22 @@ class ActionBounds(NamedTuple):
 
 
 _DEFAULT_ROBOT = RobotConfig()
+_NO_WHEEL_ANGLES = np.zeros(4)
 
 
 @functools.lru_cache(maxsize=64)
-def _limits(cfg: RobotConfig) -> tuple[np.ndarray, np.ndarray]:
-    """``(cfg.action_limits, cfg.arm_position_limits)``, computed once per config (read-only)."""
-    speed, q_lim = cfg.action_limits, cfg.arm_position_limits
-    speed.flags.writeable = False
-    q_lim.flags.writeable = False
-    return speed, q_lim
+def _limits(cfg: RobotConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(speed, -speed, q_lim, -q_lim)`` of the 11 action components, computed once per config (read-only).
+
+    ``speed`` is ``cfg.action_limits``; ``q_lim`` is ``cfg.arm_position_limits``
+    with ``inf`` for the 4 wheels, which have no position limit.
+    """
+    speed = cfg.action_limits
+    q_lim = np.concatenate([np.full(speed.size - 7, np.inf), cfg.arm_position_limits])
+    arrays = (speed, -speed, q_lim, -q_lim)
+    for a in arrays:
+        a.flags.writeable = False
+    return arrays
 
 
 def action_bounds(q_arm: np.ndarray, dt: float, robot_cfg: RobotConfig | None = None) -> ActionBounds:
@@ -80,15 +87,15 @@ def action_bounds(q_arm: np.ndarray, dt: float, robot_cfg: RobotConfig | None = 
     q = np.asarray(q_arm, dtype=float)
     if q.shape != (7,):
         raise ValueError(f"q_arm must have shape (7,), got {q.shape}")
-    if not np.isfinite(q).all():
+    # one dot product finds NaN/inf (it only overflows for |q| > 1e154: then check exactly)
+    if not math.isfinite(q @ q) and not np.isfinite(q).all():
         raise ValueError("q_arm contains NaN or inf")
     if not (isinstance(dt, (int, float, np.floating, np.integer)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt={dt!r}: must be a positive finite number (s)")
-    speed, q_lim = _limits(robot_cfg if robot_cfg is not None else _DEFAULT_ROBOT)  # (11,), (7,)
-    lower = -speed
-    upper = speed.copy()
-    lower[4:] = np.minimum(np.maximum(lower[4:], (-q_lim - q) / dt), 0.0)
-    upper[4:] = np.maximum(np.minimum(upper[4:], (q_lim - q) / dt), 0.0)
+    speed, neg_speed, q_lim, neg_q_lim = _limits(robot_cfg if robot_cfg is not None else _DEFAULT_ROBOT)  # (11,)
+    q_all = np.concatenate((_NO_WHEEL_ANGLES, q))  # the wheels' infinite position limits leave their speed limits
+    lower = np.minimum(np.maximum(neg_speed, (neg_q_lim - q_all) / dt), 0.0)
+    upper = np.maximum(np.minimum(speed, (q_lim - q_all) / dt), 0.0)
     return ActionBounds(lower, upper)
 
 

@@ -296,7 +296,7 @@ def solve_safety_qp(nu_ref: np.ndarray, weights: np.ndarray, lower: np.ndarray, 
                     beta: float = _DEFAULTS.beta, relax_weight: float = _DEFAULTS.relax_weight,
                     solver: str | QPBackend = _DEFAULTS.solver, active_tol: float = _DEFAULTS.active_tol,
                     *, feasibility_tol: float = 1e-6, fast_path: bool = True,
-                    solver_options: Mapping[str, Any] | None = None) -> QPResult:
+                    solver_options: Mapping[str, Any] | None = None, check: bool = True) -> QPResult:
     r"""Closest action to ``nu_ref`` that keeps every DCBF row (eq. 11), relaxed if it must be.
 
     Args:
@@ -317,26 +317,36 @@ def solve_safety_qp(nu_ref: np.ndarray, weights: np.ndarray, lower: np.ndarray, 
             is feasible (exact); ``False`` forces a solve (tests, benchmarks).
         solver_options: Options forwarded to :func:`qpsolvers.solve_qp`
             (default: :data:`SOLVER_OPTIONS` of the backend).
+        check: Validate the arguments. ``False`` (the safety filter, which
+            built them this step) trusts them: float arrays of shape (n_nu,),
+            finite, ``weights > 0``, ``lower <= upper``, the parameters in range
+            and the rows :class:`LinearConstraint` of ``n_nu`` columns.
 
     Raises:
         ValueError: Non-finite ``nu_ref`` (or other argument), wrong shapes,
             ``lower > upper``, non-positive weights.
     """
-    w = _check_vector("weights", weights, None)
-    n = w.shape[0]
-    nu_ref = _check_vector("nu_ref", nu_ref, n)
-    lo = _check_vector("lower", lower, n)
-    hi = _check_vector("upper", upper, n)
-    if not _min(w) > 0:
-        raise ValueError("weights must be > 0")
-    if not _min(hi - lo) >= 0:
-        raise ValueError("lower must be <= upper componentwise")
-    if not (0 < beta < math.inf and 0 < relax_weight < math.inf and active_tol >= 0 and feasibility_tol >= 0):
-        raise ValueError(f"need finite beta > 0, relax_weight > 0, tolerances >= 0; got beta={beta!r}, "
-                         f"relax_weight={relax_weight!r}, active_tol={active_tol!r}, "
-                         f"feasibility_tol={feasibility_tol!r}")
-    bar = _check_rows("barrier", barrier, n)
-    lyap = _check_rows("dclf", dclf, n)
+    if check:
+        w = _check_vector("weights", weights, None)
+        n = w.shape[0]
+        nu_ref = _check_vector("nu_ref", nu_ref, n)
+        lo = _check_vector("lower", lower, n)
+        hi = _check_vector("upper", upper, n)
+        if not _min(w) > 0:
+            raise ValueError("weights must be > 0")
+        if not _min(hi - lo) >= 0:
+            raise ValueError("lower must be <= upper componentwise")
+        if not (0 < beta < math.inf and 0 < relax_weight < math.inf and active_tol >= 0 and feasibility_tol >= 0):
+            raise ValueError(f"need finite beta > 0, relax_weight > 0, tolerances >= 0; got beta={beta!r}, "
+                             f"relax_weight={relax_weight!r}, active_tol={active_tol!r}, "
+                             f"feasibility_tol={feasibility_tol!r}")
+        bar = _check_rows("barrier", barrier, n)
+        lyap = _check_rows("dclf", dclf, n)
+    else:
+        w, lo, hi = weights, lower, upper
+        n = w.shape[0]
+        bar = barrier if barrier is not None and barrier.G.shape[0] else None
+        lyap = dclf if dclf is not None and dclf.G.shape[0] else None
     G_b = bar.G if bar is not None else np.zeros((0, n))
     h_b = bar.h if bar is not None else np.zeros(0)
 

@@ -26,6 +26,12 @@ This is the paper's Fig. 5 for one robot and one control step, on arrays:
 The robot velocity in the threat index is the velocity the reference action
 would give (``J_P nu_ref``), so a policy that means to drive into a human is
 seen as a threat before it moves.
+
+Steps 1-3 and the DCBF rows run as compiled kernels (:mod:`cbf_gym._kernels`,
+numba) unless ``SafetyFilter(..., compiled=False)``; the numpy functions here
+and in :mod:`cbf_gym.threat`, :mod:`cbf_gym.selection` and
+:mod:`cbf_gym.barriers` are the readable reference they are tested against
+(the same numbers, ``tests/test_kernels.py``).
 """
 
 from __future__ import annotations
@@ -79,16 +85,24 @@ class PairGeometry:
 
 
 def pair_geometry(state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray, d_min: float, dt: float,
-                  k_max: float) -> PairGeometry:
+                  k_max: float, *, compiled: bool = False) -> PairGeometry:
     """Distances and threat indices of all (object, obstacle segment) pairs, batched.
 
-    The per-step path: one call of the segment kernel for all 7 x M segment
+    The numpy reference: one call of the segment kernel for all 7 x M segment
     pairs, the reduction to the 4 objects by one gather and argmin
     (:data:`~cbf_gym.kinematics.OBJECT_SEGMENTS`; the same choice as
     :func:`~cbf_gym.threat.reduce_to_objects`), flat ``take`` gathers, and the
-    threat index without re-validating arrays built here. Raises
-    ``ValueError`` if an obstacle coordinate is not finite.
+    threat index without re-validating arrays built here. ``compiled=True``
+    computes the same in one call of :func:`cbf_gym._kernels.pair_geometry`.
+    Raises ``ValueError`` if an obstacle coordinate is not finite.
     """
+    keypoint_velocity = state.keypoint_jacobians @ nu_ref  # (8, 3)
+    if compiled:
+        f64 = np.float64  # the kernels' one signature: float64 arrays (no copy when they already are)
+        return PairGeometry(*_compiled().pair_geometry(
+            np.asarray(state.keypoints, f64), keypoint_velocity, np.asarray(obstacles.c, f64),
+            np.asarray(obstacles.d, f64), np.asarray(obstacles.vc, f64), np.asarray(obstacles.vd, f64),
+            float(d_min), float(dt), float(k_max)))
     m = obstacles.size
     kp = state.keypoints
     seg = segment_distance(kp[_SEG_A3], kp[_SEG_B3], obstacles.c[None], obstacles.d[None], check=False)
@@ -103,7 +117,6 @@ def pair_geometry(state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray,
     p, q = seg.p.reshape(-1, 3).take(flat, axis=0), seg.q.reshape(-1, 3).take(flat, axis=0)
     diff = p - q
     normal = diff / np.maximum(distance, 1e-12)[..., None]
-    keypoint_velocity = state.keypoint_jacobians @ nu_ref  # (8, 3)
     va, vb = keypoint_velocity[_SEG_A].take(best, axis=0), keypoint_velocity[_SEG_B].take(best, axis=0)
     v_robot = (1.0 - s)[..., None] * va + s[..., None] * vb
     v_obstacle = obstacles.velocity_at(slice(None), t)  # every segment, broadcast against t (4, M)
@@ -142,10 +155,17 @@ class FilterResult:
 
 
 class SafetyFilter:
-    """Project a reference action through the DCBF QP of one robot (eq. 11)."""
+    """Project a reference action through the DCBF QP of one robot (eq. 11).
+
+    ``compiled`` (default) runs pair geometry, selection and rows as the
+    kernels of :mod:`cbf_gym._kernels`; ``False`` runs the numpy reference
+    (the same numbers, about 4x slower; ``benchmarks/bench_shield.py``). The
+    first compiled step of a process loads the kernels (about 1 s from
+    numba's disk cache; about 9 s once, when the cache is empty).
+    """
 
     def __init__(self, config: ShieldConfig | None = None, robot: RobotConfig | None = None,
-                 dt: float = 0.1) -> None:
+                 dt: float = 0.1, *, compiled: bool = True) -> None:
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt={dt!r}: must be a positive finite number")
         self.config = config or ShieldConfig()
@@ -153,10 +173,20 @@ class SafetyFilter:
         self.dt = float(dt)
         self.limits = self.robot.action_limits
         self.weights = 1.0 / self.limits
+        self.compiled = bool(compiled)
 
     def _barrier(self, pairs: PairGeometry, rows: np.ndarray, state: RobotState) -> LinearConstraint | None:
+        """The DCBF rows (eqs. 36-37; blended, eqs. 32, 35; or tightened per row) of the selected pairs."""
         if rows.size == 0:
             return None
+        cfg = self.config
+        if self.compiled:
+            kernels = _compiled()
+            G, h = kernels.dcbf_rows(rows, pairs.distance, pairs.normal, pairs.v_obstacle, pairs.segment, pairs.s,
+                                     pairs.k, np.asarray(state.keypoint_jacobians, np.float64), cfg.d_min,
+                                     self.dt, cfg.gamma, kernels.MODE_CODES[cfg.mode], cfg.threat_gamma_gain,
+                                     cfg.threat_margin_gain, cfg.threat_margin_cap)
+            return LinearConstraint.trusted(G, h)  # built from this step's checked arrays: no re-validation
         i, n = rows[:, 0], rows[:, 1]
         jac = _point_jacobians(state, pairs.segment[i, n], pairs.s[i, n])
         args = (pairs.distance[i, n], pairs.normal[i, n], jac, pairs.v_obstacle[i, n], self.config.d_min)
@@ -198,11 +228,12 @@ class SafetyFilter:
             raise ValueError(f"nu_ref contains NaN or inf: {nu_ref}")
         cfg = self.config
         if obstacles.size:
-            pairs = pair_geometry(state, obstacles, nu_ref, cfg.d_min, self.dt, cfg.k_max)
+            compiled = self.compiled
+            pairs = pair_geometry(state, obstacles, nu_ref, cfg.d_min, self.dt, cfg.k_max, compiled=compiled)
             object_distance = pairs.distance.min(axis=1)  # the segment model, before any lost-track margin
             if obstacles.has_margin:
-                pairs = with_margin(pairs, obstacles, cfg.d_min, self.dt, cfg.k_max)
-            rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
+                pairs = with_margin(pairs, obstacles, cfg.d_min, self.dt, cfg.k_max, compiled=compiled)
+            rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg, compiled=compiled)
             barrier = self._barrier(pairs, rows, state)
             k_bar = pairs.k.max(axis=1)
         else:
@@ -212,14 +243,15 @@ class SafetyFilter:
         lower, upper = action_bounds(state.q[3:], self.dt, self.robot)
         result = solve_safety_qp(nu_ref, self.weights, lower, upper, barrier, self._dclf(state, target),
                                  beta=cfg.beta, relax_weight=cfg.relax_weight, solver=cfg.solver,
-                                 active_tol=cfg.active_tol)
+                                 active_tol=cfg.active_tol, check=False)  # every argument was built or checked here
         weighted = self.weights * (result.action - nu_ref)
         correction = math.sqrt(weighted.dot(weighted))  # np.linalg.norm's own formula, without its overhead
         return FilterResult(result.action, nu_ref, result, rows, object_distance, k_bar, correction,
                             intervened=correction > 1e-6, time=time.perf_counter() - start)
 
 
-def with_margin(pairs: PairGeometry, obstacles: ObstacleSet, d_min: float, dt: float, k_max: float) -> PairGeometry:
+def with_margin(pairs: PairGeometry, obstacles: ObstacleSet, d_min: float, dt: float, k_max: float, *,
+                compiled: bool = False) -> PairGeometry:
     r"""The pairs as the DCBF rows see obstacles with a margin (lost tracks, :mod:`cbf_gym.tracking`).
 
     Obstacle segment n may be up to :math:`m_n` closer than observed, and that
@@ -236,7 +268,13 @@ def with_margin(pairs: PairGeometry, obstacles: ObstacleSet, d_min: float, dt: f
     so the row of eq. 36 becomes
     :math:`\Delta t\, n^T J_P \nu \ge -\gamma (d' - D_{min}) + \Delta t (n^T V_h + \dot m_n)`.
     The threat index is recomputed for the worst case; the normal is unchanged.
+    ``compiled=True`` computes the same with :func:`cbf_gym._kernels.with_margin`.
     """
+    if compiled:
+        distance, q, v_obstacle, k = _compiled().with_margin(
+            pairs.p, pairs.q, pairs.normal, pairs.v_robot, pairs.v_obstacle, pairs.distance, obstacles.margin,
+            obstacles.margin_rate, float(d_min), float(dt), float(k_max))
+        return replace(pairs, distance=distance, q=q, v_obstacle=v_obstacle, k=k)
     m = np.minimum(obstacles.margin[None, :], pairs.distance)
     q = pairs.q + m[..., None] * pairs.normal
     v_obstacle = pairs.v_obstacle + obstacles.margin_rate[None, :, None] * pairs.normal
@@ -249,3 +287,16 @@ def _point_jacobians(state: RobotState, segment: np.ndarray, s: np.ndarray) -> n
     ja = state.keypoint_jacobians[_SEG_A[segment]]
     jb = state.keypoint_jacobians[_SEG_B[segment]]
     return (1.0 - s)[:, None, None] * ja + s[:, None, None] * jb
+
+
+_KERNELS = None
+
+
+def _compiled():
+    """:mod:`cbf_gym._kernels`, imported on first use (numba and the kernels' disk cache take ~1 s to load)."""
+    global _KERNELS
+    if _KERNELS is None:
+        from cbf_gym import _kernels
+
+        _KERNELS = _kernels
+    return _KERNELS

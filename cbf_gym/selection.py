@@ -128,8 +128,19 @@ SELECTORS: dict[str, Selector] = {"threat": _threat, "proximity": _closest, "ble
                                "per_body": _per_body, "per_body_gamma": _per_body, "per_body_margin": _per_body}
 
 
-def select_rows(distance: np.ndarray, k: np.ndarray, body: np.ndarray, cfg: ShieldConfig) -> np.ndarray:
-    """(R, 2) array of (object, obstacle segment) pairs that get a DCBF row in ``cfg.mode``."""
+def select_rows(distance: np.ndarray, k: np.ndarray, body: np.ndarray, cfg: ShieldConfig, *,
+                compiled: bool = False) -> np.ndarray:
+    """(R, 2) array of (object, obstacle segment) pairs that get a DCBF row in ``cfg.mode``.
+
+    ``compiled=True`` selects the same rows in one call of
+    :func:`cbf_gym._kernels.select_rows` (``distance`` and ``k`` must then be
+    finite float64 arrays, as the safety filter's are).
+    """
+    if compiled:
+        from cbf_gym import _kernels
+
+        return _kernels.select_rows(distance, k, np.asarray(body, dtype=np.int64), _kernels.MODE_CODES[cfg.mode],
+                                    float(cfg.detection_distance))
     return SELECTORS[cfg.mode](distance, k, body, cfg)
 
 

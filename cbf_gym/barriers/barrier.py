@@ -96,6 +96,21 @@ class LinearConstraint:
         if self.labels is not None:
             object.__setattr__(self, "labels", tuple(self.labels))
 
+    @classmethod
+    def trusted(cls, G: np.ndarray, h: np.ndarray) -> LinearConstraint:
+        """Rows that their builder already made finite float64 arrays of shapes (m, n_nu) and (m,), unchecked.
+
+        For the safety filter's compiled rows (:func:`cbf_gym._kernels.dcbf_rows`),
+        which are built from validated arrays every step; anything else should
+        use the checking constructor.
+        """
+        rows = object.__new__(cls)
+        object.__setattr__(rows, "G", G)
+        object.__setattr__(rows, "h", h)
+        object.__setattr__(rows, "labels", None)
+        object.__setattr__(rows, "metadata", {})
+        return rows
+
     @property
     def n_rows(self) -> int:
         """Number of rows m."""

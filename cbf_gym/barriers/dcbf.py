@@ -32,6 +32,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from cbf_gym.barriers.barrier import Barrier, LinearConstraint, check_finite_array, check_step
+from cbf_gym.geometry import _dot
 
 __all__ = ["DistanceBarrier", "TightenedBarrier", "BlendedBarrier"]
 
@@ -95,7 +96,7 @@ class DistanceBarrier(Barrier):
         self.d_min = float(d_min)
         self._labels = None if labels is None else tuple(labels)
         self._jacobian = np.einsum("mi,mij->mj", n, jac)  # n^T J_P, (m, n_nu)
-        self._drift = np.einsum("mi,mi->m", n, v_h)  # n^T V_h, (m,)
+        self._drift = _dot(n, v_h)  # n^T V_h, (m,) (vecdot: unlike einsum, a row's bits do not depend on m)
 
     @property
     def n_rows(self) -> int:

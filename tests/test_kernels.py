@@ -1,0 +1,302 @@
+"""The compiled shield kernels (cbf_gym/_kernels.py) against the numpy reference they replace.
+
+Every kernel does the reference's floating-point operations in the
+reference's order, so on a machine whose BLAS ``ddot`` fuses multiply-adds
+(numpy's ``vecdot`` of 3-vectors, the reference's dot product) the two agree
+bit for bit, and the tests say so with ``assert_array_equal``; elsewhere
+they must agree to rounding (``_same`` falls back to a 1e-12 tolerance and
+the bit-exact tests are skipped). The scenes are random and degenerate on
+purpose: zero-length, parallel, collinear, duplicated and touching segments,
+obstacles at relative rest, lost-track margins (larger than the distance
+too), every shield mode, empty obstacle sets and non-finite input.
+"""
+
+from __future__ import annotations
+
+import inspect
+import warnings
+
+import numpy as np
+import pytest
+
+from cbf_gym import _kernels as K
+from cbf_gym import geometry, kinematics, threat
+from cbf_gym.config import SHIELD_MODES, RobotConfig, ShieldConfig
+from cbf_gym.kinematics import MobileManipulator
+from cbf_gym.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
+from cbf_gym.safety_filter import PairGeometry, SafetyFilter, pair_geometry, with_margin
+from cbf_gym.selection import select_rows
+
+ROBOT = RobotConfig()
+MODEL = MobileManipulator(ROBOT)
+DT, D_MIN, K_MAX = 0.1, 0.5, 1e6
+
+
+def _numpy_dot_is_fused() -> bool:
+    """Whether numpy's ``vecdot`` of 3-vectors rounds ``x1 y1 + x0 y0`` once (a fused multiply-add)."""
+    x, y = np.array([1.0, 1.0 + 2.0**-30, 0.0]), np.array([-1.0, 1.0 - 2.0**-30, 0.0])
+    return float(np.vecdot(x, y)) == -(2.0**-60)  # unfused: (1 - 2^-60) rounds to 1, and the sum to 0
+
+
+FUSED = _numpy_dot_is_fused()
+exact = pytest.mark.skipif(not FUSED, reason="numpy's dot does not fuse multiply-adds here: agreement to rounding only")
+
+
+def _same(got: np.ndarray, want: np.ndarray, name: str = "") -> None:
+    assert got.shape == want.shape and got.dtype == want.dtype, name
+    if FUSED or got.dtype.kind in "iub":
+        np.testing.assert_array_equal(got, want, err_msg=name)
+    else:
+        np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12, err_msg=name)
+
+
+# -- scenes ----------------------------------------------------------------------------------------
+
+
+def _state(rng: np.random.Generator):
+    q = np.zeros(10)
+    q[:2] = rng.uniform(-2, 2, 2)
+    q[2] = rng.uniform(-np.pi, np.pi)
+    q[3:] = rng.uniform(-1.02, 1.02, 7) * ROBOT.arm_position_limits  # a joint may sit just past its limit
+    return MODEL.forward(q)
+
+
+def _obstacles(rng: np.random.Generator, state, m: int = 30, margins: bool = False,
+               spread: tuple[float, ...] = (0.05, 0.4, 1.5)) -> ObstacleSet:
+    """Segments around the robot (``spread``: scales of their offsets from its keypoints, m), every degenerate kind."""
+    kp = state.keypoints
+    anchor = kp[rng.integers(0, kp.shape[0], m)]
+    c = anchor + rng.normal(scale=rng.choice(spread), size=(m, 3))
+    d = c + rng.normal(scale=0.4, size=(m, 3))
+    kind = rng.integers(0, 7, m)
+    a, b = kp[kinematics.SEGMENT_ENDPOINTS[:, 0]], kp[kinematics.SEGMENT_ENDPOINTS[:, 1]]
+    j = rng.integers(0, 7, m)  # a robot segment for the parallel and collinear kinds
+    for n in range(m):
+        if kind[n] == 1:  # zero length
+            d[n] = c[n]
+        elif kind[n] == 2:  # parallel to robot segment j, offset
+            d[n] = c[n] + rng.uniform(-2, 2) * (b[j[n]] - a[j[n]])
+        elif kind[n] == 3:  # collinear with robot segment j, overlapping it
+            c[n] = a[j[n]] + rng.uniform(-0.5, 0.5) * (b[j[n]] - a[j[n]])
+            d[n] = a[j[n]] + rng.uniform(0.5, 1.5) * (b[j[n]] - a[j[n]])
+        elif kind[n] == 4:  # touching: starts on a robot keypoint
+            c[n] = anchor[n]
+        elif kind[n] == 5 and n:  # a duplicate of the previous segment: exact ties
+            c[n], d[n] = c[n - 1], d[n - 1]
+    vc = rng.normal(scale=rng.choice([0.0, 0.5, 2.0]), size=(m, 3))
+    vd = vc + rng.normal(scale=0.5, size=(m, 3)) * (rng.random((m, 1)) < 0.7)
+    vc[kind == 6] = vd[kind == 6] = 0.0  # at rest
+    body = np.sort(rng.integers(0, max(1, m // 5), m))
+    kinds = np.where(rng.random(m) < 0.8, BODY_HUMAN, BODY_ROBOT)
+    if not margins:
+        return ObstacleSet(c, d, vc, vd, body, kinds)
+    lost = rng.random(m) < 0.5
+    margin = np.where(lost, rng.choice([0.05, 0.5, 5.0], m), 0.0)  # 5 m: larger than any distance
+    rate = np.where(lost, 2.0, 0.0)
+    return ObstacleSet(c, d, vc, vd, body, kinds, margin, rate)
+
+
+def _scenes(n: int, seed: int = 0, margins: bool = False, spread: tuple[float, ...] = (0.05, 0.4, 1.5)):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        state = _state(rng)
+        obstacles = _obstacles(rng, state, int(rng.integers(1, 40)), margins, spread)
+        yield state, obstacles, rng.uniform(-1, 1, 11) * ROBOT.action_limits
+
+
+def _assert_pairs_equal(got: PairGeometry, want: PairGeometry) -> None:
+    for name in PairGeometry.__dataclass_fields__:
+        _same(getattr(got, name), getattr(want, name), name)
+
+
+# -- constants and signatures ------------------------------------------------------------------------
+
+
+def test_kernel_constants_are_the_references():
+    assert K.ZERO_LENGTH_SQ == geometry.ZERO_LENGTH_SQ
+    assert K.PARALLEL_SIN_SQ == geometry.PARALLEL_SIN_SQ
+    assert K.TOUCH_DISTANCE == threat.TOUCH_DISTANCE
+    assert K.V_TOL == inspect.signature(threat.threat_index).parameters["v_tol"].default
+    np.testing.assert_array_equal(K.SEGMENT_ENDPOINTS, kinematics.SEGMENT_ENDPOINTS)
+    np.testing.assert_array_equal(K.OBJECT_SEGMENTS, kinematics.OBJECT_SEGMENTS)
+    assert tuple(K.MODE_CODES) == SHIELD_MODES
+
+
+def test_numpy_dot_probe_matches_a_fused_multiply_add():
+    # The probe's claim, checked on random vectors: vecdot = fma(x2, y2, fma(x1, y1, x0 y0)) iff FUSED.
+    rng = np.random.default_rng(3)
+    x, y = rng.normal(size=(2000, 3)) * 1e3, rng.normal(size=(2000, 3))
+    unfused = (x[:, 0] * y[:, 0] + x[:, 1] * y[:, 1]) + x[:, 2] * y[:, 2]
+    if FUSED:
+        assert (np.vecdot(x, y) != unfused).any()
+    np.testing.assert_allclose(np.vecdot(x, y), unfused, rtol=1e-12, atol=1e-9)
+
+
+# -- pair geometry, margins ------------------------------------------------------------------------------
+
+
+def test_pair_geometry_matches_the_reference():
+    for state, obstacles, nu_ref in _scenes(150):
+        want = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX)
+        got = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX, compiled=True)
+        _assert_pairs_equal(got, want)
+
+
+def test_pair_geometry_handles_every_degenerate_pair_kind():
+    # One robot segment against each kind alone, both orders of the obstacle's endpoints.
+    state = MODEL.forward(np.zeros(10))
+    a, b = state.segments()
+    u = b[5] - a[5]
+    c = np.array([a[5], a[5] + [0.3, 0, 0], a[5] - 0.5 * u, a[5] + [0, 0.2, 0], b[5], a[5] + 2 * u, a[5] + [1e-7, 0, 0]])
+    d = np.array([a[5], a[5] + [0.3, 0, 0] + u, a[5] + 0.5 * u, a[5] + [0, 0.2, 0] + 1e-9 * u, b[5] + u,
+                  a[5] + 3 * u, a[5] + [1e-7, 0, 0] + 1e-16 * u])  # points, parallel, collinear, near-point
+    for cc, dd in ((c, d), (d, c)):
+        v = np.zeros_like(cc)
+        obstacles = ObstacleSet(cc, dd, v, v, np.arange(len(cc)), np.zeros(len(cc), dtype=int))
+        for nu in (np.zeros(11), np.full(11, 0.3)):
+            _assert_pairs_equal(pair_geometry(state, obstacles, nu, D_MIN, DT, K_MAX, compiled=True),
+                                pair_geometry(state, obstacles, nu, D_MIN, DT, K_MAX))
+
+
+@pytest.mark.parametrize("d_min", [0.0, 1e-320, 0.5])
+def test_pair_geometry_threat_edge_parameters(d_min):
+    # D_min = 0 and a subnormal D_min take the reference's k_A = 1 / -inf branch.
+    for state, obstacles, nu_ref in _scenes(20, seed=5):
+        _assert_pairs_equal(pair_geometry(state, obstacles, nu_ref, d_min, DT, 10.0, compiled=True),
+                            pair_geometry(state, obstacles, nu_ref, d_min, DT, 10.0))
+
+
+def test_with_margin_matches_the_reference():
+    for state, obstacles, nu_ref in _scenes(100, seed=1, margins=True):
+        pairs = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX)
+        _assert_pairs_equal(with_margin(pairs, obstacles, D_MIN, DT, K_MAX, compiled=True),
+                            with_margin(pairs, obstacles, D_MIN, DT, K_MAX))
+
+
+# -- selection and rows -------------------------------------------------------------------------------
+
+
+def _tied_pairs(rng: np.random.Generator, m: int):
+    """Pair arrays with many exact ties: quantised distances, k mostly 0 or a few levels."""
+    distance = rng.integers(0, 12, (4, m)) * 0.25
+    k = np.where(rng.random((4, m)) < 0.5, 0.0, rng.integers(1, 4, (4, m)) * 0.5)
+    body = rng.integers(-1, 4, m)  # any ints, not sorted
+    return distance, k, body
+
+
+@pytest.mark.parametrize("mode", SHIELD_MODES)
+def test_select_rows_matches_the_reference(mode):
+    cfg = ShieldConfig(mode=mode)
+    rng = np.random.default_rng(2)
+    for m in [0, 1, 2, 5, 13, 46] * 20:
+        distance, k, body = _tied_pairs(rng, m)
+        want = select_rows(distance, k, body, cfg)
+        got = select_rows(distance, k, body, cfg, compiled=True)
+        np.testing.assert_array_equal(got, want)
+        assert got.shape == want.shape and got.dtype == want.dtype
+    for state, obstacles, nu_ref in _scenes(40, seed=3):
+        pairs = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX)
+        np.testing.assert_array_equal(select_rows(pairs.distance, pairs.k, obstacles.body, cfg, compiled=True),
+                                      select_rows(pairs.distance, pairs.k, obstacles.body, cfg))
+
+
+@exact
+@pytest.mark.parametrize("mode", SHIELD_MODES)
+def test_dcbf_rows_match_the_reference(mode):
+    cfg = ShieldConfig(mode=mode)
+    reference, compiled = SafetyFilter(cfg, ROBOT, DT, compiled=False), SafetyFilter(cfg, ROBOT, DT)
+    for state, obstacles, nu_ref in _scenes(60, seed=4, margins=True):
+        pairs = with_margin(pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX), obstacles, D_MIN, DT, K_MAX)
+        rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
+        want, got = reference._barrier(pairs, rows, state), compiled._barrier(pairs, rows, state)
+        if want is None:
+            assert got is None and rows.size == 0
+            continue
+        _same(got.G, want.G, "G")
+        _same(got.h, want.h, "h")
+        assert got.labels is None and want.labels is None
+
+
+# -- the whole filter ----------------------------------------------------------------------------------
+
+
+def _assert_results_equal(got, want) -> None:
+    assert got.status == want.status and got.qp.solver == want.qp.solver
+    for name in ("action", "rows", "object_distance", "k_bar"):
+        _same(getattr(got, name), getattr(want, name), name)
+    for name in ("residual", "row_slack", "active"):
+        _same(getattr(got.qp, name), getattr(want.qp, name), name)
+    assert (got.correction == want.correction) if FUSED else got.correction == pytest.approx(want.correction)
+    assert got.intervened == want.intervened and got.qp.slack == pytest.approx(want.qp.slack, abs=1e-12)
+
+
+@pytest.mark.parametrize("mode", SHIELD_MODES)
+@pytest.mark.parametrize("margins", [False, True])
+def test_filter_matches_the_reference_in_every_mode(mode, margins):
+    cfg = ShieldConfig(mode=mode, use_dclf=True)
+    reference, compiled = SafetyFilter(cfg, ROBOT, DT, compiled=False), SafetyFilter(cfg, ROBOT, DT)
+    rng = np.random.default_rng(7)
+    statuses, solved = set(), 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for state, obstacles, nu_ref in _scenes(30, seed=6 + margins, margins=margins, spread=(0.4, 1.5, 3.0, 5.0)):
+            target = state.ee_pose.copy()
+            target[:3, 3] += rng.normal(scale=0.4, size=3)  # within the DCLF radius, mostly
+            want = reference(state, obstacles, nu_ref, target)
+            got = compiled(state, obstacles, nu_ref, target)
+            _assert_results_equal(got, want)
+            statuses.add(got.status)
+            solved += got.qp.solver != "none"
+    assert statuses >= {"ok", "relaxed"} and solved  # fast path, solver and relaxation all reached
+
+
+def test_filter_without_obstacles():
+    state = MODEL.forward(np.zeros(10))
+    for compiled in (False, True):
+        res = SafetyFilter(ShieldConfig(), ROBOT, DT, compiled=compiled)(state, ObstacleSet.empty(), np.ones(11))
+        assert res.rows.shape == (0, 2) and np.isinf(res.object_distance).all() and not res.k_bar.any()
+        np.testing.assert_array_equal(res.action, np.ones(11))
+
+
+def test_filter_is_deterministic_and_keeps_one_signature_per_kernel():
+    # Read-only, writable and strided arrays all use the one compiled signature of each kernel.
+    (state, obstacles, nu_ref), = _scenes(1, seed=8, margins=True)
+    filt = SafetyFilter(ShieldConfig(mode="blend"), ROBOT, DT)
+    first = filt(state, obstacles, nu_ref)
+    frozen = [np.array(getattr(obstacles, f)) for f in ("c", "d", "vc", "vd")]
+    for a in frozen:
+        a.flags.writeable = False
+    strided = [np.repeat(getattr(obstacles, f), 2, axis=0)[::2] for f in ("c", "d", "vc", "vd")]
+    for arrays in (frozen, strided):
+        again = filt(state, ObstacleSet(*arrays, obstacles.body.astype(np.int32), obstacles.kind, obstacles.margin,
+                                        obstacles.margin_rate), nu_ref)
+        np.testing.assert_array_equal(again.action, first.action)
+        np.testing.assert_array_equal(again.rows, first.rows)
+    for kernel in (K.pair_geometry, K.with_margin, K.select_rows, K.dcbf_rows):
+        assert len(kernel.signatures) == 1, kernel
+
+
+# -- bad input -------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("compiled", [False, True])
+def test_non_finite_obstacle_raises_the_same_error(bad, compiled):
+    (state, obstacles, nu_ref), = _scenes(1, seed=9)
+    c = obstacles.c.copy()
+    c[0, 1] = bad
+    broken = ObstacleSet(c, obstacles.d, obstacles.vc, obstacles.vd, obstacles.body, obstacles.kind)
+    with pytest.raises(ValueError, match="pair_geometry: an obstacle segment contains NaN or inf"):
+        SafetyFilter(ShieldConfig(), ROBOT, DT, compiled=compiled)(state, broken, nu_ref)
+
+
+@pytest.mark.parametrize("mode", SHIELD_MODES)
+@pytest.mark.parametrize("compiled", [False, True])
+def test_non_finite_obstacle_velocity_raises_the_same_error(mode, compiled):
+    # A point obstacle right next to the flange is every object's closest pair: its row is always built.
+    state = MODEL.forward(np.zeros(10))
+    p = state.keypoints[-1] + [0.3, 0.0, 0.0]
+    v = np.array([[np.nan, 0.0, 0.0]])
+    obstacles = ObstacleSet(p[None], p[None], v, v, np.zeros(1, dtype=int), np.zeros(1, dtype=int))
+    with pytest.raises(ValueError, match="obstacle_velocity contains NaN or inf"):
+        SafetyFilter(ShieldConfig(mode=mode), ROBOT, DT, compiled=compiled)(state, obstacles, np.zeros(11))
