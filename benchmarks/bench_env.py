@@ -12,8 +12,9 @@ Side by side in one run (interleaved rounds, medians reported):
   (the machine's cores and twice that); steps/s counts env steps of all
   workers;
 - **where the time goes** in one step of the shielded two-robot env: the world
-  step (humans, kinematics), the segment-model distances and ground truth, the
-  observations, and the two shield calls.
+  step (humans from their kept poses, robot kinematics; PyBullet bodies are
+  posed only when the ground truth queries them), the segment-model distances
+  and ground truth, the observations, and the two shield calls.
 
 The policy is excluded: actions are uniform random within the limits,
 sampled before timing (so the robots do run into humans and episodes end and
@@ -189,8 +190,9 @@ def breakdown(steps: int) -> dict[str, float]:
                 totals[name] += time.perf_counter() - start
         return wrapper
 
-    world.step = timed("world step (humans, robot kinematics, PyBullet poses)", world.step)
-    world.ground_truth = timed("ground truth (getClosestPoints, branch and bound)", world.ground_truth)
+    world.step = timed("world step (humans, robot kinematics)", world.step)
+    world.ground_truth = timed("ground truth (getClosestPoints, branch and bound; bodies posed here)",
+                               world.ground_truth)
     base._measure = timed("measurements (segment model distances + ground truth)", base._measure)
     base._observe = timed("observations", base._observe)
     filt = runner.env.filter
@@ -209,7 +211,7 @@ def breakdown(steps: int) -> dict[str, float]:
     parts = {name: 1e6 * t / steps for name, t in totals.items()}
     parts["measurements, other than ground truth"] = (
         parts.pop("measurements (segment model distances + ground truth)")
-        - parts["ground truth (getClosestPoints, branch and bound)"])
+        - parts["ground truth (getClosestPoints, branch and bound; bodies posed here)"])
     parts["everything else (shield wrapper: tracks, obstacle sets; env: actions, rewards, infos)"] = (
         1e6 * total / steps - sum(parts.values()))
     parts["total"] = 1e6 * total / steps

@@ -63,6 +63,25 @@ class ObstacleSet:
                 raise ValueError(f"ObstacleSet.{name} must be finite, >= 0, shape ({m},), got {arr!r}")
             object.__setattr__(self, name, arr)
 
+    @classmethod
+    def trusted(cls, c: np.ndarray, d: np.ndarray, vc: np.ndarray, vd: np.ndarray, body: np.ndarray,
+                kind: np.ndarray, margin: np.ndarray | None = None,
+                margin_rate: np.ndarray | None = None) -> ObstacleSet:
+        """A set from arrays the caller built itself, without :meth:`__post_init__`'s checks.
+
+        For the per-step hot path (``envs.world.WorldSnapshot``), whose arrays
+        have the right shapes, dtypes and signs by construction; anything else
+        builds an ``ObstacleSet(...)`` and is validated. ``margin`` and
+        ``margin_rate`` default to zeros like the checked constructor.
+        """
+        m = c.shape[0]
+        out = object.__new__(cls)
+        for name, value in (("c", c), ("d", d), ("vc", vc), ("vd", vd), ("body", body), ("kind", kind),
+                            ("margin", np.zeros(m) if margin is None else margin),
+                            ("margin_rate", np.zeros(m) if margin_rate is None else margin_rate)):
+            object.__setattr__(out, name, value)
+        return out
+
     @property
     def size(self) -> int:
         return int(self.c.shape[0])
@@ -88,15 +107,21 @@ class ObstacleSet:
 
     @staticmethod
     def concatenate(sets: "list[ObstacleSet]") -> "ObstacleSet":
-        """Join sets, renumbering bodies so they stay unique."""
+        """Join sets, renumbering bodies so they stay unique.
+
+        A single non-empty set is returned as it is (renumbering it would not
+        change it); the joined arrays of several sets are not re-validated.
+        """
         sets = [s for s in sets if s.size]
         if not sets:
             return ObstacleSet.empty()
+        if len(sets) == 1:
+            return sets[0]
         offset, bodies = 0, []
         for s in sets:
             bodies.append(s.body + offset)
             offset += int(s.body.max()) + 1
-        return ObstacleSet(
+        return ObstacleSet.trusted(
             np.concatenate([s.c for s in sets]),
             np.concatenate([s.d for s in sets]),
             np.concatenate([s.vc for s in sets]),

@@ -98,6 +98,18 @@ class HumanTracker:
         self._keypoints: np.ndarray | None = None
         self._last_seen: np.ndarray | None = None
 
+    def observe_all(self, time: float, keypoints: np.ndarray) -> None:
+        """Record an observation in which every keypoint (and velocity) was seen, valid and finite.
+
+        The fast path of :meth:`update` for the usual step: the held
+        keypoints become ``keypoints`` and every keypoint is seen at ``time``,
+        exactly what :meth:`update` would store; the caller knows the tracks
+        (the observation itself, age 0, everyone known) and skips building them.
+        """
+        kp = np.array(keypoints, dtype=float)  # a copy: the tracker owns what it holds
+        self._keypoints = kp
+        self._last_seen = np.full(kp.shape[:2], float(time))
+
     def update(self, time: float, keypoints: np.ndarray, velocity: np.ndarray,
                valid: np.ndarray | None = None) -> Tracks:
         """Tracks at ``time`` (s) from this step's observation.
@@ -171,6 +183,12 @@ class TrackedWorld:
 
     def __call__(self, world: Any) -> tuple[Any, dict[str, Any]]:
         if world is self._source and self._view is not None:
+            return self._view
+        if (world.valid.all() and np.isfinite(world.human_keypoints).all()
+                and np.isfinite(world.human_velocity).all()):
+            # Everything observed (the usual step): the view is the snapshot, nothing is stale or unknown.
+            self.tracker.observe_all(world.time, world.human_keypoints)
+            self._source, self._view = world, (world, {"lost_tracks": 0, "unknown_humans": 0, "max_track_age": 0.0})
             return self._view
         tracks = self.tracker.update(world.time, world.human_keypoints, world.human_velocity, world.valid)
         report = {"lost_tracks": tracks.n_stale, "unknown_humans": int(np.count_nonzero(~tracks.known)),

@@ -283,6 +283,23 @@ def _load_clip(name: str) -> MocapClip:
 
 # --------------------------------------------------------------------------- the human
 
+#: Poses a :class:`MocapHuman` keeps for revisited times (see :meth:`MocapHuman.update`).
+_MEMO_SIZE = 4096
+
+
+class _Pose:
+    """One pose of a :class:`MocapHuman` at a time t: path state, PyBullet pose, and what was read from it."""
+
+    __slots__ = ("position", "heading", "distance", "base", "orientation", "values", "keypoints", "aabbs")
+
+    def __init__(self, position: np.ndarray, heading: float, distance: float, base: list[float],
+                 orientation: list[float], values: list[list[float]]) -> None:
+        self.position, self.heading, self.distance = position, heading, distance
+        self.base, self.orientation, self.values = base, orientation, values
+        self.keypoints: np.ndarray | None = None  # (K, 3), read-only, once read
+        self.aabbs: np.ndarray | None = None  # (L, 2, 3), read-only, once read
+
+
 class MocapHuman:
     """A kinematic DeepMimic humanoid walking a preset path in one PyBullet client.
 
@@ -318,32 +335,33 @@ class MocapHuman:
         #: Horizontal distance of one gait cycle at this scale (m).
         self.distance_per_cycle = self.clip.distance_per_cycle * self._length_scale
         urdf = os.path.join(pybullet_data.getDataPath(), "humanoid", "humanoid.urdf")
-        self.body: int | None = p.loadURDF(urdf, [0.0, 0.0, 0.0], useFixedBase=True, globalScaling=self.scale,
-                                           flags=p.URDF_MAINTAIN_LINK_ORDER, physicsClientId=self.client)
-        links = {p.getJointInfo(self.body, j, physicsClientId=self.client)[12].decode(): j
-                 for j in range(p.getNumJoints(self.body, physicsClientId=self.client))}
+        self._body: int | None = p.loadURDF(urdf, [0.0, 0.0, 0.0], useFixedBase=True, globalScaling=self.scale,
+                                            flags=p.URDF_MAINTAIN_LINK_ORDER, physicsClientId=self.client)
+        self._memo: dict[float, _Pose] = {}
+        self._pose: _Pose | None = None
+        self._posed = True
+        links = {p.getJointInfo(self._body, j, physicsClientId=self.client)[12].decode(): j
+                 for j in range(p.getNumJoints(self._body, physicsClientId=self.client))}
         self._joint_indices = [links[n] for n in self.clip.spherical_joints + self.clip.revolute_joints]
         self._keypoint_links = [links[n] for n in _KEYPOINT_LINKS]
         self._head_offset = self._head_top_offset(links["neck"])
         #: Links that carry a collision shape (for per-link ground-truth queries).
         self.collision_links = tuple(link for link in range(-1, len(links))
-                                     if p.getCollisionShapeData(self.body, link, physicsClientId=self.client))
-        self._aabbs: np.ndarray | None = None
+                                     if p.getCollisionShapeData(self._body, link, physicsClientId=self.client))
         if rgba is not None:
             for link in range(-1, len(links)):
-                p.changeVisualShape(self.body, link, rgbaColor=rgba, physicsClientId=self.client)
+                p.changeVisualShape(self._body, link, rgbaColor=rgba, physicsClientId=self.client)
         self.time = 0.0
         self.position = np.zeros(2)
         self.heading = 0.0
         self.distance = 0.0
-        self._keypoints: np.ndarray | None = None
         self.update(0.0)
 
     def _head_top_offset(self, neck: int) -> list[float]:
         """Top of the head sphere in the neck link's frame (m), read from the collision shape."""
-        shape = p.getCollisionShapeData(self.body, neck, physicsClientId=self.client)[0]
+        shape = p.getCollisionShapeData(self._body, neck, physicsClientId=self.client)[0]
         radius = float(shape[3][0])
-        inertial = p.getDynamicsInfo(self.body, neck, physicsClientId=self.client)
+        inertial = p.getDynamicsInfo(self._body, neck, physicsClientId=self.client)
         centre, _ = p.multiplyTransforms(inertial[3], inertial[4], shape[5], shape[6])
         return (np.asarray(centre) + radius * _Y).tolist()  # the link frames are y-up like the clip
 
@@ -352,11 +370,42 @@ class MocapHuman:
         """Gait phase at the last :meth:`update` (cycles, in [0, 1))."""
         return (self.distance / self.distance_per_cycle) % 1.0
 
+    @property
+    def body(self) -> int | None:
+        """The PyBullet body id (``None`` once removed), posed at the last :meth:`update` when read.
+
+        :meth:`update` only computes the pose; the body is moved there the
+        first time anything needs it (this property, :meth:`keypoints` or
+        :meth:`link_aabbs` on a pose not seen before), so a step that queries
+        no collision shape of this human costs no PyBullet call.
+        """
+        if self._body is not None and not self._posed:
+            self._apply_pose()
+        return self._body
+
     def update(self, t: float) -> None:
-        """Pose the humanoid at time ``t`` (s) of its path (any real t; the path is periodic)."""
-        if self.body is None:
+        """Pose the humanoid at time ``t`` (s) of its path (any real t; the path is periodic).
+
+        The pose at ``t`` is a function of ``t`` alone, so it is kept (with its
+        keypoints and link boxes, once read) for the next visit of the same
+        ``t``: every episode of a world replays the times 0, dt, 2 dt, ... The
+        store holds up to :data:`_MEMO_SIZE` poses (~1.3 KB each) and starts
+        afresh when full.
+        """
+        if self._body is None:
             raise RuntimeError("this human was removed")
-        position, heading, distance = self.path.state(float(t), self.turn_distance)
+        t = float(t)
+        pose = self._memo.get(t)
+        if pose is None:
+            if len(self._memo) >= _MEMO_SIZE:
+                self._memo.clear()
+            pose = self._memo[t] = self._compute_pose(t)
+        self._pose, self._posed = pose, False
+        self.time, self.position, self.heading, self.distance = t, pose.position, pose.heading, pose.distance
+
+    def _compute_pose(self, t: float) -> _Pose:
+        """Where the path and the clip put the humanoid at ``t``: base pose and joint values (no PyBullet)."""
+        position, heading, distance = self.path.state(t, self.turn_distance)
         x, y, heading = float(position[0]), float(position[1]), float(heading)
         pose = self.clip.sample(float(distance) / self.distance_per_cycle)
         ox, oy, oz = (pose.root_offset * self._length_scale).tolist()
@@ -366,41 +415,48 @@ class MocapHuman:
         qx, qy, qz, qw = pose.root_rotation.tolist()
         hs, hc = math.sin(0.5 * heading), math.cos(0.5 * heading)
         orientation = [hc * qx - hs * qy, hc * qy + hs * qx, hc * qz + hs * qw, hc * qw - hs * qz]
-        p.resetBasePositionAndOrientation(self.body, base, orientation, physicsClientId=self.client)
         values = pose.spherical.tolist() + [[a] for a in pose.revolute.tolist()]
-        p.resetJointStatesMultiDof(self.body, self._joint_indices, values, physicsClientId=self.client)
-        self.time, self.position, self.heading, self.distance = float(t), position, heading, float(distance)
-        self._keypoints = None
-        self._aabbs = None
+        return _Pose(position, heading, float(distance), base, orientation, values)
+
+    def _apply_pose(self) -> None:
+        """Move the PyBullet body to the pose of the last :meth:`update`."""
+        pose = self._pose
+        p.resetBasePositionAndOrientation(self._body, pose.base, pose.orientation, physicsClientId=self.client)
+        p.resetJointStatesMultiDof(self._body, self._joint_indices, pose.values, physicsClientId=self.client)
+        self._posed = True
 
     def keypoints(self) -> np.ndarray:
         """World positions (K = 16, 3) m of :data:`KEYPOINT_NAMES` at the current pose.
 
-        One ``getLinkStates`` call per :meth:`update`; the array is cached
-        and read-only (copy it to modify it).
+        One ``getLinkStates`` call the first time a pose is read (see
+        :meth:`update`); the array is kept and read-only (copy it to modify it).
         """
-        if self._keypoints is None:
-            if self.body is None:
-                raise RuntimeError("this human was removed")
-            states = p.getLinkStates(self.body, self._keypoint_links, computeForwardKinematics=1,
+        if self._body is None:
+            raise RuntimeError("this human was removed")
+        pose = self._pose
+        if pose.keypoints is None:
+            body = self.body  # posed
+            states = p.getLinkStates(body, self._keypoint_links, computeForwardKinematics=1,
                                      physicsClientId=self.client)
             points = np.array([s[4] for s in states])
             neck = states[_HEAD_TOP]
             points[_HEAD_TOP] = p.multiplyTransforms(neck[4], neck[5], self._head_offset, _IDENTITY)[0]
             points.setflags(write=False)
-            self._keypoints = points
-        return self._keypoints
+            pose.keypoints = points
+        return pose.keypoints
 
     def link_aabbs(self) -> np.ndarray:
         """World AABBs of :attr:`collision_links` at the current pose, shape (L, 2, 3) (min, max corners, m).
 
-        One ``getAABB`` per link per :meth:`update`; cached and read-only.
+        One ``getAABB`` per link the first time a pose is read (see
+        :meth:`update`); kept and read-only.
         """
-        if self._aabbs is None:
-            if self.body is None:
-                raise RuntimeError("this human was removed")
-            self._aabbs = link_aabbs(self.client, self.body, self.collision_links)
-        return self._aabbs
+        if self._body is None:
+            raise RuntimeError("this human was removed")
+        pose = self._pose
+        if pose.aabbs is None:
+            pose.aabbs = link_aabbs(self.client, self.body, self.collision_links)
+        return pose.aabbs
 
     def segments(self) -> tuple[np.ndarray, np.ndarray]:
         """Endpoints ``(C, D)``, each (13, 3) m, of :data:`SKELETON_SEGMENTS` at the current pose."""
@@ -425,8 +481,7 @@ class MocapHuman:
 
     def remove(self) -> None:
         """Remove the humanoid from its client (idempotent)."""
-        if self.body is not None:
-            p.removeBody(self.body, physicsClientId=self.client)
-            self.body = None
-            self._keypoints = None
-            self._aabbs = None
+        if self._body is not None:
+            p.removeBody(self._body, physicsClientId=self.client)
+            self._body = None
+            self._memo.clear()

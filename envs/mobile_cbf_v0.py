@@ -216,6 +216,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         if self.render_mode == "rgb_array":
             from envs.rendering import render_rgb
 
+            self.world.pose_bodies()  # the world poses its PyBullet bodies only when something needs them
             return render_rgb(self.world, *self.render_size)
         return None
 

@@ -4,7 +4,11 @@ The world is kinematic: robots integrate their joint-velocity actions
 (eqs. 1-3), humans are posed from motion capture along their preset paths.
 PyBullet holds the bodies so that ground truth (``getClosestPoints`` between
 collision shapes) and rendering come from the engine, not from the
-controllers' segment model.
+controllers' segment model. The world's state lives in numpy; a PyBullet body
+is moved to the current step only when something reads it
+(:attr:`World.robot_bodies`, :attr:`envs.humans.MocapHuman.body`,
+:meth:`World.ground_truth`, :meth:`World.pose_bodies`; the GUI viewer every
+step).
 
 Each step the world publishes a :class:`WorldSnapshot`: what a controller may
 know (robot states and Jacobians, human keypoints *observed so far* and their
@@ -14,6 +18,7 @@ finite-difference velocities), never a human's future path.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 import pybullet as p
@@ -95,6 +100,17 @@ class WorldSnapshot:
     def n_humans(self) -> int:
         return int(self.human_keypoints.shape[0])
 
+    def _cached(self, key: tuple, build) -> ObstacleSet:
+        """The obstacle set ``key`` of this snapshot, built once (the robots of one step share it)."""
+        cache = self.__dict__.setdefault("_obstacle_cache", {})
+        value = cache.get(key)
+        if value is None:
+            value = cache[key] = build()
+            for arr in (value.c, value.d, value.vc, value.vd, value.body, value.kind, value.margin,
+                        value.margin_rate):
+                arr.setflags(write=False)  # shared by every caller of this snapshot
+        return value
+
     def human_obstacles(self, lost_track_speed: float = 0.0) -> ObstacleSet:
         """Every human skeleton segment, bodies numbered by human.
 
@@ -104,7 +120,14 @@ class WorldSnapshot:
         was seen (:class:`~cbf_gym.obstacles.ObstacleSet`). Raises
         ``ValueError`` on NaN or inf keypoints: a lost track must be held by a
         tracker (:class:`cbf_gym.tracking.HumanTracker`), never dropped.
+
+        Built once per snapshot and speed (the arrays are read-only and shared).
         """
+        stale = lost_track_speed > 0 and bool(self.age.any())
+        return self._cached(("humans", float(lost_track_speed) if stale else 0.0),
+                            lambda: self._human_obstacles(lost_track_speed if stale else 0.0))
+
+    def _human_obstacles(self, lost_track_speed: float) -> ObstacleSet:
         h = self.n_humans
         if h == 0:
             return ObstacleSet.empty()
@@ -116,34 +139,45 @@ class WorldSnapshot:
                              "reading them as free space")
         n_seg = _H_A.size
         margin = rate = None
-        if lost_track_speed > 0 and self.age.any():
+        if lost_track_speed > 0:
             age = np.maximum(self.age[:, _H_A], self.age[:, _H_B]).reshape(-1)
             margin = lost_track_speed * age
             rate = np.where(age > 0, float(lost_track_speed), 0.0)
-        return ObstacleSet(kp[:, _H_A].reshape(-1, 3), kp[:, _H_B].reshape(-1, 3),
-                           vel[:, _H_A].reshape(-1, 3), vel[:, _H_B].reshape(-1, 3),
-                           np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN), margin, rate)
+            if not (np.all(np.isfinite(margin)) and np.all(margin >= 0)):  # ages come from outside: check them
+                return ObstacleSet(kp[:, _H_A].reshape(-1, 3), kp[:, _H_B].reshape(-1, 3),
+                                   vel[:, _H_A].reshape(-1, 3), vel[:, _H_B].reshape(-1, 3),
+                                   np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN), margin, rate)
+        return ObstacleSet.trusted(kp[:, _H_A].reshape(-1, 3), kp[:, _H_B].reshape(-1, 3),
+                                   vel[:, _H_A].reshape(-1, 3), vel[:, _H_B].reshape(-1, 3),
+                                   np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN), margin, rate)
 
-    def robot_obstacles(self, robot_index: int) -> ObstacleSet:
-        """The 7 segments of every robot other than ``robot_index``, with their velocities."""
-        parts = []
-        for j, state in enumerate(self.robots):
-            if j == robot_index:
-                continue
+    def _robot_segments(self, j: int) -> ObstacleSet:
+        """The 7 segments of robot ``j`` with their velocities (cached)."""
+        def build() -> ObstacleSet:
+            state = self.robots[j]
             kv = state.keypoint_jacobians @ self.robot_velocity[j]
             kp = state.keypoints
             n = _R_A.size
-            parts.append(ObstacleSet(kp[_R_A], kp[_R_B], kv[_R_A], kv[_R_B], np.zeros(n, dtype=int),
-                                     np.full(n, BODY_ROBOT)))
-        return ObstacleSet.concatenate(parts)
+            return ObstacleSet.trusted(kp[_R_A], kp[_R_B], kv[_R_A], kv[_R_B], np.zeros(n, dtype=int),
+                                       np.full(n, BODY_ROBOT))
+        return self._cached(("robot", j), build)
+
+    def robot_obstacles(self, robot_index: int) -> ObstacleSet:
+        """The 7 segments of every robot other than ``robot_index``, with their velocities (cached)."""
+        return self._cached(("others", robot_index), lambda: ObstacleSet.concatenate(
+            [self._robot_segments(j) for j in range(len(self.robots)) if j != robot_index]))
 
     def obstacles(self, robot_index: int, include_robots: bool = True,
                   lost_track_speed: float = 0.0) -> ObstacleSet:
-        """Everything robot ``robot_index`` must keep away from (``lost_track_speed``: :meth:`human_obstacles`)."""
+        """Everything robot ``robot_index`` must keep away from (``lost_track_speed``: :meth:`human_obstacles`).
+
+        Built once per snapshot and arguments (read-only arrays, shared).
+        """
         humans = self.human_obstacles(lost_track_speed)
         if not include_robots:
             return humans
-        return ObstacleSet.concatenate([humans, self.robot_obstacles(robot_index)])
+        return self._cached(("all", robot_index, id(humans)),
+                            lambda: ObstacleSet.concatenate([humans, self.robot_obstacles(robot_index)]))
 
 
 class World:
@@ -156,6 +190,7 @@ class World:
         self.scenario = scenario
         self.model = MobileManipulator(self.robot_config)
         self.client = p.connect(p.GUI if gui else p.DIRECT)
+        self.gui = bool(gui)
         self._closed = False
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         self.plane = p.loadURDF("plane.urdf", physicsClientId=self.client)
@@ -166,17 +201,18 @@ class World:
         self.scenario = scenario
         self.n_robots = len(scenario.robots)
         self.targets = np.stack([target_pose(np.asarray(r.target, dtype=float)) for r in scenario.robots])
-        self.robot_bodies: list[int] = []
+        self._robot_ids: list[int] = []
         self.robot_joints = None
         for spec in scenario.robots:
             q0 = self._start_q(spec)
             body, joints = load_robot(self.client, self.robot_config, q0)
-            self.robot_bodies.append(body)
+            self._robot_ids.append(body)
             self.robot_joints = joints
         self._robot_links = [tuple(link for link in range(p.getNumJoints(body, physicsClientId=self.client))
                                    if p.getCollisionShapeData(body, link, physicsClientId=self.client))
-                             for body in self.robot_bodies]
+                             for body in self._robot_ids]
         self._robot_boxes: list[np.ndarray | None] = [None] * self.n_robots
+        self._robot_posed = [True] * self.n_robots
         self.humans = [MocapHuman(self.client, spec, scale=self.config.human_scale) for spec in scenario.humans]
 
     def _start_q(self, spec) -> np.ndarray:
@@ -188,9 +224,36 @@ class World:
         """Replace every body by those of ``scenario`` (same client)."""
         for human in self.humans:
             human.remove()
-        for body in self.robot_bodies:
+        for body in self._robot_ids:
             p.removeBody(body, physicsClientId=self.client)
         self._build(scenario)
+
+    # -- PyBullet bodies, posed when needed ------------------------------------------
+    @property
+    def robot_bodies(self) -> list[int]:
+        """PyBullet body ids of the robots, posed at the current step when read.
+
+        The world keeps its state in numpy (:attr:`q`, :attr:`states`) and
+        moves a PyBullet body only when something reads it: this property,
+        :meth:`ground_truth`, :meth:`pose_bodies`. Humans do the same
+        (:attr:`envs.humans.MocapHuman.body`).
+        """
+        for j in range(self.n_robots):
+            self._pose_robot(j)
+        return list(self._robot_ids)
+
+    def _pose_robot(self, j: int) -> int:
+        if not self._robot_posed[j]:
+            set_robot_state(self.client, self._robot_ids[j], self.q[j], self.robot_joints)
+            self._robot_posed[j] = True
+        return self._robot_ids[j]
+
+    def pose_bodies(self) -> None:
+        """Move every PyBullet body to the current step (before rendering or direct PyBullet queries)."""
+        for j in range(self.n_robots):
+            self._pose_robot(j)
+        for human in self.humans:
+            human.body  # noqa: B018  (reading the property poses the human)
 
     # -- episode ----------------------------------------------------------
     def reset(self) -> WorldSnapshot:
@@ -214,9 +277,10 @@ class World:
 
     def _sync_robots(self) -> None:
         self.states = tuple(self.model.forward(q) for q in self.q)
-        for body, q in zip(self.robot_bodies, self.q):
-            set_robot_state(self.client, body, q, self.robot_joints)
+        self._robot_posed = [False] * self.n_robots  # posed in PyBullet when needed (robot_bodies)
         self._robot_boxes = [None] * self.n_robots
+        if self.gui:
+            self.pose_bodies()  # the viewer shows the current step
 
     def step(self, actions: np.ndarray) -> WorldSnapshot:
         """Apply joint-velocity actions (R, 11), already within limits, for one period."""
@@ -252,27 +316,31 @@ class World:
         its link's collision shape, so no skipped pair could be closer: the result
         is the one of the whole-body query, after a few pair queries instead of 135.
         """
-        humans = [(h.body, h.collision_links, h.link_aabbs()) for h in self.humans]
-        robots = [(body, self._robot_links[j], self._boxes_of_robot(j))
-                  for j, body in enumerate(self.robot_bodies) if j != robot_index]
+        humans = [(lambda h=h: h.body, h.collision_links, h.link_aabbs()) for h in self.humans]
+        robots = [(lambda j=j: self._pose_robot(j), self._robot_links[j], self._boxes_of_robot(j))
+                  for j in range(self.n_robots) if j != robot_index]
         to_human, to_robot = self._closest(robot_index, [humans, robots], max_range)
         return to_human, to_robot
 
     def _boxes_of_robot(self, j: int) -> np.ndarray:
         boxes = self._robot_boxes[j]
         if boxes is None:
-            boxes = self._robot_boxes[j] = link_aabbs(self.client, self.robot_bodies[j], self._robot_links[j])
+            boxes = self._robot_boxes[j] = link_aabbs(self.client, self._pose_robot(j), self._robot_links[j])
         return boxes
 
-    def _closest(self, robot_index: int, groups: list[list[tuple[int, tuple[int, ...], np.ndarray]]],
+    def _closest(self, robot_index: int, groups: list[list[tuple[Callable[[], int], tuple[int, ...], np.ndarray]]],
                  max_range: float) -> list[float]:
         """Per group of (body, links, link boxes): the smallest ``getClosestPoints`` distance of the robot to it.
 
-        Branch and bound (see :meth:`ground_truth`): the box distances of all link pairs in one array, then
-        one search per group over its pairs in the order of those distances.
+        ``body`` is a function that poses the body and returns its id: a body is
+        posed only when one of its link pairs is queried (a human's link boxes
+        come from its kept poses, :meth:`envs.humans.MocapHuman.link_aabbs`).
+        Branch and bound (see :meth:`ground_truth`): the box distances of all link
+        pairs in one array, then one search per group over its pairs in the order
+        of those distances.
         """
-        a = self.robot_bodies[robot_index]
         a_links, a_boxes = self._robot_links[robot_index], self._boxes_of_robot(robot_index)
+        a = self._pose_robot(robot_index)
         others = [other for group in groups for other in group]
         if not others or not a_links:
             return [np.inf] * len(groups)
@@ -299,7 +367,7 @@ class World:
                 if lower - _AABB_SLACK >= min(best, max_range):
                     break
                 i, j = divmod(index, width)
-                for point in p.getClosestPoints(a, links[j][0], max_range, linkIndexA=a_links[i],
+                for point in p.getClosestPoints(a, links[j][0](), max_range, linkIndexA=a_links[i],
                                                 linkIndexB=links[j][1], physicsClientId=self.client):
                     if point[8] < best:
                         best = point[8]

@@ -92,13 +92,18 @@ def shield_info(result: FilterResult, invalid: bool, clipped: bool = False,
     }
 
 
+def _speed_bound(filt: SafetyFilter) -> np.ndarray:
+    """The speed limits, float32 rounding of the env's Box bounds aside (a wrapper computes it once)."""
+    return np.maximum(filt.limits, filt.limits.astype(np.float32))
+
+
 def _filter_step(filt: SafetyFilter, tracked: TrackedWorld, info: dict, action: Any, size: int,
-                 who: str) -> tuple[np.ndarray, dict]:
+                 who: str, speed_bound: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
     world, tracks = tracked(info["world"])
     i = info["robot_index"]
     nu_ref, invalid = _reference(action, size, who)
-    # beyond the limits, float32 rounding of the env's Box bounds aside
-    clipped = not invalid and bool(np.any(np.abs(nu_ref) > np.maximum(filt.limits, filt.limits.astype(np.float32))))
+    bound = _speed_bound(filt) if speed_bound is None else speed_bound
+    clipped = not invalid and bool(np.any(np.abs(nu_ref) > bound))  # beyond the limits
     if tracks["unknown_humans"]:
         nu_ref = np.zeros(size)  # someone is out there and was never seen: stop (the QP may still evade others)
     obstacles = world.obstacles(i, include_robots=filt.config.include_other_robots,
@@ -124,6 +129,7 @@ class SafetyShield(gym.Wrapper):
         self.tracked = TrackedWorld(self.config.lost_track_speed, self.config.lost_track_reach)
         self._info: dict | None = None
         self._size = int(np.prod(env.action_space.shape))
+        self._speed_bound = _speed_bound(self.filter)
 
     def reset(self, **kwargs: Any):
         obs, info = self.env.reset(**kwargs)
@@ -134,7 +140,8 @@ class SafetyShield(gym.Wrapper):
     def step(self, action: Any):
         if self._info is None:
             raise RuntimeError("SafetyShield.step() before reset()")
-        safe, report = _filter_step(self.filter, self.tracked, self._info, action, self._size, "the policy")
+        safe, report = _filter_step(self.filter, self.tracked, self._info, action, self._size, "the policy",
+                                    self._speed_bound)
         obs, reward, terminated, truncated, info = self.env.step(safe.astype(self.env.action_space.dtype))
         info = dict(info)
         info["shield"] = report
@@ -154,6 +161,8 @@ class ParallelSafetyShield(BaseParallelWrapper):
         self.filter = SafetyFilter(self.config, base.robot_config, base.world_config.dt)
         self.tracked = TrackedWorld(self.config.lost_track_speed, self.config.lost_track_reach)
         self._infos: dict[str, dict] = {}
+        self._speed_bound = _speed_bound(self.filter)
+        self._sizes = {agent: int(np.prod(env.action_space(agent).shape)) for agent in env.possible_agents}
 
     def reset(self, seed: int | None = None, options: dict | None = None):
         obs, infos = self.env.reset(seed=seed, options=options)
@@ -166,9 +175,11 @@ class ParallelSafetyShield(BaseParallelWrapper):
             raise RuntimeError("ParallelSafetyShield.step() before reset()")
         safe, reports = {}, {}
         for agent, action in actions.items():
-            size = int(np.prod(self.env.action_space(agent).shape))
+            size = self._sizes.get(agent)
+            if size is None:
+                size = int(np.prod(self.env.action_space(agent).shape))
             safe[agent], reports[agent] = _filter_step(self.filter, self.tracked, self._infos[agent], action, size,
-                                                       agent)
+                                                       agent, self._speed_bound)
         obs, rewards, terms, truncs, infos = self.env.step(safe)
         for agent in infos:
             if agent in reports:

@@ -1,0 +1,184 @@
+"""The world's shortcuts (issue #6, env throughput) give what the direct computations give.
+
+The world poses PyBullet bodies only when something reads them, keeps each
+human's pose per time (episodes replay the same times), builds a snapshot's
+obstacle sets once, and the shields' tracker skips its bookkeeping when
+everything was observed. Each test compares a shortcut with the direct route
+it replaces: PyBullet queried afresh, the checked ``ObstacleSet`` constructor,
+the tracker's general update.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from cbf_gym.config import WorldConfig
+from cbf_gym.obstacles import ObstacleSet
+from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
+from cbf_gym.tracking import HumanTracker, TrackedWorld
+from envs.humans import link_aabbs
+from envs.mobile_cbf_v0 import parallel_env
+from envs.world import WorldSnapshot
+
+def _random_actions(env, rng):
+    limits = env.limits
+    return {a: rng.uniform(-1.0, 1.0, limits.size) * limits for a in env.agents}
+
+
+@pytest.fixture()
+def env():
+    e = parallel_env(scenario="paper", world_config=WorldConfig(max_steps=40))
+    yield e
+    e.close()
+
+
+def _fresh_keypoints(human) -> np.ndarray:
+    """Keypoints read from PyBullet afresh (the humanoid posed at its last update)."""
+    body = human.body
+    states = p.getLinkStates(body, human._keypoint_links, computeForwardKinematics=1, physicsClientId=human.client)
+    points = np.array([s[4] for s in states])
+    neck = states[3]
+    points[3] = p.multiplyTransforms(neck[4], neck[5], human._head_offset, (0.0, 0.0, 0.0, 1.0))[0]
+    return points
+
+
+def test_kept_poses_equal_pybullet_read_afresh(env):
+    """Second episode (poses kept from the first): keypoints and link boxes equal fresh PyBullet readings."""
+    rng = np.random.default_rng(0)
+    for episode in range(2):
+        env.reset(seed=episode)
+        for _ in range(15):
+            env.step(_random_actions(env, rng))
+            for human in env.world.humans:
+                kept, boxes = human.keypoints(), human.link_aabbs()
+                assert np.array_equal(kept, _fresh_keypoints(human))
+                assert np.array_equal(boxes, link_aabbs(human.client, human.body, human.collision_links))
+                assert not kept.flags.writeable and not boxes.flags.writeable
+            if not env.agents:
+                break
+
+
+def test_robot_bodies_are_posed_when_read(env):
+    env.reset(seed=0)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        env.step(_random_actions(env, rng))
+    world = env.world
+    for body, q in zip(world.robot_bodies, world.q):
+        joints = [s[0] for s in p.getJointStates(body, list(world.robot_joints), physicsClientId=world.client)]
+        assert np.array_equal(joints, q)
+
+
+def test_lazy_ground_truth_equals_the_whole_body_query():
+    """Ground truth computed before anything is posed, against whole-body queries on the posed bodies."""
+    robots = (RobotSpec(start=(0.0, 0.0, 0.0), target=(0.0, 0.97, 0.0, 2.0, 1.0, 1.0)),
+              RobotSpec(start=(0.0, 2.5, 0.0), target=(0.0, 0.97, 0.0, -2.0, 3.0, 1.0)))
+    humans = (HumanSpec(waypoints=((-2.5, 0.0), (2.5, 0.0))),
+              HumanSpec(waypoints=((2.0, 2.2), (-2.0, 2.2)), speed=1.3))
+    env = parallel_env(scenario=Scenario("through", robots, humans),
+                       world_config=WorldConfig(max_steps=100, collision_margin=-np.inf))
+    world = env.world
+
+    def whole_body(a: int, b: int) -> float:
+        return min((pt[8] for pt in p.getClosestPoints(a, b, 3.0, physicsClientId=world.client)), default=np.inf)
+
+    try:
+        for episode in range(2):  # the second replays kept human poses
+            env.reset(seed=episode)
+            for _ in range(30):
+                env.step({a: np.zeros(11) for a in env.agents})
+                truth = [world.ground_truth(i) for i in range(world.n_robots)]  # before anything reads the bodies
+                bodies = world.robot_bodies
+                for i, body in enumerate(bodies):
+                    expected = (min(whole_body(body, h.body) for h in world.humans),
+                                min(whole_body(body, o) for j, o in enumerate(bodies) if j != i))
+                    assert truth[i] == expected
+    finally:
+        env.close()
+
+
+def test_kept_poses_do_not_change_episodes():
+    """An env whose humans forget their kept poses every step gives the same episode, bit for bit."""
+    rng = np.random.default_rng(3)
+    env_a = parallel_env(scenario="paper", world_config=WorldConfig(max_steps=30))
+    env_b = parallel_env(scenario="paper", world_config=WorldConfig(max_steps=30))
+    try:
+        for episode in range(2):
+            obs_a, _ = env_a.reset(seed=episode)
+            obs_b, _ = env_b.reset(seed=episode)
+            while env_a.agents:
+                for human in env_b.world.humans:
+                    human._memo.clear()
+                actions = _random_actions(env_a, rng)
+                obs_a, rew_a, _, _, info_a = env_a.step(actions)
+                obs_b, rew_b, _, _, info_b = env_b.step(actions)
+                for a in obs_a:
+                    assert np.array_equal(obs_a[a], obs_b[a]) and rew_a[a] == rew_b[a]
+                    assert info_a[a]["min_distance_truth"] == info_b[a]["min_distance_truth"]
+    finally:
+        env_a.close()
+        env_b.close()
+
+
+def test_snapshot_obstacles_equal_the_checked_construction(env):
+    env.reset(seed=0)
+    snap = env.step(_random_actions(env, np.random.default_rng(2)))[4]["robot_0"]["world"]
+    for i in range(snap.n_robots):
+        got = snap.obstacles(i)
+        assert snap.obstacles(i) is got  # built once per snapshot
+        assert not got.c.flags.writeable
+        # The direct construction: every human segment, then the other robot's, checked by ObstacleSet.
+        kp, vel = snap.human_keypoints, snap.human_velocity
+        from envs.world import _H_A, _H_B, _R_A, _R_B
+        h = snap.n_humans
+        parts = [ObstacleSet(kp[:, _H_A].reshape(-1, 3), kp[:, _H_B].reshape(-1, 3), vel[:, _H_A].reshape(-1, 3),
+                             vel[:, _H_B].reshape(-1, 3), np.repeat(np.arange(h), 13), np.zeros(13 * h, dtype=int))]
+        for j, state in enumerate(snap.robots):
+            if j != i:
+                kv = state.keypoint_jacobians @ snap.robot_velocity[j]
+                parts.append(ObstacleSet(state.keypoints[_R_A], state.keypoints[_R_B], kv[_R_A], kv[_R_B],
+                                         np.full(7, h), np.ones(7, dtype=int)))
+        for name in ("c", "d", "vc", "vd", "body", "kind", "margin", "margin_rate"):
+            expected = np.concatenate([getattr(s, name) for s in parts])
+            assert np.array_equal(getattr(got, name), expected) and getattr(got, name).dtype == expected.dtype
+
+
+def test_concatenate_of_one_set_is_the_set():
+    z = np.zeros((2, 3))
+    one = ObstacleSet(z, z + 1.0, z, z, np.array([0, 0]), np.array([0, 0]))
+    assert ObstacleSet.concatenate([one]) is one
+    assert ObstacleSet.concatenate([ObstacleSet.empty(), one]) is one
+
+
+def test_stale_snapshot_margins_are_still_checked():
+    snap = WorldSnapshot(0, 0.0, 0.1, (), np.zeros((0, 4, 4)), np.zeros((0, 11)), np.zeros((1, 16, 3)),
+                         np.zeros((1, 16, 3)), age=np.full((1, 16), -1.0))
+    with pytest.raises(ValueError, match="margin"):
+        snap.human_obstacles(lost_track_speed=2.0)
+
+
+def test_tracker_fast_path_matches_the_general_update():
+    """TrackedWorld's all-observed shortcut leaves the tracker where HumanTracker.update would."""
+    rng = np.random.default_rng(4)
+    fast, general = TrackedWorld(2.0, 1.0), HumanTracker(2.0, 1.0)
+
+    def snapshot(t: float, kp: np.ndarray, valid: np.ndarray) -> WorldSnapshot:
+        return WorldSnapshot(int(round(t / 0.1)), t, 0.1, (), np.zeros((0, 4, 4)), np.zeros((0, 11)), kp,
+                             np.zeros_like(kp), valid)
+
+    for step in range(12):
+        t = 0.1 * step
+        kp = rng.normal(size=(2, 16, 3))
+        valid = np.ones((2, 16), dtype=bool)
+        if step in (5, 6, 9):  # a dropout: the general path on both
+            valid[1, 3:7] = False
+        view, report = fast(snapshot(t, kp, valid))
+        tracks = general.update(t, kp, np.zeros_like(kp), valid)
+        assert report == {"lost_tracks": tracks.n_stale, "unknown_humans": int(np.count_nonzero(~tracks.known)),
+                          "max_track_age": tracks.max_age}
+        np.testing.assert_array_equal(view.human_keypoints, tracks.keypoints)
+        np.testing.assert_array_equal(view.age, tracks.age)
+        np.testing.assert_array_equal(fast.tracker._keypoints, general._keypoints)
+        np.testing.assert_array_equal(fast.tracker._last_seen, general._last_seen)
