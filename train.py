@@ -100,6 +100,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--residual", type=float, default=0.0,
                    help="residual policy: action = nominal controller (eq. 7) + this x policy action x limits "
                         "(0: the policy's action is the whole action)")
+    p.add_argument("--threat-features", action="store_true",
+                   help="with --residual: the observation also carries, per robot object, the closest obstacle "
+                        "as the shield sees it (distance, normal, distance rate, threat index; cbf_gym.residual)")
     p.add_argument("--residual-fade", type=float, default=0.5,
                    help="with --residual: the correction fades linearly to 0 within this distance (m) of the "
                         "target, so the nominal controller settles the last centimetres (0: no fade)")
@@ -157,6 +160,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     if not (math.isfinite(args.residual) and args.residual >= 0):
         p.error(f"--residual {args.residual!r} must be a finite number >= 0 (0: no residual)")
+    if args.threat_features and not args.residual:
+        p.error("--threat-features needs --residual (the features come with the residual's observation)")
     if not (math.isfinite(args.residual_fade) and args.residual_fade >= 0):
         p.error(f"--residual-fade {args.residual_fade!r} must be a finite number >= 0 (m; 0: no fade)")
     if not all(x.strip().isdigit() for x in args.net.split(",")):
@@ -212,11 +217,12 @@ class ResidualNominal(gym.Wrapper):
     Sits between the shield (or the env) and the policy, where ``info["world"]`` is still there.
     """
 
-    def __init__(self, env: gym.Env, scale: float, fade: float = 0.0) -> None:
+    def __init__(self, env: gym.Env, scale: float, fade: float = 0.0, features: bool = False) -> None:
         super().__init__(env)
-        self.controller = ResidualController(scale, env.unwrapped.parallel.robot_config, fade=fade)
+        self.controller = ResidualController(scale, env.unwrapped.parallel.robot_config, fade=fade,
+                                             features=features)
         size = self.controller.limits.size
-        n = env.observation_space.shape[0] + size
+        n = env.observation_space.shape[0] + self.controller.extra_size
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (size,), np.float32)
 
@@ -285,7 +291,7 @@ def make_env(args: argparse.Namespace, seeds: list[int], monitor_file: str | Non
             env = SafetyShield(env, mode=args.shield)
             env = InterventionPenalty(env, args.intervention_penalty)
         if args.residual:
-            env = ResidualNominal(env, args.residual, args.residual_fade)
+            env = ResidualNominal(env, args.residual, args.residual_fade, args.threat_features)
         env = EpisodeStats(env)
         if not args.residual:
             env = RescaleAction(env, np.float32(-1.0), np.float32(1.0))
@@ -347,11 +353,12 @@ class SharedPolicyVecEnv(VecEnv):
         self.coef = args.intervention_penalty
         self.cycle = list(seeds) if cycle and args.scenario == "random" else None
         self.k = 0
-        self.residual = (ResidualController(args.residual, base.robot_config, fade=args.residual_fade)
+        self.residual = (ResidualController(args.residual, base.robot_config, fade=args.residual_fade,
+                                            features=getattr(args, "threat_features", False))
                          if args.residual else None)
         obs_space = base.observation_space(self.names[0])
         if self.residual is not None:
-            obs_space = spaces.Box(-np.inf, np.inf, (obs_space.shape[0] + self.limits.size,), np.float32)
+            obs_space = spaces.Box(-np.inf, np.inf, (obs_space.shape[0] + self.residual.extra_size,), np.float32)
         super().__init__(n * self.r, obs_space, spaces.Box(-1.0, 1.0, self.limits.shape, np.float32))
         self._nominal = np.zeros((self.num_envs, self.limits.size))
         self._goal_distance = np.zeros(self.num_envs)

@@ -122,7 +122,8 @@ class SB3Agent(Agent):
             from cbf_gym.residual import ResidualController
 
             self.residual = ResidualController(self.config["residual"], robot or RobotConfig(),
-                                               fade=self.config.get("residual_fade", 0.0))
+                                               fade=self.config.get("residual_fade", 0.0),
+                                               features=self.config.get("threat_features", False))
         mode = self.config.get("shield", "none") if shield == "auto" else (shield or "none")
         self.filter = None
         if mode and mode != "none":

@@ -23,7 +23,15 @@ learn only what the nominal controller lacks: getting out of people's way. A
 shield, when there is one, projects :math:`\nu_{ref}` like any other action.
 
 The policy also sees the nominal action: its observation is the env's,
-followed by :math:`\nu_{nom} / \bar\nu` (11 values in [-1, 1]).
+followed by :math:`\nu_{nom} / \bar\nu` (11 values in [-1, 1]). With
+``threat_features`` (``train.py --threat-features``) it also sees, per robot
+object (platform, links 1-3), what the shield itself sees of the closest
+obstacle segment (:func:`threat_features`): the distance, the unit normal in
+the platform frame, the rate at which the distance changes under
+:math:`\nu_{nom}`, and :math:`\log(1 + \bar k)` of the object's largest
+threat index (eqs. 25-31). The env's own observation lists every human's
+keypoints in fixed slots; these 24 values say directly which part of the robot
+is threatened, from where, and how fast.
 
 ``train.py`` builds its training envs with :class:`ResidualController`, and
 :class:`agents.sb3_agent.SB3Agent` evaluates a residual model with it, so a
@@ -36,10 +44,47 @@ import math
 
 import numpy as np
 
-from cbf_gym.config import NominalConfig, RobotConfig
+from cbf_gym.config import NominalConfig, RobotConfig, ShieldConfig
 from cbf_gym.nominal import nominal_action
 
-__all__ = ["ResidualController", "check_scale"]
+__all__ = ["ResidualController", "check_scale", "threat_features", "N_THREAT_FEATURES", "FEATURE_DISTANCE_CAP"]
+
+FEATURE_DISTANCE_CAP = 5.0  # m, as the env's observation caps its distances
+N_THREAT_FEATURES = 4 * 6
+
+
+def threat_features(world, robot_index: int, nu: np.ndarray, shield: ShieldConfig | None = None,
+                    dt: float = 0.1) -> np.ndarray:
+    r"""Per robot object, the closest obstacle segment as the shield sees it: (24,) float32.
+
+    For each of the 4 objects: the segment-model distance :math:`d` (capped at
+    5 m), the unit normal :math:`n` from the obstacle to the robot in the
+    platform frame (3), the distance rate :math:`n^T (V_r - V_h)` (m/s, < 0
+    when closing; :math:`V_r` from ``nu``), and :math:`\log(1 + \bar k)`
+    with :math:`\bar k` the object's largest threat index (eqs. 25-31). With
+    no obstacle: (5, 0, 0, 0, 0, 0).
+    """
+    from cbf_gym.safety_filter import pair_geometry
+
+    cfg = shield or ShieldConfig()
+    out = np.zeros((4, 6))
+    out[:, 0] = FEATURE_DISTANCE_CAP
+    obstacles = world.obstacles(robot_index, include_robots=True)
+    if obstacles.size:
+        state = world.robots[robot_index]
+        pairs = pair_geometry(state, obstacles, np.asarray(nu, dtype=float), cfg.d_min, dt, cfg.k_max,
+                              compiled=True)
+        closest = pairs.distance.argmin(axis=1)
+        rows = np.arange(4)
+        c, s = math.cos(state.q[2]), math.sin(state.q[2])
+        to_platform = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        normal = pairs.normal[rows, closest]
+        relative = pairs.v_robot[rows, closest] - pairs.v_obstacle[rows, closest]
+        out[:, 0] = np.minimum(pairs.distance[rows, closest], FEATURE_DISTANCE_CAP)
+        out[:, 1:4] = normal @ to_platform.T
+        out[:, 4] = np.einsum("ij,ij->i", normal, relative)
+        out[:, 5] = np.log1p(pairs.k.max(axis=1))
+    return out.ravel().astype(np.float32)
 
 
 def check_scale(scale: float) -> float:
@@ -54,7 +99,7 @@ class ResidualController:
     """The nominal controller of one robot, and the residual action and observation built on it."""
 
     def __init__(self, scale: float, robot: RobotConfig | None = None, nominal: NominalConfig | None = None,
-                 fade: float = 0.0) -> None:
+                 fade: float = 0.0, features: bool = False) -> None:
         self.scale = check_scale(scale)
         self.fade = float(fade)
         if not (math.isfinite(self.fade) and self.fade >= 0):
@@ -63,15 +108,26 @@ class ResidualController:
         self.nominal_config = nominal or NominalConfig()
         self.limits = self.robot.action_limits
         self.goal_distance = math.inf
+        self.features = bool(features)
+        self._features = np.zeros(N_THREAT_FEATURES, np.float32)
 
     def nominal(self, world, robot_index: int) -> np.ndarray:
         r"""$\nu_{nom}$ (eq. 7) of robot ``robot_index`` in a :class:`~envs.world.WorldSnapshot`.
 
-        Also keeps that robot's goal distance in ``goal_distance``, for the fade of :meth:`action`.
+        Also keeps that robot's goal distance in ``goal_distance``, for the fade of :meth:`action`, and,
+        with ``features``, its :func:`threat_features` for :meth:`observation`.
         """
         state, target = world.robots[robot_index], world.targets[robot_index]
         self.goal_distance = float(np.linalg.norm(target[:3, 3] - state.ee_pose[:3, 3]))
-        return nominal_action(state, target, self.robot, self.nominal_config)
+        nu = nominal_action(state, target, self.robot, self.nominal_config)
+        if self.features:
+            self._features = threat_features(world, robot_index, nu)
+        return nu
+
+    @property
+    def extra_size(self) -> int:
+        """Values :meth:`observation` appends to the env's observation."""
+        return self.limits.size + (N_THREAT_FEATURES if self.features else 0)
 
     def effective_scale(self, goal_distance: float) -> float:
         r"""$\rho(d_g)$: the scale, faded linearly to 0 within ``fade`` metres of the target."""
@@ -80,9 +136,14 @@ class ResidualController:
         return self.scale * min(1.0, goal_distance / self.fade)
 
     def observation(self, obs: np.ndarray, nominal: np.ndarray) -> np.ndarray:
-        r"""The env's observation followed by $\nu_{nom} / \bar\nu$ (float32)."""
-        return np.concatenate([np.asarray(obs, dtype=np.float32),
-                               (nominal / self.limits).astype(np.float32)])
+        r"""The env's observation, $\nu_{nom} / \bar\nu$ and, with ``features``, the threat features (float32).
+
+        The features are those of the snapshot of the last :meth:`nominal` call.
+        """
+        parts = [np.asarray(obs, dtype=np.float32), (nominal / self.limits).astype(np.float32)]
+        if self.features:
+            parts.append(self._features)
+        return np.concatenate(parts)
 
     def action(self, nominal: np.ndarray, policy_action: np.ndarray, goal_distance: float = math.inf) -> np.ndarray:
         r"""$\mathrm{clip}(\nu_{nom} + \rho(d_g)\, a \bar\nu)$; ``policy_action`` is clipped to [-1, 1] first.

@@ -308,3 +308,56 @@ def test_checkpoints_load_like_a_finished_model(tmp_path):
                          "--checkpoint-freq", "32", callbacks=[AfterCheckpoint()])
     assert len(seen) == 1 and seen[0]["checkpoint"] and 32 <= seen[0]["env_steps"] < 48
     assert not config["checkpoint"] and config["env_steps"] >= 64
+
+
+def test_threat_features_match_a_pair_by_pair_computation():
+    """Closest pair per object by brute force over every (robot segment, obstacle segment) pair."""
+    from cbf_gym.geometry import segment_distance
+    from cbf_gym.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT
+    from cbf_gym.residual import threat_features
+    from envs.mobile_cbf_v0 import parallel_env
+
+    env = parallel_env(scenario="dense")
+    obs, infos = env.reset(seed=0)
+    for _ in range(15):
+        obs, _, _, _, infos = env.step({a: np.zeros(11) for a in env.agents})
+    world = infos["robot_0"]["world"]
+    state = world.robots[0]
+    nu = np.linspace(-1.0, 1.0, 11)  # any reference velocity
+    feats = threat_features(world, 0, nu).reshape(4, 6)
+    obstacles = world.obstacles(0, include_robots=True)
+    kp, kv = state.keypoints, state.keypoint_jacobians @ nu
+    yaw = state.q[2]
+    for obj in range(4):
+        best = None
+        for seg in np.flatnonzero(SEGMENT_OBJECT == obj):
+            a, b = kp[SEGMENT_ENDPOINTS[seg, 0]], kp[SEGMENT_ENDPOINTS[seg, 1]]
+            for n in range(obstacles.size):
+                r = segment_distance(a, b, obstacles.c[n], obstacles.d[n])
+                if best is None or float(r.distance) < best[0]:
+                    best = (float(r.distance), seg, n, r)
+        d, seg, n, r = best
+        normal = (np.asarray(r.p) - np.asarray(r.q)) / d
+        s_ = float(r.s)
+        v_r = (1 - s_) * kv[SEGMENT_ENDPOINTS[seg, 0]] + s_ * kv[SEGMENT_ENDPOINTS[seg, 1]]
+        v_h = obstacles.velocity_at(np.array([n]), np.array([float(r.t)]))[0]
+        rot = np.array([[np.cos(yaw), np.sin(yaw), 0], [-np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+        np.testing.assert_allclose(feats[obj, 0], min(d, 5.0), atol=1e-9)
+        np.testing.assert_allclose(feats[obj, 1:4], rot @ normal, atol=1e-5)
+        np.testing.assert_allclose(feats[obj, 4], normal @ (v_r - v_h), atol=1e-5)
+        assert feats[obj, 5] >= 0
+    env.close()
+
+
+def test_threat_features_need_the_residual(capsys):
+    with pytest.raises(SystemExit):
+        train.parse_args(["--threat-features"])
+    assert "--threat-features needs --residual" in capsys.readouterr().err
+
+
+def test_residual_training_with_threat_features(tmp_path):
+    config, out = _train(tmp_path, "--algo", "ppo", "--shield", "none", "--multi-agent", "--residual", "1",
+                         "--threat-features")
+    assert config["observation_shape"] == [459 + 11 + 24]
+    rows = run_episode(f"sb3:{out}/model.zip", "paper", 0, max_steps=5)["rows"]
+    assert len(rows) == 2
