@@ -191,7 +191,7 @@ def breakdown(steps: int) -> dict[str, float]:
         return wrapper
 
     world.step = timed("world step (humans, robot kinematics)", world.step)
-    world.ground_truth = timed("ground truth (getClosestPoints, branch and bound; bodies posed here)",
+    world.ground_truth = timed("ground truth (segment-model gate, getClosestPoints branch and bound; bodies posed here)",
                                world.ground_truth)
     base._measure = timed("measurements (segment model distances + ground truth)", base._measure)
     base._observe = timed("observations", base._observe)
@@ -211,7 +211,7 @@ def breakdown(steps: int) -> dict[str, float]:
     parts = {name: 1e6 * t / steps for name, t in totals.items()}
     parts["measurements, other than ground truth"] = (
         parts.pop("measurements (segment model distances + ground truth)")
-        - parts["ground truth (getClosestPoints, branch and bound; bodies posed here)"])
+        - parts["ground truth (segment-model gate, getClosestPoints branch and bound; bodies posed here)"])
     parts["everything else (shield wrapper: tracks, obstacle sets; env: actions, rewards, infos)"] = (
         1e6 * total / steps - sum(parts.values()))
     parts["total"] = 1e6 * total / steps

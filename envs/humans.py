@@ -144,6 +144,8 @@ def _qaxis(axis: np.ndarray, angle: np.ndarray | float) -> np.ndarray:
 
 _X, _Y, _Z = np.eye(3)
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
+#: Ground-truth gate features per (scale, joints, links) (:meth:`MocapHuman.shape_features`).
+_SHAPE_FEATURES: dict = {}
 _Y_UP_TO_Z_UP = _qaxis(_X, math.pi / 2)  # maps the clip's (x fwd, y up, z right) to (x fwd, z up, -y right)
 
 
@@ -435,15 +437,54 @@ class MocapHuman:
             raise RuntimeError("this human was removed")
         pose = self._pose
         if pose.keypoints is None:
-            body = self.body  # posed
-            states = p.getLinkStates(body, self._keypoint_links, computeForwardKinematics=1,
-                                     physicsClientId=self.client)
-            points = np.array([s[4] for s in states])
-            neck = states[_HEAD_TOP]
-            points[_HEAD_TOP] = p.multiplyTransforms(neck[4], neck[5], self._head_offset, _IDENTITY)[0]
+            self.body  # noqa: B018  (reading the property poses the body)
+            points = self._read_keypoints()
             points.setflags(write=False)
             pose.keypoints = points
         return pose.keypoints
+
+    def _read_keypoints(self) -> np.ndarray:
+        """The keypoints (K, 3) of the PyBullet body as it is posed now (one ``getLinkStates``)."""
+        states = p.getLinkStates(self._body, self._keypoint_links, computeForwardKinematics=1,
+                                 physicsClientId=self.client)
+        points = np.array([s[4] for s in states])
+        neck = states[_HEAD_TOP]
+        points[_HEAD_TOP] = p.multiplyTransforms(neck[4], neck[5], self._head_offset, _IDENTITY)[0]
+        return points
+
+    def _random_pose(self, rng: np.random.Generator) -> None:
+        """Pose the PyBullet body at a random base pose and random joint values (not a gait pose).
+
+        For the gate's rigidity sampling and its tests; the body is re-posed at the current pose when next
+        needed.
+        """
+        orientation = rng.normal(size=4)
+        p.resetBasePositionAndOrientation(self._body, rng.uniform(-2, 2, 3).tolist(),
+                                          (orientation / np.linalg.norm(orientation)).tolist(),
+                                          physicsClientId=self.client)
+        values = []
+        for _ in self.clip.spherical_joints:
+            quat = rng.normal(size=4)
+            values.append((quat / np.linalg.norm(quat)).tolist())
+        values += [[float(rng.uniform(-math.pi, math.pi))] for _ in self.clip.revolute_joints]
+        p.resetJointStatesMultiDof(self._body, self._joint_indices, values, physicsClientId=self.client)
+        self._posed = False
+
+    def shape_features(self):
+        """The ground-truth gate's features of this humanoid (:func:`envs.shape_bounds.link_features`).
+
+        Computed once per scale and clip joints (the same for every human of a world) by posing this body
+        at random joint values; the body is re-posed at the current pose when next needed.
+        """
+        key = (self.scale, tuple(self._joint_indices), tuple(self.collision_links))
+        features = _SHAPE_FEATURES.get(key)
+        if features is None:
+            from envs.shape_bounds import link_features
+
+            features = _SHAPE_FEATURES[key] = link_features(self.client, self._body, self.collision_links,
+                                                            self._read_keypoints, self._random_pose)
+            self._posed = False
+        return features
 
     def link_aabbs(self) -> np.ndarray:
         """World AABBs of :attr:`collision_links` at the current pose, shape (L, 2, 3) (min, max corners, m).

@@ -31,15 +31,19 @@ from cbf_gym.nominal import target_pose
 from cbf_gym.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.scenarios import Scenario
 from envs.humans import SKELETON_SEGMENTS, MocapHuman, link_aabbs
+from envs.shape_bounds import LinkFeatures, link_features, link_pair_bounds, tighten_with_boxes
 
 __all__ = ["World", "WorldSnapshot", "GROUND_TRUTH_RANGE"]
 
 #: Ground-truth distances are searched up to this range (m); farther reads as inf.
 GROUND_TRUTH_RANGE = 3.0
-#: Slack (m) of the AABB lower bound in :meth:`World.ground_truth`: a link pair whose boxes are
-#: this much farther apart than the best distance so far is not queried (margins and GJK's
-#: tolerance are far below it, so the pruning never drops the minimum).
+#: Slack (m) of the lower bounds in :meth:`World.ground_truth`: a link pair whose bound is this much
+#: farther than the best distance so far is not queried (GJK's tolerance is far below it, so the
+#: pruning never drops the minimum).
 _AABB_SLACK = 0.01
+
+#: Gate features of the robot body per (URDF, links) (:meth:`World._shape_features_of_robot`).
+_ROBOT_FEATURES: dict = {}
 
 _H_A = np.asarray(SKELETON_SEGMENTS)[:, 0]
 _H_B = np.asarray(SKELETON_SEGMENTS)[:, 1]
@@ -211,9 +215,42 @@ class World:
         self._robot_links = [tuple(link for link in range(p.getNumJoints(body, physicsClientId=self.client))
                                    if p.getCollisionShapeData(body, link, physicsClientId=self.client))
                              for body in self._robot_ids]
-        self._robot_boxes: list[np.ndarray | None] = [None] * self.n_robots
         self._robot_posed = [True] * self.n_robots
+        self._robot_boxes: list[np.ndarray | None] = [None] * self.n_robots
         self.humans = [MocapHuman(self.client, spec, scale=self.config.human_scale) for spec in scenario.humans]
+        # The ground-truth gate's features (envs/shape_bounds.py), computed once per process and body type.
+        self._robot_features = self._shape_features_of_robot() if self._robot_ids else None
+        self._human_features = self.humans[0].shape_features() if self.humans else None
+        if any(h.collision_links != self.humans[0].collision_links for h in self.humans):
+            raise ValueError("humans of one world must share their collision links")
+
+    def _shape_features_of_robot(self) -> LinkFeatures:
+        """The gate's features of the robot body (:func:`envs.shape_bounds.link_features`), once per URDF."""
+        key = (self.model.urdf_path, self._robot_links[0])
+        features = _ROBOT_FEATURES.get(key)
+        if features is None:
+            body, state = self._robot_ids[0], {}
+
+            def random_pose(rng: np.random.Generator) -> None:
+                state["q"] = self._random_robot_pose(0, rng)
+
+            features = _ROBOT_FEATURES[key] = link_features(self.client, body, self._robot_links[0],
+                                                            lambda: self.model.forward(state["q"]).keypoints,
+                                                            random_pose)
+            set_robot_state(self.client, body, self._start_q(self.scenario.robots[0]), self.robot_joints)
+            self._robot_posed[0] = True  # back at its start pose, as loaded
+        return features
+
+    def _random_robot_pose(self, j: int, rng: np.random.Generator) -> np.ndarray:
+        """Pose robot ``j``'s PyBullet body at a random q (|x|, |y| <= 3 m, arm within limits) and return q.
+
+        For the gate's rigidity sampling and its tests; the body is re-posed at the current step when needed.
+        """
+        q = np.concatenate([rng.uniform(-3, 3, 2), rng.uniform(-np.pi, np.pi, 1),
+                            rng.uniform(-1, 1, 7) * self.robot_config.arm_position_limits])
+        set_robot_state(self.client, self._robot_ids[j], q, self.robot_joints)
+        self._robot_posed[j] = False
+        return q
 
     def _start_q(self, spec) -> np.ndarray:
         q = np.zeros(10)
@@ -275,10 +312,19 @@ class World:
             human.update(t)
         return np.stack([human.keypoints() for human in self.humans])
 
-    def _sync_robots(self) -> None:
-        self.states = tuple(self.model.forward(q) for q in self.q)
-        self._robot_posed = [False] * self.n_robots  # posed in PyBullet when needed (robot_bodies)
-        self._robot_boxes = [None] * self.n_robots
+    def _sync_robots(self, previous: np.ndarray | None = None) -> None:
+        """Robot states at :attr:`q`; a robot whose q equals ``previous`` (it did not move) keeps its state,
+        its PyBullet pose and its link boxes."""
+        old = self.states if previous is not None else None
+        states = []
+        for j, q in enumerate(self.q):
+            if old is not None and np.array_equal(q, previous[j]):
+                states.append(old[j])
+                continue
+            states.append(self.model.forward(q))
+            self._robot_posed[j] = False  # posed in PyBullet when needed (robot_bodies)
+            self._robot_boxes[j] = None
+        self.states = tuple(states)
         if self.gui:
             self.pose_bodies()  # the viewer shows the current step
 
@@ -286,12 +332,13 @@ class World:
         """Apply joint-velocity actions (R, 11), already within limits, for one period."""
         dt = self.config.dt
         self.nu = np.asarray(actions, dtype=float).reshape(self.n_robots, -1).copy()
+        previous = self.q
         self.q = np.stack([integrate(q, nu, dt, self.robot_config) for q, nu in zip(self.q, self.nu)])
         self.step_count += 1
         self.time = self.step_count * dt
         self._human_prev = self._human_now
         self._human_now = self._observe_humans(self.time)
-        self._sync_robots()
+        self._sync_robots(previous)
         return self.snapshot()
 
     def snapshot(self) -> WorldSnapshot:
@@ -308,71 +355,80 @@ class World:
 
         The value is the minimum over every (robot link, other link) pair of what
         ``getClosestPoints(robot, other, max_range)`` reports, found by branch and
-        bound: link pairs are queried one at a time (``linkIndexA``/``linkIndexB``)
-        in the order of their AABB distances, and the search stops at the first
-        pair whose boxes are farther apart than the best distance so far (plus
-        :data:`_AABB_SLACK`) or than ``max_range``; pairs whose boxes overlap are
-        always queried (a box does not bound a penetration depth). A box encloses
-        its link's collision shape, so no skipped pair could be closer: the result
-        is the one of the whole-body query, after a few pair queries instead of 135.
+        bound: every pair gets a proven lower bound of its distance from the
+        keypoints, eq. (gate) of :mod:`envs.shape_bounds` (segments rigid in each
+        link, minus how far the link's collision shape reaches from them), with no
+        PyBullet call; pairs are queried one at a time (``linkIndexA``/``linkIndexB``)
+        in the order of their bounds, and the search stops at the first pair whose
+        bound exceeds the best distance so far (plus :data:`_AABB_SLACK`) or
+        ``max_range``. Pairs that may touch (bound at most 0) are always queried.
+        No skipped pair could be closer, so the result is the one of the
+        whole-body query; a body is posed in PyBullet only when one of its pairs
+        is queried, and a step with nothing within reach costs no PyBullet call.
         """
-        humans = [(lambda h=h: h.body, h.collision_links, h.link_aabbs()) for h in self.humans]
-        robots = [(lambda j=j: self._pose_robot(j), self._robot_links[j], self._boxes_of_robot(j))
-                  for j in range(self.n_robots) if j != robot_index]
-        to_human, to_robot = self._closest(robot_index, [humans, robots], max_range)
+        cutoff = max_range + _AABB_SLACK
+        keypoints = self.states[robot_index].keypoints
+        to_human = to_robot = np.inf
+        if self.humans:
+            bounds = link_pair_bounds(keypoints, self._robot_features, self._human_now, self._human_features, cutoff)
+            to_human = self._search(robot_index, bounds, [(lambda h=h: h.body, h.link_aabbs) for h in self.humans],
+                                    self._human_features.links, max_range)
+        others = [j for j in range(self.n_robots) if j != robot_index]
+        if others:
+            bounds = link_pair_bounds(keypoints, self._robot_features,
+                                      np.stack([self.states[j].keypoints for j in others]), self._robot_features,
+                                      cutoff)
+            to_robot = self._search(robot_index, bounds,
+                                    [(lambda j=j: self._pose_robot(j), lambda j=j: self._boxes_of_robot(j))
+                                     for j in others], self._robot_features.links, max_range)
         return to_human, to_robot
 
     def _boxes_of_robot(self, j: int) -> np.ndarray:
+        """Link AABBs of robot ``j`` at this step (posing it), read once per step."""
         boxes = self._robot_boxes[j]
         if boxes is None:
-            boxes = self._robot_boxes[j] = link_aabbs(self.client, self._pose_robot(j), self._robot_links[j])
+            boxes = self._robot_boxes[j] = link_aabbs(self.client, self._pose_robot(j), self._robot_features.links)
         return boxes
 
-    def _closest(self, robot_index: int, groups: list[list[tuple[Callable[[], int], tuple[int, ...], np.ndarray]]],
-                 max_range: float) -> list[float]:
-        """Per group of (body, links, link boxes): the smallest ``getClosestPoints`` distance of the robot to it.
+    def _search(self, robot_index: int, bounds: np.ndarray,
+                bodies: list[tuple[Callable[[], int], Callable[[], np.ndarray]]], links: tuple[int, ...],
+                max_range: float) -> float:
+        """The smallest ``getClosestPoints`` distance of the robot to ``bodies``, by branch and bound.
 
-        ``body`` is a function that poses the body and returns its id: a body is
-        posed only when one of its link pairs is queried (a human's link boxes
-        come from its kept poses, :meth:`envs.humans.MocapHuman.link_aabbs`).
-        Branch and bound (see :meth:`ground_truth`): the box distances of all link
-        pairs in one array, then one search per group over its pairs in the order
-        of those distances.
+        ``bounds`` (La, N * Lb) are the link pairs' lower bounds (:func:`envs.shape_bounds.link_pair_bounds`),
+        ``links`` the Lb links of each body; ``bodies[n]`` is (a function that poses body ``n`` and returns
+        its id, a function that returns its link boxes). When some pair is within reach, the bounds of the
+        bodies within reach are raised to their link boxes' distances where those are larger
+        (:func:`envs.shape_bounds.tighten_with_boxes`; fewer queries), then pairs are queried in the order
+        of their bounds.
         """
-        a_links, a_boxes = self._robot_links[robot_index], self._boxes_of_robot(robot_index)
+        limit = max_range + _AABB_SLACK
+        n_links = len(links)
+        near = np.flatnonzero((bounds < limit).any(axis=0).reshape(-1, n_links).any(axis=1))
+        if not near.size:
+            return np.inf
+        width = bounds.shape[1]
+        b_boxes = np.empty((width, 2, 3))
+        for n in near.tolist():
+            b_boxes[n * n_links:(n + 1) * n_links] = bodies[n][1]()
+        columns = (near[:, None] * n_links + np.arange(n_links)).ravel()
+        tighten_with_boxes(bounds, self._boxes_of_robot(robot_index), b_boxes, columns)
+        flat = bounds.ravel()
+        candidates = np.flatnonzero(flat < limit)
+        order = candidates[np.argsort(flat[candidates], kind="stable")]
+        a_links = self._robot_features.links
         a = self._pose_robot(robot_index)
-        others = [other for group in groups for other in group]
-        if not others or not a_links:
-            return [np.inf] * len(groups)
-        b_boxes = np.concatenate([boxes for _, _, boxes in others])  # (Lb, 2, 3)
-        # Lower bound of each pair's distance: the distance between its boxes, the norm of the per-axis gaps
-        # (coordinates first, (3, La, Lb)); -inf where the boxes overlap (nothing bounds a penetration depth),
-        # so such pairs are always queried.
-        a_lo, a_hi = a_boxes[:, 0].T[:, :, None], a_boxes[:, 1].T[:, :, None]
-        b_lo, b_hi = b_boxes[:, 0].T[:, None, :], b_boxes[:, 1].T[:, None, :]
-        gap = np.maximum(np.maximum(b_lo - a_hi, a_lo - b_hi), 0.0)
-        gap *= gap
-        bound = np.sqrt(gap[0] + gap[1] + gap[2])  # (La, Lb)
-        bound[bound == 0.0] = -np.inf
-        result, column = [], 0
-        for group in groups:
-            links = [(body, link) for body, group_links, _ in group for link in group_links]
-            width = len(links)
-            sub = bound[:, column:column + width].ravel()
-            column += width
-            candidates = np.flatnonzero(sub < max_range + _AABB_SLACK)
-            order = candidates[np.argsort(sub[candidates], kind="stable")]
-            best = np.inf
-            for index, lower in zip(order.tolist(), sub[order].tolist()):
-                if lower - _AABB_SLACK >= min(best, max_range):
-                    break
-                i, j = divmod(index, width)
-                for point in p.getClosestPoints(a, links[j][0](), max_range, linkIndexA=a_links[i],
-                                                linkIndexB=links[j][1], physicsClientId=self.client):
-                    if point[8] < best:
-                        best = point[8]
-            result.append(best)
-        return result
+        best = np.inf
+        for index, lower in zip(order.tolist(), flat[order].tolist()):
+            if lower - _AABB_SLACK >= min(best, max_range):
+                break
+            i, j = divmod(index, width)
+            body, link = divmod(j, n_links)
+            for point in p.getClosestPoints(a, bodies[body][0](), max_range, linkIndexA=a_links[i],
+                                            linkIndexB=links[link], physicsClientId=self.client):
+                if point[8] < best:
+                    best = point[8]
+        return best
 
     # -- lifetime -------------------------------------------------------------
     @property

@@ -1,0 +1,350 @@
+r"""Proven lower bounds of collision-shape distances from the segment model (the ground-truth gate).
+
+:meth:`envs.world.World.ground_truth` is the minimum of PyBullet's
+``getClosestPoints`` over (robot link, other link) pairs. Most pairs are far
+apart, and a pair whose distance provably exceeds the best found so far (or
+the search range) need not be queried. The bound comes from the keypoints
+the world already has (robot forward kinematics, human keypoints), with no
+PyBullet call:
+
+- **Features.** For every collision link ``l`` of a body, the keypoints that
+  are rigid in ``l``'s frame (their link-frame position does not change with
+  the joints; found by sampling random joint values), and the features
+  :math:`F_l`: every segment between two of them (a single rigid keypoint is
+  a point feature).
+- **Deviation.** :math:`\delta_l = \max_{x \in S_l} d(x, F_l)`, the farthest
+  point of the link's collision shape :math:`S_l` (spheres, capsules, boxes,
+  convex meshes, each a convex core :math:`\mathrm{conv}(V)` plus a radius
+  :math:`r`, grown by PyBullet's collision margin) from the nearest feature.
+  :math:`f(x) = d(x, F_l)` is 1-Lipschitz, so with cells of edge :math:`h`
+  and half-diagonal :math:`\rho = \sqrt 3 h / 2` covering the core's box,
+
+  .. math:: \delta_l \le \max_{c \in C} f(c) + \rho + r, \qquad
+            C = \{c : n_i \cdot c + b_i \le \rho \ \forall \text{ facets } (n_i, b_i) \text{ of } \mathrm{conv}(V)\}
+
+  (every core point lies within :math:`\rho` of its cell centre, and that
+  centre is in :math:`C`). A core that is a point or a segment (sphere,
+  capsule) is sampled along its length instead (:math:`\rho = h/2`). The
+  features are rigid in the link, so :math:`\delta_l` holds in every pose.
+- **Bound.** For links ``a`` and ``b`` of two bodies, any :math:`x \in S_a`,
+  :math:`y \in S_b` have features :math:`f, g` within :math:`\delta_a`,
+  :math:`\delta_b`, so
+
+  .. math:: d(S_a, S_b) \ge \min_{f \in F_a, g \in F_b} d(f, g) - \delta_a - \delta_b .
+  :label: gate
+
+  A bound at or below 0 says nothing about a penetration depth and is
+  reported as ``-inf`` (the pair is always queried). :func:`link_pair_bounds`
+  evaluates eq. (gate) for all link pairs of a robot against N bodies in one
+  compiled call.
+
+``tests/test_shape_bounds.py`` checks eq. (gate) against ``getClosestPoints``
+on recorded episodes and random poses, and the gated ground truth against
+the whole-body query.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+import pybullet as p
+from numba import njit
+from scipy.spatial import ConvexHull, QhullError
+
+__all__ = ["LinkFeatures", "link_features", "link_pair_bounds", "tighten_with_boxes", "GRID_STEP",
+           "RIGID_TOLERANCE"]
+
+#: Cell edge (m) of the grid that bounds a link's deviation (adds at most sqrt(3)/2 of it to the bound).
+GRID_STEP = 0.01
+#: A keypoint is rigid in a link when its link-frame position varies by less than this over the samples (m).
+#: PyBullet's link states of the humanoid carry ~1e-7 m of rounding; a joint between link and keypoint
+#: moves it by 0.1 m or more in these bodies. The largest spread of a rigid keypoint is added to the
+#: deviation.
+RIGID_TOLERANCE = 1e-5
+#: Subtracted from every bound (m): the segment-distance routine's rounding (far below the 0.01 m slack of
+#: the search, which covers GJK's tolerance).
+_ROUNDING = 1e-6
+
+
+@dataclass(frozen=True)
+class LinkFeatures:
+    """The gate's data of one body type (read-only arrays).
+
+    Attributes:
+        links: PyBullet link indices with a collision shape, in the order of the arrays (L,).
+        features: Keypoint index pairs of every feature segment of the body, shape (F, 2) (a point: i, i).
+        offsets: Features of link ``l`` are ``members[offsets[l]:offsets[l + 1]]``, shape (L + 1,).
+        members: Feature indices, grouped by link.
+        deviation: :math:`\delta_l` of every link (m), shape (L,); ``inf`` for a link without a rigid keypoint.
+        radius: Largest deviation (m; ``inf`` if a link has none): every shape point is within it of a
+            feature, so within it of the keypoints' convex hull (the bounding-sphere test).
+    """
+
+    links: tuple[int, ...]
+    features: np.ndarray
+    offsets: np.ndarray
+    members: np.ndarray
+    deviation: np.ndarray
+    radius: float
+
+
+def _rotation(quaternion) -> np.ndarray:
+    return np.array(p.getMatrixFromQuaternion(quaternion)).reshape(3, 3)
+
+
+def _inertial_frame(client: int, body: int, link: int) -> tuple[np.ndarray, np.ndarray]:
+    """World pose (position, rotation) of a link's inertial frame, where collision shapes are placed."""
+    if link == -1:
+        position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=client)
+    else:
+        state = p.getLinkState(body, link, computeForwardKinematics=1, physicsClientId=client)
+        position, orientation = state[0], state[1]
+    return np.asarray(position, dtype=float), _rotation(orientation)
+
+
+def _shape_cores(client: int, body: int, link: int) -> list[tuple[np.ndarray, float]]:
+    """Every collision shape of ``link`` as (core vertices in the inertial frame (n, 3), radius) (m).
+
+    Spheres: the centre and the radius; capsules: the two axis ends (local z) and the radius; boxes and
+    cylinders: the corners of their box; meshes: PyBullet's vertices (``getMeshData``, inertial frame).
+    """
+    cores = []
+    for shape in p.getCollisionShapeData(body, link, physicsClientId=client):
+        kind, dims = shape[2], shape[3]
+        position, rotation = np.asarray(shape[5], dtype=float), _rotation(shape[6])
+        if kind == p.GEOM_MESH:
+            vertices = np.asarray(p.getMeshData(body, link, physicsClientId=client)[1], dtype=float)
+            cores.append((vertices, 0.0))
+            continue
+        if kind == p.GEOM_SPHERE:
+            local, radius = np.zeros((1, 3)), float(dims[0])
+        elif kind == p.GEOM_CAPSULE:
+            local, radius = np.array([[0.0, 0.0, -0.5 * dims[0]], [0.0, 0.0, 0.5 * dims[0]]]), float(dims[1])
+        elif kind == p.GEOM_BOX:
+            half = 0.5 * np.asarray(dims[:3], dtype=float)
+            local, radius = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * half, 0.0
+        elif kind == p.GEOM_CYLINDER:
+            r, half = float(dims[1]), 0.5 * float(dims[0])
+            local = np.array([[x, y, z] for x in (-r, r) for y in (-r, r) for z in (-half, half)])
+            radius = 0.0
+        else:
+            raise ValueError(f"link {link} of body {body}: collision shape type {kind} has no bound")
+        cores.append((local @ rotation.T + position, radius))
+    return cores
+
+
+def _distance_to_features(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """min over segments (a_i, b_i) of the distance of every point x (n, 3) (m)."""
+    best = np.full(len(x), np.inf)
+    for ai, bi in zip(a, b):
+        u = bi - ai
+        uu = float(u @ u)
+        s = np.zeros(len(x)) if uu == 0.0 else np.clip((x - ai) @ u / uu, 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(x - ai - s[:, None] * u, axis=1))
+    return best
+
+
+def _core_deviation(vertices: np.ndarray, a: np.ndarray, b: np.ndarray, step: float) -> float:
+    """Upper bound of max over conv(vertices) of the distance to the nearest feature (module docstring)."""
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    try:
+        hull = ConvexHull(vertices) if len(vertices) >= 4 else None
+    except QhullError:  # flat or degenerate: a point or a segment
+        hull = None
+    if hull is None:
+        far = int(np.argmax(np.linalg.norm(vertices - vertices[0], axis=1)))
+        start, end = vertices[0], vertices[far]
+        if len(vertices) > 2 and np.linalg.norm(np.cross(vertices - start, end - start), axis=1).max() > 1e-12:
+            raise ValueError("flat collision mesh: not supported by the deviation bound")
+        n = max(1, int(math.ceil(np.linalg.norm(end - start) / step)))
+        centres = start + (np.arange(n)[:, None] + 0.5) / n * (end - start)
+        return float(_distance_to_features(centres, a, b).max() + 0.5 * np.linalg.norm(end - start) / n)
+    counts = np.maximum(1, np.ceil((hi - lo) / step).astype(int))
+    axes = [lo[i] + (np.arange(counts[i]) + 0.5) * step for i in range(3)]
+    centres = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    rho = 0.5 * math.sqrt(3.0) * step
+    inside = np.all(centres @ hull.equations[:, :3].T + hull.equations[:, 3] <= rho, axis=1)
+    return float(_distance_to_features(centres[inside], a, b).max() + rho)
+
+
+def link_features(client: int, body: int, links: tuple[int, ...], keypoints: Callable[[], np.ndarray],
+                  set_random_pose: Callable[[np.random.Generator], None], samples: int = 6,
+                  step: float = GRID_STEP) -> LinkFeatures:
+    """The gate's features and deviations of a body (module docstring), from ``samples`` random poses.
+
+    ``set_random_pose(rng)`` poses the PyBullet body at random joint values and ``keypoints()`` returns
+    the body's keypoints (K, 3) at the current PyBullet pose, computed like the world computes them. The
+    body is left in the last random pose (the caller re-poses it). The collision margin is measured as
+    how far ``getAABB`` exceeds the box of the shapes' vertices and added to every deviation.
+    """
+    rng = np.random.default_rng(0)
+    local = []  # per sample: (L, K, 3) keypoints in each link's inertial frame
+    frames = []
+    for _ in range(samples):
+        set_random_pose(rng)
+        kp = np.asarray(keypoints(), dtype=float)
+        poses = [_inertial_frame(client, body, link) for link in links]
+        local.append(np.stack([(kp - pos) @ rot for pos, rot in poses]))
+        frames.append(poses)
+    local = np.stack(local)
+    spread = np.abs(local - local[0]).max(axis=(0, 3))  # (L, K)
+    feature_index: dict[tuple[int, int], int] = {}
+    members, offsets, deviation = [], [0], []
+    for li, link in enumerate(links):
+        rigid = np.flatnonzero(spread[li] < RIGID_TOLERANCE).tolist()
+        pairs = [(i, j) for k, i in enumerate(rigid) for j in rigid[k + 1:]] or [(i, i) for i in rigid]
+        for pair in pairs:
+            members.append(feature_index.setdefault(pair, len(feature_index)))
+        offsets.append(len(members))
+        if not pairs:
+            deviation.append(np.inf)
+            continue
+        a = np.array([local[-1, li, i] for i, _ in pairs])
+        b = np.array([local[-1, li, j] for _, j in pairs])
+        pos, rot = frames[-1][li]
+        worst = 0.0
+        box = np.asarray(p.getAABB(body, link, physicsClientId=client), dtype=float)
+        cores = _shape_cores(client, body, link)
+        world = np.concatenate([v @ rot.T + pos for v, _ in cores])
+        radii = max(r for _, r in cores)
+        margin = max(0.0, float(np.max(np.concatenate([world.min(axis=0) - radii - box[0],
+                                                       box[1] - world.max(axis=0) - radii]))))
+        for vertices, radius in cores:
+            worst = max(worst, _core_deviation(vertices, a, b, step) + radius)
+        deviation.append(worst + margin + float(spread[li, rigid].max()))
+    features = np.array(sorted(feature_index, key=feature_index.get), dtype=np.int64).reshape(-1, 2)
+    deviation = np.array(deviation)
+    out = LinkFeatures(tuple(links), features, np.array(offsets, dtype=np.int64), np.array(members, dtype=np.int64),
+                       deviation, float(deviation.max()) if deviation.size else 0.0)
+    for arr in (out.features, out.offsets, out.members, out.deviation):
+        arr.setflags(write=False)
+    return out
+
+
+# -- the compiled bound ---------------------------------------------------------------------------
+
+@njit(cache=True)
+def _segment_distance(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
+    """Distance of segments A-B and C-D (Ericson, Real-Time Collision Detection 5.1.9, eqs. 14-24)."""
+    ux, uy, uz = bx - ax, by - ay, bz - az
+    vx, vy, vz = dx - cx, dy - cy, dz - cz
+    rx, ry, rz = ax - cx, ay - cy, az - cz
+    alpha = ux * ux + uy * uy + uz * uz
+    eps = vx * vx + vy * vy + vz * vz
+    phi = vx * rx + vy * ry + vz * rz
+    if alpha <= 1e-30 and eps <= 1e-30:
+        s, t = 0.0, 0.0
+    elif alpha <= 1e-30:
+        s, t = 0.0, min(max(phi / eps, 0.0), 1.0)
+    else:
+        gamma = ux * rx + uy * ry + uz * rz
+        if eps <= 1e-30:
+            s, t = min(max(-gamma / alpha, 0.0), 1.0), 0.0
+        else:
+            beta = ux * vx + uy * vy + uz * vz
+            den = alpha * eps - beta * beta
+            s = min(max((beta * phi - gamma * eps) / den, 0.0), 1.0) if den > 1e-13 * alpha * eps else 0.0
+            t = (beta * s + phi) / eps
+            if t < 0.0:
+                t, s = 0.0, min(max(-gamma / alpha, 0.0), 1.0)
+            elif t > 1.0:
+                t, s = 1.0, min(max((beta - gamma) / alpha, 0.0), 1.0)
+    px, py, pz = ax + s * ux - cx - t * vx, ay + s * uy - cy - t * vy, az + s * uz - cz - t * vz
+    return math.sqrt(px * px + py * py + pz * pz)
+
+
+@njit(cache=True)
+def _link_pair_bounds(kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, off_b, mem_b, dev_b, rad_b, cutoff,
+                      out):
+    la, lb, fa, fb = dev_a.size, dev_b.size, feat_a.shape[0], feat_b.shape[0]
+    # Bounding sphere of robot a's keypoints: every shape point is within (max keypoint radius + rad_a).
+    ca = np.zeros(3)
+    for k in range(kp_a.shape[0]):
+        ca += kp_a[k]
+    ca /= kp_a.shape[0]
+    ra = 0.0
+    for k in range(kp_a.shape[0]):
+        ra = max(ra, math.sqrt(((kp_a[k] - ca) ** 2).sum()))
+    dist = np.empty((fa, fb))
+    for n in range(kp_b.shape[0]):
+        kp = kp_b[n]
+        cb = np.zeros(3)
+        for k in range(kp.shape[0]):
+            cb += kp[k]
+        cb /= kp.shape[0]
+        rb = 0.0
+        for k in range(kp.shape[0]):
+            rb = max(rb, math.sqrt(((kp[k] - cb) ** 2).sum()))
+        if math.sqrt(((ca - cb) ** 2).sum()) - ra - rb - rad_a - rad_b - _ROUNDING >= cutoff:
+            out[:, n * lb:(n + 1) * lb] = np.inf  # the whole body is out of reach
+            continue
+        for i in range(fa):
+            a0, a1 = feat_a[i, 0], feat_a[i, 1]
+            for j in range(fb):
+                b0, b1 = feat_b[j, 0], feat_b[j, 1]
+                dist[i, j] = _segment_distance(kp_a[a0, 0], kp_a[a0, 1], kp_a[a0, 2], kp_a[a1, 0], kp_a[a1, 1],
+                                               kp_a[a1, 2], kp[b0, 0], kp[b0, 1], kp[b0, 2], kp[b1, 0],
+                                               kp[b1, 1], kp[b1, 2])
+        for x in range(la):
+            for y in range(lb):
+                best = np.inf
+                for u in range(off_a[x], off_a[x + 1]):
+                    for v in range(off_b[y], off_b[y + 1]):
+                        best = min(best, dist[mem_a[u], mem_b[v]])
+                bound = best - dev_a[x] - dev_b[y] - _ROUNDING
+                out[x, n * lb + y] = bound if bound > 0.0 else -np.inf
+    return out
+
+
+def link_pair_bounds(keypoints_a: np.ndarray, a: LinkFeatures, keypoints_b: np.ndarray, b: LinkFeatures,
+                     cutoff: float) -> np.ndarray:
+    """Lower bounds (eq. gate) of the distance of every link of body ``a`` to every link of N bodies ``b``.
+
+    Args:
+        keypoints_a: Keypoints of body a (Ka, 3) (m).
+        a: Its :class:`LinkFeatures` (La links).
+        keypoints_b: Keypoints of the N other bodies, all of one type, shape (N, Kb, 3).
+        b: Their :class:`LinkFeatures` (Lb links).
+        cutoff: Bodies whose bounding spheres are at least this far apart (m) get ``inf`` everywhere
+            without computing their features' distances.
+
+    Returns:
+        Shape (La, N * Lb), column ``n * Lb + l`` for link ``l`` of body ``n``; ``-inf`` where the bound is
+        at most 0 (a penetration is possible, nothing bounds its depth), ``inf`` where out of reach.
+    """
+    out = np.empty((a.deviation.size, keypoints_b.shape[0] * b.deviation.size))
+    return _link_pair_bounds(keypoints_a, a.features, a.offsets, a.members, a.deviation, a.radius, keypoints_b,
+                             b.features, b.offsets, b.members, b.deviation, b.radius, float(cutoff), out)
+
+
+@njit(cache=True)
+def _tighten_with_boxes(bounds, a_boxes, b_boxes, columns):
+    for c in columns:
+        for x in range(bounds.shape[0]):
+            gap = 0.0
+            for k in range(3):
+                g = max(b_boxes[c, 0, k] - a_boxes[x, 1, k], a_boxes[x, 0, k] - b_boxes[c, 1, k], 0.0)
+                gap += g * g
+            if gap > 0.0:
+                bounds[x, c] = max(bounds[x, c], math.sqrt(gap))
+    return bounds
+
+
+def tighten_with_boxes(bounds: np.ndarray, a_boxes: np.ndarray, b_boxes: np.ndarray,
+                       columns: np.ndarray) -> np.ndarray:
+    """Raise the bounds of ``columns`` to the distance of the links' AABBs where it is larger (in place).
+
+    Boxes (min, max corners) enclose the collision shapes with their margin, so the distance of two
+    separated boxes is a lower bound too (and says the shapes do not touch); overlapping boxes leave the
+    bound as it is.
+
+    Args:
+        bounds: (La, C) from :func:`link_pair_bounds`.
+        a_boxes: Boxes of body a's links, (La, 2, 3).
+        b_boxes: Boxes of the columns' links, (C, 2, 3) (only the rows in ``columns`` are read).
+        columns: Columns to tighten (int64).
+    """
+    return _tighten_with_boxes(bounds, a_boxes, b_boxes, columns)

@@ -1,0 +1,164 @@
+"""The ground-truth gate (envs/shape_bounds.py): its bounds hold, and the gated ground truth is the whole-body one.
+
+Eq. (gate) of :mod:`envs.shape_bounds` must never exceed the distance
+``getClosestPoints`` reports for a link pair: checked on every link pair
+within reach on recorded episodes (humans walking through the robots,
+penetrations included) and on random poses (random joint values, bodies
+placed close together). A violated bound would let the search skip the
+closest pair, so these tests fail before ``info`` could change.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pybullet as p
+import pytest
+
+from cbf_gym.config import WorldConfig
+from cbf_gym.geometry import segment_distance
+from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
+from envs.mobile_cbf_v0 import parallel_env
+from envs.shape_bounds import _segment_distance, link_pair_bounds
+from envs.world import GROUND_TRUTH_RANGE
+
+
+def _through_env(max_steps: int = 60):
+    """Two robots, two humans walking through them (contacts and penetrations happen)."""
+    robots = (RobotSpec(start=(0.0, 0.0, 0.0), target=(0.0, 0.97, 0.0, 2.0, 1.0, 1.0)),
+              RobotSpec(start=(0.0, 1.6, 0.0), target=(0.0, 0.97, 0.0, -2.0, 3.0, 1.0)))
+    humans = (HumanSpec(waypoints=((-2.5, 0.0), (2.5, 0.0))),
+              HumanSpec(waypoints=((2.0, 1.2), (-2.0, 1.2)), speed=1.3))
+    return parallel_env(scenario=Scenario("through", robots, humans),
+                        world_config=WorldConfig(max_steps=max_steps, collision_margin=-np.inf))
+
+
+def _check_bounds(world, slack_checked: list) -> None:
+    """Every link pair within reach: reported distance >= its bound (cutoff inf: nothing skipped)."""
+    rf, hf = world._robot_features, world._human_features
+    bodies = world.robot_bodies
+    for i, body in enumerate(bodies):
+        kp = world.states[i].keypoints
+        groups = [(link_pair_bounds(kp, rf, world._human_now, hf, np.inf), [h.body for h in world.humans], hf)]
+        others = [j for j in range(world.n_robots) if j != i]
+        groups.append((link_pair_bounds(kp, rf, np.stack([world.states[j].keypoints for j in others]), rf, np.inf),
+                       [bodies[j] for j in others], rf))
+        for bounds, other_bodies, features in groups:
+            n_links = len(features.links)
+            for (a, col), bound in np.ndenumerate(bounds):
+                if not bound < GROUND_TRUTH_RANGE:
+                    continue
+                other, link = divmod(col, n_links)
+                points = p.getClosestPoints(body, other_bodies[other], GROUND_TRUTH_RANGE + 1.0,
+                                            linkIndexA=rf.links[a], linkIndexB=features.links[link],
+                                            physicsClientId=world.client)
+                reported = min((pt[8] for pt in points), default=np.inf)
+                assert reported >= bound, (i, a, col, reported, bound)
+                slack_checked.append(reported - bound)
+
+
+def test_features_cover_every_link():
+    env = parallel_env(scenario="paper")
+    try:
+        for features in (env.world._robot_features, env.world._human_features):
+            assert np.all(np.isfinite(features.deviation)) and np.all(features.deviation > 0)
+            assert features.radius == features.deviation.max() < 0.3  # m: a useful bound
+            assert features.features.shape[1] == 2 and features.offsets[-1] == features.members.size
+    finally:
+        env.close()
+
+
+def test_bounds_hold_on_recorded_episodes():
+    env = _through_env()
+    gaps: list = []
+    rng = np.random.default_rng(0)
+    try:
+        for episode in range(2):
+            env.reset(seed=episode)
+            while env.agents:
+                env.step({a: rng.uniform(-1, 1, 11) * env.limits for a in env.agents})
+                if env.world.step_count % 3 == 0:
+                    _check_bounds(env.world, gaps)
+    finally:
+        env.close()
+    assert len(gaps) > 500 and min(gaps) < 0.3  # many pairs checked, some of them close to their bound
+
+
+def test_bounds_hold_on_random_poses():
+    """Random joint values (arms, humanoid joints), bodies within a metre or two of each other."""
+    env = _through_env()
+    world = env.world
+    rng = np.random.default_rng(1)
+    gaps: list = []
+    try:
+        env.reset(seed=0)
+        for _ in range(12):
+            qs = [world._random_robot_pose(j, rng) for j in range(world.n_robots)]
+            qs[1][:2] = qs[0][:2] + rng.uniform(-1.5, 1.5, 2)  # robots close together
+            world.q = np.stack(qs)
+            world.states = tuple(world.model.forward(q) for q in world.q)
+            world._robot_posed = [False] * world.n_robots
+            keypoints = []
+            for human in world.humans:
+                human._random_pose(rng)
+                base = np.concatenate([world.q[0][:2] + rng.uniform(-1.2, 1.2, 2), [rng.uniform(0.2, 1.2)]])
+                _, orientation = p.getBasePositionAndOrientation(human._body, physicsClientId=world.client)
+                p.resetBasePositionAndOrientation(human._body, base.tolist(), orientation,
+                                                  physicsClientId=world.client)
+                keypoints.append(human._read_keypoints())
+            world._human_now = np.stack(keypoints)
+            for human in world.humans:
+                human._posed = True  # stay in the random pose for the queries
+            _check_bounds(world, gaps)
+    finally:
+        env.close()
+    assert len(gaps) > 500 and min(gaps) < 0.3
+
+
+def test_gated_ground_truth_is_the_whole_body_query():
+    env = _through_env(max_steps=80)
+    world = env.world
+
+    def whole_body(a: int, b: int) -> float:
+        return min((pt[8] for pt in p.getClosestPoints(a, b, GROUND_TRUTH_RANGE, physicsClientId=world.client)),
+                   default=np.inf)
+
+    rng = np.random.default_rng(2)
+    seen = set()
+    try:
+        env.reset(seed=0)
+        while env.agents:
+            env.step({a: rng.uniform(-1, 1, 11) * env.limits for a in env.agents})
+            truth = [world.ground_truth(i) for i in range(world.n_robots)]
+            bodies = world.robot_bodies
+            for i, body in enumerate(bodies):
+                expected = (min(whole_body(body, h.body) for h in world.humans),
+                            min(whole_body(body, o) for j, o in enumerate(bodies) if j != i))
+                assert truth[i] == expected
+                seen.update("neg" if t < 0 else "inf" if t == np.inf else "pos" for t in truth[i])
+    finally:
+        env.close()
+    assert seen == {"neg", "pos", "inf"} or seen >= {"neg", "pos"}
+
+
+def test_segment_distance_matches_the_reference():
+    rng = np.random.default_rng(3)
+    a, b, c, d = (rng.normal(size=(400, 3)) for _ in range(4))
+    b[:40] = a[:40]  # points
+    d[40:80] = c[40:80] + 2.0 * (b[40:80] - a[40:80])  # parallel
+    expected = segment_distance(a, b, c, d).distance
+    got = np.array([_segment_distance(*a[k], *b[k], *c[k], *d[k]) for k in range(len(a))])
+    assert np.allclose(got, expected, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("cutoff", [0.5, np.inf])
+def test_far_bodies_are_cut_off(cutoff):
+    env = parallel_env(scenario="paper")
+    try:
+        world = env.world
+        env.reset(seed=0)
+        kp = world.states[0].keypoints
+        far = world._human_now + np.array([50.0, 0.0, 0.0])
+        bounds = link_pair_bounds(kp, world._robot_features, far, world._human_features, cutoff)
+        assert np.all(bounds > 45.0) if cutoff == np.inf else np.all(bounds == np.inf)
+    finally:
+        env.close()
