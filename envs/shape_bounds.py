@@ -257,27 +257,28 @@ def _segment_distance(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
 
 
 @njit(cache=True)
+def _bounding_sphere(kp):
+    """Centroid of keypoints ``kp`` (K, 3) and the largest distance of a keypoint from it."""
+    c = np.zeros(3)
+    for k in range(kp.shape[0]):
+        c += kp[k]
+    c /= kp.shape[0]
+    r = 0.0
+    for k in range(kp.shape[0]):
+        r = max(r, math.sqrt(((kp[k] - c) ** 2).sum()))
+    return c, r
+
+
+@njit(cache=True)
 def _link_pair_bounds(kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, off_b, mem_b, dev_b, rad_b, cutoff,
                       out):
     la, lb, fa, fb = dev_a.size, dev_b.size, feat_a.shape[0], feat_b.shape[0]
     # Bounding sphere of robot a's keypoints: every shape point is within (max keypoint radius + rad_a).
-    ca = np.zeros(3)
-    for k in range(kp_a.shape[0]):
-        ca += kp_a[k]
-    ca /= kp_a.shape[0]
-    ra = 0.0
-    for k in range(kp_a.shape[0]):
-        ra = max(ra, math.sqrt(((kp_a[k] - ca) ** 2).sum()))
+    ca, ra = _bounding_sphere(kp_a)
     dist = np.empty((fa, fb))
     for n in range(kp_b.shape[0]):
         kp = kp_b[n]
-        cb = np.zeros(3)
-        for k in range(kp.shape[0]):
-            cb += kp[k]
-        cb /= kp.shape[0]
-        rb = 0.0
-        for k in range(kp.shape[0]):
-            rb = max(rb, math.sqrt(((kp[k] - cb) ** 2).sum()))
+        cb, rb = _bounding_sphere(kp)
         if math.sqrt(((ca - cb) ** 2).sum()) - ra - rb - rad_a - rad_b - _ROUNDING >= cutoff:
             out[:, n * lb:(n + 1) * lb] = np.inf  # the whole body is out of reach
             continue
