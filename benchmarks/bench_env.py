@@ -191,6 +191,8 @@ def breakdown(steps: int) -> dict[str, float]:
         return wrapper
 
     world.step = timed("world step (humans, robot kinematics)", world.step)
+    world.model.forward = timed("  of which robot forward kinematics (compiled)", world.model.forward)
+    totals["shield: SafetyFilter (2 robots)"] = totals["world step (humans, robot kinematics)"] = 0.0
     world.ground_truth = timed("ground truth (segment-model gate, getClosestPoints branch and bound; bodies posed here)",
                                world.ground_truth)
     base._measure = timed("measurements (segment model distances + ground truth)", base._measure)
@@ -213,9 +215,10 @@ def breakdown(steps: int) -> dict[str, float]:
         parts.pop("measurements (segment model distances + ground truth)")
         - parts["ground truth (segment-model gate, getClosestPoints branch and bound; bodies posed here)"])
     parts["everything else (shield wrapper: tracks, obstacle sets; env: actions, rewards, infos)"] = (
-        1e6 * total / steps - sum(parts.values()))
+        1e6 * total / steps - sum(v for k, v in parts.items() if not k.startswith("  of which")))
     parts["total"] = 1e6 * total / steps
-    return parts
+    order = ["shield: SafetyFilter (2 robots)", "world step (humans, robot kinematics)"]
+    return {k: parts[k] for k in order if k in parts} | {k: v for k, v in parts.items() if k not in order}
 
 
 def main() -> None:

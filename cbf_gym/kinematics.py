@@ -540,14 +540,22 @@ class MobileManipulator:
     from :math:`\dot q = G(\theta) \nu`, and the flange body Jacobian is
     :math:`J_e = \mathrm{diag}(R^T, R^T) J^{world}` (eq. 6).
 
+    :meth:`forward` runs the compiled kernel
+    :func:`cbf_gym._robot_kernels.forward_kinematics` (one call, a few us);
+    ``compiled=False`` runs the numpy code below it, the reference the kernel is
+    tested against (agreement to rounding, ~1e-15 m here; not bit for bit).
+
     Args:
         cfg: Robot geometry and limits.
         urdf_path: URDF to parse (default :func:`mobile_manipulator_urdf` of ``cfg``).
+        compiled: Use the compiled kernel (default) or the numpy reference.
     """
 
-    def __init__(self, cfg: RobotConfig | None = None, urdf_path: str | None = None) -> None:
+    def __init__(self, cfg: RobotConfig | None = None, urdf_path: str | None = None,
+                 compiled: bool = True) -> None:
         cfg = cfg or RobotConfig()
         self.cfg = cfg
+        self.compiled = bool(compiled)
         self.urdf_path = urdf_path or mobile_manipulator_urdf(cfg)
         chain = _parse_chain(self.urdf_path)
         #: Joint position limits of q from the URDF, shape (10,) (x, y: the planar range, yaw: inf).
@@ -573,10 +581,26 @@ class MobileManipulator:
         self._G = np.zeros((N_Q, N_NU))  # qdot = G(theta) nu, G = diag(M(theta), I7)
         self._G[3:, 4:] = np.eye(7)
         self._G[2, :4] = self._jc[2]
+        if self.compiled:
+            from cbf_gym._robot_kernels import forward_kinematics  # numba: imported when first needed
+
+            self._kernel = forward_kinematics
+            self._kernel_args = tuple(np.ascontiguousarray(a, dtype=float) for a in (
+                self._O, self._OK, self._OK2, self._OP, self._tip, chain.axes, rev[:, 0], self._corners,
+                self._jc))
 
     def forward(self, q: np.ndarray) -> RobotState:
         """Keypoints, flange pose and all Jacobians at ``q`` (shape (10,))."""
         q = _vector("q", q, N_Q).copy()
+        if not self.compiled:
+            return self._forward_numpy(q)
+        keypoints, kp_jac, ee, ee_jac = self._kernel(q, *self._kernel_args)
+        ee_pos_jac = kp_jac[7]
+        _readonly(q, keypoints, kp_jac, ee, ee_jac, ee_pos_jac)
+        return RobotState(q, keypoints, kp_jac, ee, ee_jac, ee_pos_jac)
+
+    def _forward_numpy(self, q: np.ndarray) -> RobotState:
+        """The numpy reference of :meth:`forward` (``q`` validated, a private copy)."""
         s, c = np.sin(q)[:, None, None], np.cos(q)[:, None, None]
         local = self._O + s * self._OK + (1.0 - c) * self._OK2 + q[:, None, None] * self._OP
         # Frames F_j = F_{j-1} O_j M_j(q_j); frames[10] is the flange.

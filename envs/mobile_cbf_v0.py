@@ -43,6 +43,11 @@ arrays, human velocities estimated from past observations only).
 An agent terminates on reaching its target or on a collision; every agent is
 truncated at ``WorldConfig.max_steps``.
 
+The segment-model distances and the observations of all robots are each one
+compiled call per step (``cbf_gym._robot_kernels.object_distances``,
+``_observations``); ``parallel_env(compiled=False)`` runs the numpy reference
+instead (``tests/test_env_kernels.py`` checks that they agree: bit for bit here).
+
 Lifetime: ``close()`` disconnects the PyBullet client and may be called any
 number of times, before or after ``reset()``. A closed env is not reopened:
 ``reset()``, ``step()`` and ``render()`` after ``close()`` raise
@@ -54,12 +59,16 @@ from __future__ import annotations
 
 from typing import Any
 
+import math
+
 import gymnasium
 import numpy as np
 from gymnasium import spaces
+from numba import njit, types
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from cbf_gym._robot_kernels import object_distances
 from cbf_gym.config import RobotConfig, WorldConfig
 from cbf_gym.geometry import segment_distance
 from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJECT
@@ -77,6 +86,76 @@ _OWN = 7 + 4 + 7 + 11
 _OTHER = 10
 _HUMAN = 1 + 3 * N_KEYPOINTS + 3
 _PELVIS = 0
+
+
+_F1, _F2, _F3, _F4 = (types.Array(types.float64, n, "A", readonly=True) for n in (1, 2, 3, 4))
+
+
+@njit(types.float32[:, ::1](_F2, _F3, _F3, _F2, _F1, _F2, _F4, _F3, _F2, _F2, _F1, _F1, types.int64,
+                            types.float64), cache=True)
+def _observations(q, ee, targets, rot_err, goal_distance, robot_velocity, platform_jacobians, human_keypoints,
+                  human_velocity, object_distance, limits, arm_limits, max_humans, cap):
+    """Every robot's observation (the layout of the module docstring) in one compiled call, shape (R, n).
+
+    The arithmetic of :meth:`MobileCBFParallelEnv._observe_numpy` (the reference, tested against) in
+    float64, summed in its own order (agreement to rounding before the cast to float32). ``rot_err`` is
+    :func:`cbf_gym.se3.matrix_to_rotvec` of each robot's rotation error, ``platform_jacobians`` the
+    keypoint Jacobians of the 4 platform corners (R, 4, 3, 11), ``human_velocity`` the pelvis velocities.
+    """
+    n_robots, n_nu = robot_velocity.shape
+    n_arm = arm_limits.shape[0]
+    n_humans, n_kp = human_keypoints.shape[0], human_keypoints.shape[1]
+    human_size = 1 + 3 * n_kp + 3
+    own = n_arm + 4 + 7 + n_nu
+    size = own + 10 * (n_robots - 1) + human_size * max_humans + object_distance.shape[1]
+    out = np.zeros((n_robots, size), dtype=np.float32)
+    vel = np.empty((n_robots, 3))  # world velocity of each platform: mean corner Jacobian @ nu
+    for j in range(n_robots):
+        for r in range(3):
+            acc = 0.0
+            for k in range(n_nu):
+                mean = (((platform_jacobians[j, 0, r, k] + platform_jacobians[j, 1, r, k])
+                         + platform_jacobians[j, 2, r, k]) + platform_jacobians[j, 3, r, k]) / 4.0
+                acc += mean * robot_velocity[j, k]
+            vel[j, r] = acc
+    for i in range(n_robots):
+        x, y, th = q[i, 0], q[i, 1], q[i, 2]
+        c, s = math.cos(th), math.sin(th)  # world -> platform frame: [[c, s, 0], [-s, c, 0], [0, 0, 1]]
+        o = out[i]
+        for k in range(n_arm):
+            o[k] = q[i, 3 + k] / arm_limits[k]
+        o[n_arm], o[n_arm + 1], o[n_arm + 2], o[n_arm + 3] = x, y, c, s
+        ex, ey, ez = targets[i, 0, 3] - ee[i, 0, 3], targets[i, 1, 3] - ee[i, 1, 3], targets[i, 2, 3] - ee[i, 2, 3]
+        w = n_arm + 4
+        o[w], o[w + 1], o[w + 2] = c * ex + s * ey, -s * ex + c * ey, ez
+        o[w + 3], o[w + 4], o[w + 5] = rot_err[i, 0], rot_err[i, 1], rot_err[i, 2]
+        o[w + 6] = goal_distance[i]
+        for k in range(n_nu):
+            o[w + 7 + k] = robot_velocity[i, k] / limits[k]
+        w = own
+        for j in range(n_robots):
+            if j == i:
+                continue
+            rx, ry = q[j, 0] - x, q[j, 1] - y
+            o[w], o[w + 1] = c * rx + s * ry, -s * rx + c * ry
+            o[w + 2], o[w + 3] = math.cos(q[j, 2] - th), math.sin(q[j, 2] - th)
+            px, py, pz = ee[j, 0, 3] - x, ee[j, 1, 3] - y, ee[j, 2, 3]
+            o[w + 4], o[w + 5], o[w + 6] = c * px + s * py, -s * px + c * py, pz
+            o[w + 7], o[w + 8], o[w + 9] = c * vel[j, 0] + s * vel[j, 1], -s * vel[j, 0] + c * vel[j, 1], vel[j, 2]
+            w += 10
+        for h in range(min(n_humans, max_humans)):  # the env keeps n_humans <= max_humans
+            o[w] = 1.0
+            for k in range(n_kp):
+                px, py, pz = human_keypoints[h, k, 0] - x, human_keypoints[h, k, 1] - y, human_keypoints[h, k, 2]
+                o[w + 1 + 3 * k], o[w + 2 + 3 * k], o[w + 3 + 3 * k] = c * px + s * py, -s * px + c * py, pz
+            vx, vy, vz = human_velocity[h, 0], human_velocity[h, 1], human_velocity[h, 2]
+            o[w + 1 + 3 * n_kp], o[w + 2 + 3 * n_kp], o[w + 3 + 3 * n_kp] = c * vx + s * vy, -s * vx + c * vy, vz
+            w += human_size
+        w = own + 10 * (n_robots - 1) + human_size * max_humans
+        for k in range(object_distance.shape[1]):
+            dist = object_distance[i, k]
+            o[w + k] = dist if dist < cap or math.isnan(dist) else cap  # np.minimum
+    return out
 
 
 def _validate_action(agent: str, action: Any, size: int) -> np.ndarray:
@@ -100,11 +179,14 @@ class MobileCBFParallelEnv(ParallelEnv):
     def __init__(self, scenario: str | Scenario = "paper", render_mode: str | None = None,
                  world_config: WorldConfig | None = None, robot_config: RobotConfig | None = None,
                  scenario_seeds: range | list[int] | None = None, n_robots: int = 2,
-                 render_size: tuple[int, int] = (480, 360)) -> None:
+                 render_size: tuple[int, int] = (480, 360), compiled: bool = True) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode={render_mode!r}: known modes {self.metadata['render_modes']}")
         self.render_mode = render_mode
         self.render_size = render_size
+        #: Measure and observe with the compiled kernels (default) or the numpy reference (same layout).
+        self.compiled = bool(compiled)
+        self._observations: np.ndarray | None = None
         self.world_config = world_config or WorldConfig()
         self.robot_config = robot_config or RobotConfig()
         self._random = isinstance(scenario, str) and scenario == "random"
@@ -237,14 +319,11 @@ class MobileCBFParallelEnv(ParallelEnv):
         snap = self._snapshot
         n = self.n_robots
         humans = snap.human_obstacles()
-        if humans.size:  # every robot's segments against every human segment, in one kernel call
-            keypoints = np.stack([state.keypoints for state in snap.robots])  # (R, 8, 3)
-            a = keypoints[:, SEGMENT_ENDPOINTS[:, 0]].reshape(-1, 1, 3)
-            b = keypoints[:, SEGMENT_ENDPOINTS[:, 1]].reshape(-1, 1, 3)
-            d = segment_distance(a, b, humans.c[None], humans.d[None], check=False).distance.min(axis=1)
-            self._object_distance = d.reshape(n, -1)[:, OBJECT_SEGMENTS].min(axis=2)  # (R, 4)
-        else:
-            self._object_distance = np.full((n, _N_OBJECTS), np.inf)
+        keypoints = np.stack([state.keypoints for state in snap.robots])  # (R, 8, 3)
+        # Every robot's segments against every human segment, in one compiled call (inf without humans).
+        self._object_distance = object_distances(keypoints, humans.c, humans.d) if self.compiled else \
+            _object_distances_numpy(keypoints, humans.c, humans.d)
+        self._observations = None  # computed for every robot at the first _observe of the step
         self._goal_distance = np.array([np.linalg.norm(s.ee_pose[:3, 3] - t[:3, 3])
                                         for s, t in zip(snap.robots, snap.targets)])
         truth = [self.world.ground_truth(i) for i in range(n)]
@@ -255,6 +334,22 @@ class MobileCBFParallelEnv(ParallelEnv):
         self._cost = (self._object_distance.min(axis=1) < self.world_config.d_min).astype(float)
 
     def _observe(self, i: int) -> np.ndarray:
+        if not self.compiled:
+            return self._observe_numpy(i)
+        if self._observations is None:
+            snap = self._snapshot
+            rot_err = np.stack([matrix_to_rotvec(s.ee_pose[:3, :3].T @ t[:3, :3])
+                                for s, t in zip(snap.robots, snap.targets)])
+            self._observations = _observations(
+                np.stack([s.q for s in snap.robots]), np.stack([s.ee_pose for s in snap.robots]), snap.targets,
+                rot_err, self._goal_distance, snap.robot_velocity,
+                np.stack([s.keypoint_jacobians[:4] for s in snap.robots]), snap.human_keypoints,
+                np.ascontiguousarray(snap.human_velocity[:, _PELVIS]).reshape(-1, 3), self._object_distance,
+                self.limits, self._arm_position_limits, self.max_humans, DISTANCE_CAP)
+        return self._observations[i].copy()
+
+    def _observe_numpy(self, i: int) -> np.ndarray:
+        """The numpy reference of :meth:`_observe` (one robot's observation)."""
         snap = self._snapshot
         state = snap.robots[i]
         x, y, th = state.q[:3]
@@ -303,6 +398,16 @@ class MobileCBFParallelEnv(ParallelEnv):
             "robot_index": i,
             "world": self._snapshot,
         }
+
+
+def _object_distances_numpy(keypoints: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """The numpy reference of :func:`cbf_gym._robot_kernels.object_distances`, shape (R, 4)."""
+    if not c.shape[0]:
+        return np.full((keypoints.shape[0], _N_OBJECTS), np.inf)
+    a = keypoints[:, SEGMENT_ENDPOINTS[:, 0]].reshape(-1, 1, 3)
+    b = keypoints[:, SEGMENT_ENDPOINTS[:, 1]].reshape(-1, 1, 3)
+    dist = segment_distance(a, b, c[None], d[None], check=False).distance.min(axis=1)
+    return dist.reshape(keypoints.shape[0], -1)[:, OBJECT_SEGMENTS].min(axis=2)
 
 
 def parallel_env(**kwargs: Any) -> MobileCBFParallelEnv:

@@ -1,9 +1,10 @@
-"""The numpy robot model against PyBullet, finite differences and hand-derived values.
+"""The robot model against PyBullet, finite differences and hand-derived values.
 
 PyBullet (``getLinkState``, ``calculateJacobian``) of the generated URDF is
-the reference for poses and Jacobians; PyBullet reports link states in
-single precision, hence tolerances of 1e-6 m with positions kept within a
-few metres of the origin.
+the reference for poses and Jacobians, of both the compiled kernel and the
+numpy reference (``tests/test_robot_kernels.py`` compares the two to
+rounding); PyBullet reports link states in single precision, hence
+tolerances of 1e-6 m with positions kept within a few metres of the origin.
 """
 
 from __future__ import annotations
@@ -41,9 +42,10 @@ def _G(theta: float) -> np.ndarray:
     return G
 
 
-@pytest.fixture(scope="module")
-def model() -> MobileManipulator:
-    return MobileManipulator(CFG)
+@pytest.fixture(scope="module", params=[True, False], ids=["compiled", "numpy"])
+def model(request) -> MobileManipulator:
+    """Both forward kinematics: the compiled kernel (the default) and the numpy reference."""
+    return MobileManipulator(CFG, compiled=request.param)
 
 
 @pytest.fixture(scope="module")
