@@ -112,3 +112,17 @@ def test_bad_input_raises_the_same_errors(compiled: bool) -> None:
                        (np.array([0.0] * 9 + [np.inf]), "q contains NaN or inf"), ([[0.0] * 10], "q must have")):
         with pytest.raises(ValueError, match=match):
             model.forward(bad)
+
+
+def test_copied_compiled_helpers_stay_identical_to_the_shield_kernels():
+    """``_robot_kernels`` repeats three helpers of ``_kernels`` (numba's disk cache does not follow calls into
+    other files); their code must stay the same."""
+    from cbf_gym import _kernels, _robot_kernels
+
+    for name in ("_dot3", "_clip01"):
+        a, b = getattr(_kernels, name).py_func.__code__, getattr(_robot_kernels, name).py_func.__code__
+        assert a.co_code == b.co_code and a.co_varnames == b.co_varnames, name
+    fa, fb = _kernels._fma._defn.__code__, _robot_kernels._fma._defn.__code__
+    assert fa.co_code == fb.co_code
+    nested = [(x, y) for x, y in zip(fa.co_consts, fb.co_consts) if hasattr(x, "co_code")]  # the codegen
+    assert nested and all(x.co_code == y.co_code and x.co_names == y.co_names for x, y in nested)
