@@ -70,6 +70,17 @@ _F1, _F2, _F3 = _array(1), _array(2), _array(3)
 _OUT = types.Tuple((types.float64[:, ::1], types.float64[:, :, ::1], types.float64[:, ::1], types.float64[:, ::1]))
 
 
+@njit(inline="always")
+def _compose_into(out, parent, child):
+    """``out = parent @ child`` on the top three rows of homogeneous transforms (their row 3 is (0, 0, 0, 1))."""
+    for r in range(3):
+        for k in range(4):
+            acc = parent[r, 0] * child[0, k] + parent[r, 1] * child[1, k] + parent[r, 2] * child[2, k]
+            if k == 3:
+                acc += parent[r, 3]
+            out[r, k] = acc
+
+
 @njit(_OUT(_F1, _F3, _F3, _F3, _F3, _F2, _F2, _F1, _F2, _F2), cache=True)
 def forward_kinematics(q, origins, ok, ok2, op, tip, axes, revolute, corners, jc):
     r"""Keypoints, keypoint Jacobians, flange pose and flange body Jacobian at ``q``.
@@ -98,20 +109,8 @@ def forward_kinematics(q, origins, ok, ok2, op, tip, axes, revolute, corners, jc
         if j == 0:
             frames[0] = local
             continue
-        for r in range(3):
-            for k in range(4):
-                acc = frames[j - 1, r, 0] * local[0, k] + frames[j - 1, r, 1] * local[1, k] \
-                    + frames[j - 1, r, 2] * local[2, k]
-                if k == 3:
-                    acc += frames[j - 1, r, 3]
-                frames[j, r, k] = acc
-    for r in range(3):
-        for k in range(4):
-            acc = frames[N_Q - 1, r, 0] * tip[0, k] + frames[N_Q - 1, r, 1] * tip[1, k] \
-                + frames[N_Q - 1, r, 2] * tip[2, k]
-            if k == 3:
-                acc += frames[N_Q - 1, r, 3]
-            frames[N_Q, r, k] = acc
+        _compose_into(frames[j], frames[j - 1], local)
+    _compose_into(frames[N_Q], frames[N_Q - 1], tip)
 
     keypoints = np.empty((N_KEYPOINTS, 3))
     for i in range(4):
