@@ -14,15 +14,16 @@ Pipeline of one training env (innermost first):
    ``--co-agent`` (``none``: it stands still);
 2. ``SafetyShield`` (``--shield``, default :data:`shields.DEFAULT_MODE`): the
    policy's action is projected through the DCBF QP before it reaches the world;
-3. ``InterventionPenalty``: reward -= ``--intervention-penalty`` x the shield's
-   correction :math:`\\|W(\\nu - \\nu_{ref})\\|`;
-4. ``EpisodeStats``: ``is_success``, ``episode_cost``, ``final_goal_distance``; drops the heavy
-   ``info["world"]`` and keeps ``applied_action`` (what the world applied);
-5. ``RescaleAction``: the policy acts in [-1, 1], mapped to the joint limits; or, with
-   ``--residual RHO``, ``ResidualNominal``: the policy's action in [-1, 1] is a
+3. ``InterventionPenalty``: reward -= ``--intervention-penalty`` x the shield's correction
+   :math:`\\|W(\\nu - \\nu_{ref})\\|`;
+4. with ``--residual RHO``, ``ResidualNominal``: the policy's action in [-1, 1] is a
    correction of RHO x the limits added to the nominal controller's action
-   (eqs. 5-7), and the observation carries the nominal action
-   (:mod:`cbf_gym.residual`);
+   (eqs. 5-7), and the observation carries the nominal action and, with
+   ``--threat-features``, the shield's view of the closest obstacle per robot
+   object (:mod:`cbf_gym.residual`);
+5. ``EpisodeStats``: ``is_success``, ``episode_cost``, ``final_goal_distance``; drops the heavy
+   ``info["world"]`` and keeps ``applied_action`` (what the world applied); then, without
+   ``--residual``, ``RescaleAction``: the policy acts in [-1, 1], mapped to the joint limits;
 6. SB3 ``Monitor`` (episode return, length, success, cost to ``monitor/*.csv``);
 
 then the VecEnv (``DummyVecEnv``, or ``SubprocVecEnv`` for ``--n-envs`` > 1)
