@@ -121,7 +121,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--gae-lambda", type=float, default=0.95, help="PPO: GAE lambda")
     p.add_argument("--clip-range", type=float, default=0.2, help="PPO: policy clip range")
     p.add_argument("--ent-coef", type=float, default=0.0, help="PPO: entropy coefficient")
-    p.add_argument("--log-std-init", type=float, default=-1.0, help="PPO: initial log std of the Gaussian policy")
+    p.add_argument("--log-std-init", type=float, default=-1.0,
+                   help="initial log std of the Gaussian policy (PPO; SAC with --use-sde)")
     p.add_argument("--target-kl", type=float, default=0.03, help="PPO: stop an update's epochs past this KL (0: never)")
     p.add_argument("--max-grad-norm", type=float, default=0.5, help="gradient clipping (PPO)")
     p.add_argument("--buffer-size", type=int, default=100_000, help="SAC: replay buffer (transitions)")
@@ -129,6 +130,11 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--train-freq", type=int, default=1, help="SAC: env steps between updates")
     p.add_argument("--gradient-steps", type=int, default=1, help="SAC: gradient steps per update")
     p.add_argument("--tau", type=float, default=0.005, help="SAC: target network update rate")
+    p.add_argument("--sac-ent-coef", default="auto",
+                   help="SAC: entropy coefficient, a number or 'auto' / 'auto_<initial value>' (learned)")
+    p.add_argument("--use-sde", action="store_true",
+                   help="SAC: state-dependent exploration, starting at --log-std-init (a residual policy then "
+                        "starts near the nominal controller instead of at std 1)")
     # evaluation, output, machine
     p.add_argument("--eval-freq", type=int, default=20_000, help="env steps between evaluations (0: none)")
     p.add_argument("--eval-episodes", type=int, default=10,
@@ -165,11 +171,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--threat-features needs --residual (the features come with the residual's observation)")
     if not (math.isfinite(args.residual_fade) and args.residual_fade >= 0):
         p.error(f"--residual-fade {args.residual_fade!r} must be a finite number >= 0 (m; 0: no fade)")
+    ent = args.sac_ent_coef
+    if not (ent == "auto" or (ent.startswith("auto_") and _is_positive(ent[5:])) or _is_positive(ent)):
+        p.error(f"--sac-ent-coef {ent!r}: a number > 0, 'auto' or 'auto_<initial value > 0>'")
     if not all(x.strip().isdigit() for x in args.net.split(",")):
         p.error(f"--net {args.net!r}: comma-separated layer sizes, e.g. 128,128")
     if args.out is None:
         args.out = f"runs/{args.algo}_{args.shield}_{args.seed}"
     return args
+
+
+def _is_positive(text: str) -> bool:
+    try:
+        return math.isfinite(float(text)) and float(text) > 0
+    except ValueError:
+        return False
 
 
 def world_config(args: argparse.Namespace) -> WorldConfig:
@@ -570,9 +586,11 @@ def build_model(args: argparse.Namespace, env: VecEnv):
                    clip_range=args.clip_range, ent_coef=args.ent_coef, target_kl=args.target_kl or None,
                    max_grad_norm=args.max_grad_norm,
                    policy_kwargs=dict(net_arch=dict(pi=net, vf=net), log_std_init=args.log_std_init), **common)
+    ent_coef = args.sac_ent_coef if args.sac_ent_coef.startswith("auto") else float(args.sac_ent_coef)
+    policy_kwargs = dict(net_arch=net, **({"log_std_init": args.log_std_init} if args.use_sde else {}))
     return SAC("MlpPolicy", env, buffer_size=args.buffer_size, learning_starts=args.learning_starts,
-               train_freq=args.train_freq, gradient_steps=args.gradient_steps, tau=args.tau,
-               policy_kwargs=dict(net_arch=net), **common)
+               train_freq=args.train_freq, gradient_steps=args.gradient_steps, tau=args.tau, ent_coef=ent_coef,
+               use_sde=args.use_sde, policy_kwargs=policy_kwargs, **common)
 
 
 # ---------------------------------------------------------------------------------------------- outputs

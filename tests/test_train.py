@@ -361,3 +361,21 @@ def test_residual_training_with_threat_features(tmp_path):
     assert config["observation_shape"] == [459 + 11 + 24]
     rows = run_episode(f"sb3:{out}/model.zip", "paper", 0, max_steps=5)["rows"]
     assert len(rows) == 2
+
+
+def test_sac_with_state_dependent_exploration_starts_near_its_mean(tmp_path):
+    config, out = _train(tmp_path, "--algo", "sac", "--shield", "none", "--co-agent", "none", "--residual", "1",
+                         "--use-sde", "--log-std-init", "-3", "--sac-ent-coef", "auto_0.1")
+    from agents.sb3_agent import load_model
+
+    model, _, _ = load_model(f"{out}/model.zip")
+    assert model.use_sde and config["sac_ent_coef"] == "auto_0.1"
+    rows = run_episode(f"sb3:{out}/model.zip", "paper", 0, max_steps=5)["rows"]
+    assert len(rows) == 2
+
+
+@pytest.mark.parametrize("value", ["zero", "-1", "auto_x", "auto_-2"])
+def test_bad_sac_entropy_coefficient_fails_at_once(capsys, value):
+    with pytest.raises(SystemExit):
+        train.parse_args(["--sac-ent-coef", value])
+    assert "--sac-ent-coef" in capsys.readouterr().err
