@@ -245,7 +245,6 @@ class ResidualNominal(gym.Wrapper):
 
     def _observe(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         self._nominal = self.controller.nominal(info["world"], info["robot_index"])
-        self._goal_distance = self.controller.goal_distance
         return self.controller.observation(obs, self._nominal)
 
     def reset(self, **kwargs):
@@ -253,7 +252,7 @@ class ResidualNominal(gym.Wrapper):
         return self._observe(obs, info), info
 
     def step(self, action):
-        nu_ref = self.controller.action(self._nominal, action, self._goal_distance)
+        nu_ref = self.controller.action(self._nominal, action, self.controller.goal_distance)
         obs, reward, terminated, truncated, info = self.env.step(nu_ref)
         return self._observe(obs, info), reward, terminated, truncated, info
 

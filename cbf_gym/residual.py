@@ -46,6 +46,7 @@ import numpy as np
 
 from cbf_gym.config import NominalConfig, RobotConfig, ShieldConfig
 from cbf_gym.nominal import nominal_action
+from cbf_gym.safety_filter import pair_geometry
 
 __all__ = ["ResidualController", "check_scale", "threat_features", "N_THREAT_FEATURES", "FEATURE_DISTANCE_CAP"]
 
@@ -64,8 +65,6 @@ def threat_features(world, robot_index: int, nu: np.ndarray, shield: ShieldConfi
     with :math:`\bar k` the object's largest threat index (eqs. 25-31). With
     no obstacle: (5, 0, 0, 0, 0, 0).
     """
-    from cbf_gym.safety_filter import pair_geometry
-
     cfg = shield or ShieldConfig()
     out = np.zeros((4, 6))
     out[:, 0] = FEATURE_DISTANCE_CAP
