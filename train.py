@@ -93,6 +93,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--max-steps", type=int, default=world.max_steps, help="episode limit (steps)")
     p.add_argument("--goal-tolerance", type=float, default=world.goal_tolerance, help="success radius (m)")
     p.add_argument("--reward-progress", type=float, default=reward.progress, help="per metre of goal distance gained")
+    p.add_argument("--reward-precision", type=float, default=reward.precision,
+                   help="per unit of log(goal distance + goal tolerance) gained (0: off)")
     p.add_argument("--reward-success", type=float, default=reward.success, help="once, on reaching the target")
     p.add_argument("--reward-collision", type=float, default=reward.collision, help="on a ground-truth contact")
     p.add_argument("--reward-cost", type=float, default=reward.cost, help="per step closer than D_min to a human")
@@ -190,7 +192,8 @@ def _is_positive(text: str) -> bool:
 
 def world_config(args: argparse.Namespace) -> WorldConfig:
     reward = RewardConfig(progress=args.reward_progress, success=args.reward_success,
-                          collision=args.reward_collision, cost=args.reward_cost, time=args.reward_time)
+                          collision=args.reward_collision, cost=args.reward_cost, time=args.reward_time,
+                          precision=args.reward_precision)
     return WorldConfig(max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, reward=reward)
 
 

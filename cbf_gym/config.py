@@ -164,6 +164,14 @@ class RewardConfig:
     collision: float = -10.0  # penalty on a ground-truth contact
     cost: float = 0.0  # per step below D_min (0: cost is reported in info, not in the reward)
     time: float = -0.01  # per step
+    # per unit of log(d + goal_tolerance) gained, d the end-effector distance (0: off). A potential-based
+    # shaping term (docs/rl.md, round 7): it pays as much for the last half metre as for the metres before.
+    precision: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("progress", "success", "collision", "cost", "time", "precision"):
+            value = getattr(self, name)
+            _require(isinstance(value, (int, float)) and math.isfinite(value), name, value, "must be a finite number")
 
 
 @dataclass(frozen=True)

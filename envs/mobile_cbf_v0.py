@@ -31,7 +31,9 @@ distances             4       segment-model distance of each robot object
 
 Reward (``RewardConfig``): ``progress`` x metres of end-effector distance
 gained, ``success`` once on reaching the target, ``collision`` on a
-ground-truth contact, ``cost`` x the step's cost, ``time`` per step.
+ground-truth contact, ``cost`` x the step's cost, ``time`` per step, and
+``precision`` x the gain of ``log(d + goal_tolerance)``, ``d`` the end-effector
+distance (off by default).
 
 ``info[agent]``: ``cost`` (1.0 when any part is closer than D_min to a human,
 segment model), ``distances`` (4,), ``min_distance``, ``min_distance_truth``
@@ -280,6 +282,9 @@ class MobileCBFParallelEnv(ParallelEnv):
             collision = bool(self._collision[i])
             r = cfg.reward
             reward = r.progress * (self._prev_goal[i] - self._goal_distance[i]) + r.time
+            if r.precision:
+                reward += r.precision * math.log((self._prev_goal[i] + cfg.goal_tolerance)
+                                                 / (self._goal_distance[i] + cfg.goal_tolerance))
             reward += r.success * reached + r.collision * collision + r.cost * float(self._cost[i])
             rewards[agent] = float(reward)
             terminations[agent] = reached or collision
