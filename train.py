@@ -61,7 +61,7 @@ from stable_baselines3.common.vec_env import VecEnv
 import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
 from cbf_gym.config import SHIELD_MODES, RewardConfig, WorldConfig
 from cbf_gym.residual import ResidualController
-from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
+from cbf_gym.scenarios import MAX_RANDOM_HUMANS, SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
 
 ALGOS = ("ppo", "sac")
 SHIELDS = ("none",) + SHIELD_MODES
@@ -141,6 +141,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-freq", type=int, default=20_000, help="env steps between evaluations (0: none)")
     p.add_argument("--eval-episodes", type=int, default=10,
                    help="episodes per evaluation, on the last TEST_SEEDS (disjoint from evaluate.py's test:N)")
+    p.add_argument("--human-curriculum", default="",
+                   help="START,END: no humans until step START, then one more every (END-START)/8 steps, "
+                        "all from END ('': off)")
     p.add_argument("--checkpoint-freq", type=int, default=100_000,
                    help="env steps between saves of model, statistics and config (0: only at the end)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar")
@@ -164,6 +167,16 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             p.error(f"--co-agent: {exc}")
     if args.checkpoint_freq < 0:
         p.error("--checkpoint-freq must be >= 0 (0: save only at the end)")
+    if args.human_curriculum:
+        try:
+            start, end = (int(v) for v in args.human_curriculum.split(","))
+        except ValueError:
+            start = end = -1
+        if not 0 <= start < end:
+            p.error(f"--human-curriculum {args.human_curriculum!r}: START,END with 0 <= START < END, "
+                    "e.g. 300000,900000")
+        if args.scenario != "random":
+            p.error(f"--human-curriculum needs --scenario random (scenario {args.scenario!r} is fixed)")
     for name in ("timesteps", "n_envs", "max_steps", "batch_size", "n_steps", "eval_episodes", "torch_threads"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
@@ -484,7 +497,9 @@ class SharedPolicyVecEnv(VecEnv):
             setattr(env.unwrapped, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
-        return [getattr(env, method_name)(*method_args, **method_kwargs) for env in self._envs_of(indices)]
+        # the wrapper's method if it has one (like SB3's get_wrapper_attr), else the env's
+        return [getattr(env if hasattr(env, method_name) else env.unwrapped, method_name)(*method_args, **method_kwargs)
+                for env in self._envs_of(indices)]
 
     def env_is_wrapped(self, wrapper_class: type, indices=None) -> list[bool]:
         # Episode statistics are Monitor-style (info["episode"] at real episode ends only), so SB3's
@@ -723,6 +738,35 @@ class Checkpoint(BaseCallback):
         return True
 
 
+class HumanCurriculum(BaseCallback):
+    """``--human-curriculum START,END``: random training scenarios have no humans until step START; then
+    they keep at most 1, 2, ... 8 of their humans, one more every (END - START) / 8 steps; from step END
+    on, all of them. The evaluation env is never capped."""
+
+    def __init__(self, start: int, end: int) -> None:
+        super().__init__()
+        self.start, self.end, self.cap = start, end, -1
+
+    def cap_at(self, t: int) -> int | None:
+        if t >= self.end:
+            return None
+        if t < self.start:
+            return 0
+        return 1 + MAX_RANDOM_HUMANS * (t - self.start) // (self.end - self.start)
+
+    def apply(self, env: VecEnv, t: int) -> None:
+        """Set the cap for step ``t`` (``main`` calls it before SB3's first reset, at step 0)."""
+        cap = self.cap_at(t)
+        if cap != self.cap:
+            env.env_method("set_human_cap", cap)
+            self.cap = cap
+
+    def _on_step(self) -> bool:
+        self.apply(self.training_env, self.model.num_timesteps)
+        self.logger.record("train/human_cap", MAX_RANDOM_HUMANS if self.cap is None else self.cap)
+        return True
+
+
 # ---------------------------------------------------------------------------------------------- main
 def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = None) -> dict[str, Any]:
     """Train, save and plot; returns the saved config. ``callbacks``: extra SB3 callbacks (tests use them)."""
@@ -754,6 +798,9 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
     audit = ShieldAudit() if args.shield != "none" else None
     if audit is not None:
         callbacks.append(audit)
+    if args.human_curriculum:  # first, so that every other callback sees this step's cap
+        callbacks.insert(0, HumanCurriculum(*(int(v) for v in args.human_curriculum.split(","))))
+        callbacks[0].apply(env, 0)
     if args.checkpoint_freq > 0:
         callbacks.append(Checkpoint(args.checkpoint_freq, out, args, audit, evaluation))
     sb3_bar = args.progress and importlib.util.find_spec("rich") is not None

@@ -518,7 +518,12 @@ def _random_human(rng: np.random.Generator, robots: Sequence[RobotSpec]) -> Huma
     raise RuntimeError("could not place a random human")  # pragma: no cover (probability ~0)
 
 
-def make_random_scenario(seed: int, n_robots: int = 2, n_humans: int | None = None) -> Scenario:
+#: Random scenarios have 1 to this many humans.
+MAX_RANDOM_HUMANS = 8
+
+
+def make_random_scenario(seed: int, n_robots: int = 2, n_humans: int | None = None,
+                         human_cap: int | None = None) -> Scenario:
     """A random scenario, a deterministic function of ``seed`` (numpy ``default_rng``).
 
     Robots: starts (x, y) uniform within 0.5 m of the edge of the 10 x 10 m
@@ -530,6 +535,10 @@ def make_random_scenario(seed: int, n_robots: int = 2, n_humans: int | None = No
     a robot's start-target line) or random-waypoint paths inside the arena,
     speeds uniform 0.5-1.8 m/s (``"run"`` clip above 1.4 m/s), random initial
     phase, and at t = 0 at least 1.2 m from every robot start.
+
+    ``human_cap`` keeps only the first ``human_cap`` of those humans (a
+    curriculum, ``train.py --human-curriculum``): the robots and the humans
+    kept are exactly those of the uncapped scenario.
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed={seed!r}: must be a non-negative integer")
@@ -537,10 +546,15 @@ def make_random_scenario(seed: int, n_robots: int = 2, n_humans: int | None = No
         raise ValueError(f"n_robots={n_robots!r}: must be a positive integer")
     if n_humans is not None and (not isinstance(n_humans, (int, np.integer)) or n_humans < 0):
         raise ValueError(f"n_humans={n_humans!r}: must be a non-negative integer or None")
+    if human_cap is not None and (isinstance(human_cap, bool) or not isinstance(human_cap, (int, np.integer))
+                                  or human_cap < 0):
+        raise ValueError(f"human_cap={human_cap!r}: must be a non-negative integer or None")
     rng = np.random.default_rng(int(seed))
     robots = _random_robots(rng, int(n_robots))
-    count = int(rng.integers(1, 9)) if n_humans is None else int(n_humans)
+    count = int(rng.integers(1, MAX_RANDOM_HUMANS + 1)) if n_humans is None else int(n_humans)
     humans = tuple(_random_human(rng, robots) for _ in range(count))
+    if human_cap is not None and human_cap < count:
+        return Scenario(f"random-{int(seed)}-cap{int(human_cap)}", robots, humans[:human_cap])
     return Scenario(f"random-{int(seed)}", robots, humans)
 
 
@@ -557,7 +571,7 @@ def get_scenario(name_or_scenario: str | Scenario, seed: int | None = None, **op
     """The scenario named ``name_or_scenario`` (a :class:`Scenario` is returned as is).
 
     ``"random"`` needs ``seed`` and passes ``options`` (``n_robots``,
-    ``n_humans``) to :func:`make_random_scenario`; the fixed scenarios ignore
+    ``n_humans``, ``human_cap``) to :func:`make_random_scenario`; the fixed scenarios ignore
     ``seed`` and take no options. Unknown names raise ValueError listing the
     known ones.
     """

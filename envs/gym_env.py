@@ -48,6 +48,10 @@ class MobileCBFEnv(gym.Env):
     def unwrapped_parallel(self) -> MobileCBFParallelEnv:
         return self.parallel
 
+    def set_human_cap(self, cap: int | None) -> None:
+        """See :meth:`MobileCBFParallelEnv.set_human_cap` (reached through a VecEnv's ``env_method``)."""
+        self.parallel.set_human_cap(cap)
+
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         if seed is None:

@@ -193,6 +193,9 @@ class MobileCBFParallelEnv(ParallelEnv):
         self.robot_config = robot_config or RobotConfig()
         self._random = isinstance(scenario, str) and scenario == "random"
         self.scenario_seeds = list(scenario_seeds if scenario_seeds is not None else TRAIN_SEEDS)
+        #: Random scenarios keep at most this many of their humans from the next reset on (None: all of
+        #: them). A training curriculum; set it with :meth:`set_human_cap`.
+        self.human_cap: int | None = None
         if self._random and not self.scenario_seeds:
             raise ValueError("scenario_seeds must not be empty")
         first = (get_scenario("random", seed=self.scenario_seeds[0], n_robots=n_robots) if self._random
@@ -217,6 +220,14 @@ class MobileCBFParallelEnv(ParallelEnv):
         self.np_random, _ = gymnasium.utils.seeding.np_random(None)
         self._snapshot: WorldSnapshot | None = None
 
+    def set_human_cap(self, cap: int | None) -> None:
+        """Random scenarios keep only their first ``cap`` humans from the next reset on (None: all)."""
+        if not self._random:
+            raise ValueError(f"set_human_cap: scenario {self.scenario.name!r} is fixed; only 'random' has a cap")
+        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, (int, np.integer)) or cap < 0):
+            raise ValueError(f"set_human_cap: cap={cap!r} must be a non-negative integer or None")
+        self.human_cap = None if cap is None else int(cap)
+
     # -- PettingZoo API ---------------------------------------------------------
     def observation_space(self, agent: str) -> spaces.Space:
         return self._observation_spaces[agent]
@@ -233,7 +244,8 @@ class MobileCBFParallelEnv(ParallelEnv):
             scenario_seed = options.get("scenario_seed")
             if scenario_seed is None:
                 scenario_seed = int(self.scenario_seeds[int(self.np_random.integers(len(self.scenario_seeds)))])
-            scenario = get_scenario("random", seed=int(scenario_seed), n_robots=self.n_robots)
+            scenario = get_scenario("random", seed=int(scenario_seed), n_robots=self.n_robots,
+                                    human_cap=self.human_cap)
             if len(scenario.humans) > self.max_humans:
                 raise ValueError(f"random scenario {scenario_seed} has more humans than max_humans_obs")
             if scenario != self.world.scenario:

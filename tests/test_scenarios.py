@@ -213,6 +213,47 @@ def test_random_robot_and_human_counts() -> None:
             make_random_scenario(**bad)
 
 
+def test_human_cap_keeps_the_first_humans_of_the_same_scenario() -> None:
+    for seed in range(30):
+        full = make_random_scenario(seed)
+        for cap in range(0, 10):
+            capped = make_random_scenario(seed, human_cap=cap)
+            assert capped.robots == full.robots
+            assert capped.humans == full.humans[:cap]
+            assert (capped == full) == (cap >= len(full.humans))
+    assert get_scenario("random", seed=4, human_cap=None) == make_random_scenario(4)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="human_cap"):
+            make_random_scenario(3, human_cap=bad)
+
+
+def test_env_human_cap_applies_from_the_next_reset() -> None:
+    from envs.mobile_cbf_v0 import parallel_env
+
+    env = parallel_env(scenario="random", scenario_seeds=[7])
+    try:
+        env.reset(seed=0)
+        full = len(env.scenario.humans)
+        assert full >= 2
+        env.set_human_cap(1)
+        assert len(env.scenario.humans) == full  # not before the reset
+        env.reset(seed=0)
+        assert len(env.scenario.humans) == len(env.world.scenario.humans) == 1
+        env.set_human_cap(None)
+        env.reset(seed=0)
+        assert len(env.world.scenario.humans) == full
+        with pytest.raises(ValueError, match="cap"):
+            env.set_human_cap(-3)
+    finally:
+        env.close()
+    fixed = parallel_env(scenario="paper")
+    try:
+        with pytest.raises(ValueError, match="fixed"):
+            fixed.set_human_cap(1)
+    finally:
+        fixed.close()
+
+
 # --------------------------------------------------------------------------- the path model
 
 def test_pingpong_turns_around_at_the_ends() -> None:

@@ -379,3 +379,47 @@ def test_bad_sac_entropy_coefficient_fails_at_once(capsys, value):
     with pytest.raises(SystemExit):
         train.parse_args(["--sac-ent-coef", value])
     assert "--sac-ent-coef" in capsys.readouterr().err
+
+
+class HumanCounter(train.BaseCallback):
+    """At every step, the curriculum's cap and the number of humans in each training world."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: list[tuple[int, int | None, int]] = []
+
+    def _on_step(self) -> bool:
+        env = self.training_env.venv if hasattr(self.training_env, "venv") else self.training_env
+        worlds = (env.get_attr("world") if isinstance(env, train.SharedPolicyVecEnv)
+                  else [p.world for p in env.get_attr("parallel")])
+        caps = (env.get_attr("human_cap") if isinstance(env, train.SharedPolicyVecEnv)
+                else [p.human_cap for p in env.get_attr("parallel")])
+        for world, cap in zip(worlds, caps):
+            self.seen.append((self.model.num_timesteps, cap, len(world.scenario.humans)))
+        return True
+
+
+@pytest.mark.parametrize("flags", [[], ["--multi-agent"]], ids=["single", "multi-agent"])
+def test_human_curriculum_caps_the_training_humans(tmp_path, flags):
+    counter = HumanCounter()
+    _train(tmp_path, "--algo", "ppo", "--shield", "none", "--co-agent", "none", "--human-curriculum", "20,52",
+           "--timesteps", "96", "--max-steps", "3", *flags, callbacks=[counter])
+    curriculum = train.HumanCurriculum(20, 52)
+    for t, cap, humans in counter.seen:
+        assert cap == curriculum.cap_at(t)
+        if cap is not None:  # caps only grow, so a world reset under an earlier cap has no more humans
+            assert humans <= cap
+    assert counter.seen[0][1] == 0 and counter.seen[0][2] == 0  # no humans at first
+    assert {cap for _, cap, _ in counter.seen} == {0, *range(1, 9), None}  # every stage, in one run
+    assert [train.HumanCurriculum(10, 90).cap_at(t) for t in (0, 9, 10, 19, 20, 79, 80, 89, 90)] == \
+        [0, 0, 1, 1, 2, 7, 8, 8, None]
+
+
+def test_bad_human_curriculum_fails_at_once(capsys):
+    for flags, message in ((["--human-curriculum=-1,5"], "0 <= START < END"),
+                           (["--human-curriculum", "50,20"], "0 <= START < END"),
+                           (["--human-curriculum", "1000"], "START,END"),
+                           (["--human-curriculum", "10,20", "--scenario", "paper"], "needs --scenario random")):
+        with pytest.raises(SystemExit):
+            train.parse_args(flags)
+        assert message in capsys.readouterr().err
