@@ -56,6 +56,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback, EvalCallback
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecEnv
 
 import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
@@ -144,6 +145,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--human-curriculum", default="",
                    help="START,END: no humans until step START, then one more every (END-START)/8 steps, "
                         "all from END ('': off)")
+    p.add_argument("--obs-stats-steps", type=int, default=20_000,
+                   help="with --human-curriculum: robot steps of random actions on uncapped scenarios that fit "
+                        "the observation statistics, which then stay fixed")
     p.add_argument("--checkpoint-freq", type=int, default=100_000,
                    help="env steps between saves of model, statistics and config (0: only at the end)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar")
@@ -177,6 +181,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     "e.g. 300000,900000")
         if args.scenario != "random":
             p.error(f"--human-curriculum needs --scenario random (scenario {args.scenario!r} is fixed)")
+        if args.normalize_obs and args.obs_stats_steps < 1:
+            p.error("--obs-stats-steps must be >= 1 with --human-curriculum and --normalize-obs")
     for name in ("timesteps", "n_envs", "max_steps", "batch_size", "n_steps", "eval_episodes", "torch_threads"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
@@ -767,6 +773,38 @@ class HumanCurriculum(BaseCallback):
         return True
 
 
+class FixedRunningMeanStd(RunningMeanStd):
+    """Observation statistics that training does not update (VecNormalize calls ``update`` on them)."""
+
+    def __init__(self, fitted: RunningMeanStd) -> None:
+        super().__init__(shape=fitted.mean.shape)
+        self.mean, self.var, self.count = fitted.mean.copy(), fitted.var.copy(), fitted.count
+
+    def update(self, arr: np.ndarray) -> None:
+        pass
+
+
+def fit_observation_statistics(args: argparse.Namespace, steps: int) -> FixedRunningMeanStd:
+    """Mean and variance of the observations over ``steps`` robot steps of uniformly random actions on the
+    uncapped training scenarios (a separate env: nothing reaches the training monitor).
+
+    With ``--human-curriculum`` the running statistics would be fitted to the curriculum's early stages:
+    a human slot that is always padding there gets variance 0, and the first human seen in it is clipped
+    to +-``clip_obs``. Fitted on the whole distribution and fixed, the inputs keep one scale throughout.
+    """
+    env = make_vec_env(args, 1, train_seeds(args), None)
+    rms, rng = RunningMeanStd(shape=env.observation_space.shape), np.random.default_rng(args.seed)
+    env.seed(args.seed)
+    obs, seen = env.reset(), 0
+    low, high = env.action_space.low, env.action_space.high
+    while seen < steps:
+        rms.update(obs)
+        seen += len(obs)
+        obs, _, _, _ = env.step(rng.uniform(low, high, size=(env.num_envs, *low.shape)).astype(np.float32))
+    env.close()
+    return FixedRunningMeanStd(rms)
+
+
 # ---------------------------------------------------------------------------------------------- main
 def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = None) -> dict[str, Any]:
     """Train, save and plot; returns the saved config. ``callbacks``: extra SB3 callbacks (tests use them)."""
@@ -785,6 +823,8 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
     env = make_vec_env(args, args.n_envs, train_seeds(args), str(out / "monitor"))
     if args.normalize_obs or args.normalize_reward:
         env = VecNormalize(env, norm_obs=args.normalize_obs, norm_reward=args.normalize_reward, gamma=args.gamma)
+        if args.human_curriculum and args.normalize_obs:
+            env.obs_rms = fit_observation_statistics(args, args.obs_stats_steps)
     callbacks = list(callbacks or [])
     evaluation = None
     if args.eval_freq > 0:

@@ -403,7 +403,7 @@ class HumanCounter(train.BaseCallback):
 def test_human_curriculum_caps_the_training_humans(tmp_path, flags):
     counter = HumanCounter()
     _train(tmp_path, "--algo", "ppo", "--shield", "none", "--co-agent", "none", "--human-curriculum", "20,52",
-           "--timesteps", "96", "--max-steps", "3", *flags, callbacks=[counter])
+           "--obs-stats-steps", "40", "--timesteps", "96", "--max-steps", "3", *flags, callbacks=[counter])
     curriculum = train.HumanCurriculum(20, 52)
     for t, cap, humans in counter.seen:
         assert cap == curriculum.cap_at(t)
@@ -423,3 +423,17 @@ def test_bad_human_curriculum_fails_at_once(capsys):
         with pytest.raises(SystemExit):
             train.parse_args(flags)
         assert message in capsys.readouterr().err
+
+
+def test_curriculum_fits_fixed_observation_statistics_on_the_whole_distribution(tmp_path):
+    flags = ["--algo", "ppo", "--shield", "none", "--multi-agent", "--human-curriculum", "1000,2000",
+             "--obs-stats-steps", "600"]
+    _, out = _train(tmp_path, *flags)
+    saved = np.load(f"{out}/obs_norm.npz")
+    fitted = train.fit_observation_statistics(train.parse_args([*TINY, *flags]), 600)
+    np.testing.assert_array_equal(saved["mean"], fitted.mean)  # training (all of it without humans) left them
+    np.testing.assert_array_equal(saved["var"], fitted.var)
+    # layout (envs/mobile_cbf_v0.py): own 29 values, the other robot 10, then human slot 0 (presence, keypoints)
+    assert saved["var"][39] > 0 and saved["var"][40:52].min() > 0  # humans seen, though training had none
+    lines = (tmp_path / "run" / "monitor" / "0.monitor.csv").read_text().splitlines()[2:]
+    assert all(float(line.split(",")[1]) <= 20 for line in lines)  # no fitting episode in the monitor
