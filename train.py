@@ -33,6 +33,11 @@ and ``VecNormalize`` (observations, ``--normalize-obs``; training rewards,
 ``--multi-agent`` trains one policy shared by all robots on the PettingZoo
 env instead (parameter sharing, :class:`SharedPolicyVecEnv`).
 
+``--human-curriculum START,END`` (:class:`HumanCurriculum`): the training
+scenarios have no humans until step START, then one more every (END - START) / 8
+steps, all from END on. The observation statistics are then fitted once on the
+uncapped scenarios and fixed (:func:`fit_observation_statistics`).
+
 Writes to ``--out``: ``model.zip``, ``obs_norm.npz`` (observation mean and
 variance; :class:`agents.sb3_agent.SB3Agent` applies them), ``config.json``
 (the flags, throughput, wall time, the shield audit), ``monitor/*.monitor.csv``,
@@ -63,6 +68,7 @@ import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
 from cbf_gym.config import SHIELD_MODES, RewardConfig, WorldConfig
 from cbf_gym.residual import ResidualController
 from cbf_gym.scenarios import MAX_RANDOM_HUMANS, SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
+from envs.mobile_cbf_v0 import hide_humans
 
 ALGOS = ("ppo", "sac")
 SHIELDS = ("none",) + SHIELD_MODES
@@ -142,6 +148,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-freq", type=int, default=20_000, help="env steps between evaluations (0: none)")
     p.add_argument("--eval-episodes", type=int, default=10,
                    help="episodes per evaluation, on the last TEST_SEEDS (disjoint from evaluate.py's test:N)")
+    p.add_argument("--observe-humans", action=argparse.BooleanOptionalAction, default=True,
+                   help="the policy sees the humans; --no-observe-humans hides them (leaving them to the shield)")
     p.add_argument("--human-curriculum", default="",
                    help="START,END: no humans until step START, then one more every (END-START)/8 steps, "
                         "all from END ('': off)")
@@ -190,6 +198,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error(f"--residual {args.residual!r} must be a finite number >= 0 (0: no residual)")
     if args.threat_features and not args.residual:
         p.error("--threat-features needs --residual (the features come with the residual's observation)")
+    if args.threat_features and not args.observe_humans:
+        p.error("--threat-features shows the humans to the policy; it contradicts --no-observe-humans")
     if not (math.isfinite(args.residual_fade) and args.residual_fade >= 0):
         p.error(f"--residual-fade {args.residual_fade!r} must be a finite number >= 0 (m; 0: no fade)")
     ent = args.sac_ent_coef
@@ -279,6 +289,14 @@ class ResidualNominal(gym.Wrapper):
         return self._observe(obs, info), reward, terminated, truncated, info
 
 
+class HideHumans(gym.ObservationWrapper):
+    """``--no-observe-humans``: the policy's observation as if there were no humans (:func:`hide_humans`);
+    the world, the shield and the reward still have them."""
+
+    def observation(self, observation: np.ndarray) -> np.ndarray:
+        return hide_humans(observation, self.env.unwrapped.parallel.n_robots)
+
+
 class EpisodeStats(gym.Wrapper):
     """At episode end ``is_success`` (read by SB3's EvalCallback), ``episode_cost`` and ``final_goal_distance``."""
 
@@ -325,6 +343,8 @@ def make_env(args: argparse.Namespace, seeds: list[int], monitor_file: str | Non
                        world_config=world_config(args), disable_env_checker=True)
         if cycle and args.scenario == "random":
             env = CycleScenarios(env, seeds)
+        if not args.observe_humans:
+            env = HideHumans(env)
         if args.shield != "none":
             env = SafetyShield(env, mode=args.shield)
             env = InterventionPenalty(env, args.intervention_penalty)
@@ -391,6 +411,7 @@ class SharedPolicyVecEnv(VecEnv):
         self.coef = args.intervention_penalty
         self.cycle = list(seeds) if cycle and args.scenario == "random" else None
         self.k = 0
+        self.hide = not getattr(args, "observe_humans", True)
         self.residual = (ResidualController(args.residual, base.robot_config, fade=args.residual_fade,
                                             features=getattr(args, "threat_features", False))
                          if args.residual else None)
@@ -423,6 +444,8 @@ class SharedPolicyVecEnv(VecEnv):
             self._ret[slot] = self._len[slot] = self._cost[slot] = 0
 
     def _observe(self, slot: int, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        if self.hide:
+            obs = hide_humans(obs, self.r)
         if self.residual is None:
             return obs
         self._nominal[slot] = self.residual.nominal(info["world"], info["robot_index"])

@@ -136,6 +136,10 @@ class SB3Agent(Agent):
         obs = np.asarray(observation, dtype=np.float32)
         world = info.get("world")
         i = info.get("robot_index", self.robot_index)
+        if not self.config.get("observe_humans", True):  # trained blind to the humans: evaluated so
+            from envs.mobile_cbf_v0 import hide_humans
+
+            obs = hide_humans(obs, len(world.robots))
         if self.residual is not None:
             nominal = self.residual.nominal(world, i)
             obs = self.residual.observation(obs, nominal)

@@ -79,7 +79,7 @@ from cbf_gym.se3 import matrix_to_rotvec
 from envs.humans import SKELETON_SEGMENTS
 from envs.world import World, WorldSnapshot
 
-__all__ = ["MobileCBFParallelEnv", "parallel_env", "env", "N_KEYPOINTS", "DISTANCE_CAP"]
+__all__ = ["MobileCBFParallelEnv", "parallel_env", "env", "hide_humans", "N_KEYPOINTS", "DISTANCE_CAP"]
 
 N_KEYPOINTS = int(np.asarray(SKELETON_SEGMENTS).max()) + 1
 DISTANCE_CAP = 5.0  # m, distances in the observation are capped here
@@ -88,6 +88,21 @@ _OWN = 7 + 4 + 7 + 11
 _OTHER = 10
 _HUMAN = 1 + 3 * N_KEYPOINTS + 3
 _PELVIS = 0
+
+
+def hide_humans(obs: np.ndarray, n_robots: int) -> np.ndarray:
+    """A copy of ``obs`` (one observation or a batch, last axis the layout above) as it would be with no
+    human in the world: every human slot padding, every distance at :data:`DISTANCE_CAP`. The input of
+    a policy that leaves the humans to a shield (``train.py --no-observe-humans``)."""
+    obs = np.array(obs, dtype=np.float32, copy=True)
+    start = _OWN + _OTHER * (n_robots - 1)
+    slots, rest = divmod(obs.shape[-1] - start - _N_OBJECTS, _HUMAN)
+    if slots < 0 or rest:
+        raise ValueError(f"hide_humans: an observation of {obs.shape[-1]} values is not the layout of "
+                         f"{n_robots} robots ({start} + {_HUMAN} per human slot + {_N_OBJECTS})")
+    obs[..., start:start + _HUMAN * slots] = 0.0
+    obs[..., obs.shape[-1] - _N_OBJECTS:] = DISTANCE_CAP
+    return obs
 
 
 _F1, _F2, _F3, _F4 = (types.Array(types.float64, n, "A", readonly=True) for n in (1, 2, 3, 4))
