@@ -150,11 +150,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="episodes per evaluation, on the last TEST_SEEDS (disjoint from evaluate.py's test:N)")
     p.add_argument("--observe-humans", action=argparse.BooleanOptionalAction, default=True,
                    help="the policy sees the humans; --no-observe-humans hides them (leaving them to the shield)")
+    p.add_argument("--human-cap", type=int, default=None,
+                   help="random training scenarios keep at most this many humans (0: none, the reaching task "
+                        "alone; default: all)")
     p.add_argument("--human-curriculum", default="",
                    help="START,END: no humans until step START, then one more every (END-START)/8 steps, "
                         "all from END ('': off)")
     p.add_argument("--obs-stats-steps", type=int, default=20_000,
-                   help="with --human-curriculum: robot steps of random actions on uncapped scenarios that fit "
+                   help="with --human-curriculum or --human-cap: robot steps of random actions on uncapped scenarios that fit "
                         "the observation statistics, which then stay fixed")
     p.add_argument("--checkpoint-freq", type=int, default=100_000,
                    help="env steps between saves of model, statistics and config (0: only at the end)")
@@ -179,6 +182,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             p.error(f"--co-agent: {exc}")
     if args.checkpoint_freq < 0:
         p.error("--checkpoint-freq must be >= 0 (0: save only at the end)")
+    if args.human_cap is not None:
+        if args.human_cap < 0:
+            p.error(f"--human-cap {args.human_cap}: must be >= 0")
+        if args.human_curriculum:
+            p.error("--human-cap and --human-curriculum both set the training humans; give one")
+        if args.scenario != "random":
+            p.error(f"--human-cap needs --scenario random (scenario {args.scenario!r} is fixed)")
     if args.human_curriculum:
         try:
             start, end = (int(v) for v in args.human_curriculum.split(","))
@@ -189,8 +199,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                     "e.g. 300000,900000")
         if args.scenario != "random":
             p.error(f"--human-curriculum needs --scenario random (scenario {args.scenario!r} is fixed)")
-        if args.normalize_obs and args.obs_stats_steps < 1:
-            p.error("--obs-stats-steps must be >= 1 with --human-curriculum and --normalize-obs")
+    if fixed_observation_statistics(args) and args.obs_stats_steps < 1:
+        p.error("--obs-stats-steps must be >= 1 with --human-curriculum or --human-cap and --normalize-obs")
     for name in ("timesteps", "n_envs", "max_steps", "batch_size", "n_steps", "eval_episodes", "torch_threads"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
@@ -807,6 +817,13 @@ class FixedRunningMeanStd(RunningMeanStd):
         pass
 
 
+def fixed_observation_statistics(args: argparse.Namespace) -> bool:
+    """Whether training fits the observation statistics once (:func:`fit_observation_statistics`): when
+    the policy sees the humans but training hides some of them (``--human-cap``, ``--human-curriculum``)."""
+    return bool((args.human_curriculum or args.human_cap is not None) and args.observe_humans
+                and args.normalize_obs)
+
+
 def fit_observation_statistics(args: argparse.Namespace, steps: int) -> FixedRunningMeanStd:
     """Mean and variance of the observations over ``steps`` robot steps of uniformly random actions on the
     uncapped training scenarios (a separate env: nothing reaches the training monitor).
@@ -846,7 +863,7 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
     env = make_vec_env(args, args.n_envs, train_seeds(args), str(out / "monitor"))
     if args.normalize_obs or args.normalize_reward:
         env = VecNormalize(env, norm_obs=args.normalize_obs, norm_reward=args.normalize_reward, gamma=args.gamma)
-        if args.human_curriculum and args.normalize_obs:
+        if fixed_observation_statistics(args):
             env.obs_rms = fit_observation_statistics(args, args.obs_stats_steps)
     callbacks = list(callbacks or [])
     evaluation = None
@@ -861,6 +878,8 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
     audit = ShieldAudit() if args.shield != "none" else None
     if audit is not None:
         callbacks.append(audit)
+    if args.human_cap is not None:
+        env.env_method("set_human_cap", args.human_cap)
     if args.human_curriculum:  # first, so that every other callback sees this step's cap
         callbacks.insert(0, HumanCurriculum(*(int(v) for v in args.human_curriculum.split(","))))
         callbacks[0].apply(env, 0)

@@ -15,6 +15,10 @@ Make one by name with :func:`make_agent`:
 ``bangbang``        every wheel and joint at +-its limit, random signs (adversarial)
 ``sb3:<path>``      a saved Stable-Baselines3 model (``.zip``)
 ==================  ==========================================================
+
+A trained model (``sb3:<path>`` or a name of ``models/``) runs through the
+shield it was trained with. ``<model>@<mode>`` runs it through the shield
+``mode`` instead (``none``: without one), e.g. ``ppo_reach@threat``.
 """
 
 from __future__ import annotations
@@ -62,6 +66,17 @@ def make_agent(name: str, robot_index: int = 0, **kwargs: Any) -> Agent:
     """Build the agent called ``name`` for robot ``robot_index``."""
     if not isinstance(name, str):
         raise ValueError(f"agent name must be a string, got {name!r}")
+    if "@" in name and "/" not in name.rsplit("@", 1)[1]:  # (a path may hold an "@" of its own)
+        from cbf_gym.config import SHIELD_MODES
+
+        model, mode = name.rsplit("@", 1)
+        if mode not in ("none", *SHIELD_MODES):
+            raise ValueError(f"agent {name!r}: unknown shield {mode!r}; known: none, {', '.join(SHIELD_MODES)}")
+        if model in _FACTORIES:
+            raise ValueError(f"agent {name!r}: '@<shield>' applies to trained models; {model!r} has its own QP")
+        agent = make_agent(model, robot_index, shield=mode, **kwargs)
+        agent.name = name
+        return agent
     if name.startswith("sb3:"):
         from agents.sb3_agent import SB3Agent
 
