@@ -31,6 +31,20 @@ def test_unknown_agent_lists_known_names():
         make_agent("bogus")
 
 
+def test_a_trained_model_runs_through_the_shield_named_after_at():
+    from shields import shield_config
+
+    through = make_agent("ppo@threat", robot_index=1)
+    assert through.name == "ppo@threat" and through.robot_index == 1
+    assert through.filter is not None and through.filter.config == shield_config("threat")
+    assert make_agent("ppo_shielded@none").filter is None
+    assert make_agent("ppo_shielded").filter is not None  # the shield it was trained with
+    for bad, message in (("ppo@nosuch", "unknown shield 'nosuch'"), ("paper@threat", "has its own QP"),
+                         ("nosuch@threat", "unknown agent 'nosuch'")):
+        with pytest.raises(ValueError, match=message):
+            make_agent(bad)
+
+
 def test_missing_model_names_the_path(tmp_path):
     path = tmp_path / "missing.zip"
     with pytest.raises(ValueError, match="missing.zip"):

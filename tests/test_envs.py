@@ -206,3 +206,27 @@ def test_ground_truth_equals_the_whole_body_query():
             penetrations += expected[0] < 0
     env.close()
     assert penetrations > 0  # the overlapping-box branch was exercised
+
+
+@pytest.mark.parametrize("seed", [3, 11, 10_004])
+def test_hidden_humans_look_like_a_world_without_them(seed):
+    from envs.mobile_cbf_v0 import hide_humans
+
+    with_humans = parallel_env(scenario="random", scenario_seeds=[seed])
+    without = parallel_env(scenario="random", scenario_seeds=[seed])
+    without.set_human_cap(0)
+    try:
+        obs, _ = with_humans.reset(seed=0)
+        empty, _ = without.reset(seed=0)
+        assert len(with_humans.scenario.humans) > 0 and len(without.scenario.humans) == 0
+        for agent in obs:
+            assert not np.array_equal(obs[agent], empty[agent])
+            np.testing.assert_array_equal(hide_humans(obs[agent], 2), empty[agent])
+        batch = np.stack([obs[a] for a in obs])
+        np.testing.assert_array_equal(hide_humans(batch, 2), np.stack([empty[a] for a in obs]))
+        assert obs["robot_0"][40] != 0  # hide_humans copies: the input is untouched
+    finally:
+        with_humans.close()
+        without.close()
+    with pytest.raises(ValueError, match="layout of 3 robots"):
+        hide_humans(obs["robot_0"], 3)

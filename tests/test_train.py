@@ -437,3 +437,56 @@ def test_curriculum_fits_fixed_observation_statistics_on_the_whole_distribution(
     assert saved["var"][39] > 0 and saved["var"][40:52].min() > 0  # humans seen, though training had none
     lines = (tmp_path / "run" / "monitor" / "0.monitor.csv").read_text().splitlines()[2:]
     assert all(float(line.split(",")[1]) <= 20 for line in lines)  # no fitting episode in the monitor
+
+
+class ObservationRecorder(train.BaseCallback):
+    """Every observation the policy got, and the number of humans in each training world."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.obs: list[np.ndarray] = []
+        self.humans: list[int] = []
+
+    def _on_step(self) -> bool:
+        self.obs.append(np.array(self.locals["new_obs"]))
+        env = self.training_env.venv if hasattr(self.training_env, "venv") else self.training_env
+        worlds = (env.get_attr("world") if isinstance(env, train.SharedPolicyVecEnv)
+                  else [p.world for p in env.get_attr("parallel")])
+        self.humans.extend(len(w.scenario.humans) for w in worlds)
+        return True
+
+
+@pytest.mark.parametrize("flags", [[], ["--multi-agent"]], ids=["single", "multi-agent"])
+def test_a_policy_blind_to_the_humans_never_sees_them(tmp_path, flags):
+    from envs.mobile_cbf_v0 import DISTANCE_CAP
+
+    recorder = ObservationRecorder()
+    _, out = _train(tmp_path, "--algo", "ppo", "--shield", "threat", "--co-agent", "none", "--no-observe-humans",
+                    "--no-normalize-obs", *flags, callbacks=[recorder])
+    obs = np.concatenate(recorder.obs)
+    assert min(recorder.humans) > 0  # the worlds had humans
+    assert not obs[:, 39:39 + 52 * 8].any() and (obs[:, -4:] == DISTANCE_CAP).all()
+    agent = make_agent(f"sb3:{out}/model.zip")
+    assert agent.config["observe_humans"] is False
+    from envs.mobile_cbf_v0 import hide_humans, parallel_env
+
+    world_env = parallel_env(scenario="random", scenario_seeds=[10_003])
+    try:
+        seen, infos = world_env.reset(seed=0)
+        info = infos["robot_0"]
+        np.testing.assert_array_equal(agent.act(seen["robot_0"], info), agent.act(hide_humans(seen["robot_0"], 2), info))
+    finally:
+        world_env.close()
+
+
+def test_human_cap_limits_the_training_humans(tmp_path):
+    recorder = ObservationRecorder()
+    _train(tmp_path, "--algo", "ppo", "--shield", "none", "--multi-agent", "--human-cap", "1", "--obs-stats-steps",
+           "40", callbacks=[recorder])
+    assert set(recorder.humans) == {1}  # every train seed 0-39 has at least one human
+    for flags, message in ((["--human-cap", "-1"], "must be >= 0"),
+                           (["--human-cap", "1", "--human-curriculum", "1,2"], "give one"),
+                           (["--human-cap", "0", "--scenario", "paper"], "needs --scenario random"),
+                           (["--no-observe-humans", "--residual", "1", "--threat-features"], "contradicts")):
+        with pytest.raises(SystemExit):
+            train.parse_args(flags)
