@@ -18,7 +18,7 @@ finite-difference velocities), never a human's future path.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 import pybullet as p
@@ -201,14 +201,19 @@ class World:
         self._build(scenario)
 
     # -- construction -------------------------------------------------------
-    def _build(self, scenario: Scenario) -> None:
+    def _build(self, scenario: Scenario, reuse: tuple[list[int], Any] = ([], None)) -> None:
+        """Bodies of ``scenario``; ``reuse``: robot bodies already loaded (and their joint indices) to re-pose."""
         self.scenario = scenario
         self.n_robots = len(scenario.robots)
         self.targets = np.stack([target_pose(np.asarray(r.target, dtype=float)) for r in scenario.robots])
+        bodies, self.robot_joints = reuse
         self._robot_ids: list[int] = []
-        self.robot_joints = None
-        for spec in scenario.robots:
+        for j, spec in enumerate(scenario.robots):
             q0 = self._start_q(spec)
+            if j < len(bodies):
+                set_robot_state(self.client, bodies[j], q0, self.robot_joints)
+                self._robot_ids.append(bodies[j])
+                continue
             body, joints = load_robot(self.client, self.robot_config, q0)
             self._robot_ids.append(body)
             self.robot_joints = joints
@@ -258,12 +263,18 @@ class World:
         return q
 
     def rebuild(self, scenario: Scenario) -> None:
-        """Replace every body by those of ``scenario`` (same client)."""
+        """Replace every body by those of ``scenario`` (same client).
+
+        Robot bodies are kept and re-posed, and only the missing ones loaded: PyBullet does not give back
+        all the memory of a removed robot (about 1.5 MB per load and remove of this URDF, measured), which
+        over a training run's resets added up to gigabytes. Humanoids are removed and loaded (no such loss).
+        """
         for human in self.humans:
             human.remove()
-        for body in self._robot_ids:
+        keep = self._robot_ids[:len(scenario.robots)]
+        for body in self._robot_ids[len(scenario.robots):]:
             p.removeBody(body, physicsClientId=self.client)
-        self._build(scenario)
+        self._build(scenario, reuse=(keep, self.robot_joints))
 
     # -- PyBullet bodies, posed when needed ------------------------------------------
     @property

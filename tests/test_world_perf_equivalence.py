@@ -182,3 +182,41 @@ def test_tracker_fast_path_matches_the_general_update():
         np.testing.assert_array_equal(view.age, tracks.age)
         np.testing.assert_array_equal(fast.tracker._keypoints, general._keypoints)
         np.testing.assert_array_equal(fast.tracker._last_seen, general._last_seen)
+
+
+def _episode(env, seed: int, steps: int = 25) -> list:
+    """Observations, rewards and ground truth of ``steps`` steps of a fixed action sequence."""
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed, options={"scenario_seed": seed})
+    record = [np.concatenate([obs[a] for a in sorted(obs)])]
+    for _ in range(steps):
+        if not env.agents:
+            break
+        obs, rewards, _, _, infos = env.step({a: 0.5 * rng.uniform(-1, 1, 11) * env.limits for a in env.agents})
+        record.append(np.concatenate([obs[a] for a in sorted(obs)]))
+        record.append(np.array([[rewards[a], infos[a]["min_distance_truth"], infos[a]["min_distance_robot_truth"]]
+                                for a in sorted(rewards)]))
+    return record
+
+
+def test_rebuilt_worlds_keep_their_robot_bodies_and_equal_fresh_ones():
+    """A new random scenario re-poses the robot bodies instead of reloading them (PyBullet keeps ~1.5 MB of
+    every removed robot), and the episode is bit for bit that of a world built for the scenario."""
+    reused = parallel_env(scenario="random", scenario_seeds=[0])
+    try:
+        reused.reset(seed=0, options={"scenario_seed": 0})
+        robots = list(reused.world.robot_bodies)
+        for seed in (5, 17, 10_002):
+            episode = _episode(reused, seed)
+            assert reused.world.robot_bodies == robots  # the same bodies, re-posed
+            assert p.getNumBodies(physicsClientId=reused.world.client) == 2 + len(reused.scenario.humans) + 1
+            fresh = parallel_env(scenario="random", scenario_seeds=[seed])
+            try:
+                expected = _episode(fresh, seed)
+            finally:
+                fresh.close()
+            assert len(episode) == len(expected)
+            for got, want in zip(episode, expected):
+                np.testing.assert_array_equal(got, want)
+    finally:
+        reused.close()
