@@ -116,6 +116,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--residual-fade", type=float, default=0.5,
                    help="with --residual: the correction fades linearly to 0 within this distance (m) of the "
                         "target, so the nominal controller settles the last centimetres (0: no fade)")
+    # the humans in training
+    p.add_argument("--observe-humans", action=argparse.BooleanOptionalAction, default=True,
+                   help="the policy sees the humans; --no-observe-humans hides them (leaving them to the shield)")
+    p.add_argument("--human-cap", type=int, default=None,
+                   help="random training scenarios keep at most this many humans (0: none, the reaching task "
+                        "alone; default: all)")
+    p.add_argument("--human-curriculum", default="",
+                   help="START,END: no humans until step START, then one more every (END-START)/8 steps, "
+                        "all from END ('': off)")
+    p.add_argument("--obs-stats-steps", type=int, default=20_000,
+                   help="with --human-curriculum or --human-cap: robot steps of random actions on uncapped "
+                        "scenarios that fit the observation statistics, which then stay fixed")
     # the learner
     p.add_argument("--normalize-obs", action=argparse.BooleanOptionalAction, default=True,
                    help="running mean/variance normalisation of observations (VecNormalize)")
@@ -148,17 +160,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-freq", type=int, default=20_000, help="env steps between evaluations (0: none)")
     p.add_argument("--eval-episodes", type=int, default=10,
                    help="episodes per evaluation, on the last TEST_SEEDS (disjoint from evaluate.py's test:N)")
-    p.add_argument("--observe-humans", action=argparse.BooleanOptionalAction, default=True,
-                   help="the policy sees the humans; --no-observe-humans hides them (leaving them to the shield)")
-    p.add_argument("--human-cap", type=int, default=None,
-                   help="random training scenarios keep at most this many humans (0: none, the reaching task "
-                        "alone; default: all)")
-    p.add_argument("--human-curriculum", default="",
-                   help="START,END: no humans until step START, then one more every (END-START)/8 steps, "
-                        "all from END ('': off)")
-    p.add_argument("--obs-stats-steps", type=int, default=20_000,
-                   help="with --human-curriculum or --human-cap: robot steps of random actions on uncapped scenarios that fit "
-                        "the observation statistics, which then stay fixed")
     p.add_argument("--checkpoint-freq", type=int, default=100_000,
                    help="env steps between saves of model, statistics and config (0: only at the end)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar")

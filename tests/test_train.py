@@ -474,7 +474,8 @@ def test_a_policy_blind_to_the_humans_never_sees_them(tmp_path, flags):
     try:
         seen, infos = world_env.reset(seed=0)
         info = infos["robot_0"]
-        np.testing.assert_array_equal(agent.act(seen["robot_0"], info), agent.act(hide_humans(seen["robot_0"], 2), info))
+        hidden = hide_humans(seen["robot_0"], 2)
+        np.testing.assert_array_equal(agent.act(seen["robot_0"], info), agent.act(hidden, info))
     finally:
         world_env.close()
 
