@@ -160,6 +160,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--eval-freq", type=int, default=20_000, help="env steps between evaluations (0: none)")
     p.add_argument("--eval-episodes", type=int, default=10,
                    help="episodes per evaluation, on the last TEST_SEEDS (disjoint from evaluate.py's test:N)")
+    p.add_argument("--init-model", default="",
+                   help="start from this model's weights (a model.zip of the same algorithm, net and spaces) and "
+                        "its observation statistics; '': a new model")
     p.add_argument("--checkpoint-freq", type=int, default=100_000,
                    help="env steps between saves of model, statistics and config (0: only at the end)")
     p.add_argument("--progress", action=argparse.BooleanOptionalAction, default=True, help="progress bar")
@@ -183,6 +186,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
             p.error(f"--co-agent: {exc}")
     if args.checkpoint_freq < 0:
         p.error("--checkpoint-freq must be >= 0 (0: save only at the end)")
+    if args.init_model:
+        path = Path(args.init_model)
+        path = path / "model.zip" if path.is_dir() else path
+        if not path.is_file():
+            p.error(f"--init-model: model file not found: {path}")
+        args.init_model = str(path)
     if args.human_cap is not None:
         if args.human_cap < 0:
             p.error(f"--human-cap {args.human_cap}: must be >= 0")
@@ -650,6 +659,24 @@ def build_model(args: argparse.Namespace, env: VecEnv):
                use_sde=args.use_sde, policy_kwargs=policy_kwargs, **common)
 
 
+def init_from(model, env: VecEnv, path: Path) -> None:
+    """``--init-model``: ``model`` takes the weights (and optimiser state) of ``path``, and a ``VecNormalize``
+    ``env`` its observation statistics (``obs_norm.npz`` beside it), which training then keeps updating."""
+    try:
+        model.set_parameters(str(path), exact_match=True, device="cpu")
+    except Exception as exc:
+        raise ValueError(f"--init-model {path}: cannot start a {type(model).__name__} of this net and these "
+                         f"spaces from it: {exc}") from exc
+    stats = path.parent / "obs_norm.npz"
+    if getattr(env, "norm_obs", False) and stats.is_file():
+        with np.load(stats) as data:
+            if data["mean"].shape != env.obs_rms.mean.shape:
+                raise ValueError(f"--init-model {path}: {stats} has {data['mean'].shape[0]} observation values, "
+                                 f"this env {env.obs_rms.mean.shape[0]}")
+            env.obs_rms.mean, env.obs_rms.var = data["mean"].astype(float), data["var"].astype(float)
+            env.obs_rms.count = 1e6  # a fitted estimate, not the 1e-4 prior: new samples refine it slowly
+
+
 # ---------------------------------------------------------------------------------------------- outputs
 def read_monitor(folder: Path) -> dict[str, np.ndarray]:
     """Episodes of every ``*.monitor.csv`` in ``folder``, in wall-clock order (columns r, l, t, ...)."""
@@ -893,6 +920,8 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
 
     # model, logger (CSV; TensorBoard when installed)
     model = build_model(args, env)
+    if args.init_model:
+        init_from(model, env, Path(args.init_model))
     formats = ["csv"] + (["stdout"] if args.verbose else [])
     if importlib.util.find_spec("tensorboard") is not None:
         formats.append("tensorboard")

@@ -491,3 +491,22 @@ def test_human_cap_limits_the_training_humans(tmp_path):
                            (["--no-observe-humans", "--residual", "1", "--threat-features"], "contradicts")):
         with pytest.raises(SystemExit):
             train.parse_args(flags)
+
+
+def test_init_model_starts_from_the_weights_and_statistics(tmp_path):
+    _, out = _train(tmp_path, "--algo", "ppo", "--shield", "none", "--co-agent", "none")
+    second = str(tmp_path / "again")
+    train.main([*TINY, "--algo", "ppo", "--shield", "threat", "--co-agent", "none", "--init-model", out,
+                "--learning-rate", "0", "--out", second])
+    from stable_baselines3 import PPO
+
+    a, b = PPO.load(f"{out}/model.zip").policy.state_dict(), PPO.load(f"{second}/model.zip").policy.state_dict()
+    for name in a:  # learning rate 0: the weights it started from
+        np.testing.assert_array_equal(a[name].numpy(), b[name].numpy())
+    stats_a, stats_b = np.load(f"{out}/obs_norm.npz"), np.load(f"{second}/obs_norm.npz")
+    np.testing.assert_allclose(stats_b["mean"], stats_a["mean"], atol=0.05 * np.sqrt(stats_a["var"]).max() + 1e-6)
+    with pytest.raises(SystemExit):
+        train.parse_args(["--init-model", str(tmp_path / "missing.zip")])
+    with pytest.raises(ValueError, match="--init-model"):  # another net
+        train.main([*TINY, "--algo", "ppo", "--shield", "none", "--co-agent", "none", "--init-model", out,
+                    "--net", "8", "--out", str(tmp_path / "other")])
