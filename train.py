@@ -207,6 +207,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         if not 0 <= start < end:
             p.error(f"--human-curriculum {args.human_curriculum!r}: START,END with 0 <= START < END, "
                     "e.g. 300000,900000")
+        args.human_curriculum = (start, end)
         if args.scenario != "random":
             p.error(f"--human-curriculum needs --scenario random (scenario {args.scenario!r} is fixed)")
     if fixed_observation_statistics(args) and args.obs_stats_steps < 1:
@@ -909,7 +910,7 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
     if args.human_cap is not None:
         env.env_method("set_human_cap", args.human_cap)
     if args.human_curriculum:  # first, so that every other callback sees this step's cap
-        callbacks.insert(0, HumanCurriculum(*(int(v) for v in args.human_curriculum.split(","))))
+        callbacks.insert(0, HumanCurriculum(*args.human_curriculum))
         callbacks[0].apply(env, 0)
     if args.checkpoint_freq > 0:
         callbacks.append(Checkpoint(args.checkpoint_freq, out, args, audit, evaluation))

@@ -117,6 +117,11 @@ class SB3Agent(Agent):
             raise ValueError(f"{self.path}: the model's actions have shape {self.model.action_space.shape}, "
                              f"the robot's {self.limits.shape}")
         self.normalise = load_obs_norm(self.path, self.config)
+        self.hide_humans = None
+        if not self.config.get("observe_humans", True):
+            from envs.mobile_cbf_v0 import hide_humans
+
+            self.hide_humans = hide_humans
         self.residual = None
         if self.config.get("residual"):
             from cbf_gym.residual import ResidualController
@@ -136,10 +141,8 @@ class SB3Agent(Agent):
         obs = np.asarray(observation, dtype=np.float32)
         world = info.get("world")
         i = info.get("robot_index", self.robot_index)
-        if not self.config.get("observe_humans", True):  # trained blind to the humans: evaluated so
-            from envs.mobile_cbf_v0 import hide_humans
-
-            obs = hide_humans(obs, len(world.robots))
+        if self.hide_humans is not None:  # trained blind to the humans: evaluated so
+            obs = self.hide_humans(obs, len(world.robots))
         if self.residual is not None:
             nominal = self.residual.nominal(world, i)
             obs = self.residual.observation(obs, nominal)

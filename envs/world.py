@@ -18,7 +18,7 @@ finite-difference velocities), never a human's future path.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 import pybullet as p
@@ -201,12 +201,13 @@ class World:
         self._build(scenario)
 
     # -- construction -------------------------------------------------------
-    def _build(self, scenario: Scenario, reuse: tuple[list[int], Any] = ([], None)) -> None:
-        """Bodies of ``scenario``; ``reuse``: robot bodies already loaded (and their joint indices) to re-pose."""
+    def _build(self, scenario: Scenario, bodies: list[int] | tuple = ()) -> None:
+        """Bodies of ``scenario``; ``bodies``: robot bodies already loaded (:attr:`robot_joints` kept) to re-pose."""
         self.scenario = scenario
         self.n_robots = len(scenario.robots)
         self.targets = np.stack([target_pose(np.asarray(r.target, dtype=float)) for r in scenario.robots])
-        bodies, self.robot_joints = reuse
+        if not bodies:
+            self.robot_joints = None
         self._robot_ids: list[int] = []
         for j, spec in enumerate(scenario.robots):
             q0 = self._start_q(spec)
@@ -274,7 +275,7 @@ class World:
         keep = self._robot_ids[:len(scenario.robots)]
         for body in self._robot_ids[len(scenario.robots):]:
             p.removeBody(body, physicsClientId=self.client)
-        self._build(scenario, reuse=(keep, self.robot_joints))
+        self._build(scenario, bodies=keep)
 
     # -- PyBullet bodies, posed when needed ------------------------------------------
     @property
