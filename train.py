@@ -302,6 +302,7 @@ class ResidualNominal(gym.Wrapper):
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
+        self.controller.reset()
         return self._observe(obs, info), info
 
     def step(self, action):
@@ -433,12 +434,14 @@ class SharedPolicyVecEnv(VecEnv):
         self.cycle = list(seeds) if cycle and args.scenario == "random" else None
         self.k = 0
         self.hide = not getattr(args, "observe_humans", True)
-        self.residual = (ResidualController(args.residual, base.robot_config, fade=args.residual_fade,
-                                            features=getattr(args, "threat_features", False))
-                         if args.residual else None)
+        # One residual controller per env: with threat features it tracks that env's humans.
+        self.residuals = ([ResidualController(args.residual, base.robot_config, fade=args.residual_fade,
+                                              features=getattr(args, "threat_features", False)) for _ in self.envs]
+                          if args.residual else None)
         obs_space = base.observation_space(self.names[0])
-        if self.residual is not None:
-            obs_space = spaces.Box(-np.inf, np.inf, (obs_space.shape[0] + self.residual.extra_size,), np.float32)
+        if self.residuals is not None:
+            extra = self.residuals[0].extra_size
+            obs_space = spaces.Box(-np.inf, np.inf, (obs_space.shape[0] + extra,), np.float32)
         super().__init__(n * self.r, obs_space, spaces.Box(-1.0, 1.0, self.limits.shape, np.float32))
         self._nominal = np.zeros((self.num_envs, self.limits.size))
         self._goal_distance = np.zeros(self.num_envs)
@@ -457,6 +460,8 @@ class SharedPolicyVecEnv(VecEnv):
             options = {"scenario_seed": self.cycle[self.k % len(self.cycle)]}
             self.k += 1
         obs, infos = self.envs[e].reset(seed=seed, options=options)
+        if self.residuals is not None:
+            self.residuals[e].reset()
         for j, a in enumerate(self.names):
             slot = e * self.r + j
             self._obs[slot] = self._observe(slot, obs[a], infos[a])
@@ -467,16 +472,18 @@ class SharedPolicyVecEnv(VecEnv):
     def _observe(self, slot: int, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         if self.hide:
             obs = hide_humans(obs, self.r)
-        if self.residual is None:
+        if self.residuals is None:
             return obs
-        self._nominal[slot] = self.residual.nominal(info["world"], info["robot_index"])
-        self._goal_distance[slot] = self.residual.goal_distance
-        return self.residual.observation(obs, self._nominal[slot])
+        residual = self.residuals[slot // self.r]
+        self._nominal[slot] = residual.nominal(info["world"], info["robot_index"])
+        self._goal_distance[slot] = residual.goal_distance
+        return residual.observation(obs, self._nominal[slot])
 
     def _action(self, slot: int) -> np.ndarray:
-        if self.residual is None:
+        if self.residuals is None:
             return self._actions[slot] * self.limits
-        return self.residual.action(self._nominal[slot], self._actions[slot], self._goal_distance[slot])
+        return self.residuals[slot // self.r].action(self._nominal[slot], self._actions[slot],
+                                                     self._goal_distance[slot])
 
     def reset(self) -> np.ndarray:
         for e in range(len(self.envs)):

@@ -6,7 +6,7 @@ Make one by name with :func:`make_agent`:
 ``paper``           nominal eq. 7 + ``threat`` DCBF QP + DCLF ("DCBF (D&V)")
 ``proximity``       nominal + closest-pair DCBF QP + DCLF ("DCBF (D)")
 ``ours``            nominal + the QP in ``SafetyShield``'s default mode + DCLF
-                    (``shields.safety_shield.DEFAULT_MODE``, ``docs/design.md``)
+                    (``cbf_gym.modes.DEFAULT_MODE``, ``docs/design.md``)
 ``blend``, ``all``  nominal + the QP in that shield mode
 ``dwa_apf``         DWA for the platform + APF for the arm (paper ref. 41)
 ``nominal``         eq. 7 alone, no safety
@@ -28,13 +28,12 @@ from typing import Any, Callable
 from agents.adversarial import BangBangAgent, ChaseAgent
 from agents.base import Agent
 from agents.classical import DCBFAgent, NominalAgent, RandomAgent
+from cbf_gym.modes import DEFAULT_MODE, SHIELD_MODES
 
 __all__ = ["Agent", "make_agent", "AGENT_NAMES"]
 
 
 def _ours(robot_index: int, **kw: Any) -> Agent:
-    from shields.safety_shield import DEFAULT_MODE
-
     agent = DCBFAgent(robot_index, mode=DEFAULT_MODE, **kw)
     agent.name = "ours"
     return agent
@@ -67,8 +66,6 @@ def make_agent(name: str, robot_index: int = 0, **kwargs: Any) -> Agent:
     if not isinstance(name, str):
         raise ValueError(f"agent name must be a string, got {name!r}")
     if "@" in name and "/" not in name.rsplit("@", 1)[1]:  # (a path may hold an "@" of its own)
-        from cbf_gym.config import SHIELD_MODES
-
         model, mode = name.rsplit("@", 1)
         if mode not in ("none", *SHIELD_MODES):
             raise ValueError(f"agent {name!r}: unknown shield {mode!r}; known: none, {', '.join(SHIELD_MODES)}")

@@ -19,7 +19,10 @@ class Agent(ABC):
     :class:`~envs.world.WorldSnapshot`: robot states, Jacobians, humans'
     keypoints observed so far and their finite-difference velocities) and
     ``info["robot_index"]``; none reads a human's future path. ``reset`` is
-    called at the start of every episode.
+    called at the start of every episode. ``dt`` and the robot's limits are
+    the world's (the snapshot's ``config`` and ``robot_config``), never a
+    literal; an agent built for other values raises
+    (:func:`cbf_gym.config.world_parameter`).
     """
 
     name: str = "agent"

@@ -6,6 +6,10 @@
 - any other shield mode by name (``blend``, ``all``, ...): the same pipeline.
 - ``nominal``: eq. 7 alone, no safety.
 - ``random``: uniform actions within the limits.
+
+The DCBF agents project the nominal action with the one shield step,
+:meth:`cbf_gym.shield.Shield.step`, exactly as the shield wrappers project a
+policy's action.
 """
 
 from __future__ import annotations
@@ -16,10 +20,9 @@ from typing import Any
 import numpy as np
 
 from agents.base import Agent
-from cbf_gym.config import NominalConfig, RobotConfig, ShieldConfig
+from cbf_gym.config import NominalConfig, RobotConfig, ShieldConfig, world_parameter
 from cbf_gym.nominal import nominal_action
-from cbf_gym.safety_filter import SafetyFilter
-from cbf_gym.tracking import TrackedWorld
+from cbf_gym.shield import Shield
 
 __all__ = ["NominalAgent", "DCBFAgent", "RandomAgent"]
 
@@ -32,13 +35,14 @@ class NominalAgent(Agent):
     def __init__(self, robot_index: int = 0, robot: RobotConfig | None = None,
                  nominal: NominalConfig | None = None) -> None:
         super().__init__(robot_index)
-        self.robot = robot or RobotConfig()
+        self.robot = robot  # None: the world's
         self.nominal = nominal or NominalConfig()
 
     def reference(self, info: dict[str, Any]) -> np.ndarray:
         world = info["world"]
         i = info.get("robot_index", self.robot_index)
-        return nominal_action(world.robots[i], world.targets[i], self.robot, self.nominal)
+        robot = world_parameter("robot", self.robot, getattr(world, "robot_config", None)) or RobotConfig()
+        return nominal_action(world.robots[i], world.targets[i], robot, self.nominal)
 
     def act(self, observation: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         return self.reference(info)
@@ -48,26 +52,21 @@ class DCBFAgent(NominalAgent):
     """Nominal controller projected through the DCBF/DCLF QP (eq. 11) in a given mode."""
 
     def __init__(self, robot_index: int = 0, mode: str = "threat", shield: ShieldConfig | None = None,
-                 robot: RobotConfig | None = None, nominal: NominalConfig | None = None, dt: float = 0.1) -> None:
+                 robot: RobotConfig | None = None, nominal: NominalConfig | None = None) -> None:
         super().__init__(robot_index, robot, nominal)
         base = shield or ShieldConfig(use_dclf=True)
-        self.shield = replace(base, mode=mode)
+        self.shield = Shield(replace(base, mode=mode), robot)
         self.name = mode if mode != "threat" else "paper"
-        self.filter = SafetyFilter(self.shield, self.robot, dt)
-        self.tracked = TrackedWorld(self.shield.lost_track_speed, self.shield.lost_track_reach)
+        self.report: dict[str, Any] | None = None
 
     def reset(self, seed: int | None = None) -> None:
-        self.tracked.reset()
+        self.shield.reset()
 
     def act(self, observation: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        # Lost human tracks are held and aged as in the shields (cbf_gym.tracking, docs/safety.md).
-        world, tracks = self.tracked(info["world"])
-        i = info.get("robot_index", self.robot_index)
-        nu_ref = np.zeros(self.robot.action_limits.size) if tracks["unknown_humans"] else self.reference(info)
-        obstacles = world.obstacles(i, include_robots=self.shield.include_other_robots,
-                                    lost_track_speed=self.shield.lost_track_speed)
-        self.last = self.filter(world.robots[i], obstacles, nu_ref, target=world.targets[i])
-        return self.last.action
+        step = self.shield.step(info["world"], info.get("robot_index", self.robot_index), self.reference(info),
+                                who=self.name)
+        self.last, self.report = step.result, step.report
+        return step.action
 
 
 class RandomAgent(Agent):
@@ -77,11 +76,14 @@ class RandomAgent(Agent):
 
     def __init__(self, robot_index: int = 0, robot: RobotConfig | None = None) -> None:
         super().__init__(robot_index)
-        self.limits = (robot or RobotConfig()).action_limits
+        self.robot = robot  # None: the world's
         self.rng = np.random.default_rng(robot_index)
 
     def reset(self, seed: int | None = None) -> None:
         self.rng = np.random.default_rng(seed)
 
     def act(self, observation: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        return self.rng.uniform(-self.limits, self.limits)
+        world = info.get("world")
+        robot = world_parameter("robot", self.robot, getattr(world, "robot_config", None)) or RobotConfig()
+        limits = robot.action_limits
+        return self.rng.uniform(-limits, limits)

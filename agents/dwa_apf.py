@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from agents.base import Agent
-from cbf_gym.config import APFConfig, DWAConfig, RobotConfig
+from cbf_gym.config import APFConfig, DWAConfig, RobotConfig, world_parameter
 from cbf_gym.kinematics import mecanum_jacobian
 from cbf_gym.tracking import TrackedWorld
 
@@ -41,18 +41,16 @@ class DWAAPFAgent(Agent):
     name = "dwa_apf"
 
     def __init__(self, robot_index: int = 0, dwa: DWAConfig | None = None, apf: APFConfig | None = None,
-                 robot: RobotConfig | None = None, dt: float = 0.1, reach: float = 0.6,
+                 robot: RobotConfig | None = None, dt: float | None = None, reach: float = 0.6,
                  collision_radius: float = 0.45) -> None:
         super().__init__(robot_index)
         self.dwa = dwa or DWAConfig()
         self.apf = apf or APFConfig()
-        self.robot = robot or RobotConfig()
-        self.dt = dt
+        self._robot_given = robot  # None: the world's (read from the snapshot)
+        self.dt = dt  # None: the world's (read every step from the snapshot)
         self.reach = reach
         self.collision_radius = collision_radius
-        self.jc = mecanum_jacobian(self.robot)
-        self.jc_pinv = np.linalg.pinv(self.jc)
-        self.limits = self.robot.action_limits
+        self._bind(robot or RobotConfig())
         self.tracked = TrackedWorld()
 
     def reset(self, seed: int | None = None) -> None:
@@ -60,13 +58,23 @@ class DWAAPFAgent(Agent):
 
     def act(self, observation: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         world, _ = self.tracked(info["world"])  # lost human tracks: the last known positions (no margin)
+        robot = world_parameter("robot", self._robot_given, getattr(world, "robot_config", None)) or self.robot
+        if robot != self.robot:
+            self._bind(robot)
+        dt = world_parameter("dt", self.dt, float(world.dt))
         i = info.get("robot_index", self.robot_index)
         state = world.robots[i]
         target = world.targets[i][:3, 3]
         points = self._obstacle_points(world, i)
-        u = self._dwa(state.q[:3], self.jc @ world.robot_velocity[i][:4], target[:2], points)
+        u = self._dwa(state.q[:3], self.jc @ world.robot_velocity[i][:4], target[:2], points, dt)
         w = self._apf(state, target, points)
         return np.concatenate([u, w])
+
+    def _bind(self, robot: RobotConfig) -> None:
+        self.robot = robot
+        self.jc = mecanum_jacobian(robot)
+        self.jc_pinv = np.linalg.pinv(self.jc)
+        self.limits = robot.action_limits
 
     @staticmethod
     def _obstacle_points(world, i: int) -> np.ndarray:
@@ -77,8 +85,9 @@ class DWAAPFAgent(Agent):
         return np.concatenate(pts) if pts else np.zeros((0, 3))
 
     # -- platform ---------------------------------------------------------------
-    def _dwa(self, pose: np.ndarray, twist: np.ndarray, goal: np.ndarray, points: np.ndarray) -> np.ndarray:
-        cfg, dt = self.dwa, self.dt
+    def _dwa(self, pose: np.ndarray, twist: np.ndarray, goal: np.ndarray, points: np.ndarray,
+             dt: float) -> np.ndarray:
+        cfg = self.dwa
         dv, dw = cfg.max_accel * dt, cfg.max_ang_accel * dt
         vx = twist[0] + np.linspace(-dv, dv, cfg.samples_v)
         vy = twist[1] + np.linspace(-dv, dv, cfg.samples_v)

@@ -23,7 +23,8 @@ from typing import Any
 import numpy as np
 
 from agents.base import Agent
-from cbf_gym.config import RobotConfig
+from cbf_gym.config import RobotConfig, world_parameter
+from cbf_gym.shield import Shield, shield_config
 
 __all__ = ["SB3Agent", "MODEL_NAMES", "MODELS_DIR", "load_model", "load_obs_norm"]
 
@@ -102,40 +103,48 @@ def load_obs_norm(path: Path, config: dict[str, Any]):
 
 
 class SB3Agent(Agent):
-    """Deterministic SB3 policy; shielded at evaluation when it was trained shielded."""
+    """Deterministic SB3 policy; shielded at evaluation when it was trained shielded.
+
+    The policy's action goes through the one shield step
+    (:meth:`cbf_gym.shield.Shield.step`), as in training: lost tracks, the
+    NaN guard and the unknown-human stop included. The limits are the world's.
+    """
 
     def __init__(self, path: str | Path, robot_index: int = 0, algo: str | None = None,
-                 shield: str | None = "auto", deterministic: bool = True, robot: RobotConfig | None = None,
-                 dt: float = 0.1) -> None:
+                 shield: str | None = "auto", deterministic: bool = True, robot: RobotConfig | None = None) -> None:
         super().__init__(robot_index)
         self.model, self.config, self.path = load_model(path, algo)
         self.name = f"sb3:{self.path}"
-        self.limits = (robot or RobotConfig()).action_limits
+        self.robot = robot  # None: the world's
         self.deterministic = deterministic
         self._obs_shape = self.model.observation_space.shape
-        if self.model.action_space.shape != self.limits.shape:
+        n_actions = (robot or RobotConfig()).action_limits.shape
+        if self.model.action_space.shape != n_actions:
             raise ValueError(f"{self.path}: the model's actions have shape {self.model.action_space.shape}, "
-                             f"the robot's {self.limits.shape}")
+                             f"the robot's {n_actions}")
         self.normalise = load_obs_norm(self.path, self.config)
         self.hide_humans = None
         if not self.config.get("observe_humans", True):
             from envs.mobile_cbf_v0 import hide_humans
 
             self.hide_humans = hide_humans
+        mode = self.config.get("shield", "none") if shield == "auto" else (shield or "none")
+        self.shield = Shield(shield_config(mode), robot) if mode and mode != "none" else None
         self.residual = None
         if self.config.get("residual"):
             from cbf_gym.residual import ResidualController
 
-            self.residual = ResidualController(self.config["residual"], robot or RobotConfig(),
+            self.residual = ResidualController(self.config["residual"], robot,
                                                fade=self.config.get("residual_fade", 0.0),
-                                               features=self.config.get("threat_features", False))
-        mode = self.config.get("shield", "none") if shield == "auto" else (shield or "none")
-        self.filter = None
-        if mode and mode != "none":
-            from cbf_gym.safety_filter import SafetyFilter
-            from shields import shield_config
+                                               features=self.config.get("threat_features", False),
+                                               shield=self.shield)
+        self.report: dict[str, Any] | None = None
 
-            self.filter = SafetyFilter(shield_config(mode), robot or RobotConfig(), dt)
+    def reset(self, seed: int | None = None) -> None:
+        if self.shield is not None:
+            self.shield.reset()
+        if self.residual is not None:
+            self.residual.reset()
 
     def act(self, observation: np.ndarray, info: dict[str, Any]) -> np.ndarray:
         obs = np.asarray(observation, dtype=np.float32)
@@ -153,9 +162,10 @@ class SB3Agent(Agent):
         if self.residual is not None:
             nu = self.residual.action(nominal, np.asarray(action, dtype=float), self.residual.goal_distance)
         else:
-            nu = np.clip(np.asarray(action, dtype=float), -1.0, 1.0) * self.limits
-        if self.filter is None:
+            robot = world_parameter("robot", self.robot, getattr(world, "robot_config", None)) or RobotConfig()
+            nu = np.clip(np.asarray(action, dtype=float), -1.0, 1.0) * robot.action_limits
+        if self.shield is None:
             return nu
-        obstacles = world.obstacles(i, include_robots=self.filter.config.include_other_robots)
-        self.last = self.filter(world.robots[i], obstacles, nu, target=world.targets[i])
-        return self.last.action
+        step = self.shield.step(world, i, nu, who=self.name)
+        self.last, self.report = step.result, step.report
+        return step.action

@@ -39,7 +39,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from cbf_gym.barriers import DistanceBarrier, GoalLyapunov, LinearConstraint  # noqa: E402
-from cbf_gym.config import RobotConfig, ShieldConfig  # noqa: E402
+from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig  # noqa: E402
 from cbf_gym.limits import action_bounds, action_weights  # noqa: E402
 from cbf_gym.qp import SOLVER_OPTIONS, _Problem, solve_safety_qp  # noqa: E402
 
@@ -67,7 +67,7 @@ def make_cases(rng: np.random.Generator, count: int, m: int, with_dclf: bool, cf
         jac = np.concatenate([rng.normal(scale=0.03, size=(m, 3, 4)), rng.normal(scale=0.4, size=(m, 3, 7))], 2)
         v_h = rng.normal(size=(m, 3))
         v_h *= 1.0 / np.linalg.norm(v_h, axis=1, keepdims=True)  # 1 m/s walkers
-        barrier = DistanceBarrier(rng.uniform(0.4, 1.5, m), normal, jac, v_h, cfg.d_min).constraint(dt, cfg.gamma)
+        barrier = DistanceBarrier(rng.uniform(0.4, 1.5, m), normal, jac, v_h, WorldConfig().d_min).constraint(dt, cfg.gamma)
         direction = rng.normal(size=11)
         nu_ref = direction / np.abs(direction / limits).max()  # uniformly scaled to the limits (spec, eq. 7)
         if not (barrier.G @ nu_ref > barrier.h).any():

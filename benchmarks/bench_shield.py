@@ -46,7 +46,7 @@ import numpy as np
 
 from common import ROOT, RobotStep, interleaved, machine, record_paper_episode, summary, write_json
 
-from cbf_gym.config import ShieldConfig
+from cbf_gym.config import ShieldConfig, WorldConfig
 from cbf_gym.geometry import segment_distance
 from cbf_gym.kinematics import SEGMENT_ENDPOINTS
 from cbf_gym.limits import action_bounds
@@ -146,7 +146,7 @@ def stage_methods(cfg: ShieldConfig, steps: list[RobotStep]):
     for st in steps:
         item = {"step": st}
         for path, filt in filters.items():
-            pairs = pair_geometry(st.state, st.obstacles, st.nu_ref, cfg.d_min, dt, cfg.k_max,
+            pairs = pair_geometry(st.state, st.obstacles, st.nu_ref, WorldConfig().d_min, dt, cfg.k_max,
                                   compiled=filt.compiled)
             rows = select_rows(pairs.distance, pairs.k, st.obstacles.body, cfg, compiled=filt.compiled)
             item[path] = (pairs, rows, filt._barrier(pairs, rows, st.state),
@@ -163,7 +163,7 @@ def stage_methods(cfg: ShieldConfig, steps: list[RobotStep]):
 
         out = {
             "pair geometry": lambda item: pair_geometry(item["step"].state, item["step"].obstacles,
-                                                        item["step"].nu_ref, cfg.d_min, dt, cfg.k_max,
+                                                        item["step"].nu_ref, WorldConfig().d_min, dt, cfg.k_max,
                                                         compiled=filt.compiled),
             "selection": lambda item: select_rows(item[path][0].distance, item[path][0].k,
                                                   item["step"].obstacles.body, cfg, compiled=filt.compiled),
@@ -179,7 +179,7 @@ def stage_methods(cfg: ShieldConfig, steps: list[RobotStep]):
             out = {"segment distances": lambda item: kernel_distances(item["step"]), **out,
                    "threat index": lambda item: threat_index(pairs_of(item).p, pairs_of(item).q,
                                                              pairs_of(item).v_robot, pairs_of(item).v_obstacle,
-                                                             cfg.d_min, dt, cfg.k_max, check=False)}
+                                                             WorldConfig().d_min, dt, cfg.k_max, check=False)}
         return {f"{path}: {name}": fn for name, fn in out.items()}
 
     return {**stages("numpy"), **stages("compiled")}, items, filters
@@ -207,7 +207,7 @@ def recorded_qps(filt: SafetyFilter, steps: list[RobotStep]) -> list[tuple]:
     cfg, dt = filt.config, filt.dt
     qps = []
     for st in steps:
-        pairs = pair_geometry(st.state, st.obstacles, st.nu_ref, cfg.d_min, dt, cfg.k_max)
+        pairs = pair_geometry(st.state, st.obstacles, st.nu_ref, WorldConfig().d_min, dt, cfg.k_max)
         rows = select_rows(pairs.distance, pairs.k, st.obstacles.body, cfg)
         barrier = filt._barrier(pairs, rows, st.state)
         lo, hi = action_bounds(st.state.q[3:], dt, filt.robot)

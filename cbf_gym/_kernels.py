@@ -47,12 +47,16 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
-__all__ = ["MODE_CODES", "pair_geometry", "with_margin", "select_rows", "dcbf_rows"]
+from cbf_gym.modes import BARRIER_CODES, MARGIN_CODES, PAIR_CODES
 
-#: Integer code of every shield mode (:data:`cbf_gym.config.SHIELD_MODES`) for the kernels.
-MODE_CODES = {"threat": 0, "proximity": 1, "blend": 2, "all": 3, "per_body": 4, "per_body_gamma": 5,
-              "per_body_margin": 6}
-_THREAT, _PROXIMITY, _BLEND, _ALL, _PER_BODY, _PER_BODY_GAMMA, _PER_BODY_MARGIN = range(7)
+__all__ = ["pair_geometry", "with_margin", "select_rows", "dcbf_rows"]
+
+# The codes of a mode's entry (cbf_gym.modes.MODES): its pair selection, barrier and margin. The kernels
+# branch on these, never on a mode's name, so the numpy reference and this path read the same entry.
+_CLOSEST, _CLOSEST_THREATENED, _NEAR, _PER_BODY = (PAIR_CODES[k] for k in ("closest", "closest_threatened", "near",
+                                                                        "per_body"))
+_BLENDED = BARRIER_CODES["blended"]
+_THREAT_DECAY, _THREAT_MARGIN = MARGIN_CODES["threat_decay"], MARGIN_CODES["threat_margin"]
 
 # Constants of the reference modules (checked equal in tests/test_kernels.py).
 ZERO_LENGTH_SQ = 1e-30  # cbf_gym.geometry.ZERO_LENGTH_SQ
@@ -282,18 +286,19 @@ def _closest_and_threatened(distance, k, i, columns, count):
 
 
 @njit((_F2, _F2, _I1, _i, _f), cache=True)
-def select_rows(distance, k, body, mode, detection_distance):
-    """(R, 2) (object, obstacle segment) pairs that get a DCBF row in ``mode`` (:func:`cbf_gym.selection.select_rows`).
+def select_rows(distance, k, body, pairs, detection_distance):
+    """(R, 2) (object, obstacle segment) pairs that get a DCBF row (:func:`cbf_gym.selection.select_rows`).
 
-    ``mode`` is a :data:`MODE_CODES` value; ``distance`` and ``k`` are (4, M)
-    and finite, ``body`` (M,) the obstacle bodies. The rows come in the
-    reference's order: ``threat``: the closest pair of every object, then the
-    threatened pairs that differ; ``per_body*``: per object, the closest pair
-    of every body within ``detection_distance`` (bodies in increasing order),
-    then the threatened pairs that differ; ``all``: row-major.
+    ``pairs`` is a mode's pair-selection code (:data:`cbf_gym.modes.PAIR_CODES`);
+    ``distance`` and ``k`` are (4, M) and finite, ``body`` (M,) the obstacle
+    bodies. The rows come in the reference's order: ``closest_threatened``: the
+    closest pair of every object, then the threatened pairs that differ;
+    ``per_body``: per object, the closest pair of every body within
+    ``detection_distance`` (bodies in increasing order), then the threatened
+    pairs that differ; ``near``: row-major.
     """
     n_obj, m = distance.shape
-    if mode == _ALL:
+    if pairs == _NEAR:
         rows = np.empty((n_obj * m, 2), dtype=np.int64)
         r = 0
         for i in range(n_obj):
@@ -302,7 +307,7 @@ def select_rows(distance, k, body, mode, detection_distance):
                     rows[r, 0], rows[r, 1] = i, n
                     r += 1
         return rows[:r].copy()
-    if mode == _PER_BODY or mode == _PER_BODY_GAMMA or mode == _PER_BODY_MARGIN:
+    if pairs == _PER_BODY:
         bodies = np.unique(body)
         rows = np.empty((2 * n_obj * bodies.size, 2), dtype=np.int64)
         columns = np.empty(m, dtype=np.int64)
@@ -327,7 +332,7 @@ def select_rows(distance, k, body, mode, detection_distance):
                     rows[r, 0], rows[r, 1] = i, threatened[g]
                     r += 1
         return rows[:r].copy()
-    # threat, proximity, blend: eqs. 24, 28-31 over all obstacle segments
+    # closest, closest_threatened: eqs. 24, 28-31 over all obstacle segments
     rows = np.empty((2 * n_obj, 2), dtype=np.int64)
     threatened = np.empty(n_obj, np.int64)
     columns = np.arange(m)
@@ -338,7 +343,7 @@ def select_rows(distance, k, body, mode, detection_distance):
             rows[i, 1] = threatened[i] = -1
         rows[i, 0] = i
     r = n_obj
-    if mode == _THREAT:
+    if pairs == _CLOSEST_THREATENED:
         for i in range(n_obj):
             if threatened[i] != rows[i, 1]:
                 rows[r, 0], rows[r, 1] = i, threatened[i]
@@ -379,9 +384,9 @@ def _raise_if_not_finite(jac_ok, v_ok):
         raise ValueError("obstacle_velocity contains NaN or inf")
 
 
-@njit((_I2, _F2, _F3, _F3, _I2, _F2, _F2, _F3, _f, _f, _f, _i, _f, _f, _f), cache=True)
-def dcbf_rows(rows, distance, normal, v_obstacle, segment, s, k, keypoint_jacobians, d_min, dt, gamma, mode,
-              gamma_gain, margin_gain, margin_cap):
+@njit((_I2, _F2, _F3, _F3, _I2, _F2, _F2, _F3, _f, _f, _f, _i, _i, _f, _f, _f), cache=True)
+def dcbf_rows(rows, distance, normal, v_obstacle, segment, s, k, keypoint_jacobians, d_min, dt, gamma, barrier,
+              margin_kind, gamma_gain, margin_gain, margin_cap):
     r"""The DCBF rows :math:`G \nu \le h` of the selected pairs (eqs. 36-37; 32, 35; tightened).
 
     Per row :math:`r` = pair (i, n), with :math:`J_B = n^T J_P` and the drift
@@ -391,10 +396,11 @@ def dcbf_rows(rows, distance, normal, v_obstacle, segment, s, k, keypoint_jacobi
 
         G_r = -\Delta t\, J_B, \qquad h_r = \gamma s_r (d - D_{min} - m_r) - \Delta t\, b,
 
-    with :math:`s_r = 1, m_r = 0` except ``per_body_gamma``
-    (:math:`s_r = 1/(1 + g_\gamma k)`) and ``per_body_margin``
+    with :math:`s_r = 1, m_r = 0` except for the margins (``margin_kind``,
+    :data:`cbf_gym.modes.MARGIN_CODES`) ``threat_decay``
+    (:math:`s_r = 1/(1 + g_\gamma k)`) and ``threat_margin``
     (:math:`m_r = \min(g_m k d, m_{max})`), :func:`cbf_gym.selection.row_tightening`.
-    In ``blend`` (``rows`` the closest pair of every object, in object order)
+    With the ``blended`` barrier (``rows`` the closest pair of every object, in object order)
     row :math:`r` is :math:`\lambda_D` times it plus :math:`1 - \lambda_D` times
     the row of the object's most threatening pair, :math:`\lambda_D = 1/(\bar k + 1)`
     (:class:`~cbf_gym.barriers.BlendedBarrier`).
@@ -417,7 +423,7 @@ def dcbf_rows(rows, distance, normal, v_obstacle, segment, s, k, keypoint_jacobi
         value[r] = dist - d_min
         h[r] = drift
     _raise_if_not_finite(jac_ok, v_ok)
-    if mode == _BLEND:  # eqs. 32, 35: mix with the threatened pair's row
+    if barrier == _BLENDED:  # eqs. 32, 35: mix with the threatened pair's row
         m = distance.shape[1]
         columns = np.arange(m)
         threat_jac = np.empty((n_rows, n_nu))
@@ -440,10 +446,10 @@ def dcbf_rows(rows, distance, normal, v_obstacle, segment, s, k, keypoint_jacobi
     for r in range(n_rows):
         for col in range(n_nu):
             G[r, col] = -dt * G[r, col]
-        if mode == _PER_BODY_GAMMA:  # gamma s_r B - dt b with s_r = 1 / (1 + g k), m_r = 0
+        if margin_kind == _THREAT_DECAY:  # gamma s_r B - dt b with s_r = 1 / (1 + g k), m_r = 0
             kk = k[rows[r, 0], rows[r, 1]]
             h[r] = gamma * (1.0 / (1.0 + gamma_gain * kk)) * (value[r] - 0.0) - dt * h[r]
-        elif mode == _PER_BODY_MARGIN:  # m_r = min(g k d, cap), s_r = 1
+        elif margin_kind == _THREAT_MARGIN:  # m_r = min(g k d, cap), s_r = 1
             kk, dist = k[rows[r, 0], rows[r, 1]], distance[rows[r, 0], rows[r, 1]]
             margin = margin_gain * kk * dist
             if not margin < margin_cap and not math.isnan(margin):

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from cbf_gym.modes import SHIELD_MODES  # the names of the one table of modes (re-exported)
+
 __all__ = [
     "RobotConfig",
     "ShieldConfig",
@@ -23,10 +25,24 @@ __all__ = [
     "WorldConfig",
     "RewardConfig",
     "SHIELD_MODES",
+    "world_parameter",
 ]
 
-#: Shield modes of the DCBF QP (spec section 3, "Shield modes").
-SHIELD_MODES = ("threat", "proximity", "blend", "all", "per_body", "per_body_gamma", "per_body_margin")
+
+
+def world_parameter(name: str, given: object, world_value: object) -> object:
+    """A component's ``name`` (``dt``, the robot's config, ...): the world's, or the one it was built with.
+
+    ``given`` ``None``: the world's value, its one source. Both known and
+    different: a ``ValueError`` naming both, since a controller tuned for one
+    world must not silently drive another.
+    """
+    if given is None:
+        return world_value
+    if world_value is not None and given != world_value:
+        raise ValueError(f"built for {name}={given!r} but runs in a world with {name}={world_value!r}; build it "
+                         f"without {name} to take the world's")
+    return given
 
 
 def _require(condition: bool, name: str, value: object, what: str) -> None:
@@ -84,7 +100,9 @@ class ShieldConfig:
     """DCBF/DCLF QP (paper eqs. 11-13, 32-40; spec section 3)."""
 
     mode: str = "threat"  # paper's "DCBF (D&V)"
-    d_min: float = 0.5  # m, D_min (spec; the paper does not give it)
+    # m, D_min; None (default): the world's WorldConfig.d_min, its one source. A value that differs from the
+    # world's is refused when the shield meets the world (cbf_gym.shield.Shield).
+    d_min: float | None = None
     gamma: float = 0.3  # DCBF decay, in (0, 1] (spec)
     alpha: float = 0.2  # DCLF decay, in (0, 1] (spec)
     beta: float = 100.0  # weight of the DCLF slack delta^2 (spec)
@@ -105,7 +123,8 @@ class ShieldConfig:
 
     def __post_init__(self) -> None:
         _require(self.mode in SHIELD_MODES, "mode", self.mode, f"known modes: {', '.join(SHIELD_MODES)}")
-        _require(math.isfinite(self.d_min) and self.d_min >= 0, "d_min", self.d_min, "must be >= 0")
+        _require(self.d_min is None or (math.isfinite(self.d_min) and self.d_min >= 0), "d_min", self.d_min,
+                 "must be None (the world's) or a finite number >= 0")
         _require(0 < self.gamma <= 1, "gamma", self.gamma, "must lie in (0, 1]")
         _require(0 < self.alpha <= 1, "alpha", self.alpha, "must lie in (0, 1]")
         _require(self.beta > 0, "beta", self.beta, "must be > 0")
@@ -181,7 +200,7 @@ class WorldConfig:
     dt: float = 0.1  # s, control period (spec)
     max_steps: int = 300  # episode limit, 30 s (spec)
     goal_tolerance: float = 0.05  # m, success radius of the end effector (spec)
-    d_min: float = 0.5  # m, D_min used for cost and metrics (spec; equals ShieldConfig.d_min)
+    d_min: float = 0.5  # m, D_min (spec; the paper does not give it): cost, metrics and every shield's default
     human_scale: float = 0.25  # humanoid.urdf globalScaling (spec)
     max_humans_obs: int = 8  # humans in the observation, padded (spec: "a documented maximum")
     collision_margin: float = 0.0  # m, ground truth below this is a collision

@@ -44,9 +44,10 @@ import math
 
 import numpy as np
 
-from cbf_gym.config import NominalConfig, RobotConfig, ShieldConfig
+from cbf_gym.config import NominalConfig, RobotConfig, world_parameter
 from cbf_gym.nominal import nominal_action
 from cbf_gym.safety_filter import pair_geometry
+from cbf_gym.shield import Shield
 
 __all__ = ["ResidualController", "check_scale", "threat_features", "N_THREAT_FEATURES", "FEATURE_DISTANCE_CAP"]
 
@@ -54,25 +55,27 @@ FEATURE_DISTANCE_CAP = 5.0  # m, as the env's observation caps its distances
 N_THREAT_FEATURES = 4 * 6
 
 
-def threat_features(world, robot_index: int, nu: np.ndarray, shield: ShieldConfig | None = None,
-                    dt: float = 0.1) -> np.ndarray:
-    r"""Per robot object, the closest obstacle segment as the shield sees it: (24,) float32.
+def threat_features(shield: Shield, world, robot_index: int, nu: np.ndarray) -> np.ndarray:
+    r"""Per robot object, the closest obstacle segment as ``shield`` sees it: (24,) float32.
 
     For each of the 4 objects: the segment-model distance :math:`d` (capped at
     5 m), the unit normal :math:`n` from the obstacle to the robot in the
     platform frame (3), the distance rate :math:`n^T (V_r - V_h)` (m/s, < 0
     when closing; :math:`V_r` from ``nu``), and :math:`\log(1 + \bar k)`
     with :math:`\bar k` the object's largest threat index (eqs. 25-31). With
-    no obstacle: (5, 0, 0, 0, 0, 0).
+    no obstacle: (5, 0, 0, 0, 0, 0). The obstacles are the shield's view of
+    ``world`` (lost tracks held at their last known positions), with the
+    world's ``dt`` and ``D_min``.
     """
-    cfg = shield or ShieldConfig()
+    filt = shield.bind(world)
+    view, _ = shield.view(world)
     out = np.zeros((4, 6))
     out[:, 0] = FEATURE_DISTANCE_CAP
-    obstacles = world.obstacles(robot_index, include_robots=True)
+    obstacles = view.obstacles(robot_index, include_robots=True)
     if obstacles.size:
-        state = world.robots[robot_index]
-        pairs = pair_geometry(state, obstacles, np.asarray(nu, dtype=float), cfg.d_min, dt, cfg.k_max,
-                              compiled=True)
+        state = view.robots[robot_index]
+        pairs = pair_geometry(state, obstacles, np.asarray(nu, dtype=float), filt.d_min, filt.dt,
+                              shield.config.k_max, compiled=True)
         closest = pairs.distance.argmin(axis=1)
         rows = np.arange(4)
         c, s = math.cos(state.q[2]), math.sin(state.q[2])
@@ -98,17 +101,26 @@ class ResidualController:
     """The nominal controller of one robot, and the residual action and observation built on it."""
 
     def __init__(self, scale: float, robot: RobotConfig | None = None, nominal: NominalConfig | None = None,
-                 fade: float = 0.0, features: bool = False) -> None:
+                 fade: float = 0.0, features: bool = False, shield: Shield | None = None) -> None:
         self.scale = check_scale(scale)
         self.fade = float(fade)
         if not (math.isfinite(self.fade) and self.fade >= 0):
             raise ValueError(f"residual fade radius {fade!r}: must be a finite number >= 0 (m; 0: no fade)")
+        self._robot_given = robot  # None: the world's
         self.robot = robot or RobotConfig()
         self.nominal_config = nominal or NominalConfig()
         self.limits = self.robot.action_limits
         self.goal_distance = math.inf
         self.features = bool(features)
         self._features = np.zeros(N_THREAT_FEATURES, np.float32)
+        # The features are the shield's view: the policy's own shield, or one of this controller's (for tracking).
+        self._own_shield = features and shield is None
+        self.shield = Shield() if self._own_shield else shield
+
+    def reset(self) -> None:
+        """Start an episode (forgets the tracks of a shield this controller owns)."""
+        if self._own_shield:
+            self.shield.reset()
 
     def nominal(self, world, robot_index: int) -> np.ndarray:
         r"""$\nu_{nom}$ (eq. 7) of robot ``robot_index`` in a :class:`~envs.world.WorldSnapshot`.
@@ -116,11 +128,17 @@ class ResidualController:
         Also keeps that robot's goal distance in ``goal_distance``, for the fade of :meth:`action`, and,
         with ``features``, its :func:`threat_features` for :meth:`observation`.
         """
+        robot = world_parameter("robot", self._robot_given, getattr(world, "robot_config", None)) or self.robot
+        if robot != self.robot:
+            if robot.action_limits.shape != self.limits.shape:
+                raise ValueError(f"residual controller for {self.limits.size} joints runs a robot with "
+                                 f"{robot.action_limits.size}")
+            self.robot, self.limits = robot, robot.action_limits
         state, target = world.robots[robot_index], world.targets[robot_index]
         self.goal_distance = float(np.linalg.norm(target[:3, 3] - state.ee_pose[:3, 3]))
         nu = nominal_action(state, target, self.robot, self.nominal_config)
         if self.features:
-            self._features = threat_features(world, robot_index, nu)
+            self._features = threat_features(self.shield, world, robot_index, nu)
         return nu
 
     @property

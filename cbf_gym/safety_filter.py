@@ -7,18 +7,12 @@ This is the paper's Fig. 5 for one robot and one control step, on arrays:
    paper's 4 robot objects (platform outline, links 1-3);
 2. the threat index of every (object, obstacle segment) pair from their
    relative velocity (eqs. 25-31, :mod:`cbf_gym.threat`);
-3. the pairs that get a DCBF row, chosen by the mode (spec section 3):
-
-   - ``threat`` (the paper's "DCBF (D&V)"): per object the closest pair
-     (eq. 36) and the most threatening pair (eq. 37);
-   - ``proximity`` ("DCBF (D)"): only the closest pair;
-   - ``blend``: one row per object, the two rows weighted by
-     :math:`\\lambda_D = 1/(\\bar k + 1)` (eqs. 32, 35);
-   - ``all``: every pair closer than the detection distance;
-   - ``per_body`` (and ``per_body_gamma``, ``per_body_margin``, the shield's
-     default): eqs. 36-37 per obstacle body within the detection distance,
-     the last two with each row tightened by its threat index
-     (:mod:`cbf_gym.selection`, :class:`~cbf_gym.barriers.TightenedBarrier`);
+3. the pairs that get a DCBF row, their barrier and margin, as the mode's
+   entry of the one table :data:`cbf_gym.modes.MODES` says (``threat``, the
+   paper's "DCBF (D&V)": per object the closest pair, eq. 36, and the most
+   threatening pair, eq. 37; ``per_body_margin``, the shield's default: the
+   same per nearby obstacle body, each row's safe distance widened by its
+   threat index; :mod:`cbf_gym.selection`, :mod:`cbf_gym.barriers`);
 
 4. the QP of eq. 11 with those rows, the DCLF row near the target
    (eqs. 38-40) and the velocity and one-step position bounds.
@@ -43,16 +37,17 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from cbf_gym.barriers import BlendedBarrier, DistanceBarrier, GoalLyapunov, LinearConstraint, TightenedBarrier
-from cbf_gym.config import RobotConfig, ShieldConfig
+from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
 from cbf_gym.geometry import segment_distance
-from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJECT, RobotState
+from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJECT, RobotState, segment_point_jacobian
 from cbf_gym.limits import action_bounds
+from cbf_gym.modes import shield_mode
 from cbf_gym.obstacles import ObstacleSet
 from cbf_gym.qp import QPResult, solve_safety_qp
 from cbf_gym.selection import row_tightening, select_rows
-from cbf_gym.threat import reduce_to_objects, select_pairs, threat_index
+from cbf_gym.threat import select_pairs, threat_index
 
-__all__ = ["PairGeometry", "FilterResult", "SafetyFilter", "pair_geometry", "with_margin"]
+__all__ = ["PairGeometry", "FilterResult", "SafetyFilter", "pair_geometry", "with_margin", "resolve_d_min"]
 
 N_OBJECTS = int(SEGMENT_OBJECT.max()) + 1
 _SEG_A = SEGMENT_ENDPOINTS[:, 0]
@@ -154,8 +149,22 @@ class FilterResult:
         return float(self.object_distance.min()) if self.object_distance.size else float("inf")
 
 
+def resolve_d_min(config: ShieldConfig, world: WorldConfig) -> float:
+    """D_min of a shield in ``world``: the world's, the one source (``config.d_min`` may only repeat it)."""
+    if config.d_min is not None and config.d_min != world.d_min:
+        raise ValueError(f"ShieldConfig.d_min={config.d_min!r} differs from the world's WorldConfig.d_min="
+                         f"{world.d_min!r}: set D_min once, in the world (WorldConfig(d_min=...)), and leave "
+                         "ShieldConfig.d_min at None")
+    return float(world.d_min)
+
+
 class SafetyFilter:
     """Project a reference action through the DCBF QP of one robot (eq. 11).
+
+    ``world`` gives the control period ``dt`` and ``d_min`` (the world the
+    filter runs in: :class:`~cbf_gym.config.WorldConfig`, its one source;
+    ``config.d_min`` may only repeat it), ``robot`` the limits. The mode's
+    entry of :data:`cbf_gym.modes.MODES` decides the rows.
 
     ``compiled`` (default) runs pair geometry, selection and rows as the
     kernels of :mod:`cbf_gym._kernels`; ``False`` runs the numpy reference
@@ -165,42 +174,46 @@ class SafetyFilter:
     """
 
     def __init__(self, config: ShieldConfig | None = None, robot: RobotConfig | None = None,
-                 dt: float = 0.1, *, compiled: bool = True) -> None:
-        if not (np.isfinite(dt) and dt > 0):
-            raise ValueError(f"dt={dt!r}: must be a positive finite number")
+                 world: WorldConfig | None = None, *, compiled: bool = True) -> None:
+        if world is not None and not isinstance(world, WorldConfig):
+            raise ValueError(f"world must be a WorldConfig (its dt and d_min), got {world!r}")
         self.config = config or ShieldConfig()
         self.robot = robot or RobotConfig()
-        self.dt = float(dt)
+        self.world = world or WorldConfig()
+        self.mode = shield_mode(self.config.mode)
+        self.dt = float(self.world.dt)
+        self.d_min = resolve_d_min(self.config, self.world)
         self.limits = self.robot.action_limits
         self.weights = 1.0 / self.limits
+        #: The speed limits a reference may reach before it counts as clipped (the env's float32 Box rounding aside).
+        self.speed_bound = np.maximum(self.limits, self.limits.astype(np.float32))
         self.compiled = bool(compiled)
 
     def _barrier(self, pairs: PairGeometry, rows: np.ndarray, state: RobotState) -> LinearConstraint | None:
         """The DCBF rows (eqs. 36-37; blended, eqs. 32, 35; or tightened per row) of the selected pairs."""
         if rows.size == 0:
             return None
-        cfg = self.config
+        cfg, mode = self.config, self.mode
         if self.compiled:
-            kernels = _compiled()
-            G, h = kernels.dcbf_rows(rows, pairs.distance, pairs.normal, pairs.v_obstacle, pairs.segment, pairs.s,
-                                     pairs.k, np.asarray(state.keypoint_jacobians, np.float64), cfg.d_min,
-                                     self.dt, cfg.gamma, kernels.MODE_CODES[cfg.mode], cfg.threat_gamma_gain,
-                                     cfg.threat_margin_gain, cfg.threat_margin_cap)
+            G, h = _compiled().dcbf_rows(rows, pairs.distance, pairs.normal, pairs.v_obstacle, pairs.segment, pairs.s,
+                                         pairs.k, np.asarray(state.keypoint_jacobians, np.float64), self.d_min,
+                                         self.dt, cfg.gamma, mode.barrier_code, mode.margin_code,
+                                         cfg.threat_gamma_gain, cfg.threat_margin_gain, cfg.threat_margin_cap)
             return LinearConstraint.trusted(G, h)  # built from this step's checked arrays: no re-validation
         i, n = rows[:, 0], rows[:, 1]
-        jac = _point_jacobians(state, pairs.segment[i, n], pairs.s[i, n])
-        args = (pairs.distance[i, n], pairs.normal[i, n], jac, pairs.v_obstacle[i, n], self.config.d_min)
-        tightening = row_tightening(pairs.k[i, n], pairs.distance[i, n], self.config)  # per-row threat margin/decay
+        jac = segment_point_jacobian(state, pairs.segment[i, n], pairs.s[i, n])
+        args = (pairs.distance[i, n], pairs.normal[i, n], jac, pairs.v_obstacle[i, n], self.d_min)
+        tightening = row_tightening(pairs.k[i, n], pairs.distance[i, n], cfg)  # per-row threat margin/decay
         barrier = DistanceBarrier(*args) if tightening is None else TightenedBarrier(*args, *tightening)
-        if self.config.mode != "blend":
-            return barrier.constraint(self.dt, self.config.gamma)
+        if mode.barrier != "blended":
+            return barrier.constraint(self.dt, cfg.gamma)
         sel = select_pairs(pairs.distance, pairs.k)
         objects = np.arange(pairs.distance.shape[0])
         tn = sel.threatened
-        jac_t = _point_jacobians(state, pairs.segment[objects, tn], pairs.s[objects, tn])
+        jac_t = segment_point_jacobian(state, pairs.segment[objects, tn], pairs.s[objects, tn])
         threat_rows = DistanceBarrier(pairs.distance[objects, tn], pairs.normal[objects, tn], jac_t,
-                                      pairs.v_obstacle[objects, tn], self.config.d_min)
-        return BlendedBarrier(barrier, threat_rows, sel.k_bar).constraint(self.dt, self.config.gamma)
+                                      pairs.v_obstacle[objects, tn], self.d_min)
+        return BlendedBarrier(barrier, threat_rows, sel.k_bar).constraint(self.dt, cfg.gamma)
 
     def _dclf(self, state: RobotState, target: np.ndarray | None) -> LinearConstraint | None:
         if target is None or not self.config.use_dclf:
@@ -229,10 +242,10 @@ class SafetyFilter:
         cfg = self.config
         if obstacles.size:
             compiled = self.compiled
-            pairs = pair_geometry(state, obstacles, nu_ref, cfg.d_min, self.dt, cfg.k_max, compiled=compiled)
+            pairs = pair_geometry(state, obstacles, nu_ref, self.d_min, self.dt, cfg.k_max, compiled=compiled)
             object_distance = pairs.distance.min(axis=1)  # the segment model, before any lost-track margin
             if obstacles.has_margin:
-                pairs = with_margin(pairs, obstacles, cfg.d_min, self.dt, cfg.k_max, compiled=compiled)
+                pairs = with_margin(pairs, obstacles, self.d_min, self.dt, cfg.k_max, compiled=compiled)
             rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg, compiled=compiled)
             barrier = self._barrier(pairs, rows, state)
             k_bar = pairs.k.max(axis=1)
@@ -280,13 +293,6 @@ def with_margin(pairs: PairGeometry, obstacles: ObstacleSet, d_min: float, dt: f
     v_obstacle = pairs.v_obstacle + obstacles.margin_rate[None, :, None] * pairs.normal
     k = threat_index(pairs.p, q, pairs.v_robot, v_obstacle, d_min, dt, k_max=k_max, check=False).k
     return replace(pairs, distance=pairs.distance - m, q=q, v_obstacle=v_obstacle, k=k)
-
-
-def _point_jacobians(state: RobotState, segment: np.ndarray, s: np.ndarray) -> np.ndarray:
-    """Linear Jacobians (m, 3, 11) of points ``s`` along robot segments (``(1-s) J_A + s J_B``)."""
-    ja = state.keypoint_jacobians[_SEG_A[segment]]
-    jb = state.keypoint_jacobians[_SEG_B[segment]]
-    return (1.0 - s)[:, None, None] * ja + s[:, None, None] * jb
 
 
 _KERNELS = None

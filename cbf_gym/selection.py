@@ -1,6 +1,8 @@
-"""Which (robot object, obstacle segment) pairs get a DCBF row, per shield mode.
+"""Which (robot object, obstacle segment) pairs get a DCBF row, and each row's threat tightening.
 
-Spec section 3, "Shield modes":
+A mode's entry in :data:`cbf_gym.modes.MODES` names its pair selection and its
+margin; this module holds the numpy reference of each (the compiled kernels
+of :mod:`cbf_gym._kernels` read the same entry). Spec section 3, "Shield modes":
 
 - ``threat`` (the paper's "DCBF (D&V)"): per robot object the closest pair
   (eq. 36) and the most threatening pair (eq. 37), 8 rows for 4 objects
@@ -33,6 +35,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 
 from cbf_gym.config import ShieldConfig
+from cbf_gym.modes import shield_mode
 from cbf_gym.threat import select_pairs
 
 __all__ = ["SELECTORS", "BodyPairs", "body_pairs", "select_rows", "row_tightening"]
@@ -123,25 +126,26 @@ def _per_body(distance: np.ndarray, k: np.ndarray, body: np.ndarray, cfg: Shield
     return rows[np.argsort(rows[:, 0], kind="stable")]
 
 
-#: Row selector of every shield mode.
-SELECTORS: dict[str, Selector] = {"threat": _threat, "proximity": _closest, "blend": _closest, "all": _all,
-                               "per_body": _per_body, "per_body_gamma": _per_body, "per_body_margin": _per_body}
+#: Row selector of every pair selection of :data:`cbf_gym.modes.PAIR_CODES`.
+SELECTORS: dict[str, Selector] = {"closest": _closest, "closest_threatened": _threat, "near": _all,
+                                  "per_body": _per_body}
 
 
 def select_rows(distance: np.ndarray, k: np.ndarray, body: np.ndarray, cfg: ShieldConfig, *,
                 compiled: bool = False) -> np.ndarray:
-    """(R, 2) array of (object, obstacle segment) pairs that get a DCBF row in ``cfg.mode``.
+    """(R, 2) array of (object, obstacle segment) pairs that get a DCBF row in ``cfg.mode`` (its ``pairs``).
 
     ``compiled=True`` selects the same rows in one call of
     :func:`cbf_gym._kernels.select_rows` (``distance`` and ``k`` must then be
     finite float64 arrays, as the safety filter's are).
     """
+    mode = shield_mode(cfg.mode)
     if compiled:
         from cbf_gym import _kernels
 
-        return _kernels.select_rows(distance, k, np.asarray(body, dtype=np.int64), _kernels.MODE_CODES[cfg.mode],
+        return _kernels.select_rows(distance, k, np.asarray(body, dtype=np.int64), mode.pair_code,
                                     float(cfg.detection_distance))
-    return SELECTORS[cfg.mode](distance, k, body, cfg)
+    return SELECTORS[mode.pairs](distance, k, body, cfg)
 
 
 def row_tightening(k: np.ndarray, distance: np.ndarray, cfg: ShieldConfig) -> tuple[np.ndarray, np.ndarray] | None:
@@ -150,11 +154,11 @@ def row_tightening(k: np.ndarray, distance: np.ndarray, cfg: ShieldConfig) -> tu
     For a row with threat index :math:`k_r` and distance :math:`d_r`
     (:class:`cbf_gym.barriers.TightenedBarrier`):
 
-    - ``per_body_gamma``: :math:`s_r = 1 / (1 + g_\gamma k_r)` with
+    - margin ``threat_decay`` (mode ``per_body_gamma``): :math:`s_r = 1 / (1 + g_\gamma k_r)` with
       :math:`g_\gamma` = ``cfg.threat_gamma_gain``: the decay rate of eq. 9
       falls with the threat, so a fast-approaching obstacle is given way to
       earlier (:math:`k = 0`: the paper's row);
-    - ``per_body_margin``: :math:`m_r = \min(g_m k_r d_r, m_{max})` with
+    - margin ``threat_margin`` (mode ``per_body_margin``): :math:`m_r = \min(g_m k_r d_r, m_{max})` with
       :math:`g_m` = ``cfg.threat_margin_gain``, :math:`m_{max}` =
       ``cfg.threat_margin_cap``. Since :math:`k_I d = \|v\| \delta_t / \cos\theta`,
       :math:`k d` is about the relative approach of one or two control
@@ -168,8 +172,9 @@ def row_tightening(k: np.ndarray, distance: np.ndarray, cfg: ShieldConfig) -> tu
         distance: Distance of every row, shape (R,) (m).
         cfg: ``mode``, ``threat_gamma_gain``, ``threat_margin_gain``, ``threat_margin_cap``.
     """
-    if cfg.mode == "per_body_gamma":
+    margin = shield_mode(cfg.mode).margin
+    if margin == "threat_decay":
         return np.zeros_like(distance), 1.0 / (1.0 + cfg.threat_gamma_gain * k)
-    if cfg.mode == "per_body_margin":
+    if margin == "threat_margin":
         return np.minimum(cfg.threat_margin_gain * k * distance, cfg.threat_margin_cap), np.ones_like(distance)
     return None

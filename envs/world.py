@@ -79,6 +79,8 @@ class WorldSnapshot:
     human_velocity: np.ndarray
     valid: np.ndarray = field(default=None)  # type: ignore[assignment]
     age: np.ndarray = field(default=None)  # type: ignore[assignment]
+    config: WorldConfig | None = None  # the world's parameters (dt, d_min, ...): what shields and agents run by
+    robot_config: RobotConfig | None = None  # the robots' dimensions and limits
 
     def __post_init__(self) -> None:
         shape = np.shape(self.human_keypoints)[:2]
@@ -357,7 +359,8 @@ class World:
         velocity = (self._human_now - self._human_prev) / self.config.dt
         valid = np.ones(self._human_now.shape[:2], dtype=bool)
         return WorldSnapshot(self.step_count, self.time, self.config.dt, self.states, self.targets,
-                             self.nu.copy(), self._human_now.copy(), velocity, valid)
+                             self.nu.copy(), self._human_now.copy(), velocity, valid, config=self.config,
+                             robot_config=self.robot_config)
 
     # -- ground truth ---------------------------------------------------------
     def ground_truth(self, robot_index: int, max_range: float = GROUND_TRUTH_RANGE) -> tuple[float, float]:

@@ -41,6 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from cbf_gym.config import WorldConfig  # noqa: E402
 from cbf_gym.violations import CLOSING_TOL, closing_speeds  # noqa: E402
 
 CATEGORIES = ("relaxed", "no row", "human moved otherwise", "linearisation")
@@ -50,7 +51,7 @@ SHIELD_MODES = ("threat", "proximity", "blend", "all", "per_body_margin")
 def _pair(state, obstacles, nu, i: int, n: int, cfg, dt: float) -> dict[str, Any]:
     from cbf_gym.safety_filter import pair_geometry
 
-    pairs = pair_geometry(state, obstacles, nu, cfg.d_min, dt, cfg.k_max)
+    pairs = pair_geometry(state, obstacles, nu, WorldConfig().d_min, dt, cfg.k_max)
     return {"d": float(pairs.distance[i, n]), "normal": pairs.normal[i, n], "v_h": pairs.v_obstacle[i, n],
             "v_r": pairs.v_robot[i, n]}
 
@@ -64,7 +65,7 @@ def explain_episode(policy: str, scenario: str, seed: int, mode: str, max_steps:
     config = WorldConfig(max_steps=max_steps)
     env, options = make_episode_env(scenario, seed, config)
     cfg = shield_config(mode)
-    filt = SafetyFilter(cfg, env.robot_config, config.dt)
+    filt = SafetyFilter(cfg, env.robot_config, config)
     dt = config.dt
     steps: list[dict[str, Any]] = []
     try:
@@ -87,7 +88,7 @@ def explain_episode(policy: str, scenario: str, seed: int, mode: str, max_steps:
                     continue
                 world, i = info["world"], info["robot_index"]
                 humans = world.human_obstacles()
-                c = closing_speeds(world.robots[i], humans, world.robot_velocity[i], cfg.d_min, dt)
+                c = closing_speeds(world.robots[i], humans, world.robot_velocity[i], WorldConfig().d_min, dt)
                 if c is None or c.robot <= CLOSING_TOL:
                     continue
                 prev, _, res = decided[a]

@@ -87,7 +87,7 @@ class ShieldedChase(Agent):
         super().__init__(robot_index)
         self.policy = ChaseAgent(robot_index, robot)
         self.shield = ShieldConfig(mode=mode)
-        self.filter = SafetyFilter(self.shield, robot or RobotConfig(), dt)
+        self.filter = SafetyFilter(self.shield, robot or RobotConfig(), WorldConfig(dt=dt))
         self.name = f"chase/{mode}"
 
     def act(self, observation: np.ndarray, info: dict[str, Any]) -> np.ndarray:
@@ -213,7 +213,7 @@ def run(policy: str, mode: str, scenario: str, seed: int, max_steps: int | None 
             agents[a].reset(seed=seed * 100 + i)
         obs, infos = env.reset(seed=seed, options=options)
         shield = agents[names[0]].shield
-        stats = {a: StepAnalysis(shield.d_min, config.dt) for a in names}
+        stats = {a: StepAnalysis(config.d_min, config.dt) for a in names}
         outcome = {a: {"reached": False, "steps_to_goal": None, "collision": False, "min_distance_truth": np.inf}
                    for a in names}
         while env.agents:

@@ -74,7 +74,7 @@ def main() -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cbf_gym.config import ShieldConfig
+    from cbf_gym.config import ShieldConfig, WorldConfig
 
     cfg = ShieldConfig()
     results = {name: run(faults) for name, faults in CASES.items()}
@@ -92,7 +92,7 @@ def main() -> None:
         axes[0].plot(t[:len(r["distance"])][hidden], np.asarray(r["distance"])[hidden], ".", color=line.get_color(),
                      ms=4)
         axes[1].plot(t[:len(r["age"])], cfg.lost_track_speed * np.asarray(r["age"]), label=name)
-    axes[0].axhline(cfg.d_min, color="k", ls="--", lw=1, label="D_min")
+    axes[0].axhline(WorldConfig().d_min, color="k", ls="--", lw=1, label="D_min")
     axes[0].set_ylim(0, 4)
     axes[0].set_ylabel("robot 0 to the human, segment model (m)")
     axes[0].set_title("true distance (dots: the human is hidden from the shield)", fontsize=10)

@@ -21,7 +21,7 @@ from cbf_gym.violations import closing_speeds
 from envs.mobile_cbf_v0 import parallel_env
 from shields import ParallelSafetyShield
 
-D_MIN = ShieldConfig().d_min
+D_MIN = WorldConfig().d_min
 #: Linearisation margin (m) allowed below D_min for the chase. The one-step prediction
 #: d + dt n^T J_P nu is exact for the platform's translation; the arm links swing at up to
 #: ~2.4 rad/s, and a link of ~0.4 m turning by 0.24 rad per step curves away from its tangent by

@@ -36,9 +36,9 @@ def test_a_trained_model_runs_through_the_shield_named_after_at():
 
     through = make_agent("ppo@threat", robot_index=1)
     assert through.name == "ppo@threat" and through.robot_index == 1
-    assert through.filter is not None and through.filter.config == shield_config("threat")
-    assert make_agent("ppo_shielded@none").filter is None
-    assert make_agent("ppo_shielded").filter is not None  # the shield it was trained with
+    assert through.shield is not None and through.shield.config == shield_config("threat")
+    assert make_agent("ppo_shielded@none").shield is None
+    assert make_agent("ppo_shielded").shield is not None  # the shield it was trained with
     for bad, message in (("ppo@nosuch", "unknown shield 'nosuch'"), ("paper@threat", "has its own QP"),
                          ("nosuch@threat", "unknown agent 'nosuch'")):
         with pytest.raises(ValueError, match=message):

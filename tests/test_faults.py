@@ -19,7 +19,7 @@ from envs.mobile_cbf_v0 import parallel_env
 from shields import ParallelSafetyShield, SafetyShield
 
 LIMITS = RobotConfig().action_limits
-D_MIN = ShieldConfig().d_min
+D_MIN = WorldConfig().d_min
 SHORT = WorldConfig(max_steps=30)
 MARGIN = 0.05  # m, the linearisation margin of tests/test_adversarial.py
 

@@ -21,7 +21,7 @@ import pytest
 
 from cbf_gym import _kernels as K
 from cbf_gym import geometry, kinematics, threat
-from cbf_gym.config import SHIELD_MODES, RobotConfig, ShieldConfig
+from cbf_gym.config import SHIELD_MODES, RobotConfig, ShieldConfig, WorldConfig
 from cbf_gym.kinematics import MobileManipulator
 from cbf_gym.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.safety_filter import PairGeometry, SafetyFilter, pair_geometry, with_margin
@@ -119,7 +119,12 @@ def test_kernel_constants_are_the_references():
     assert K.V_TOL == inspect.signature(threat.threat_index).parameters["v_tol"].default
     np.testing.assert_array_equal(K.SEGMENT_ENDPOINTS, kinematics.SEGMENT_ENDPOINTS)
     np.testing.assert_array_equal(K.OBJECT_SEGMENTS, kinematics.OBJECT_SEGMENTS)
-    assert tuple(K.MODE_CODES) == SHIELD_MODES
+    # The kernels branch on the codes of the one mode table, the same the numpy reference reads.
+    from cbf_gym.modes import BARRIER_CODES, MARGIN_CODES, PAIR_CODES
+
+    assert (K._CLOSEST, K._CLOSEST_THREATENED, K._NEAR, K._PER_BODY) == tuple(PAIR_CODES.values())
+    assert K._BLENDED == BARRIER_CODES["blended"]
+    assert (K._THREAT_DECAY, K._THREAT_MARGIN) == (MARGIN_CODES["threat_decay"], MARGIN_CODES["threat_margin"])
 
 
 def test_numpy_dot_probe_matches_a_fused_multiply_add():
@@ -204,7 +209,7 @@ def test_select_rows_matches_the_reference(mode):
 @pytest.mark.parametrize("mode", SHIELD_MODES)
 def test_dcbf_rows_match_the_reference(mode):
     cfg = ShieldConfig(mode=mode)
-    reference, compiled = SafetyFilter(cfg, ROBOT, DT, compiled=False), SafetyFilter(cfg, ROBOT, DT)
+    reference, compiled = SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT), compiled=False), SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT))
     for state, obstacles, nu_ref in _scenes(60, seed=4, margins=True):
         pairs = with_margin(pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX), obstacles, D_MIN, DT, K_MAX)
         rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
@@ -234,7 +239,7 @@ def _assert_results_equal(got, want) -> None:
 @pytest.mark.parametrize("margins", [False, True])
 def test_filter_matches_the_reference_in_every_mode(mode, margins):
     cfg = ShieldConfig(mode=mode, use_dclf=True)
-    reference, compiled = SafetyFilter(cfg, ROBOT, DT, compiled=False), SafetyFilter(cfg, ROBOT, DT)
+    reference, compiled = SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT), compiled=False), SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT))
     rng = np.random.default_rng(7)
     statuses, solved = set(), 0
     with warnings.catch_warnings():
@@ -253,7 +258,7 @@ def test_filter_matches_the_reference_in_every_mode(mode, margins):
 def test_filter_without_obstacles():
     state = MODEL.forward(np.zeros(10))
     for compiled in (False, True):
-        res = SafetyFilter(ShieldConfig(), ROBOT, DT, compiled=compiled)(state, ObstacleSet.empty(), np.ones(11))
+        res = SafetyFilter(ShieldConfig(), ROBOT, WorldConfig(dt=DT), compiled=compiled)(state, ObstacleSet.empty(), np.ones(11))
         assert res.rows.shape == (0, 2) and np.isinf(res.object_distance).all() and not res.k_bar.any()
         np.testing.assert_array_equal(res.action, np.ones(11))
 
@@ -261,7 +266,7 @@ def test_filter_without_obstacles():
 def test_filter_is_deterministic_and_keeps_one_signature_per_kernel():
     # Read-only, writable and strided arrays all use the one compiled signature of each kernel.
     (state, obstacles, nu_ref), = _scenes(1, seed=8, margins=True)
-    filt = SafetyFilter(ShieldConfig(mode="blend"), ROBOT, DT)
+    filt = SafetyFilter(ShieldConfig(mode="blend"), ROBOT, WorldConfig(dt=DT))
     first = filt(state, obstacles, nu_ref)
     frozen = [np.array(getattr(obstacles, f)) for f in ("c", "d", "vc", "vd")]
     for a in frozen:
@@ -287,7 +292,7 @@ def test_non_finite_obstacle_raises_the_same_error(bad, compiled):
     c[0, 1] = bad
     broken = ObstacleSet(c, obstacles.d, obstacles.vc, obstacles.vd, obstacles.body, obstacles.kind)
     with pytest.raises(ValueError, match="pair_geometry: an obstacle segment contains NaN or inf"):
-        SafetyFilter(ShieldConfig(), ROBOT, DT, compiled=compiled)(state, broken, nu_ref)
+        SafetyFilter(ShieldConfig(), ROBOT, WorldConfig(dt=DT), compiled=compiled)(state, broken, nu_ref)
 
 
 @pytest.mark.parametrize("mode", SHIELD_MODES)
@@ -299,4 +304,4 @@ def test_non_finite_obstacle_velocity_raises_the_same_error(mode, compiled):
     v = np.array([[np.nan, 0.0, 0.0]])
     obstacles = ObstacleSet(p[None], p[None], v, v, np.zeros(1, dtype=int), np.zeros(1, dtype=int))
     with pytest.raises(ValueError, match="obstacle_velocity contains NaN or inf"):
-        SafetyFilter(ShieldConfig(mode=mode), ROBOT, DT, compiled=compiled)(state, obstacles, np.zeros(11))
+        SafetyFilter(ShieldConfig(mode=mode), ROBOT, WorldConfig(dt=DT), compiled=compiled)(state, obstacles, np.zeros(11))

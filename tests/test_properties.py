@@ -29,7 +29,7 @@ import pytest
 from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
-from cbf_gym.config import SHIELD_MODES, RobotConfig, ShieldConfig
+from cbf_gym.config import SHIELD_MODES, RobotConfig, ShieldConfig, WorldConfig
 from cbf_gym.geometry import segment_distance
 from cbf_gym.kinematics import MobileManipulator
 from cbf_gym.limits import action_bounds
@@ -301,7 +301,7 @@ def filter_cases(draw):
 def test_safety_filter_ok_means_every_row_holds(case):
     state, obstacles, nu_ref, mode = case
     cfg = ShieldConfig(mode=mode)
-    filt = SafetyFilter(cfg, ROBOT, 0.1)
+    filt = SafetyFilter(cfg, ROBOT)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = filt(state, obstacles, nu_ref)
@@ -314,9 +314,9 @@ def test_safety_filter_ok_means_every_row_holds(case):
     # The rows the filter solved against, rebuilt from the same steps.
     barrier = None
     if obstacles.size:
-        pairs = pair_geometry(state, obstacles, nu_ref, cfg.d_min, 0.1, cfg.k_max)
+        pairs = pair_geometry(state, obstacles, nu_ref, WorldConfig().d_min, 0.1, cfg.k_max)
         if obstacles.has_margin:
-            pairs = with_margin(pairs, obstacles, cfg.d_min, 0.1, cfg.k_max)
+            pairs = with_margin(pairs, obstacles, WorldConfig().d_min, 0.1, cfg.k_max)
         rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
         np.testing.assert_array_equal(rows, res.rows)
         barrier = filt._barrier(pairs, rows, state)
@@ -347,9 +347,9 @@ def test_a_lost_track_margin_tightens_every_row_by_its_worst_case(state, distanc
                        np.zeros(1, dtype=int))
     lost = ObstacleSet(base.c, base.d, base.vc, base.vd, base.body, base.kind, np.array([margin]), np.array([2.0]))
     cfg = ShieldConfig(mode="proximity")
-    filt = SafetyFilter(cfg, ROBOT, 0.1)
-    pairs = pair_geometry(state, base, np.zeros(11), cfg.d_min, 0.1, cfg.k_max)
-    worst = with_margin(pairs, lost, cfg.d_min, 0.1, cfg.k_max)
+    filt = SafetyFilter(cfg, ROBOT)
+    pairs = pair_geometry(state, base, np.zeros(11), WorldConfig().d_min, 0.1, cfg.k_max)
+    worst = with_margin(pairs, lost, WorldConfig().d_min, 0.1, cfg.k_max)
     rows = select_rows(pairs.distance, pairs.k, base.body, cfg)
     fresh, stale = filt._barrier(pairs, rows, state), filt._barrier(worst, rows, state)
     np.testing.assert_array_equal(fresh.G, stale.G)

@@ -23,7 +23,7 @@ from shields import DEFAULT_MODE, SafetyShield
 ROBOT = RobotConfig()
 MODEL = MobileManipulator(ROBOT)
 DT = 0.1
-D_MIN = ShieldConfig().d_min
+D_MIN = WorldConfig().d_min
 PER_BODY_MODES = ("per_body", "per_body_gamma", "per_body_margin")
 
 
@@ -85,7 +85,10 @@ def test_per_body_without_threat_is_one_row_per_near_body():
 
 
 def test_per_body_no_obstacles_and_every_mode_has_a_selector():
-    assert set(SELECTORS) == set(SHIELD_MODES)
+    from cbf_gym.modes import MODES, PAIR_CODES
+
+    assert set(SELECTORS) == set(PAIR_CODES)
+    assert {m.pairs for m in MODES.values()} <= set(SELECTORS) and set(MODES) == set(SHIELD_MODES)
     empty = np.zeros((4, 0))
     assert select_rows(empty, empty, np.zeros(0, dtype=int), ShieldConfig(mode="per_body")).shape == (0, 2)
 
@@ -156,12 +159,12 @@ def _segment_model_distance(q: np.ndarray, obstacles: ObstacleSet) -> np.ndarray
 
 def _rowed_bodies(mode: str) -> set[int]:
     obstacles = _pincer(PINCER_POS, PINCER_VEL)
-    res = SafetyFilter(ShieldConfig(mode=mode), ROBOT, DT)(MODEL.forward(np.zeros(10)), obstacles, np.zeros(11))
+    res = SafetyFilter(ShieldConfig(mode=mode), ROBOT, WorldConfig(dt=DT))(MODEL.forward(np.zeros(10)), obstacles, np.zeros(11))
     return set(obstacles.body[res.rows[:, 1]].tolist())
 
 
 def _integrate_pincer(mode: str, steps: int = 40) -> tuple[np.ndarray, list[str]]:
-    filt = SafetyFilter(ShieldConfig(mode=mode), ROBOT, DT)
+    filt = SafetyFilter(ShieldConfig(mode=mode), ROBOT, WorldConfig(dt=DT))
     q, pos = np.zeros(10), PINCER_POS.copy()
     closest, status = np.full(2, np.inf), []
     for _ in range(steps):  # 4 s: the humans pass each other beside the platform

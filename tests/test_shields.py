@@ -70,7 +70,7 @@ def test_charging_policy_stops_short_of_d_min():
     the platform's translation; the human's swaying limbs move a few centimetres per step, so we
     allow 0.05 m below D_min.
     """
-    d_min = ShieldConfig().d_min
+    d_min = WorldConfig().d_min
     base = gym.make("MobileCBF-v0", co_agent=None, scenario=_standing_human_scenario(),
                     world_config=WorldConfig(max_steps=80))
     env = SafetyShield(base, mode="threat")
@@ -161,6 +161,6 @@ def test_segment_distance_of_the_safe_step_matches_the_rows():
     kp = model.forward(q1).keypoints
     seg = segment_distance(kp[SEGMENT_ENDPOINTS[:4, 0]], kp[SEGMENT_ENDPOINTS[:4, 1]], c, d)
     d0 = 1.0 - 0.4
-    promised = d0 - cfg.gamma * (d0 - cfg.d_min)
+    promised = d0 - cfg.gamma * (d0 - WorldConfig().d_min)
     assert res.status == "ok" and res.intervened
     assert seg.distance.min() >= promised - 5e-3  # second-order terms of one 0.1 s step

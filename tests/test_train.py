@@ -48,7 +48,7 @@ def test_unshielded_training_saves_a_loadable_model(tmp_path, algo):
     assert saved["shield"] == "none" and saved["steps_per_second"] > 0
     assert (tmp_path / "run" / "monitor" / "0.monitor.csv").is_file()
     agent = make_agent(f"sb3:{out}/model.zip")
-    assert agent.filter is None
+    assert agent.shield is None
     rows = run_episode(f"sb3:{out}/model.zip", "random", 10_000, max_steps=5)["rows"]
     assert len(rows) == 2 and all(r["seed"] == 10_000 for r in rows)
     with pytest.raises(ValueError, match="model.zip"):  # an observation of another env layout
@@ -76,10 +76,10 @@ class RecordingFilter(SafetyFilter):
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_shielded_training_applies_only_safe_actions(tmp_path, monkeypatch, algo):
-    import shields.safety_shield
+    import cbf_gym.shield
 
     RecordingFilter.log = []
-    monkeypatch.setattr(shields.safety_shield, "SafetyFilter", RecordingFilter)
+    monkeypatch.setattr(cbf_gym.shield, "SafetyFilter", RecordingFilter)
     recorder = InfoRecorder()
     # the dense scenario (8 humans) and a random early policy: the shield has work to do
     config, out = _train(tmp_path, "--algo", algo, "--shield", "threat", "--scenario", "dense", "--co-agent", "none",
@@ -100,7 +100,7 @@ def test_shielded_training_applies_only_safe_actions(tmp_path, monkeypatch, algo
     assert audit["unsafe_applied"] == 0 and audit["steps"] == len(infos)
     assert sum(audit["status"].values()) == len(infos)
     agent = make_agent(f"sb3:{out}")  # a folder holding model.zip
-    assert agent.filter is not None and agent.filter.config.mode == "threat"
+    assert agent.shield is not None and agent.shield.config.mode == "threat"
     rows = run_episode(f"sb3:{out}/model.zip", "random", 10_001, max_steps=5)["rows"]
     assert len(rows) == 2
 
@@ -206,8 +206,8 @@ def test_committed_models_act_by_name():
         agent = make_agent(name, robot_index=1)
         action = agent.act(obs["robot_1"], infos["robot_1"])
         assert action.shape == (11,) and np.all(np.isfinite(action))
-        assert np.all(np.abs(action) <= agent.limits + 1e-9)
-        assert (agent.filter is None) == (agent.config["shield"] == "none")
+        assert np.all(np.abs(action) <= env.robot_config.action_limits + 1e-9)  # the world's limits
+        assert (agent.shield is None) == (agent.config["shield"] == "none")
     env.close()
 
 
@@ -281,7 +281,7 @@ def test_residual_training_runs_and_its_zero_policy_is_the_nominal_controller(tm
     # (unshielded: compared with the nominal agent itself).
     model, _, _ = load_model(f"{out}/model.zip")
     model.predict = lambda obs, deterministic=True: (np.zeros(11, np.float32), None)
-    if agent.filter is None:
+    if agent.shield is None:
         ours = run_episode(f"sb3:{out}/model.zip", "paper", 0, max_steps=40)["rows"]
         ref = run_episode("nominal", "paper", 0, max_steps=40)["rows"]
         for a, b in zip(ours, ref):
@@ -324,7 +324,9 @@ def test_threat_features_match_a_pair_by_pair_computation():
     world = infos["robot_0"]["world"]
     state = world.robots[0]
     nu = np.linspace(-1.0, 1.0, 11)  # any reference velocity
-    feats = threat_features(world, 0, nu).reshape(4, 6)
+    from cbf_gym.shield import Shield
+
+    feats = threat_features(Shield(), world, 0, nu).reshape(4, 6)
     obstacles = world.obstacles(0, include_robots=True)
     kp, kv = state.keypoints, state.keypoint_jacobians @ nu
     yaw = state.q[2]
