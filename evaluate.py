@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from cbf_gym.config import WorldConfig
-from cbf_gym.metrics import aggregate, episode_metrics
+from cbf_gym.metrics import ContactConfig, aggregate, contact_metrics, episode_metrics
 from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
 
 __all__ = ["make_episode_env", "make_episode_agents", "run_episode", "parse_seeds", "evaluate", "main"]
@@ -88,18 +88,26 @@ def make_episode_agents(agent_name: str, names: list[str], seed: int) -> dict:
 
 
 def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None = None,
-                video: bool = False, env_kwargs: dict | None = None) -> dict[str, Any]:
-    """Run one episode with ``agent_name`` on every robot; metrics rows and traces."""
+                video: bool = False, env_kwargs: dict | None = None, agents: dict | None = None,
+                contact: ContactConfig = ContactConfig()) -> dict[str, Any]:
+    """Run one episode with ``agent_name`` on every robot; metrics rows and traces.
+
+    ``agents`` (``{robot name: Agent}``, already reset) replaces the agents built from ``agent_name``
+    (which then only labels the rows). At every human contact step (ground truth at most the collision
+    margin) the world's closest points give the robot's approach speed (:meth:`envs.world.World.human_contact`),
+    reduced to ``contact_robot_caused`` / ``contact_robot_speed`` by :func:`cbf_gym.metrics.contact_metrics`.
+    """
     config = WorldConfig(max_steps=max_steps) if max_steps else WorldConfig()
     env, options = make_episode_env(scenario, seed, config, render_mode="rgb_array" if video else None,
                                     **(env_kwargs or {}))
     try:
         names = list(env.possible_agents)
-        agents = make_episode_agents(agent_name, names, seed)
+        if agents is None:
+            agents = make_episode_agents(agent_name, names, seed)
         obs, infos = env.reset(seed=seed, options=options)
         trace = {a: {k: [] for k in ("distances", "min_distance", "min_distance_truth", "robot_distance_truth", "goal_distance",
                                      "collision", "platform_xy", "robot_speed", "step_time", "intervened",
-                                     "correction", "status")} for a in names}
+                                     "correction", "status", "approach_speed")} for a in names}
         frames = [env.render()] if video else []
         while env.agents:
             actions = {}
@@ -124,6 +132,11 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
                 tr["robot_distance_truth"].append(info["min_distance_robot_truth"])
                 tr["goal_distance"].append(info["goal_distance"])
                 tr["collision"].append(info["collision"])
+                speed = np.nan
+                if info["min_distance_truth"] <= config.collision_margin:  # a human contact (not a robot-robot one)
+                    touch = env.world.human_contact(i)
+                    speed = touch.robot_approach_speed if touch is not None else np.nan
+                tr["approach_speed"].append(speed)
                 tr["platform_xy"].append(state.q[:2].tolist())
                 tr["robot_speed"].append(float(np.linalg.norm(state.keypoint_jacobians @ world.robot_velocity[i],
                                                               axis=1).max()))
@@ -143,6 +156,7 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
             metrics["min_distance_robot_truth"] = float(robot_truth.min()) if robot_truth.size else float("inf")
             metrics["collision_robot"] = bool(np.any(robot_truth <= config.collision_margin))
             metrics["collision_human"] = bool(np.any(np.asarray(tr["min_distance_truth"]) <= config.collision_margin))
+            metrics.update(contact_metrics(np.asarray(tr["approach_speed"]), contact))
             rows.append({"agent": agent_name, "scenario": scenario, "seed": seed, "robot": i, **metrics})
         return {"rows": rows, "trace": trace, "frames": frames}
     finally:
@@ -167,10 +181,11 @@ def _fmt(value: Any, digits: int = 3) -> str:
 
 def summary_table(rows: list[dict]) -> str:
     """Markdown table aggregated over seeds, per agent and robot."""
-    header = ("| agent | robot | episodes | success | collision | with a human | violation | mean steps to goal | "
-              "min dist (model) | min dist (truth) | intervention | QP infeasible | step ms (median) | "
-              "step ms (p99) |")
-    lines = [header, "|" + "---|" * 14]
+    header = ("| agent | robot | episodes | success | collision | with a human | robot-caused | "
+              "robot speed at contact (max, m/s) | violation | "
+              "mean steps to goal | min dist (model) | min dist (truth) | intervention | QP infeasible | "
+              "step ms (median) | step ms (p99) |")
+    lines = [header, "|" + "---|" * 16]
     agents = list(dict.fromkeys(r["agent"] for r in rows))
     robots = sorted({r["robot"] for r in rows})
     for agent in agents:
@@ -181,7 +196,9 @@ def summary_table(rows: list[dict]) -> str:
             g = aggregate(sel)
             lines.append(
                 f"| {agent} | {robot} | {g['episodes']} | {_fmt(g['success_rate'], 2)} | "
-                f"{_fmt(g['collision_rate'], 2)} | {_fmt(g['human_collision_rate'], 2)} | {_fmt(g['violation_rate'], 2)} | "
+                f"{_fmt(g['collision_rate'], 2)} | {_fmt(g['human_collision_rate'], 2)} | "
+                f"{_fmt(g['robot_caused_contact_rate'], 2)} | {_fmt(g['contact_robot_speed_max'], 2)} | "
+                f"{_fmt(g['violation_rate'], 2)} | "
                 f"{_fmt(g['mean_steps_to_goal'], 1)} | {_fmt(g['min_distance'])} | "
                 f"{_fmt(g['min_distance_truth'])} | {_fmt(g['intervention_rate'], 2)} | "
                 f"{g['qp_infeasible_steps']} | {_fmt(g['step_time_ms_median'], 2)} | "

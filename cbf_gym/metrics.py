@@ -4,7 +4,14 @@ Per robot and episode: reached, steps and seconds to goal, path length, min
 distance (segment model) and min ground-truth distance, steps below D_min,
 collision, ISO/TS 15066 protective-separation violations, shield
 intervention rate and mean correction, QP infeasible steps, controller time
-per step (median, p99).
+per step (median, p99); who caused a human contact (:func:`contact_metrics`).
+
+Step count convention: every per-step array holds one entry per action, the
+state *after* that action, so entry ``i`` is step ``i + 1`` and step N is the
+state after N actions (``t = N dt``). The reset state (step 0) is not in the
+arrays. ``steps_to_goal`` is the first step N whose state is within the goal
+tolerance, so an episode that ends on reaching the goal has ``steps_to_goal``
+equal to its number of entries, and ``seconds_to_goal = steps_to_goal * dt``.
 """
 
 from __future__ import annotations
@@ -13,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ISOConfig", "protective_separation", "episode_metrics", "aggregate"]
+__all__ = ["ISOConfig", "ContactConfig", "protective_separation", "contact_metrics", "episode_metrics", "aggregate"]
 
 
 @dataclass(frozen=True)
@@ -31,6 +38,44 @@ class ISOConfig:
     z_r: float = 0.02  # m, robot position uncertainty (assumed)
 
 
+@dataclass(frozen=True)
+class ContactConfig:
+    """Who caused a human contact (spec section 5).
+
+    A contact is robot-caused when the robot's closest point moved towards the
+    human faster than ``robot_caused_speed`` at a contact step; a robot at
+    rest or retreating when a faster human reaches it did not cause the
+    contact (passive safety, Bouraine and Fraichard; human-robot-gym's
+    critical contacts).
+    """
+
+    robot_caused_speed: float = 0.05  # m/s, velocity component towards the human (spec section 5)
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.robot_caused_speed) and self.robot_caused_speed >= 0):
+            raise ValueError(f"ContactConfig.robot_caused_speed={self.robot_caused_speed!r}: must be a finite "
+                             "number >= 0 (m/s)")
+
+
+def contact_metrics(approach_speed: np.ndarray, cfg: ContactConfig = ContactConfig()) -> dict:
+    """``contact_robot_caused`` and ``contact_robot_speed`` of one robot-episode.
+
+    ``approach_speed`` has one entry per step: at a human contact step
+    (ground-truth distance at most the collision margin) the robot's closest
+    point's velocity component towards the human (m/s,
+    :attr:`envs.world.HumanContact.robot_approach_speed`), NaN at every other
+    step. ``contact_robot_caused`` is true when some contact step's component
+    exceeds ``cfg.robot_caused_speed``; ``contact_robot_speed`` is the
+    component at the first contact step, None without a contact.
+    """
+    speed = np.asarray(approach_speed, dtype=float).reshape(-1)
+    contact = ~np.isnan(speed)
+    if not contact.any():
+        return {"contact_robot_caused": False, "contact_robot_speed": None}
+    return {"contact_robot_caused": bool(np.any(speed[contact] > cfg.robot_caused_speed)),
+            "contact_robot_speed": float(speed[np.flatnonzero(contact)[0]])}
+
+
 def protective_separation(v_r: np.ndarray, cfg: ISOConfig = ISOConfig()) -> np.ndarray:
     """:math:`S_p` (m) for robot speeds ``v_r`` (m/s); stopping distance :math:`S_s = v_r T_s / 2`."""
     v_r = np.asarray(v_r, dtype=float)
@@ -43,11 +88,15 @@ def episode_metrics(*, dt: float, d_min: float, goal_distance: np.ndarray, goal_
                     platform_xy: np.ndarray, robot_speed: np.ndarray, step_time: np.ndarray,
                     intervened: np.ndarray | None = None, correction: np.ndarray | None = None,
                     qp_status: list[str] | None = None, iso: ISOConfig = ISOConfig()) -> dict:
-    """Metrics of one robot over one episode; every array has one entry per step."""
+    """Metrics of one robot over one episode; every array has one entry per step, after each action.
+
+    ``steps_to_goal`` counts actions (the module's step convention): the
+    goal reached after the first action is step 1, not 0.
+    """
     goal_distance = np.asarray(goal_distance, dtype=float)
     reached_at = np.flatnonzero(goal_distance < goal_tolerance)
     reached = bool(reached_at.size)
-    steps_to_goal = int(reached_at[0]) if reached else None
+    steps_to_goal = int(reached_at[0]) + 1 if reached else None  # entry i is step i + 1
     steps = int(min_distance.size)
     path = float(np.linalg.norm(np.diff(np.asarray(platform_xy), axis=0), axis=1).sum()) if steps > 1 else 0.0
     sp = protective_separation(robot_speed, iso)
@@ -79,7 +128,11 @@ def episode_metrics(*, dt: float, d_min: float, goal_distance: np.ndarray, goal_
 
 
 def aggregate(rows: list[dict]) -> dict:
-    """Success, collision and violation rates and mean time to goal (successful episodes) over rows."""
+    """Success, collision and violation rates and mean time to goal (successful episodes) over rows.
+
+    ``robot_caused_contact_rate`` is the fraction of rows (robot-episodes) with a robot-caused human
+    contact (:func:`contact_metrics`; rows without the key count as none).
+    """
     if not rows:
         return {}
     reached = [r for r in rows if r["reached"]]
@@ -88,6 +141,9 @@ def aggregate(rows: list[dict]) -> dict:
         "success_rate": len(reached) / len(rows),
         "collision_rate": float(np.mean([r["collision"] for r in rows])),
         "human_collision_rate": float(np.mean([r.get("collision_human", r["collision"]) for r in rows])),
+        "robot_caused_contact_rate": float(np.mean([bool(r.get("contact_robot_caused", False)) for r in rows])),
+        "contact_robot_speed_max": max(speeds) if (speeds := [r["contact_robot_speed"] for r in rows
+                                                              if r.get("contact_robot_speed") is not None]) else None,
         "violation_rate": float(np.mean([r["violation_steps"] > 0 for r in rows])),
         "violation_steps_mean": float(np.mean([r["violation_steps"] for r in rows])),
         "mean_steps_to_goal": float(np.mean([r["steps_to_goal"] for r in reached])) if reached else None,

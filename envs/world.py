@@ -33,7 +33,7 @@ from cbf_gym.scenarios import Scenario
 from envs.humans import SKELETON_SEGMENTS, MocapHuman, link_aabbs
 from envs.shape_bounds import LinkFeatures, link_features, link_pair_bounds, tighten_with_boxes
 
-__all__ = ["World", "WorldSnapshot", "GROUND_TRUTH_RANGE"]
+__all__ = ["World", "WorldSnapshot", "HumanContact", "GROUND_TRUTH_RANGE"]
 
 #: Ground-truth distances are searched up to this range (m); farther reads as inf.
 GROUND_TRUTH_RANGE = 3.0
@@ -184,6 +184,39 @@ class WorldSnapshot:
                             lambda: ObstacleSet.concatenate([humans, self.robot_obstacles(robot_index)]))
 
 
+@dataclass(frozen=True, eq=False)
+class HumanContact:
+    """The closest pair of points between one robot and the humans, from PyBullet (ground truth).
+
+    Attributes:
+        distance: ``getClosestPoints`` distance (m); 0 or less is a contact (negative: penetration depth).
+        human: Index of the human.
+        robot_link: PyBullet link of the robot that carries ``robot_point``.
+        robot_point: Closest point on the robot's collision shape, world frame, shape (3,) (m).
+        human_point: Closest point on the human's collision shape, shape (3,) (m).
+        direction: Unit vector from the robot towards the human, shape (3,): PyBullet's contact normal
+            reversed (``contactNormalOnB`` points from the human, body B, to the robot), which stays
+            defined in a penetration, where ``human_point - robot_point`` points the other way.
+        robot_point_velocity: Velocity of the robot's material point at ``robot_point`` over the last
+            step (m/s), shape (3,): its displacement from the previous step's pose of ``robot_link`` to
+            this step's, divided by ``dt``. What the robot actually did (the applied action integrated by
+            :func:`~cbf_gym.kinematics.integrate`, joint-position clipping included); zeros at reset.
+    """
+
+    distance: float
+    human: int
+    robot_link: int
+    robot_point: np.ndarray
+    human_point: np.ndarray
+    direction: np.ndarray
+    robot_point_velocity: np.ndarray
+
+    @property
+    def robot_approach_speed(self) -> float:
+        """The robot point's velocity component towards the human, ``robot_point_velocity . direction`` (m/s)."""
+        return float(self.robot_point_velocity @ self.direction)
+
+
 class World:
     """PyBullet world built from a :class:`~cbf_gym.scenarios.Scenario`."""
 
@@ -309,6 +342,7 @@ class World:
         self.step_count = 0
         self.time = 0.0
         self.q = np.stack([self._start_q(spec) for spec in self.scenario.robots])
+        self.q_previous = self.q.copy()  # the robots' q one step ago (at reset: the start)
         self.nu = np.zeros((self.n_robots, self.robot_config.action_limits.size))
         # Two past observations of the humans give the first velocity estimate.
         previous = self._observe_humans(-self.config.dt)
@@ -344,7 +378,7 @@ class World:
         """Apply joint-velocity actions (R, 11), already within limits, for one period."""
         dt = self.config.dt
         self.nu = np.asarray(actions, dtype=float).reshape(self.n_robots, -1).copy()
-        previous = self.q
+        previous = self.q_previous = self.q
         self.q = np.stack([integrate(q, nu, dt, self.robot_config) for q, nu in zip(self.q, self.nu)])
         self.step_count += 1
         self.time = self.step_count * dt
@@ -441,6 +475,50 @@ class World:
                 if point[8] < best:
                     best = point[8]
         return best
+
+    def human_contact(self, robot_index: int, max_range: float = GROUND_TRUTH_RANGE) -> HumanContact | None:
+        """The closest points between robot ``robot_index`` and any human, or None if none within ``max_range``.
+
+        Whole-body ``getClosestPoints`` between the robot and each humanoid (the query that
+        :meth:`ground_truth` reproduces by branch and bound, so ``distance`` equals its first value); meant
+        for the rare steps that need the points (a contact), not for every step. The robot point's velocity
+        is its displacement over the last step (:class:`HumanContact`): the point is fixed in its link's frame
+        at this step, and the link is posed at the previous step's q to find where that point was.
+        """
+        if not self.humans:
+            return None
+        body = self._pose_robot(robot_index)
+        best = None
+        for n, human in enumerate(self.humans):
+            for point in p.getClosestPoints(body, human.body, max_range, physicsClientId=self.client):
+                if best is None or point[8] < best[0][8]:
+                    best = (point, n)
+        if best is None:
+            return None
+        point, n = best
+        link = int(point[3])
+        robot_point = np.asarray(point[5], dtype=float)
+        frame_now = self._link_frame(body, link)
+        local = frame_now[:3, :3].T @ (robot_point - frame_now[:3, 3])
+        set_robot_state(self.client, body, self.q_previous[robot_index], self.robot_joints)
+        frame_before = self._link_frame(body, link)
+        self._robot_posed[robot_index] = False  # posed at the current step again when next needed
+        before = frame_before[:3, :3] @ local + frame_before[:3, 3]
+        normal = np.asarray(point[7], dtype=float)  # on B (the human), pointing towards A (the robot)
+        return HumanContact(float(point[8]), n, link, robot_point, np.asarray(point[6], dtype=float), -normal,
+                            (robot_point - before) / self.config.dt)
+
+    def _link_frame(self, body: int, link: int) -> np.ndarray:
+        """World pose (4, 4) of a link's URDF frame (link -1: the base) as PyBullet has it posed now."""
+        if link < 0:
+            position, orientation = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+        else:
+            position, orientation = p.getLinkState(body, link, computeForwardKinematics=True,
+                                                   physicsClientId=self.client)[4:6]
+        frame = np.eye(4)
+        frame[:3, :3] = np.asarray(p.getMatrixFromQuaternion(orientation)).reshape(3, 3)
+        frame[:3, 3] = position
+        return frame
 
     # -- lifetime -------------------------------------------------------------
     @property
