@@ -23,9 +23,12 @@ from __future__ import annotations
 
 import bisect
 import functools
+import hashlib
 import json
 import math
 import os
+import re
+import tempfile
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -43,6 +46,7 @@ __all__ = [
     "ClipPose",
     "MocapClip",
     "MocapHuman",
+    "humanoid_urdf",
     "link_aabbs",
 ]
 
@@ -102,6 +106,43 @@ SKELETON_SEGMENTS: tuple[tuple[int, int], ...] = (
 )
 _SEG_A = np.array([a for a, _ in SKELETON_SEGMENTS])
 _SEG_B = np.array([b for _, b in SKELETON_SEGMENTS])
+
+
+#: A ``<joint ... type="spherical" ...>`` opening tag of humanoid.urdf (none of them has an ``<axis>``).
+_SPHERICAL_JOINT = re.compile(r'(<joint\b[^>]*\btype\s*=\s*"spherical"[^>]*>)')
+
+
+def humanoid_urdf(source: str | None = None, cache_dir: str | None = None) -> str:
+    """Path of ``pybullet_data``'s humanoid.urdf with an explicit axis on each spherical joint.
+
+    The file's eight spherical joints have no ``<axis>``; PyBullet's URDF parser then prints two lines per
+    joint and load (``b3Warning ... urdfdom: no axis element for Joint, defaulting to (1,0,0)``) straight to
+    the C-level stdout, about 100 lines over a run's progress bar. The copy adds exactly that default,
+    ``<axis xyz="1 0 0" />`` (a spherical joint does not use it), and changes nothing else (trailing NUL
+    bytes of the shipped file dropped), so the loaded body is the same while PyBullet's other messages and
+    errors still surface. Written once per content (name keyed by its hash) to ``cache_dir`` (default
+    ``$TMPDIR/cbf_gym_urdf``), atomically.
+
+    Args:
+        source: The URDF to copy (default ``pybullet_data``'s ``humanoid/humanoid.urdf``).
+        cache_dir: Where to write the copy.
+
+    Raises:
+        FileNotFoundError: ``source`` does not exist.
+    """
+    source = source or os.path.join(pybullet_data.getDataPath(), "humanoid", "humanoid.urdf")
+    with open(source, encoding="utf-8") as f:  # raises FileNotFoundError naming the path
+        text = f.read().rstrip("\0")
+    text = _SPHERICAL_JOINT.sub(r'\1<axis xyz="1 0 0" />', text)
+    cache_dir = os.path.abspath(cache_dir or os.path.join(tempfile.gettempdir(), "cbf_gym_urdf"))
+    path = os.path.join(cache_dir, f"humanoid_{hashlib.sha256(text.encode()).hexdigest()[:16]}.urdf")
+    if not os.path.exists(path):
+        os.makedirs(cache_dir, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=cache_dir, suffix=".tmp")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)  # concurrent processes never read a half file
+    return path
 
 
 def link_aabbs(client_id: int, body: int, links: tuple[int, ...]) -> np.ndarray:
@@ -336,7 +377,7 @@ class MocapHuman:
         self._length_scale = self.scale / CLIP_SCALE
         #: Horizontal distance of one gait cycle at this scale (m).
         self.distance_per_cycle = self.clip.distance_per_cycle * self._length_scale
-        urdf = os.path.join(pybullet_data.getDataPath(), "humanoid", "humanoid.urdf")
+        urdf = humanoid_urdf()
         self._body: int | None = p.loadURDF(urdf, [0.0, 0.0, 0.0], useFixedBase=True, globalScaling=self.scale,
                                             flags=p.URDF_MAINTAIN_LINK_ORDER, physicsClientId=self.client)
         self._memo: dict[float, _Pose] = {}

@@ -329,3 +329,65 @@ def test_creating_and_removing_humans_leaks_nothing(client: int) -> None:
         cid = p.connect(p.DIRECT)
         MocapHuman(cid, straight()).update(1.0)
         p.disconnect(cid)
+
+
+def test_loading_the_world_prints_nothing(capfd) -> None:
+    """The URDF parser's chatter (``b3Warning ... no axis element for Joint``) no longer reaches fd 1 or 2."""
+    from cbf_gym.scenarios import get_scenario
+    from envs.world import World
+
+    capfd.readouterr()
+    world = World(get_scenario("paper"))
+    world.reset()
+    world.ground_truth(0)
+    world.close()
+    out, err = capfd.readouterr()
+    assert out == "" and err == ""
+
+
+def test_the_quiet_humanoid_is_the_shipped_one(client: int) -> None:
+    """The copy with explicit spherical-joint axes loads the same body: joints, links and poses as the
+    shipped file (both loaded here side by side)."""
+    import os
+
+    import pybullet_data
+
+    from envs.humans import humanoid_urdf
+
+    shipped = os.path.join(pybullet_data.getDataPath(), "humanoid", "humanoid.urdf")
+    bodies = [p.loadURDF(path, useFixedBase=True, globalScaling=0.25, flags=p.URDF_MAINTAIN_LINK_ORDER,
+                         physicsClientId=client) for path in (shipped, humanoid_urdf())]
+    n = p.getNumJoints(bodies[0], physicsClientId=client)
+    assert n == p.getNumJoints(bodies[1], physicsClientId=client) == 15
+    for j in range(n):
+        assert p.getJointInfo(bodies[0], j, physicsClientId=client) == p.getJointInfo(bodies[1], j,
+                                                                                          physicsClientId=client)
+        shapes = [[shape[1:] for shape in p.getCollisionShapeData(body, j, physicsClientId=client)]
+                  for body in bodies]  # (shape[0] is the body id)
+        assert shapes[0] == shapes[1]
+    for body in bodies:  # the same random pose of every joint
+        rng_body = np.random.default_rng(0)
+        for j in range(n):
+            kind = p.getJointInfo(body, j, physicsClientId=client)[2]
+            if kind == p.JOINT_SPHERICAL:
+                quat = rng_body.normal(size=4)
+                p.resetJointStateMultiDof(body, j, (quat / np.linalg.norm(quat)).tolist(), physicsClientId=client)
+            elif kind == p.JOINT_REVOLUTE:
+                p.resetJointState(body, j, float(rng_body.uniform(-1, 1)), physicsClientId=client)
+    for j in range(n):
+        a = p.getLinkState(bodies[0], j, computeForwardKinematics=True, physicsClientId=client)
+        b = p.getLinkState(bodies[1], j, computeForwardKinematics=True, physicsClientId=client)
+        np.testing.assert_array_equal(np.concatenate([np.ravel(x) for x in a[:6]]),
+                                      np.concatenate([np.ravel(x) for x in b[:6]]))
+    for body in bodies:
+        p.removeBody(body, physicsClientId=client)
+
+
+def test_a_missing_urdf_still_raises(client: int, tmp_path) -> None:
+    """PyBullet's own errors surface: loading a file that is not there raises, and so does the copy."""
+    from envs.humans import humanoid_urdf
+
+    with pytest.raises(p.error):
+        p.loadURDF(str(tmp_path / "missing.urdf"), physicsClientId=client)
+    with pytest.raises(FileNotFoundError, match="missing.urdf"):
+        humanoid_urdf(source=str(tmp_path / "missing.urdf"), cache_dir=str(tmp_path))
