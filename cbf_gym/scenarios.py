@@ -32,7 +32,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from cbf_gym.config import RobotConfig
+from cbf_gym.config import RobotConfig, WorldConfig
 
 __all__ = [
     "RobotSpec",
@@ -42,6 +42,8 @@ __all__ = [
     "LOOP_MODES",
     "CLIPS",
     "ROBOT_CLEARANCE_RADIUS",
+    "HUMAN_REACH",
+    "HUMAN_START_MARGIN",
     "ARENA_HALF_SIZE",
     "TRAIN_SEEDS",
     "TEST_SEEDS",
@@ -50,6 +52,7 @@ __all__ = [
     "crossing_scenario",
     "dense_scenario",
     "make_random_scenario",
+    "footprint_distance",
     "orbit_waypoints",
     "get_scenario",
 ]
@@ -434,7 +437,13 @@ _ROBOT_MARGIN = 0.5  # m, starts and targets kept this far inside the arena
 _TARGET_SPACING = 2.0  # m, between two robots' targets
 _TARGET_TO_OTHER_START = 1.5  # m, a target this far from every other robot's start
 _START_SPACING = 1.5  # m, between random robot starts (> 2 * ROBOT_CLEARANCE_RADIUS)
-_HUMAN_START_CLEARANCE = 1.2  # m, a human's t = 0 position this far from every robot start
+_HUMAN_START_CLEARANCE = 1.2  # m, a human's t = 0 position this far from every robot start (centre)
+#: How far a humanoid's collision shapes reach horizontally from its path position (m), per clip, over
+#: every phase of the gait (measured with PyBullet: walk 0.480 m, run 0.768 m at the world's
+#: ``human_scale`` 0.25; rounded up; ``tests/test_scenarios.py`` re-measures them).
+HUMAN_REACH = {"walk": 0.50, "run": 0.80}
+#: Margin (m) beyond D_min between every human's and every robot's whole body at t = 0 of a random scenario.
+HUMAN_START_MARGIN = 0.1
 _PATH_KINDS = ("shuttle", "orbit", "crossing", "waypoints")
 
 
@@ -500,7 +509,23 @@ def _random_path(rng: np.random.Generator, kind: str, robots: Sequence[RobotSpec
     return (points, loop) if _inside(points) else None
 
 
-def _random_human(rng: np.random.Generator, robots: Sequence[RobotSpec]) -> HumanSpec:
+def footprint_distance(point: np.ndarray, start: Sequence[float], cfg: RobotConfig = _ROBOT) -> float:
+    """Horizontal distance (m) of ``point`` (x, y) to a robot at rest at ``start`` (x, y, theta).
+
+    At rest (arm joints 0, the arm vertical over the platform centre) the robot's collision shapes lie
+    over its footprint: the L x W platform rectangle (0 inside it) and the arm's links, within
+    ``arm_link_radius`` of the vertical axis through the centre (inside the rectangle for the default
+    sizes; kept for other configs). A lower bound of the 3-D distance to the robot's body.
+    """
+    x, y, theta = (float(v) for v in start)
+    d = np.asarray(point, dtype=float)[:2] - (x, y)
+    c, s = math.cos(theta), math.sin(theta)
+    local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])  # in the platform frame
+    outside = np.maximum(np.abs(local) - (0.5 * cfg.platform_length, 0.5 * cfg.platform_width), 0.0)
+    return float(min(np.linalg.norm(outside), max(np.linalg.norm(d) - cfg.arm_link_radius, 0.0)))
+
+
+def _random_human(rng: np.random.Generator, robots: Sequence[RobotSpec], clearance: float) -> HumanSpec:
     starts = np.array([r.start[:2] for r in robots])
     for _ in range(1000):
         drawn = _random_path(rng, _PATH_KINDS[int(rng.integers(len(_PATH_KINDS)))], robots)
@@ -512,7 +537,12 @@ def _random_human(rng: np.random.Generator, robots: Sequence[RobotSpec]) -> Huma
         spec = HumanSpec(waypoints=tuple(map(tuple, points)), speed=speed, loop=loop, clip=clip)
         path = HumanPath(spec)
         phase = float(rng.uniform(0.0, path.period))
-        if np.linalg.norm(starts - path.position(phase), axis=1).min() < _HUMAN_START_CLEARANCE:
+        position = path.position(phase)
+        if np.linalg.norm(starts - position, axis=1).min() < _HUMAN_START_CLEARANCE:
+            continue
+        # Whole bodies (issue 13): the human's reach from its path position and the robots' footprints.
+        # Checked after the centre rule, so a seed whose humans all pass it draws exactly what it drew before.
+        if min(footprint_distance(position, r.start) for r in robots) < clearance + HUMAN_REACH[clip]:
             continue
         return HumanSpec(waypoints=spec.waypoints, speed=speed, loop=loop, clip=clip, phase=phase)
     raise RuntimeError("could not place a random human")  # pragma: no cover (probability ~0)
@@ -523,7 +553,8 @@ MAX_RANDOM_HUMANS = 8
 
 
 def make_random_scenario(seed: int, n_robots: int = 2, n_humans: int | None = None,
-                         human_cap: int | None = None) -> Scenario:
+                         human_cap: int | None = None, d_min: float | None = None,
+                         start_margin: float = HUMAN_START_MARGIN) -> Scenario:
     """A random scenario, a deterministic function of ``seed`` (numpy ``default_rng``).
 
     Robots: starts (x, y) uniform within 0.5 m of the edge of the 10 x 10 m
@@ -534,7 +565,14 @@ def make_random_scenario(seed: int, n_robots: int = 2, n_humans: int | None = No
     (``n_humans`` or uniform 1-8): shuttle, orbit, crossing (at right angles to
     a robot's start-target line) or random-waypoint paths inside the arena,
     speeds uniform 0.5-1.8 m/s (``"run"`` clip above 1.4 m/s), random initial
-    phase, and at t = 0 at least 1.2 m from every robot start.
+    phase, and at t = 0 at least 1.2 m from every robot start and, whole
+    bodies, at least ``d_min + start_margin`` from every robot: the horizontal
+    distance of its path position to the robot's footprint at rest
+    (:func:`footprint_distance`) is at least that plus the clip's
+    :data:`HUMAN_REACH`, so the ground truth at t = 0 is at least
+    ``d_min + start_margin``. A human drawn too close is drawn again (the
+    same rejection loop as the 1.2 m rule). ``d_min`` defaults to
+    :attr:`WorldConfig.d_min`; ``start_margin`` to :data:`HUMAN_START_MARGIN`.
 
     ``human_cap`` keeps only the first ``human_cap`` of those humans (a
     curriculum, ``train.py --human-curriculum``): the robots and the humans
@@ -549,10 +587,15 @@ def make_random_scenario(seed: int, n_robots: int = 2, n_humans: int | None = No
     if human_cap is not None and (isinstance(human_cap, bool) or not isinstance(human_cap, (int, np.integer))
                                   or human_cap < 0):
         raise ValueError(f"human_cap={human_cap!r}: must be a non-negative integer or None")
+    d_min = WorldConfig().d_min if d_min is None else d_min
+    for name, value in (("d_min", d_min), ("start_margin", start_margin)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value)
+                                                                                  and value >= 0):
+            raise ValueError(f"{name}={value!r}: must be a finite number >= 0 (m)")
     rng = np.random.default_rng(int(seed))
     robots = _random_robots(rng, int(n_robots))
     count = int(rng.integers(1, MAX_RANDOM_HUMANS + 1)) if n_humans is None else int(n_humans)
-    humans = tuple(_random_human(rng, robots) for _ in range(count))
+    humans = tuple(_random_human(rng, robots, float(d_min) + float(start_margin)) for _ in range(count))
     if human_cap is not None and human_cap < count:
         return Scenario(f"random-{int(seed)}-cap{int(human_cap)}", robots, humans[:human_cap])
     return Scenario(f"random-{int(seed)}", robots, humans)
@@ -571,7 +614,7 @@ def get_scenario(name_or_scenario: str | Scenario, seed: int | None = None, **op
     """The scenario named ``name_or_scenario`` (a :class:`Scenario` is returned as is).
 
     ``"random"`` needs ``seed`` and passes ``options`` (``n_robots``,
-    ``n_humans``, ``human_cap``) to :func:`make_random_scenario`; the fixed scenarios ignore
+    ``n_humans``, ``human_cap``, ``d_min``, ``start_margin``) to :func:`make_random_scenario`; the fixed scenarios ignore
     ``seed`` and take no options. Unknown names raise ValueError listing the
     known ones.
     """

@@ -213,7 +213,8 @@ class MobileCBFParallelEnv(ParallelEnv):
         self.human_cap: int | None = None
         if self._random and not self.scenario_seeds:
             raise ValueError("scenario_seeds must not be empty")
-        first = (get_scenario("random", seed=self.scenario_seeds[0], n_robots=n_robots) if self._random
+        first = (get_scenario("random", seed=self.scenario_seeds[0], n_robots=n_robots,
+                                          d_min=self.world_config.d_min) if self._random
                  else get_scenario(scenario))
         self.scenario = first
         self.n_robots = len(first.robots)
@@ -260,7 +261,7 @@ class MobileCBFParallelEnv(ParallelEnv):
             if scenario_seed is None:
                 scenario_seed = int(self.scenario_seeds[int(self.np_random.integers(len(self.scenario_seeds)))])
             scenario = get_scenario("random", seed=int(scenario_seed), n_robots=self.n_robots,
-                                    human_cap=self.human_cap)
+                                    human_cap=self.human_cap, d_min=self.world_config.d_min)
             if len(scenario.humans) > self.max_humans:
                 raise ValueError(f"random scenario {scenario_seed} has more humans than max_humans_obs")
             if scenario != self.world.scenario:

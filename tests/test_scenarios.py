@@ -201,6 +201,77 @@ def test_random_scenarios_are_within_ranges(seeds: range) -> None:
     assert all(v > 0 for v in kinds.values()) and len(counts) >= 6
 
 
+@pytest.mark.parametrize("seeds", [range(0, 120), range(10_000, 10_120)])
+def test_random_humans_start_d_min_plus_the_margin_from_every_robot_body(seeds: range) -> None:
+    """Whole bodies at t = 0, as PyBullet's getClosestPoints sees them (the world's ground truth at reset)."""
+    from cbf_gym.config import WorldConfig
+    from cbf_gym.scenarios import HUMAN_START_MARGIN
+    from envs.world import World
+
+    required = WorldConfig().d_min + HUMAN_START_MARGIN
+    world = World(make_random_scenario(seeds[0]))
+    try:
+        closest = np.inf
+        for seed in seeds:
+            world.rebuild(make_random_scenario(seed))
+            world.reset()
+            for i in range(world.n_robots):
+                truth = world.ground_truth(i)[0]
+                assert truth >= required, f"seed {seed}: robot {i} starts {truth:.3f} m from a human"
+                closest = min(closest, truth)
+        assert closest < required + 0.3  # the rule binds: some human starts near the limit
+    finally:
+        world.close()
+
+
+def test_human_reach_bounds_the_humanoid() -> None:
+    """:data:`HUMAN_REACH` bounds how far the humanoid's collision shapes reach horizontally from its path
+    position, over a gait cycle of each clip (measured here from PyBullet's shapes and link poses)."""
+    import pybullet as p
+
+    from cbf_gym.scenarios import HUMAN_REACH
+    from envs.humans import MocapHuman
+    from envs.shape_bounds import _inertial_frame, _shape_cores
+
+    client = p.connect(p.DIRECT)
+    try:
+        for clip, speed in (("walk", 1.0), ("run", 1.6)):
+            human = MocapHuman(client, HumanSpec(waypoints=((0.0, 0.0), (30.0, 10.0)), speed=speed, clip=clip))
+            cores = {link: _shape_cores(client, human.body, link) for link in human.collision_links}
+            reach = 0.0
+            for t in np.arange(0.0, 1.5 * human.distance_per_cycle / speed, 0.01):
+                human.update(t)
+                body = human.body
+                for link, shapes in cores.items():
+                    position, rotation = _inertial_frame(client, body, link)
+                    for vertices, radius in shapes:
+                        points = vertices @ rotation.T + position
+                        reach = max(reach, float((np.linalg.norm(points[:, :2] - human.position, axis=1)
+                                                  + radius).max()))
+            assert reach <= HUMAN_REACH[clip] and reach > HUMAN_REACH[clip] - 0.05, (clip, reach)
+            human.remove()
+    finally:
+        p.disconnect(client)
+
+
+def test_footprint_distance_by_hand() -> None:
+    from cbf_gym.scenarios import footprint_distance
+
+    start = (1.0, 2.0, math.pi / 2)  # the 0.8 m length along +y
+    assert footprint_distance((1.0, 2.0), start) == 0.0
+    assert footprint_distance((1.0, 3.0), start) == pytest.approx(0.6)  # 1.0 - 0.4 ahead
+    assert footprint_distance((2.0, 2.0), start) == pytest.approx(0.7)  # 1.0 - 0.3 to the side
+    assert footprint_distance((1.9, 3.2), start) == pytest.approx(1.0)  # off the corner (1.3, 2.4) by (0.6, 0.8)
+
+
+def test_random_scenario_rejects_bad_clearances() -> None:
+    for bad in (dict(d_min=-0.1), dict(d_min=math.nan), dict(start_margin=-1.0), dict(start_margin=True)):
+        with pytest.raises(ValueError, match="d_min|start_margin"):
+            make_random_scenario(3, **bad)
+    near = make_random_scenario(3, d_min=0.0, start_margin=0.0)
+    assert near.robots == make_random_scenario(3).robots
+
+
 def test_random_robot_and_human_counts() -> None:
     s = make_random_scenario(5, n_robots=4, n_humans=0)
     assert len(s.robots) == 4 and s.humans == ()
