@@ -6,8 +6,12 @@ Each agent drives every robot of the scenario (one agent instance per
 robot), on the same scenario and seeds. Writes to ``--out``:
 
 - ``summary.json``: one row per agent x seed x robot (the metrics of
-  :func:`cbf_gym.metrics.episode_metrics`);
-- ``summary.md``: the table aggregated over seeds;
+  :func:`cbf_gym.metrics.episode_metrics`; human and robot-robot contacts
+  apart, ``collision_human`` / ``collision_robot``; who caused a human
+  contact, ``contact_robot_caused`` / ``contact_robot_speed``, from
+  :func:`cbf_gym.metrics.contact_metrics`);
+- ``summary.md``: the table aggregated over seeds (with a human contact, robot-caused contact rate and
+  the largest robot approach speed at a contact);
 - ``distances_robot_<i>.png``: each robot object's distance to the nearest
   human over time, one line per agent, D_min dashed (paper Figs. 7-8; first
   seed);
