@@ -614,8 +614,9 @@ def get_scenario(name_or_scenario: str | Scenario, seed: int | None = None, **op
     """The scenario named ``name_or_scenario`` (a :class:`Scenario` is returned as is).
 
     ``"random"`` needs ``seed`` and passes ``options`` (``n_robots``,
-    ``n_humans``, ``human_cap``, ``d_min``, ``start_margin``) to :func:`make_random_scenario`; the fixed scenarios ignore
-    ``seed`` and take no options. Unknown names raise ValueError listing the
+    ``n_humans``, ``human_cap``, ``d_min``, ``start_margin``) to
+    :func:`make_random_scenario`; the fixed scenarios ignore ``seed`` and take
+    no options. Unknown names raise ValueError listing the
     known ones.
     """
     if isinstance(name_or_scenario, Scenario):
