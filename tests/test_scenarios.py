@@ -429,3 +429,19 @@ def test_scalar_and_vector_states_agree(name: str) -> None:
                 np.testing.assert_allclose(p1, position[i], atol=1e-12)
                 assert abs(math.remainder(float(h1 - heading[i]), 2 * math.pi)) < 1e-12
                 assert d1 == pytest.approx(distance[i])
+
+
+def test_the_env_draws_random_scenarios_with_its_own_d_min() -> None:
+    """One source for D_min: the env's WorldConfig decides how far random humans start from the robots."""
+    from cbf_gym.config import WorldConfig
+    from envs.mobile_cbf_v0 import parallel_env
+
+    seed = next(s for s in TEST_SEEDS if make_random_scenario(s, d_min=1.5) != make_random_scenario(s))
+    for d_min in (0.5, 1.5):
+        env = parallel_env(scenario="random", scenario_seeds=[seed], world_config=WorldConfig(d_min=d_min))
+        try:
+            assert env.scenario == make_random_scenario(seed, d_min=d_min)
+            env.reset(seed=0, options={"scenario_seed": seed})
+            assert env.world.scenario == make_random_scenario(seed, d_min=d_min)
+        finally:
+            env.close()
