@@ -43,9 +43,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from llvmlite import ir
 from numba import njit, types
-from numba.extending import intrinsic
+
+from cbf_gym import _segment_kernel
+from cbf_gym._numba_cache import njit_cached
+from cbf_gym._segment_kernel import _dot3, segment_closest
 
 __all__ = ["MODE_CODES", "pair_geometry", "with_margin", "select_rows", "dcbf_rows"]
 
@@ -55,8 +57,8 @@ MODE_CODES = {"threat": 0, "proximity": 1, "blend": 2, "all": 3, "per_body": 4, 
 _THREAT, _PROXIMITY, _BLEND, _ALL, _PER_BODY, _PER_BODY_GAMMA, _PER_BODY_MARGIN = range(7)
 
 # Constants of the reference modules (checked equal in tests/test_kernels.py).
-ZERO_LENGTH_SQ = 1e-30  # cbf_gym.geometry.ZERO_LENGTH_SQ
-PARALLEL_SIN_SQ = 1e-13  # cbf_gym.geometry.PARALLEL_SIN_SQ
+ZERO_LENGTH_SQ = _segment_kernel.ZERO_LENGTH_SQ  # the segment distance's (eqs. 14-24), for the tests
+PARALLEL_SIN_SQ = _segment_kernel.PARALLEL_SIN_SQ
 TOUCH_DISTANCE = 1e-12  # cbf_gym.threat.TOUCH_DISTANCE
 V_TOL = 1e-9  # cbf_gym.threat.threat_index's default v_tol (m/s)
 NORMAL_FLOOR = 1e-12  # cbf_gym.safety_filter.pair_geometry: normal = (p - q) / max(d, 1e-12)
@@ -77,33 +79,9 @@ _I1, _I2 = _array(types.int64, 1), _array(types.int64, 2)
 _f, _i = types.float64, types.int64
 
 
-@intrinsic
-def _fma(typingctx, x, y, z):
-    """:math:`x y + z` with a single rounding (``llvm.fma.f64``)."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        double = ir.DoubleType()
-        fn = builder.module.declare_intrinsic("llvm.fma", [double], ir.FunctionType(double, [double] * 3))
-        return builder.call(fn, args)
-
-    return sig, codegen
-
-
-@njit(inline="always")
-def _dot3(x0, x1, x2, y0, y1, y2):
-    """numpy's ``vecdot`` of two 3-vectors, as its BLAS ``ddot`` computes it (fused, left to right)."""
-    return _fma(x2, y2, _fma(x1, y1, x0 * y0))
-
-
-@njit(inline="always")
-def _clip01(x):
-    """``np.minimum(np.maximum(x, 0.0), 1.0)``, NaN passing through as in numpy."""
-    if x < 0.0:
-        return 0.0
-    if x > 1.0:
-        return 1.0
-    return x
+#: The kernels that call :mod:`cbf_gym._segment_kernel` (the segment distance, :func:`_dot3`) are cached
+#: on its source too (:mod:`cbf_gym._numba_cache`).
+_DEPENDS = (_segment_kernel,)
 
 
 @njit(inline="always")
@@ -136,13 +114,13 @@ def _threat(px, py, pz, qx, qy, qz, vrx, vry, vrz, vhx, vhy, vhz, d_min, dt, k_m
     return k_max if k > k_max else k
 
 
-@njit((_F2, _F2, _F2, _F2, _F2, _F2, _f, _f, _f), cache=True)
+@njit_cached((_F2, _F2, _F2, _F2, _F2, _F2, _f, _f, _f), depends=_DEPENDS)
 def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max):
     r"""All (robot object, obstacle segment) pairs of one step: distances, closest points, velocities, threat.
 
     For every obstacle segment :math:`n` and robot segment :math:`j`, the
-    closest points of eqs. 14-24 (Ericson 5.1.9, the formulas of
-    :func:`cbf_gym.geometry.segment_distance`); per robot object the member
+    closest points of eqs. 14-24 (:func:`cbf_gym._segment_kernel.segment_closest`,
+    the formulas of :func:`cbf_gym.geometry.segment_distance`); per robot object the member
     segment of the smallest distance (ties to the first, as ``argmin``); then
     the normal :math:`(P - Q)/\max(d, 10^{-12})`, the velocities
     :math:`V_r(P) = (1 - s) V_A + s V_B` and :math:`V_h(Q) = (1 - t) V_C + t V_D`,
@@ -182,28 +160,11 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max):
         cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
         vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz
         eps = _dot3(vx, vy, vz, vx, vy, vz)
-        eps_div = eps if eps > ZERO_LENGTH_SQ else np.inf  # dividing by inf: parameter 0 for a point
         for j in range(n_seg):  # eqs. 14-24 for robot segment j
-            ax, ay, az = keypoints[_SEG_A[j], 0], keypoints[_SEG_A[j], 1], keypoints[_SEG_A[j], 2]
-            ux, uy, uz, al = u[j, 0], u[j, 1], u[j, 2], alpha[j]
-            rx, ry, rz = ax - cx, ay - cy, az - cz
-            beta = _dot3(ux, uy, uz, vx, vy, vz)
-            gamma = _dot3(ux, uy, uz, rx, ry, rz)
-            phi = _dot3(vx, vy, vz, rx, ry, rz)
-            alpha_div = al if al > ZERO_LENGTH_SQ else np.inf
-            alpha_eps = al * eps
-            denom = alpha_eps - beta * beta
-            floor = PARALLEL_SIN_SQ * alpha_eps + _TINY
-            if not denom > floor and not math.isnan(denom):  # np.maximum, NaN passing through
-                denom = floor
-            s = _clip01((beta * phi - gamma * eps) / denom)  # lines' stationary point, clamped
-            t = _clip01((beta * s + phi) / eps_div)  # best t for it
-            s = _clip01((beta * t - gamma) / alpha_div)  # re-projection onto the robot segment
-            dx = (s * ux + ax) - (t * vx + cx)
-            dy = (s * uy + ay) - (t * vy + cy)
-            dz = (s * uz + az) - (t * vz + cz)
-            seg_d[j] = math.sqrt(_dot3(dx, dy, dz, dx, dy, dz))
-            seg_s[j], seg_t[j] = s, t
+            a = _SEG_A[j]
+            seg_s[j], seg_t[j], seg_d[j] = segment_closest(
+                keypoints[a, 0], keypoints[a, 1], keypoints[a, 2], u[j, 0], u[j, 1], u[j, 2], alpha[j],
+                cx, cy, cz, vx, vy, vz, eps)
         for i in range(n_obj):  # the object's member of the smallest distance (np.argmin: first NaN, else first min)
             best = OBJECT_SEGMENTS[i, 0]
             if not math.isnan(seg_d[best]):
@@ -236,7 +197,7 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max):
     return distance, segment, s_out, t_out, p_out, q_out, normal, v_robot, v_obstacle, k
 
 
-@njit((_F3, _F3, _F3, _F3, _F3, _F2, _F1, _F1, _f, _f, _f), cache=True)
+@njit_cached((_F3, _F3, _F3, _F3, _F3, _F2, _F1, _F1, _f, _f, _f), depends=_DEPENDS)
 def with_margin(p, q, normal, v_robot, v_obstacle, distance, margin, margin_rate, d_min, dt, k_max):
     r"""The worst case of obstacles with a lost-track margin (:func:`cbf_gym.safety_filter.with_margin`).
 
@@ -379,7 +340,7 @@ def _raise_if_not_finite(jac_ok, v_ok):
         raise ValueError("obstacle_velocity contains NaN or inf")
 
 
-@njit((_I2, _F2, _F3, _F3, _I2, _F2, _F2, _F3, _f, _f, _f, _i, _f, _f, _f), cache=True)
+@njit_cached((_I2, _F2, _F3, _F3, _I2, _F2, _F2, _F3, _f, _f, _f, _i, _f, _f, _f), depends=_DEPENDS)
 def dcbf_rows(rows, distance, normal, v_obstacle, segment, s, k, keypoint_jacobians, d_min, dt, gamma, mode,
               gamma_gain, margin_gain, margin_cap):
     r"""The DCBF rows :math:`G \nu \le h` of the selected pairs (eqs. 36-37; 32, 35; tightened).

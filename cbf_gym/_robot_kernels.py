@@ -29,14 +29,17 @@ checks 1e-12), not bit for bit.
 
 :func:`object_distances` is the env's segment-model measurement (each robot
 object's distance to the nearest human segment, ``envs.mobile_cbf_v0``): the
-operations of :func:`cbf_gym.geometry.segment_distance` in its order, so it
-agrees with it bit for bit where numpy's 3-vector dot fuses multiply-adds
+operations of :func:`cbf_gym.geometry.segment_distance` in its order
+(:func:`cbf_gym._segment_kernel.segment_closest`), so it agrees with it bit for bit where numpy's 3-vector dot fuses multiply-adds
 (``tests/test_env_kernels.py``), to rounding elsewhere.
 
 Each kernel is compiled for one signature (float64 arrays of any layout,
 read-only accepted) and cached on disk (``cache=True``), like
-:mod:`cbf_gym._kernels`; the constants repeat those of the reference modules
-(numba freezes globals into its cache; the tests check that they agree).
+:mod:`cbf_gym._kernels`; :func:`object_distances` calls the shared segment
+distance (:mod:`cbf_gym._segment_kernel`) and its cache is keyed on that file
+too (:mod:`cbf_gym._numba_cache`). The constants repeat those of the
+reference modules (numba freezes globals into its cache; the tests check
+that they agree).
 """
 
 from __future__ import annotations
@@ -44,9 +47,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from llvmlite import ir
 from numba import njit, types
-from numba.extending import intrinsic
+
+from cbf_gym import _segment_kernel
+from cbf_gym._numba_cache import njit_cached
+from cbf_gym._segment_kernel import _dot3, segment_closest
 
 __all__ = ["forward_kinematics", "object_distances", "N_Q", "N_NU", "N_KEYPOINTS", "KEYPOINT_DEPENDS_ON",
            "KEYPOINT_FRAMES"]
@@ -183,52 +188,20 @@ def forward_kinematics(q, origins, ok, ok2, op, tip, axes, revolute, corners, jc
 
 
 # -- segment model distances (the env's measurement) ---------------------------------------------------
-ZERO_LENGTH_SQ = 1e-30  # cbf_gym.geometry.ZERO_LENGTH_SQ
-PARALLEL_SIN_SQ = 1e-13  # cbf_gym.geometry.PARALLEL_SIN_SQ
-_TINY = float(np.finfo(np.float64).tiny)
+ZERO_LENGTH_SQ = _segment_kernel.ZERO_LENGTH_SQ  # the segment distance's (eqs. 14-24), for the tests
+PARALLEL_SIN_SQ = _segment_kernel.PARALLEL_SIN_SQ
 #: cbf_gym.kinematics.SEGMENT_ENDPOINTS and OBJECT_SEGMENTS (checked equal in the tests).
 SEGMENT_ENDPOINTS = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7]], dtype=np.int64)
 OBJECT_SEGMENTS = np.array([[0, 1, 2, 3], [4, 4, 4, 4], [5, 5, 5, 5], [6, 6, 6, 6]], dtype=np.int64)
 
 
-@intrinsic
-def _fma(typingctx, x, y, z):
-    """:math:`x y + z` with a single rounding (``llvm.fma.f64``); a copy of :func:`cbf_gym._kernels._fma`
-    (numba's disk cache does not follow calls into other files, so compiled helpers are not shared)."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        double = ir.DoubleType()
-        fn = builder.module.declare_intrinsic("llvm.fma", [double], ir.FunctionType(double, [double] * 3))
-        return builder.call(fn, args)
-
-    return sig, codegen
-
-
-@njit(inline="always")
-def _dot3(x0, x1, x2, y0, y1, y2):
-    """numpy's ``vecdot`` of two 3-vectors as its BLAS ``ddot`` computes it here (fused, left to right)."""
-    return _fma(x2, y2, _fma(x1, y1, x0 * y0))
-
-
-@njit(inline="always")
-def _clip01(x):
-    """``np.minimum(np.maximum(x, 0.0), 1.0)``, NaN passing through."""
-    if x < 0.0:
-        return 0.0
-    if x > 1.0:
-        return 1.0
-    return x
-
-
-@njit(types.float64[:, ::1](_F3, _F2, _F2), cache=True)
+@njit_cached(types.float64[:, ::1](_F3, _F2, _F2), depends=(_segment_kernel,))
 def object_distances(keypoints, c, d):
     r"""Segment-model distance of every robot object to the nearest obstacle segment, shape (R, 4) (m).
 
     For each robot's 7 segments (:data:`SEGMENT_ENDPOINTS` of its keypoints)
     and the M obstacle segments ``c[n] -> d[n]``, the closest-point distance of
-    eqs. 14-24 with the operations of :func:`cbf_gym.geometry.segment_distance`
-    in its order (the loop of :func:`cbf_gym._kernels.pair_geometry`), then the
+    eqs. 14-24 (:func:`cbf_gym._segment_kernel.segment_closest`), then the
     minimum over the obstacle segments and the object's members
     (:data:`OBJECT_SEGMENTS`). No obstacle: ``inf``; a NaN distance propagates
     (as ``np.min``).
@@ -250,29 +223,12 @@ def object_distances(keypoints, c, d):
             ax, ay, az = keypoints[r, a, 0], keypoints[r, a, 1], keypoints[r, a, 2]
             ux, uy, uz = keypoints[r, b, 0] - ax, keypoints[r, b, 1] - ay, keypoints[r, b, 2] - az
             al = _dot3(ux, uy, uz, ux, uy, uz)
-            alpha_div = al if al > ZERO_LENGTH_SQ else np.inf  # dividing by inf: parameter 0 for a point
             best = seg_min[j]
             for n in range(m):
                 cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
                 vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz
-                eps = _dot3(vx, vy, vz, vx, vy, vz)
-                eps_div = eps if eps > ZERO_LENGTH_SQ else np.inf
-                rx, ry, rz = ax - cx, ay - cy, az - cz
-                beta = _dot3(ux, uy, uz, vx, vy, vz)
-                gamma = _dot3(ux, uy, uz, rx, ry, rz)
-                phi = _dot3(vx, vy, vz, rx, ry, rz)
-                alpha_eps = al * eps
-                denom = alpha_eps - beta * beta
-                floor = PARALLEL_SIN_SQ * alpha_eps + _TINY
-                if not denom > floor and not math.isnan(denom):  # np.maximum, NaN passing through
-                    denom = floor
-                s = _clip01((beta * phi - gamma * eps) / denom)  # lines' stationary point, clamped
-                t = _clip01((beta * s + phi) / eps_div)  # best t for it
-                s = _clip01((beta * t - gamma) / alpha_div)  # re-projection onto the robot segment
-                dx = (s * ux + ax) - (t * vx + cx)
-                dy = (s * uy + ay) - (t * vy + cy)
-                dz = (s * uz + az) - (t * vz + cz)
-                dist = math.sqrt(_dot3(dx, dy, dz, dx, dy, dz))
+                _, _, dist = segment_closest(ax, ay, az, ux, uy, uz, al, cx, cy, cz, vx, vy, vz,
+                                             _dot3(vx, vy, vz, vx, vy, vz))
                 if dist < best or math.isnan(dist):
                     best = dist
                     if math.isnan(dist):

@@ -54,6 +54,10 @@ import pybullet as p
 from numba import njit
 from scipy.spatial import ConvexHull, QhullError
 
+from cbf_gym import _segment_kernel
+from cbf_gym._numba_cache import njit_cached
+from cbf_gym._segment_kernel import segment_distance
+
 __all__ = ["LinkFeatures", "link_features", "link_pair_bounds", "tighten_with_boxes", "GRID_STEP",
            "RIGID_TOLERANCE"]
 
@@ -64,14 +68,15 @@ GRID_STEP = 0.01
 #: moves it by 0.1 m or more in these bodies. The largest spread of a rigid keypoint is added to the
 #: deviation.
 RIGID_TOLERANCE = 1e-5
-#: Subtracted from every bound (m): the segment-distance routine's rounding (far below the 0.01 m slack of
-#: the search, which covers GJK's tolerance).
+#: Subtracted from every bound (m): the segment distance's error (:mod:`cbf_gym._segment_kernel`: rounding,
+#: and for (near-)parallel features at most sqrt(PARALLEL_SIN_SQ) = 3.2e-7 m per metre of feature; features
+#: here are at most about 1 m long), far below the 0.01 m slack of the search, which covers GJK's tolerance.
 _ROUNDING = 1e-6
 
 
 @dataclass(frozen=True)
 class LinkFeatures:
-    """The gate's data of one body type (read-only arrays).
+    r"""The gate's data of one body type (read-only arrays).
 
     Attributes:
         links: PyBullet link indices with a collision shape, in the order of the arrays (L,).
@@ -227,36 +232,6 @@ def link_features(client: int, body: int, links: tuple[int, ...], keypoints: Cal
 # -- the compiled bound ---------------------------------------------------------------------------
 
 @njit(cache=True)
-def _segment_distance(ax, ay, az, bx, by, bz, cx, cy, cz, dx, dy, dz):
-    """Distance of segments A-B and C-D (Ericson, Real-Time Collision Detection 5.1.9, eqs. 14-24)."""
-    ux, uy, uz = bx - ax, by - ay, bz - az
-    vx, vy, vz = dx - cx, dy - cy, dz - cz
-    rx, ry, rz = ax - cx, ay - cy, az - cz
-    alpha = ux * ux + uy * uy + uz * uz
-    eps = vx * vx + vy * vy + vz * vz
-    phi = vx * rx + vy * ry + vz * rz
-    if alpha <= 1e-30 and eps <= 1e-30:
-        s, t = 0.0, 0.0
-    elif alpha <= 1e-30:
-        s, t = 0.0, min(max(phi / eps, 0.0), 1.0)
-    else:
-        gamma = ux * rx + uy * ry + uz * rz
-        if eps <= 1e-30:
-            s, t = min(max(-gamma / alpha, 0.0), 1.0), 0.0
-        else:
-            beta = ux * vx + uy * vy + uz * vz
-            den = alpha * eps - beta * beta
-            s = min(max((beta * phi - gamma * eps) / den, 0.0), 1.0) if den > 1e-13 * alpha * eps else 0.0
-            t = (beta * s + phi) / eps
-            if t < 0.0:
-                t, s = 0.0, min(max(-gamma / alpha, 0.0), 1.0)
-            elif t > 1.0:
-                t, s = 1.0, min(max((beta - gamma) / alpha, 0.0), 1.0)
-    px, py, pz = ax + s * ux - cx - t * vx, ay + s * uy - cy - t * vy, az + s * uz - cz - t * vz
-    return math.sqrt(px * px + py * py + pz * pz)
-
-
-@njit(cache=True)
 def _bounding_sphere(kp):
     """Centroid of keypoints ``kp`` (K, 3) and the largest distance of a keypoint from it."""
     c = np.zeros(3)
@@ -269,7 +244,7 @@ def _bounding_sphere(kp):
     return c, r
 
 
-@njit(cache=True)
+@njit_cached(depends=(_segment_kernel,))
 def _link_pair_bounds(kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, off_b, mem_b, dev_b, rad_b, cutoff,
                       out):
     la, lb, fa, fb = dev_a.size, dev_b.size, feat_a.shape[0], feat_b.shape[0]
@@ -286,9 +261,9 @@ def _link_pair_bounds(kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, of
             a0, a1 = feat_a[i, 0], feat_a[i, 1]
             for j in range(fb):
                 b0, b1 = feat_b[j, 0], feat_b[j, 1]
-                dist[i, j] = _segment_distance(kp_a[a0, 0], kp_a[a0, 1], kp_a[a0, 2], kp_a[a1, 0], kp_a[a1, 1],
-                                               kp_a[a1, 2], kp[b0, 0], kp[b0, 1], kp[b0, 2], kp[b1, 0],
-                                               kp[b1, 1], kp[b1, 2])
+                dist[i, j] = segment_distance(kp_a[a0, 0], kp_a[a0, 1], kp_a[a0, 2], kp_a[a1, 0], kp_a[a1, 1],
+                                              kp_a[a1, 2], kp[b0, 0], kp[b0, 1], kp[b0, 2], kp[b1, 0],
+                                              kp[b1, 1], kp[b1, 2])[2]
         for x in range(la):
             for y in range(lb):
                 best = np.inf

@@ -8,6 +8,8 @@ its PyBullet and finite-difference checks on both.
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
 
@@ -114,15 +116,16 @@ def test_bad_input_raises_the_same_errors(compiled: bool) -> None:
             model.forward(bad)
 
 
-def test_copied_compiled_helpers_stay_identical_to_the_shield_kernels():
-    """``_robot_kernels`` repeats three helpers of ``_kernels`` (numba's disk cache does not follow calls into
-    other files); their code must stay the same."""
-    from cbf_gym import _kernels, _robot_kernels
+def test_kernels_share_one_segment_distance_and_its_helpers():
+    """The shield kernels, the robot kernels and the shape bounds call one compiled segment distance (and one
+    ``_dot3``), and each caller's disk cache is keyed on its file too (``tests/test_segment_kernel.py``)."""
+    from cbf_gym import _kernels, _robot_kernels, _segment_kernel
+    from envs import shape_bounds
 
-    for name in ("_dot3", "_clip01"):
-        a, b = getattr(_kernels, name).py_func.__code__, getattr(_robot_kernels, name).py_func.__code__
-        assert a.co_code == b.co_code and a.co_varnames == b.co_varnames, name
-    fa, fb = _kernels._fma._defn.__code__, _robot_kernels._fma._defn.__code__
-    assert fa.co_code == fb.co_code
-    nested = [(x, y) for x, y in zip(fa.co_consts, fb.co_consts) if hasattr(x, "co_code")]  # the codegen
-    assert nested and all(x.co_code == y.co_code and x.co_names == y.co_names for x, y in nested)
+    assert _kernels.segment_closest is _robot_kernels.segment_closest is _segment_kernel.segment_closest
+    assert shape_bounds.segment_distance is _segment_kernel.segment_distance
+    assert _kernels._dot3 is _robot_kernels._dot3 is _segment_kernel._dot3
+    for kernel in (_kernels.pair_geometry, _kernels.with_margin, _kernels.dcbf_rows, _robot_kernels.object_distances,
+                   shape_bounds._link_pair_bounds):
+        stamp = kernel._cache._impl.locator.get_source_stamp()
+        assert stamp[1] == (hashlib.sha256(open(_segment_kernel.__file__, "rb").read()).digest(),), kernel

@@ -15,10 +15,9 @@ import pybullet as p
 import pytest
 
 from cbf_gym.config import WorldConfig
-from cbf_gym.geometry import segment_distance
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 from envs.mobile_cbf_v0 import parallel_env
-from envs.shape_bounds import _segment_distance, link_pair_bounds
+from envs.shape_bounds import link_pair_bounds
 from envs.world import GROUND_TRUTH_RANGE
 
 
@@ -138,16 +137,6 @@ def test_gated_ground_truth_is_the_whole_body_query():
     finally:
         env.close()
     assert seen == {"neg", "pos", "inf"} or seen >= {"neg", "pos"}
-
-
-def test_segment_distance_matches_the_reference():
-    rng = np.random.default_rng(3)
-    a, b, c, d = (rng.normal(size=(400, 3)) for _ in range(4))
-    b[:40] = a[:40]  # points
-    d[40:80] = c[40:80] + 2.0 * (b[40:80] - a[40:80])  # parallel
-    expected = segment_distance(a, b, c, d).distance
-    got = np.array([_segment_distance(*a[k], *b[k], *c[k], *d[k]) for k in range(len(a))])
-    assert np.allclose(got, expected, rtol=0, atol=1e-9)
 
 
 @pytest.mark.parametrize("cutoff", [0.5, np.inf])
