@@ -1,0 +1,80 @@
+"""Independent oracles of the segment distance (eqs. 14-24) for the tests of the compiled kernels.
+
+- :func:`exact_distance_sq`: the minimum of program (16) in exact rational
+  arithmetic. A convex quadratic on the box :math:`[0, 1]^2` takes its
+  minimum at the stationary point of the lines (if that lies in the box) or
+  on an edge, where it is a 1-D quadratic minimised in closed form; all
+  candidates are rational in the (exactly converted) float inputs, so the
+  minimum over them is exact. No tolerance, no case analysis shared with the
+  kernel (which is a fixed three-step projection).
+- :func:`grid_distance_sq`: brute force, :math:`f` on a grid of
+  :math:`(s, t)` with a few zooms around the best point (an upper bound of
+  the minimum, within the grid's resolution).
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+
+
+def _clip(x: Fraction) -> Fraction:
+    return min(max(x, Fraction(0)), Fraction(1))
+
+
+def exact_distance_sq(a, b, c, d) -> Fraction:
+    """Exact :math:`\\min_{s, t \\in [0, 1]} \\|A + s(B - A) - C - t(D - C)\\|^2` of one pair of float 3-vectors."""
+    A, B, C, D = ([Fraction(float(x)) for x in p] for p in (a, b, c, d))
+    u = [y - x for x, y in zip(A, B)]
+    v = [y - x for x, y in zip(C, D)]
+    r = [x - y for x, y in zip(A, C)]
+    dot = lambda x, y: sum(p * q for p, q in zip(x, y))  # noqa: E731
+    uu, uv, vv, ur, vr, rr = dot(u, u), dot(u, v), dot(v, v), dot(u, r), dot(v, r), dot(r, r)
+
+    def f(s: Fraction, t: Fraction) -> Fraction:  # eq. 17 expanded
+        return uu * s * s - 2 * uv * s * t + vv * t * t + 2 * ur * s - 2 * vr * t + rr
+
+    candidates = []
+    for s in (Fraction(0), Fraction(1)):  # edges s = 0, 1: best t
+        candidates.append((s, _clip((uv * s + vr) / vv) if vv else Fraction(0)))
+    for t in (Fraction(0), Fraction(1)):  # edges t = 0, 1: best s
+        candidates.append((_clip((uv * t - ur) / uu) if uu else Fraction(0), t))
+    det = uu * vv - uv * uv
+    if det:  # the lines' stationary point, if inside the box
+        s, t = (uv * vr - ur * vv) / det, (uu * vr - uv * ur) / det
+        if 0 <= s <= 1 and 0 <= t <= 1:
+            candidates.append((s, t))
+    return min(f(s, t) for s, t in candidates)
+
+
+def exact_distances(a, b, c, d) -> np.ndarray:
+    """:func:`exact_distance_sq` of every pair of (N, 3) arrays, as float distances (m)."""
+    return np.array([float(exact_distance_sq(*x)) ** 0.5 for x in zip(a, b, c, d)])
+
+
+def grid_distance_sq(a, b, c, d, n: int = 101, refine: int = 4) -> np.ndarray:
+    """Brute force for (N, 3) arrays: :math:`f` on an n x n grid of (s, t), then ``refine`` 21 x 21 zooms."""
+    out = np.empty(a.shape[0])
+    for k in range(0, a.shape[0], 64):
+        sl = slice(k, k + 64)
+        aa, bb, cc, dd = a[sl], b[sl], c[sl], d[sl]
+        m = aa.shape[0]
+        lo_s, lo_t, width, best = np.zeros(m), np.zeros(m), np.ones(m), np.full(m, np.inf)
+        pts = n
+        for _ in range(refine + 1):
+            grid = np.linspace(0.0, 1.0, pts)
+            s = np.clip(lo_s[:, None] + width[:, None] * grid, 0.0, 1.0)
+            t = np.clip(lo_t[:, None] + width[:, None] * grid, 0.0, 1.0)
+            P = aa[:, None] + s[..., None] * (bb - aa)[:, None]
+            Q = cc[:, None] + t[..., None] * (dd - cc)[:, None]
+            f = np.sum((P[:, :, None] - Q[:, None]) ** 2, axis=-1).reshape(m, -1)
+            flat = f.argmin(axis=1)
+            i, j = np.unravel_index(flat, (pts, pts))
+            best = np.minimum(best, f[np.arange(m), flat])
+            cell = width / (pts - 1)
+            lo_s, lo_t = s[np.arange(m), i] - cell, t[np.arange(m), j] - cell
+            width = 2.0 * cell
+            pts = 21
+        out[sl] = best
+    return out
