@@ -83,6 +83,25 @@ def test_object_distances_match_segment_distance() -> None:
     assert (rk.object_distances(keypoints, c[:1], d[:1]) > 0).all()
 
 
+def test_object_distances_match_an_exact_brute_force() -> None:
+    """Every (robot segment, obstacle segment) pair's exact minimum (rational arithmetic, ``tests/oracles.py``),
+    then the minimum over obstacles and each object's member segments: independent of the numpy twin."""
+    from oracles import exact_distances
+
+    rng = np.random.default_rng(8)
+    for _ in range(3):
+        keypoints = _keypoints(rng, 2)
+        c, d = _degenerate_segments(rng, keypoints)
+        got = rk.object_distances(keypoints, c, d)
+        a_idx, b_idx = kinematics.SEGMENT_ENDPOINTS[:, 0], kinematics.SEGMENT_ENDPOINTS[:, 1]
+        for r, kp in enumerate(keypoints):
+            j, n = np.meshgrid(np.arange(7), np.arange(len(c)), indexing="ij")
+            exact = exact_distances(kp[a_idx[j.ravel()]], kp[b_idx[j.ravel()]], c[n.ravel()], d[n.ravel()])
+            per_segment = exact.reshape(7, len(c)).min(axis=1)
+            want = [per_segment[kinematics.SEGMENT_OBJECT == i].min() for i in range(4)]
+            np.testing.assert_allclose(got[r], want, rtol=0, atol=1e-13)
+
+
 def kinematics_distance(keypoints: np.ndarray, segment: int, c: np.ndarray, d: np.ndarray) -> float:
     from cbf_gym.geometry import segment_distance
     a, b = keypoints[kinematics.SEGMENT_ENDPOINTS[segment]]

@@ -173,6 +173,59 @@ def test_with_margin_matches_the_reference():
                             with_margin(pairs, obstacles, D_MIN, DT, K_MAX))
 
 
+def _spec_threat_index(p, q, v_robot, v_obstacle, d_min, dt, k_max):
+    """Threat index of SPEC.md (eqs. 25-27) from the angle: cos(theta) = v.(Q - P)/(|v| d), k_I = |v| dt/(d cos),
+    k_A = (D_min - d sin)/D_min, k = 0 if receding, at rest or k_A < 0, else k_I (k_A + 1), capped at k_max."""
+    w, v = q - p, v_robot - v_obstacle
+    d, speed = np.linalg.norm(w), np.linalg.norm(v)
+    if speed <= 1e-9:
+        return 0.0
+    cos = float(v @ w) / (speed * d)
+    if cos <= 0.0:
+        return 0.0
+    sin = np.linalg.norm(np.cross(v, w)) / (speed * d)
+    k_i, k_a = speed * dt / (d * cos), (d_min - d * sin) / d_min
+    return 0.0 if k_a < 0 else min(k_i * (k_a + 1.0), k_max)
+
+
+def test_pair_geometry_against_exact_distances_and_the_spec_threat_index():
+    """The compiled pairs checked without the numpy twin: each object's distance is the exact minimum over its
+    member segments (rational arithmetic), P and Q lie on the segments at s and t, and k is the spec's formula."""
+    from oracles import exact_distances
+
+    checked = 0
+    for state, obstacles, nu_ref in _scenes(12, seed=21):
+        got = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX, compiled=True)
+        kp, (a, b) = state.keypoints, state.segments()
+        m = obstacles.size
+        j, n = np.meshgrid(np.arange(7), np.arange(m), indexing="ij")
+        exact = exact_distances(a[j.ravel()], b[j.ravel()], obstacles.c[n.ravel()], obstacles.d[n.ravel()])
+        exact = exact.reshape(7, m)
+        want = np.stack([exact[kinematics.SEGMENT_OBJECT == i].min(axis=0) for i in range(4)])
+        np.testing.assert_allclose(got.distance, want, rtol=0, atol=1e-12)
+        seg = got.segment
+        np.testing.assert_allclose(got.p, a[seg] + got.s[..., None] * (b[seg] - a[seg]), rtol=0, atol=1e-14)
+        v_kp = state.keypoint_jacobians @ nu_ref
+        ends = kinematics.SEGMENT_ENDPOINTS
+        np.testing.assert_allclose(got.v_robot, (1 - got.s[..., None]) * v_kp[ends[seg, 0]]
+                                   + got.s[..., None] * v_kp[ends[seg, 1]], rtol=1e-12, atol=1e-14)
+        for i in range(4):
+            for k in range(m):
+                if got.distance[i, k] < 1e-9:  # touching: the angle is undefined (the kernel's k_max branch)
+                    continue
+                want_k = _spec_threat_index(got.p[i, k], got.q[i, k], got.v_robot[i, k], got.v_obstacle[i, k],
+                                            D_MIN, DT, K_MAX)
+                near_edge = abs(got.k[i, k] - want_k) > 0 and (want_k == 0.0 or got.k[i, k] == 0.0)
+                if near_edge:  # k_A or cos(theta) within rounding of 0: either side of the jump is right
+                    w, v = got.q[i, k] - got.p[i, k], got.v_robot[i, k] - got.v_obstacle[i, k]
+                    miss = np.linalg.norm(np.cross(v, w)) / np.linalg.norm(v)
+                    assert abs(miss - D_MIN) < 1e-9 or abs(v @ w) < 1e-9 * np.linalg.norm(v) * np.linalg.norm(w)
+                    continue
+                assert got.k[i, k] == pytest.approx(want_k, rel=1e-7, abs=1e-12), (i, k)
+                checked += want_k > 0
+    assert checked > 100  # many threatening pairs among them
+
+
 # -- selection and rows -------------------------------------------------------------------------------
 
 

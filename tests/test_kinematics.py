@@ -146,6 +146,7 @@ def test_keypoint_jacobians_match_pybullet(model: MobileManipulator, bullet) -> 
             np.testing.assert_allclose(st.keypoint_jacobians[k], np.asarray(lin) @ G, atol=1e-6)
             if k == 7:
                 R_t = st.ee_pose[:3, :3].T
+                np.testing.assert_allclose(st.ee_jacobian[:3], R_t @ np.asarray(lin) @ G, atol=1e-6)
                 np.testing.assert_allclose(st.ee_jacobian[3:], R_t @ np.asarray(ang) @ G, atol=1e-6)
                 np.testing.assert_allclose(st.ee_position_jacobian, np.asarray(lin) @ G, atol=1e-6)
 
@@ -223,6 +224,46 @@ def test_segment_point_jacobian_matches_finite_differences(model: MobileManipula
         segment_point_jacobian(st, np.array([7]), np.array([0.5]))
     with pytest.raises(ValueError, match="s "):
         segment_point_jacobian(st, np.array([1, 2]), np.array([0.5]))
+
+
+def test_shield_point_jacobians_match_pybullet(model: MobileManipulator, bullet) -> None:
+    """The shield's point Jacobian :math:`J_P = (1 - s) J_A + s J_B` (``safety_filter._point_jacobians`` and the
+    compiled ``_kernels.dcbf_rows``) against ``calculateJacobian`` at P. Every robot segment is rigid in the link
+    of its start keypoint (the platform; arm links 2, 4, 6: joints 3, 5, 7 turn about the segment itself), so
+    PyBullet's Jacobian of that link at P is the velocity map of the point."""
+    from cbf_gym import _kernels as K
+    from cbf_gym.safety_filter import _point_jacobians
+
+    client, body, joints, links = bullet
+    zeros = [0.0] * 10
+    rng = np.random.default_rng(4)
+    for q in _random_q(6):
+        set_robot_state(client, body, q, joints)
+        st = model.forward(q)
+        G = _G(q[2])
+        segment = np.array([rng.integers(0, 4), 4, 5, 6])  # one platform edge, the three arm links
+        s = rng.uniform(0.0, 1.0, 4)
+        s[rng.integers(0, 4)] = rng.choice([0.0, 1.0])
+        hot = _point_jacobians(st, segment, s)
+        # dcbf_rows writes G_r = -dt n^T J_P: unit normals along x, y, z read off J_P's rows.
+        dt = 0.1
+        normal = np.broadcast_to(np.eye(3), (4, 3, 3)).copy()
+        zeros43 = np.zeros((4, 3))
+        rows = np.array([[i, n] for i in range(4) for n in range(3)], dtype=np.int64)
+        G_rows, _ = K.dcbf_rows(rows, np.ones((4, 3)), normal, np.zeros((4, 3, 3)), np.repeat(segment[:, None], 3, 1),
+                                np.repeat(s[:, None], 3, 1), zeros43, st.keypoint_jacobians, 0.5, dt, 0.3,
+                                K.MODE_CODES["proximity"], 0.0, 0.0, 0.0)
+        compiled = (G_rows / -dt).reshape(4, 3, 11)
+        a, b = st.segments()
+        for i, j in enumerate(segment):
+            link = links.keypoints[SEGMENT_ENDPOINTS[j, 0]]
+            T = _link_frame(client, body, link)
+            point = a[j] + s[i] * (b[j] - a[j])
+            local = T[:3, :3].T @ (point - T[:3, 3])
+            lin, _ = p.calculateJacobian(body, link, local.tolist(), q.tolist(), zeros, zeros, physicsClientId=client)
+            want = np.asarray(lin) @ G
+            np.testing.assert_allclose(hot[i], want, atol=1e-6)
+            np.testing.assert_allclose(compiled[i], want, atol=1e-6)
 
 
 # -- mecanum platform ---------------------------------------------------------
