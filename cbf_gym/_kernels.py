@@ -26,13 +26,18 @@ multiply-adds (numpy's ``vecdot`` of 3-vectors is
 :math:`\mathrm{fma}(x_2, y_2, \mathrm{fma}(x_1, y_1, x_0 y_0))` here; :func:`_dot3`
 does the same with ``llvm.fma``). Elsewhere they agree to rounding.
 
+The segment distance itself (eqs. 14-24) and the helpers :func:`_dot3`
+(``_fma``, ``_clip01``) live in :mod:`cbf_gym._segment_kernel`, shared with
+the robot kernels and the shape bounds.
+
 Each kernel is compiled for one signature only (float64 and int64 arrays of
 any layout, read-only accepted; float64 and int64 scalars) when this module
 is imported (the safety filter imports it at its first compiled step), and
-cached on disk (``cache=True``, in ``__pycache__`` or ``NUMBA_CACHE_DIR``):
-the first import after an install or an edit of this file compiles for
-about 9 s, later imports load the cache in about 0.5 s (plus numba's own
-import, 0.3 s).
+cached on disk (in ``__pycache__`` or ``NUMBA_CACHE_DIR``), keyed on this
+file and, for the kernels that call it, on :mod:`cbf_gym._segment_kernel`
+(:func:`cbf_gym._numba_cache.njit_cached`): the first import after an
+install or an edit of either file compiles (about 9 s), later imports load
+the cache (about 0.5 s, plus numba's own import, 0.3 s).
 The constants below repeat those of the reference modules (numba freezes
 globals into its cache, so they live in this file; the tests check that
 they agree).

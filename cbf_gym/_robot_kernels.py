@@ -30,7 +30,8 @@ checks 1e-12), not bit for bit.
 :func:`object_distances` is the env's segment-model measurement (each robot
 object's distance to the nearest human segment, ``envs.mobile_cbf_v0``): the
 operations of :func:`cbf_gym.geometry.segment_distance` in its order
-(:func:`cbf_gym._segment_kernel.segment_closest`), so it agrees with it bit for bit where numpy's 3-vector dot fuses multiply-adds
+(:func:`cbf_gym._segment_kernel.segment_closest`), so it agrees with it bit
+for bit where numpy's 3-vector dot fuses multiply-adds
 (``tests/test_env_kernels.py``), to rounding elsewhere.
 
 Each kernel is compiled for one signature (float64 arrays of any layout,
