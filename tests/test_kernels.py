@@ -4,8 +4,14 @@ Every kernel does the reference's floating-point operations in the
 reference's order, so on a machine whose BLAS ``ddot`` fuses multiply-adds
 (numpy's ``vecdot`` of 3-vectors, the reference's dot product) the two agree
 bit for bit, and the tests say so with ``assert_array_equal``; elsewhere
-they must agree to rounding (``_same`` falls back to a 1e-12 tolerance and
-the bit-exact tests are skipped). The scenes are random and degenerate on
+they must agree to rounding (``_same`` falls back to a 1e-12 tolerance).
+Where a comparison includes discrete or ill-conditioned results (the
+parameters of parallel pairs, whose minimiser is not unique; the normals of
+touching pairs, divided by 1e-12; tie-broken rows; QP actions) rounding can
+flip them, so those tests are bit-exact only and skip on an unfused numpy;
+``test_pair_geometry_against_exact_distances_and_the_spec_threat_index``
+and ``tests/test_segment_kernel.py`` check the kernels against independent
+oracles everywhere. The scenes are random and degenerate on
 purpose: zero-length, parallel, collinear, duplicated and touching segments,
 obstacles at relative rest, lost-track margins (larger than the distance
 too), every shield mode, empty obstacle sets and non-finite input.
@@ -135,6 +141,7 @@ def test_numpy_dot_probe_matches_a_fused_multiply_add():
 # -- pair geometry, margins ------------------------------------------------------------------------------
 
 
+@exact
 def test_pair_geometry_matches_the_reference():
     for state, obstacles, nu_ref in _scenes(150):
         want = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX)
@@ -142,6 +149,7 @@ def test_pair_geometry_matches_the_reference():
         _assert_pairs_equal(got, want)
 
 
+@exact
 def test_pair_geometry_handles_every_degenerate_pair_kind():
     # One robot segment against each kind alone, both orders of the obstacle's endpoints.
     state = MODEL.forward(np.zeros(10))
@@ -158,6 +166,7 @@ def test_pair_geometry_handles_every_degenerate_pair_kind():
                                 pair_geometry(state, obstacles, nu, D_MIN, DT, K_MAX))
 
 
+@exact
 @pytest.mark.parametrize("d_min", [0.0, 1e-320, 0.5])
 def test_pair_geometry_threat_edge_parameters(d_min):
     # D_min = 0 and a subnormal D_min take the reference's k_A = 1 / -inf branch.
@@ -283,6 +292,7 @@ def _assert_results_equal(got, want) -> None:
     assert got.intervened == want.intervened and got.qp.slack == pytest.approx(want.qp.slack, abs=1e-12)
 
 
+@exact
 @pytest.mark.parametrize("mode", SHIELD_MODES)
 @pytest.mark.parametrize("margins", [False, True])
 def test_filter_matches_the_reference_in_every_mode(mode, margins):
