@@ -26,13 +26,18 @@ multiply-adds (numpy's ``vecdot`` of 3-vectors is
 :math:`\mathrm{fma}(x_2, y_2, \mathrm{fma}(x_1, y_1, x_0 y_0))` here; :func:`_dot3`
 does the same with ``llvm.fma``). Elsewhere they agree to rounding.
 
+The segment distance itself (eqs. 14-24) and the helpers :func:`_dot3`
+(``_fma``, ``_clip01``) live in :mod:`cbf_gym._segment_kernel`, shared with
+the robot kernels and the shape bounds.
+
 Each kernel is compiled for one signature only (float64 and int64 arrays of
 any layout, read-only accepted; float64 and int64 scalars) when this module
 is imported (the safety filter imports it at its first compiled step), and
-cached on disk (``cache=True``, in ``__pycache__`` or ``NUMBA_CACHE_DIR``):
-the first import after an install or an edit of this file compiles for
-about 9 s, later imports load the cache in about 0.5 s (plus numba's own
-import, 0.3 s).
+cached on disk (in ``__pycache__`` or ``NUMBA_CACHE_DIR``), keyed on this
+file and, for the kernels that call it, on :mod:`cbf_gym._segment_kernel`
+(:func:`cbf_gym._numba_cache.njit_cached`): the first import after an
+install or an edit of either file compiles (about 9 s), later imports load
+the cache (about 0.5 s, plus numba's own import, 0.3 s).
 The constants below repeat those of the reference modules (numba freezes
 globals into its cache, so they live in this file; the tests check that
 they agree).
@@ -43,10 +48,13 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from llvmlite import ir
 from numba import njit, types
-from numba.extending import intrinsic
 
+from cbf_gym import _segment_kernel
+from cbf_gym._numba_cache import njit_cached
+from cbf_gym._segment_kernel import _dot3, segment_closest
+
+from cbf_gym import modes as _modes
 from cbf_gym.modes import BARRIER_CODES, MARGIN_CODES, PAIR_CODES
 
 __all__ = ["pair_geometry", "with_margin", "select_rows", "dcbf_rows"]
@@ -59,8 +67,8 @@ _BLENDED = BARRIER_CODES["blended"]
 _THREAT_DECAY, _THREAT_MARGIN = MARGIN_CODES["threat_decay"], MARGIN_CODES["threat_margin"]
 
 # Constants of the reference modules (checked equal in tests/test_kernels.py).
-ZERO_LENGTH_SQ = 1e-30  # cbf_gym.geometry.ZERO_LENGTH_SQ
-PARALLEL_SIN_SQ = 1e-13  # cbf_gym.geometry.PARALLEL_SIN_SQ
+ZERO_LENGTH_SQ = _segment_kernel.ZERO_LENGTH_SQ  # the segment distance's (eqs. 14-24), for the tests
+PARALLEL_SIN_SQ = _segment_kernel.PARALLEL_SIN_SQ
 TOUCH_DISTANCE = 1e-12  # cbf_gym.threat.TOUCH_DISTANCE
 V_TOL = 1e-9  # cbf_gym.threat.threat_index's default v_tol (m/s)
 NORMAL_FLOOR = 1e-12  # cbf_gym.safety_filter.pair_geometry: normal = (p - q) / max(d, 1e-12)
@@ -81,33 +89,9 @@ _I1, _I2 = _array(types.int64, 1), _array(types.int64, 2)
 _f, _i = types.float64, types.int64
 
 
-@intrinsic
-def _fma(typingctx, x, y, z):
-    """:math:`x y + z` with a single rounding (``llvm.fma.f64``)."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        double = ir.DoubleType()
-        fn = builder.module.declare_intrinsic("llvm.fma", [double], ir.FunctionType(double, [double] * 3))
-        return builder.call(fn, args)
-
-    return sig, codegen
-
-
-@njit(inline="always")
-def _dot3(x0, x1, x2, y0, y1, y2):
-    """numpy's ``vecdot`` of two 3-vectors, as its BLAS ``ddot`` computes it (fused, left to right)."""
-    return _fma(x2, y2, _fma(x1, y1, x0 * y0))
-
-
-@njit(inline="always")
-def _clip01(x):
-    """``np.minimum(np.maximum(x, 0.0), 1.0)``, NaN passing through as in numpy."""
-    if x < 0.0:
-        return 0.0
-    if x > 1.0:
-        return 1.0
-    return x
+#: The kernels that call :mod:`cbf_gym._segment_kernel` (the segment distance, :func:`_dot3`) are cached
+#: on its source too (:mod:`cbf_gym._numba_cache`).
+_DEPENDS = (_segment_kernel, _modes)  # the mode codes are frozen into the compiled code too
 
 
 @njit(inline="always")
@@ -140,13 +124,13 @@ def _threat(px, py, pz, qx, qy, qz, vrx, vry, vrz, vhx, vhy, vhz, d_min, dt, k_m
     return k_max if k > k_max else k
 
 
-@njit((_F2, _F2, _F2, _F2, _F2, _F2, _f, _f, _f), cache=True)
+@njit_cached((_F2, _F2, _F2, _F2, _F2, _F2, _f, _f, _f), depends=_DEPENDS)
 def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max):
     r"""All (robot object, obstacle segment) pairs of one step: distances, closest points, velocities, threat.
 
     For every obstacle segment :math:`n` and robot segment :math:`j`, the
-    closest points of eqs. 14-24 (Ericson 5.1.9, the formulas of
-    :func:`cbf_gym.geometry.segment_distance`); per robot object the member
+    closest points of eqs. 14-24 (:func:`cbf_gym._segment_kernel.segment_closest`,
+    the formulas of :func:`cbf_gym.geometry.segment_distance`); per robot object the member
     segment of the smallest distance (ties to the first, as ``argmin``); then
     the normal :math:`(P - Q)/\max(d, 10^{-12})`, the velocities
     :math:`V_r(P) = (1 - s) V_A + s V_B` and :math:`V_h(Q) = (1 - t) V_C + t V_D`,
@@ -186,28 +170,11 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max):
         cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
         vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz
         eps = _dot3(vx, vy, vz, vx, vy, vz)
-        eps_div = eps if eps > ZERO_LENGTH_SQ else np.inf  # dividing by inf: parameter 0 for a point
         for j in range(n_seg):  # eqs. 14-24 for robot segment j
-            ax, ay, az = keypoints[_SEG_A[j], 0], keypoints[_SEG_A[j], 1], keypoints[_SEG_A[j], 2]
-            ux, uy, uz, al = u[j, 0], u[j, 1], u[j, 2], alpha[j]
-            rx, ry, rz = ax - cx, ay - cy, az - cz
-            beta = _dot3(ux, uy, uz, vx, vy, vz)
-            gamma = _dot3(ux, uy, uz, rx, ry, rz)
-            phi = _dot3(vx, vy, vz, rx, ry, rz)
-            alpha_div = al if al > ZERO_LENGTH_SQ else np.inf
-            alpha_eps = al * eps
-            denom = alpha_eps - beta * beta
-            floor = PARALLEL_SIN_SQ * alpha_eps + _TINY
-            if not denom > floor and not math.isnan(denom):  # np.maximum, NaN passing through
-                denom = floor
-            s = _clip01((beta * phi - gamma * eps) / denom)  # lines' stationary point, clamped
-            t = _clip01((beta * s + phi) / eps_div)  # best t for it
-            s = _clip01((beta * t - gamma) / alpha_div)  # re-projection onto the robot segment
-            dx = (s * ux + ax) - (t * vx + cx)
-            dy = (s * uy + ay) - (t * vy + cy)
-            dz = (s * uz + az) - (t * vz + cz)
-            seg_d[j] = math.sqrt(_dot3(dx, dy, dz, dx, dy, dz))
-            seg_s[j], seg_t[j] = s, t
+            a = _SEG_A[j]
+            seg_s[j], seg_t[j], seg_d[j] = segment_closest(
+                keypoints[a, 0], keypoints[a, 1], keypoints[a, 2], u[j, 0], u[j, 1], u[j, 2], alpha[j],
+                cx, cy, cz, vx, vy, vz, eps)
         for i in range(n_obj):  # the object's member of the smallest distance (np.argmin: first NaN, else first min)
             best = OBJECT_SEGMENTS[i, 0]
             if not math.isnan(seg_d[best]):
@@ -240,7 +207,7 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max):
     return distance, segment, s_out, t_out, p_out, q_out, normal, v_robot, v_obstacle, k
 
 
-@njit((_F3, _F3, _F3, _F3, _F3, _F2, _F1, _F1, _f, _f, _f), cache=True)
+@njit_cached((_F3, _F3, _F3, _F3, _F3, _F2, _F1, _F1, _f, _f, _f), depends=_DEPENDS)
 def with_margin(p, q, normal, v_robot, v_obstacle, distance, margin, margin_rate, d_min, dt, k_max):
     r"""The worst case of obstacles with a lost-track margin (:func:`cbf_gym.safety_filter.with_margin`).
 
@@ -285,7 +252,7 @@ def _closest_and_threatened(distance, k, i, columns, count):
     return closest, threatened
 
 
-@njit((_F2, _F2, _I1, _i, _f), cache=True)
+@njit_cached((_F2, _F2, _I1, _i, _f), depends=_DEPENDS)
 def select_rows(distance, k, body, pairs, detection_distance):
     """(R, 2) (object, obstacle segment) pairs that get a DCBF row (:func:`cbf_gym.selection.select_rows`).
 
@@ -384,7 +351,7 @@ def _raise_if_not_finite(jac_ok, v_ok):
         raise ValueError("obstacle_velocity contains NaN or inf")
 
 
-@njit((_I2, _F2, _F3, _F3, _I2, _F2, _F2, _F3, _f, _f, _f, _i, _i, _f, _f, _f), cache=True)
+@njit_cached((_I2, _F2, _F3, _F3, _I2, _F2, _F2, _F3, _f, _f, _f, _i, _i, _f, _f, _f), depends=_DEPENDS)
 def dcbf_rows(rows, distance, normal, v_obstacle, segment, s, k, keypoint_jacobians, d_min, dt, gamma, barrier,
               margin_kind, gamma_gain, margin_gain, margin_cap):
     r"""The DCBF rows :math:`G \nu \le h` of the selected pairs (eqs. 36-37; 32, 35; tightened).

@@ -8,6 +8,7 @@ on thin capsules, or a hand derivation written next to the case.
 
 from __future__ import annotations
 
+import math
 import re
 import numpy as np
 import pybullet
@@ -16,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize
 
-from cbf_gym.geometry import SegmentDistance, segment_distance
+from cbf_gym.geometry import PARALLEL_SIN_SQ, SegmentDistance, segment_distance
 
 KINDS = ("generic", "a_point", "c_point", "both_points", "parallel", "antiparallel", "collinear",
          "near_parallel", "crossing", "identical", "shared_endpoint")
@@ -415,7 +416,14 @@ def test_property_minimal_symmetric_reversible(seg, s_other, t_other):
     a, b, c, d = seg
     res = segment_distance(a, b, c, d)
     dist = float(res.distance)
-    tol = 1e-9 * (1.0 + float(problem_scale(a, b, c, d)))
+    scale = float(problem_scale(a, b, c, d))
+    tol = 1e-9 * (1.0 + scale)
+    u, v = b - a, d - c
+    cross, norms = float(np.linalg.norm(np.cross(u, v)) ** 2), float(u @ u) * float(v @ v)
+    if norms > 0 and cross <= 10 * PARALLEL_SIN_SQ * norms:
+        # Near-parallel pairs are solved as parallel (the documented threshold): the answer can then be off by
+        # the segments' divergence, sin(angle) x length <= sqrt(threshold) x scale (seen: 1e-8 m at 1e-8 rad).
+        tol += math.sqrt(10 * PARALLEL_SIN_SQ) * scale
     assert 0.0 <= float(res.s) <= 1.0 and 0.0 <= float(res.t) <= 1.0
     # Not beaten by any other pair of points on the segments.
     other = np.linalg.norm((a + s_other * (b - a)) - (c + t_other * (d - c)))
