@@ -318,6 +318,51 @@ def test_filter_matches_the_reference_in_every_mode(mode, margins):
     assert statuses >= {"ok", "relaxed"} and solved  # fast path, solver and relaxation all reached
 
 
+def _generic_scenes(n: int, seed: int):
+    """Scenes without the degenerate kinds of :func:`_obstacles`: segments 0.6-2.5 m out from the robot's keypoints."""
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        state = _state(rng)
+        m = int(rng.integers(5, 40))
+        kp = state.keypoints
+        direction = rng.normal(size=(m, 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        c = kp[rng.integers(0, kp.shape[0], m)] + rng.uniform(0.6, 2.5, (m, 1)) * direction
+        d = c + rng.normal(scale=0.3, size=(m, 3))
+        vc = rng.normal(scale=1.0, size=(m, 3))
+        vd = vc + rng.normal(scale=0.3, size=(m, 3))
+        body = np.sort(rng.integers(0, max(1, m // 5), m))
+        yield state, ObstacleSet(c, d, vc, vd, body, np.zeros(m, dtype=int)), rng.uniform(-1, 1, 11) * ROBOT.action_limits
+
+
+@pytest.mark.parametrize("mode", SHIELD_MODES)
+def test_filter_agrees_with_the_reference_to_rounding_in_every_mode(mode):
+    """Every machine: the compiled path and the numpy reference read the same mode entry (``cbf_gym.modes``).
+
+    Where numpy's dot does not fuse, the two round differently, so a near-tie between two pairs may select
+    another row, and the normal of a touching pair (d near 0) is ill-conditioned. On scenes without touching
+    pairs they select the same rows in nearly every scene, and there the actions agree to 1e-9 of the limits.
+    """
+    cfg = ShieldConfig(mode=mode, use_dclf=True)
+    reference, compiled = (SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT), compiled=False),
+                           SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT)))
+    same = scenes = 0
+    statuses = set()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for state, obstacles, nu_ref in _generic_scenes(40, seed=11):
+            want, got = reference(state, obstacles, nu_ref), compiled(state, obstacles, nu_ref)
+            scenes += 1
+            np.testing.assert_allclose(got.object_distance, want.object_distance, rtol=1e-12, atol=1e-12)
+            if np.array_equal(got.rows, want.rows):
+                same += 1
+                assert got.status == want.status
+                statuses.add(got.status)
+                np.testing.assert_allclose(got.action / ROBOT.action_limits, want.action / ROBOT.action_limits,
+                                           rtol=0, atol=1e-9)
+    assert same >= 0.9 * scenes and "relaxed" in statuses
+
+
 def test_filter_without_obstacles():
     state = MODEL.forward(np.zeros(10))
     for compiled in (False, True):
