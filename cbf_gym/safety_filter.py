@@ -128,6 +128,10 @@ class FilterResult:
     (4,) the segment-model distance of each robot object to the nearest
     obstacle, ``k_bar`` (4,) the largest threat index per object.
     ``correction`` is :math:`\\|W(\\nu - \\nu_{ref})\\|`.
+    ``pairs`` is the step's :class:`PairGeometry` as the rows saw it (after
+    any lost-track margin), so ``pairs.p[i, n]``, ``pairs.q[i, n]`` and
+    ``pairs.k[i, n]`` of a row ``(i, n)`` are its points and threat index
+    (what the video overlays draw); ``None`` when there were no obstacles.
     """
 
     action: np.ndarray
@@ -139,6 +143,7 @@ class FilterResult:
     correction: float
     intervened: bool
     time: float
+    pairs: PairGeometry | None = None
 
     @property
     def status(self) -> str:
@@ -250,7 +255,7 @@ class SafetyFilter:
             barrier = self._barrier(pairs, rows, state)
             k_bar = pairs.k.max(axis=1)
         else:
-            rows, barrier = np.zeros((0, 2), dtype=int), None
+            rows, barrier, pairs = np.zeros((0, 2), dtype=int), None, None
             object_distance = np.full(N_OBJECTS, np.inf)
             k_bar = np.zeros(N_OBJECTS)
         lower, upper = action_bounds(state.q[3:], self.dt, self.robot)
@@ -260,7 +265,7 @@ class SafetyFilter:
         weighted = self.weights * (result.action - nu_ref)
         correction = math.sqrt(weighted.dot(weighted))  # np.linalg.norm's own formula, without its overhead
         return FilterResult(result.action, nu_ref, result, rows, object_distance, k_bar, correction,
-                            intervened=correction > 1e-6, time=time.perf_counter() - start)
+                            intervened=correction > 1e-6, time=time.perf_counter() - start, pairs=pairs)
 
 
 def with_margin(pairs: PairGeometry, obstacles: ObstacleSet, d_min: float, dt: float, k_max: float, *,
