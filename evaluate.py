@@ -16,7 +16,13 @@ robot), on the same scenario and seeds. Writes to ``--out``:
   human over time, one line per agent, D_min dashed (paper Figs. 7-8; first
   seed);
 - ``goal_distance.png``: end-effector distance to the goal (paper Fig. 9);
-- with ``--video``: ``<agent>.mp4`` of the first seed.
+- with ``--video``: ``<agent>.mp4`` (or ``.gif``, ``--video-format gif``) of
+  the first seed, with the shield's overlays (:mod:`envs.overlays`: every
+  DCBF row from robot point to obstacle point coloured by threat index,
+  D_min around the closest pair, status and intervention size, contacts;
+  ``--no-overlays`` for the bare scene), from ``--camera`` (``fixed``,
+  ``top`` or ``follow:<robot>``) at ``--video-size`` (default 480x360).
+  Each frame shows a state and the shield decision taken on it.
 
 Seeds: ``0``, ``0,3,7``, ``0-49`` (inclusive) or ``test:50`` / ``train:50``
 (the first 50 seeds of the ``random`` scenario's test or train range).
@@ -28,6 +34,7 @@ import argparse
 import json
 import os
 import time
+from dataclasses import dataclass
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
@@ -39,10 +46,29 @@ from cbf_gym.config import WorldConfig
 from cbf_gym.metrics import ContactConfig, aggregate, contact_metrics, episode_metrics
 from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
 
-__all__ = ["make_episode_env", "make_episode_agents", "run_episode", "parse_seeds", "evaluate", "main"]
+__all__ = ["make_episode_env", "make_episode_agents", "run_episode", "parse_seeds", "evaluate", "main",
+           "VideoOptions"]
 
 DEFAULT_AGENTS = "paper,ours,proximity,dwa_apf"
 OBJECT_NAMES = ("platform", "link 1", "link 2", "link 3")
+
+
+@dataclass(frozen=True)
+class VideoOptions:
+    """How ``--video`` renders: camera (``fixed``, ``top``, ``follow:<i>``), size (w, h), overlays, file format."""
+
+    camera: str = "fixed"
+    size: tuple[int, int] = (480, 360)
+    overlays: bool = True
+    format: str = "mp4"
+
+    def __post_init__(self) -> None:
+        from envs.rendering import parse_camera, parse_size
+
+        object.__setattr__(self, "camera", str(parse_camera(self.camera)))
+        object.__setattr__(self, "size", parse_size(self.size))
+        if self.format not in ("mp4", "gif"):
+            raise ValueError(f"video format {self.format!r}: use mp4 or gif")
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -92,7 +118,7 @@ def make_episode_agents(agent_name: str, names: list[str], seed: int) -> dict:
 
 
 def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None = None,
-                video: bool = False, env_kwargs: dict | None = None, agents: dict | None = None,
+                video: bool | VideoOptions = False, env_kwargs: dict | None = None, agents: dict | None = None,
                 contact: ContactConfig = ContactConfig()) -> dict[str, Any]:
     """Run one episode with ``agent_name`` on every robot; metrics rows and traces.
 
@@ -100,10 +126,15 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
     (which then only labels the rows). At every human contact step (ground truth at most the collision
     margin) the world's closest points give the robot's approach speed (:meth:`envs.world.World.human_contact`),
     reduced to ``contact_robot_caused`` / ``contact_robot_speed`` by :func:`cbf_gym.metrics.contact_metrics`.
+
+    ``video`` (True: :class:`VideoOptions` defaults) renders a frame of every state before the step
+    (with the agents' shield steps on it when ``overlays``) and the final state: ``frames``.
     """
     config = WorldConfig(max_steps=max_steps) if max_steps else WorldConfig()
-    env, options = make_episode_env(scenario, seed, config, render_mode="rgb_array" if video else None,
-                                    **(env_kwargs or {}))
+    opts = (VideoOptions() if video is True else video) or None
+    render = {} if opts is None else dict(render_mode="rgb_array", render_camera=opts.camera,
+                                          render_size=opts.size, render_overlays=opts.overlays)
+    env, options = make_episode_env(scenario, seed, config, **render, **(env_kwargs or {}))
     try:
         names = list(env.possible_agents)
         if agents is None:
@@ -112,7 +143,7 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
         trace = {a: {k: [] for k in ("distances", "min_distance", "min_distance_truth", "robot_distance_truth", "goal_distance",
                                      "collision", "platform_xy", "robot_speed", "step_time", "intervened",
                                      "correction", "status", "approach_speed")} for a in names}
-        frames = [env.render()] if video else []
+        frames = []
         while env.agents:
             actions = {}
             for a in env.agents:
@@ -124,6 +155,12 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
                     trace[a]["intervened"].append(bool(last.intervened))
                     trace[a]["correction"].append(float(last.correction))
                     trace[a]["status"].append(last.qp.status)
+                    if opts is not None:
+                        env.show_shield(a, last)
+            if opts is not None:
+                frames.append(env.render())  # the state the actions were chosen on, and their shield steps
+                for a in names:
+                    env.show_shield(a, None)
             obs, _, _, _, infos = env.step(actions)
             for a, info in infos.items():
                 world = info["world"]
@@ -144,8 +181,8 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
                 tr["platform_xy"].append(state.q[:2].tolist())
                 tr["robot_speed"].append(float(np.linalg.norm(state.keypoint_jacobians @ world.robot_velocity[i],
                                                               axis=1).max()))
-            if video:
-                frames.append(env.render())
+        if opts is not None:
+            frames.append(env.render())  # the final state
         rows = []
         for i, a in enumerate(names):
             tr = trace[a]
@@ -169,7 +206,7 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
 
 def _job(args: tuple) -> dict:
     agent, scenario, seed, max_steps, video = args
-    out = run_episode(agent, scenario, seed, max_steps=max_steps, video=video)
+    out = run_episode(agent, scenario, seed, max_steps=max_steps, video=video or False)
     if not video:
         out.pop("frames")
     return out
@@ -258,8 +295,8 @@ def plot_traces(traces: dict[str, dict], out: Path, d_min: float, dt: float) -> 
 
 
 def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, workers: int = 1,
-             max_steps: int | None = None, video: bool = False, progress: bool = True) -> list[dict]:
-    """Run every agent x seed, write the outputs, return the rows."""
+             max_steps: int | None = None, video: bool | VideoOptions = False, progress: bool = True) -> list[dict]:
+    """Run every agent x seed, write the outputs, return the rows (``video``: of the first seed)."""
     from tqdm import tqdm
 
     from agents import make_agent
@@ -269,7 +306,8 @@ def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, work
     for name in agents:  # fail at once on an unknown name
         make_agent(name)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [(a, scenario, s, max_steps, video and s == seeds[0]) for a in agents for s in seeds]
+    video = VideoOptions() if video is True else (video or None)
+    jobs = [(a, scenario, s, max_steps, video if s == seeds[0] else None) for a in agents for s in seeds]
     results = []
     bar = tqdm(total=len(jobs), desc="episodes", disable=not progress)
     if workers > 1:
@@ -293,7 +331,7 @@ def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, work
 
         for job, res in zip(jobs, results):
             if res.get("frames"):
-                write_video(res["frames"], out / f"{job[0].replace(':', '_').replace('/', '_')}.mp4")
+                write_video(res["frames"], out / f"{job[0].replace(':', '_').replace('/', '_')}.{video.format}")
     return rows
 
 
@@ -305,12 +343,21 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", default="results/paper", help="output folder (default: results/paper)")
     parser.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (default: 1)")
     parser.add_argument("--max-steps", type=int, default=None, help="episode limit (default: WorldConfig.max_steps)")
-    parser.add_argument("--video", action="store_true", help="write an MP4 per agent of the first seed")
+    parser.add_argument("--video", action="store_true", help="write a video per agent of the first seed")
+    parser.add_argument("--camera", default="fixed", help="video camera: fixed | top | follow:<robot> (default: fixed)")
+    parser.add_argument("--video-size", default="480x360", help="video frame size WIDTHxHEIGHT (default: 480x360)")
+    parser.add_argument("--video-format", default="mp4", choices=("mp4", "gif"), help="video file (default: mp4)")
+    parser.add_argument("--no-overlays", action="store_true", help="videos without the shield's overlays")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     args = parser.parse_args(argv)
     out = Path(args.out)
+    try:
+        video = VideoOptions(args.camera, args.video_size, not args.no_overlays, args.video_format) \
+            if args.video else False
+    except ValueError as error:
+        parser.error(str(error))
     rows = evaluate([a.strip() for a in args.agents.split(",") if a.strip()], args.scenario, parse_seeds(args.seeds),
-                    out, workers=args.workers, max_steps=args.max_steps, video=args.video,
+                    out, workers=args.workers, max_steps=args.max_steps, video=video,
                     progress=not args.no_progress)
     print((out / "summary.md").read_text())
     print(f"{len(rows)} rows; table, summary.json and plots in {out}{os.sep}")

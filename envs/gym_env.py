@@ -8,7 +8,9 @@ default). A co-agent is any object with ``reset(seed)`` and
 factory ``f(robot_index)``, or ``None`` for co-robots that stand still.
 
 Spaces, reward and ``info`` are those of ``robot_0`` in the parallel env;
-``info["co_agents"]`` holds the co-robots' infos.
+``info["co_agents"]`` holds the co-robots' infos. With ``render_overlays=True``
+the frames show the shield steps of shielded co-agents (and of the learner
+under :class:`shields.SafetyShield`).
 """
 
 from __future__ import annotations
@@ -68,6 +70,8 @@ class MobileCBFEnv(gym.Env):
             if name in self.parallel.agents:
                 actions[name] = (agent.act(self._obs[name], self._infos[name]) if agent is not None
                                  else np.zeros(self.action_space.shape))
+                if hasattr(getattr(agent, "last", None), "qp"):  # a shielded co-agent: its step on the frames
+                    self.parallel.show_shield(name, agent.last)
         obs, rewards, terms, truncs, infos = self.parallel.step(actions)
         self._obs.update(obs)
         self._infos.update(infos)
@@ -79,8 +83,17 @@ class MobileCBFEnv(gym.Env):
         info["co_agents"] = {name: self._infos[name] for name in self.co_names}
         return info
 
-    def render(self):
-        return self.parallel.render()
+    def render(self, **kwargs: Any):
+        """The parallel env's frame (:meth:`MobileCBFParallelEnv.render`: ``overlays=``, ``camera=``)."""
+        return self.parallel.render(**kwargs)
+
+    def show_shield(self, agent: str, result: Any) -> None:
+        """See :meth:`MobileCBFParallelEnv.show_shield`."""
+        self.parallel.show_shield(agent, result)
+
+    def set_overlay(self, name: str, overlay: Any) -> None:
+        """See :meth:`MobileCBFParallelEnv.set_overlay`."""
+        self.parallel.set_overlay(name, overlay)
 
     def close(self) -> None:
         self.parallel.close()

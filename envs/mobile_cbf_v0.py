@@ -77,6 +77,7 @@ from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJEC
 from cbf_gym.scenarios import TRAIN_SEEDS, Scenario, get_scenario
 from cbf_gym.se3 import matrix_to_rotvec
 from envs.humans import SKELETON_SEGMENTS
+from envs.rendering import parse_camera, parse_size
 from envs.world import World, WorldSnapshot
 
 __all__ = ["MobileCBFParallelEnv", "parallel_env", "env", "hide_humans", "N_KEYPOINTS", "DISTANCE_CAP"]
@@ -196,11 +197,15 @@ class MobileCBFParallelEnv(ParallelEnv):
     def __init__(self, scenario: str | Scenario = "paper", render_mode: str | None = None,
                  world_config: WorldConfig | None = None, robot_config: RobotConfig | None = None,
                  scenario_seeds: range | list[int] | None = None, n_robots: int = 2,
-                 render_size: tuple[int, int] = (480, 360), compiled: bool = True) -> None:
+                 render_size: tuple[int, int] | str = (480, 360), compiled: bool = True,
+                 render_camera: str = "fixed", render_overlays: bool = False) -> None:
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode={render_mode!r}: known modes {self.metadata['render_modes']}")
         self.render_mode = render_mode
-        self.render_size = render_size
+        self.render_size = parse_size(render_size)
+        #: Draw the overlays (:mod:`envs.overlays`: shield rows, D_min, status, contacts) on rendered frames.
+        self.render_overlays = bool(render_overlays)
+        self._layers: dict[str, tuple[int, Any]] = {}  # name -> (world step it was set at, Overlay or FilterResult)
         #: Measure and observe with the compiled kernels (default) or the numpy reference (same layout).
         self.compiled = bool(compiled)
         self._observations: np.ndarray | None = None
@@ -218,6 +223,7 @@ class MobileCBFParallelEnv(ParallelEnv):
                  else get_scenario(scenario))
         self.scenario = first
         self.n_robots = len(first.robots)
+        self.render_camera = parse_camera(render_camera, self.n_robots)
         self.possible_agents = [f"robot_{i}" for i in range(self.n_robots)]
         self.agents: list[str] = []
         self.limits = self.robot_config.action_limits
@@ -268,6 +274,7 @@ class MobileCBFParallelEnv(ParallelEnv):
                 self.world.rebuild(scenario)
             self.scenario = scenario
         self.agents = list(self.possible_agents)
+        self._layers.clear()
         self._done = np.zeros(self.n_robots, dtype=bool)
         self._reached = np.zeros(self.n_robots, dtype=bool)
         self._snapshot = self.world.reset()
@@ -326,14 +333,69 @@ class MobileCBFParallelEnv(ParallelEnv):
         self.agents = [a for a in self.agents if not self._done[self.possible_agents.index(a)]]
         return observations, rewards, terminations, truncations, infos
 
-    def render(self):
+    def render(self, *, overlays: bool | None = None, camera: str | None = None):
+        """The current frame (``rgb_array``: (H, W, 3) uint8 of ``render_size``; ``human``: None, the GUI shows it).
+
+        ``camera`` (``fixed``, ``top``, ``follow:<i>``; default ``render_camera``)
+        and ``overlays`` (default ``render_overlays``) override the env's
+        options for this frame. The overlays are the layers of
+        :meth:`show_shield` and :meth:`set_overlay` set at this step or the one
+        before, and every ground-truth contact of this step.
+        """
         self._require_open("render")
         if self.render_mode == "rgb_array":
             from envs.rendering import render_rgb
 
+            cam = self.render_camera if camera is None else parse_camera(camera, self.n_robots)
             self.world.pose_bodies()  # the world poses its PyBullet bodies only when something needs them
-            return render_rgb(self.world, *self.render_size)
+            overlay = self.overlay() if (self.render_overlays if overlays is None else overlays) else None
+            return render_rgb(self.world, *self.render_size, camera=cam, overlay=overlay)
         return None
+
+    # -- overlays -------------------------------------------------------------------
+    def show_shield(self, agent: str, result: Any) -> None:
+        """Draw ``agent``'s shield step ``result`` (a :class:`~cbf_gym.safety_filter.FilterResult`) on frames.
+
+        Shown at this step and the next (a wrapper reports the step it just
+        applied, 0.1 s before the frame; a runner that renders before stepping
+        shows the decision on the state it was made at); ``None`` removes it.
+        """
+        self.set_overlay(f"shield/{agent}", result)
+
+    def set_overlay(self, name: str, overlay: Any) -> None:
+        """Layer ``name``: an :class:`envs.overlays.Overlay` (world-space polylines, markers, text) or None.
+
+        The hook for anything else to draw (e.g. the predictive mode's paths,
+        :func:`envs.overlays.paths_overlay`); drawn at this step and the next.
+        """
+        if overlay is None:
+            self._layers.pop(name, None)
+        else:
+            self._layers[name] = (getattr(self.world, "step_count", 0), overlay)
+
+    def overlay(self):
+        """The :class:`envs.overlays.Overlay` of this step: the live layers and the contacts, robots labelled."""
+        from envs.overlays import CONTACT, Label, Overlay, contact_overlay, shield_overlay
+
+        now = self.world.step_count
+        parts = [Overlay(labels=tuple(Label(np.r_[state.q[:2], self.robot_config.platform_height + 0.2],
+                                            name) for name, state in zip(self.possible_agents, self.world.states)))]
+        for name, (step, layer) in sorted(self._layers.items()):
+            if step < now - 1:
+                continue
+            if isinstance(layer, Overlay):
+                parts.append(layer)
+            else:
+                parts.append(shield_overlay(layer, name.split("/", 1)[-1], self.world_config.d_min))
+        for i, name in enumerate(self.possible_agents):
+            if self._truth_human[i] <= self.world_config.collision_margin:
+                contact = self.world.human_contact(i)
+                if contact is not None:
+                    parts.append(contact_overlay(contact, name))
+            if self._truth_robot[i] <= self.world_config.collision_margin:
+                parts.append(Overlay(text=((f"{name}: CONTACT with a robot ({self._truth_robot[i]:+.3f} m)",
+                                            CONTACT),)))
+        return Overlay.join(parts)
 
     def close(self) -> None:
         """Disconnect the PyBullet client. Idempotent; any later ``reset``/``step``/``render`` raises."""

@@ -12,6 +12,8 @@ keys are listed in :mod:`cbf_gym.shield`); ``info["safe_action"]`` the
 action applied. A policy action with NaN or inf is never forwarded: the safe
 stop becomes the QP's reference and the report flags it. A wrong shape raises
 ``ValueError``.
+The env's rendered frames show each step when it draws overlays
+(``render_overlays=True``, :meth:`envs.mobile_cbf_v0.MobileCBFParallelEnv.show_shield`).
 """
 
 from __future__ import annotations
@@ -54,6 +56,7 @@ class SafetyShield(gym.Wrapper):
             raise RuntimeError("SafetyShield.step() before reset()")
         step = self.shield.step(self._info["world"], self._info["robot_index"], action, who="the policy")
         obs, reward, terminated, truncated, info = self.env.step(step.action.astype(self.env.action_space.dtype))
+        _show(self.env.unwrapped, f"robot_{self._info['robot_index']}", step.result)
         info = dict(info, shield=step.report, safe_action=step.action)
         self._info = info
         return obs, reward, terminated, truncated, info
@@ -80,14 +83,23 @@ class ParallelSafetyShield(BaseParallelWrapper):
     def step(self, actions: dict[str, Any]):
         if not self._infos:
             raise RuntimeError("ParallelSafetyShield.step() before reset()")
-        safe, reports = {}, {}
+        safe, reports, steps = {}, {}, {}
         for agent, action in actions.items():
             info = self._infos[agent]
-            step = self.shield.step(info["world"], info["robot_index"], action, who=agent)
+            step = steps[agent] = self.shield.step(info["world"], info["robot_index"], action, who=agent)
             safe[agent], reports[agent] = step.action, step.report
         obs, rewards, terms, truncs, infos = self.env.step(safe)
+        for agent, step in steps.items():
+            _show(self.env.unwrapped, agent, step.result)
         for agent in infos:
             if agent in reports:
                 infos[agent] = dict(infos[agent], shield=reports[agent], safe_action=safe[agent])
         self._infos.update(infos)
         return obs, rewards, terms, truncs, infos
+
+
+def _show(base: Any, agent: str, result: Any) -> None:
+    """Hand the step to the env's frame overlays (a dict entry; an env without them is left alone)."""
+    show = getattr(base, "show_shield", None)
+    if show is not None:
+        show(agent, result)
