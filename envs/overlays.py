@@ -235,17 +235,22 @@ def draw_overlay(rgb: np.ndarray, overlay: Overlay, view: tuple, proj: tuple) ->
     size = (width, height)
     image = Image.fromarray(np.ascontiguousarray(rgb, dtype=np.uint8))
     draw = ImageDraw.Draw(image)
-    for line in overlay.polylines:
-        pts = np.vstack([line.points, line.points[:1]]) if line.closed else line.points
-        uv, front = project(pts, view, proj, size)
+    paths = [np.vstack([line.points, line.points[:1]]) if line.closed else line.points for line in overlay.polylines]
+    points = [marker.position[None] for marker in overlay.markers] + [label.position[None] for label in overlay.labels]
+    if paths or points:  # every point in one projection
+        uv_all, front_all = project(np.concatenate(paths + points), view, proj, size)
+        uv_all, front_all = uv_all.tolist(), front_all.tolist()
+    start = 0
+    for line, pts in zip(overlay.polylines, paths):
+        uv, front, start = uv_all[start:start + len(pts)], front_all[start:start + len(pts)], start + len(pts)
         for a in range(len(pts) - 1):
             if front[a] and front[a + 1]:
                 draw.line([tuple(uv[a]), tuple(uv[a + 1])], fill=line.color, width=int(line.width))
     for marker in overlay.markers:
-        uv, front = project(marker.position, view, proj, size)
-        if not front[0]:
+        (u, v), front, start = uv_all[start], front_all[start], start + 1
+        if not front:
             continue
-        (u, v), r = uv[0], marker.size
+        r = marker.size
         if marker.shape == "dot":
             draw.ellipse([u - r, v - r, u + r, v + r], fill=marker.color)
         else:
@@ -253,10 +258,9 @@ def draw_overlay(rgb: np.ndarray, overlay: Overlay, view: tuple, proj: tuple) ->
             draw.line([(u - r, v + r), (u + r, v - r)], fill=marker.color, width=2)
     font = _font(height)
     for label in overlay.labels:
-        uv, front = project(label.position, view, proj, size)
-        if front[0]:
-            draw.text((float(uv[0, 0]) + 4, float(uv[0, 1]) - 4), label.text, fill=label.color, font=font,
-                      stroke_width=1, stroke_fill=(0, 0, 0))
+        (u, v), front, start = uv_all[start], front_all[start], start + 1
+        if front:
+            draw.text((u + 4, v - 4), label.text, fill=label.color, font=font, stroke_width=1, stroke_fill=(0, 0, 0))
     if overlay.text:
         boxes = [draw.textbbox((0, 0), text, font=font) for text, _ in overlay.text]
         step = max(b[3] - b[1] for b in boxes) + 3

@@ -186,3 +186,20 @@ def test_overlay_geometry_is_checked():
         Marker(np.zeros(3), (0, 0, 300))
     with pytest.raises(ValueError, match="shape"):
         Marker(np.zeros(3), (0, 0, 0), shape="star")
+
+
+def test_evaluate_video_frames_show_the_shield(tmp_path):
+    from evaluate import VideoOptions, evaluate, run_episode
+
+    opts = VideoOptions(camera="top", size=(64, 48))
+    out = run_episode("ours", "paper", 0, max_steps=4, video=opts)
+    bare = run_episode("ours", "paper", 0, max_steps=4, video=VideoOptions("top", (64, 48), overlays=False))
+    assert len(out["frames"]) == 5 and out["frames"][0].shape == (48, 64, 3)  # 4 decisions and the final state
+    assert all((a != b).any() for a, b in zip(out["frames"], bare["frames"]))
+    evaluate(["ours"], "paper", [0], tmp_path, max_steps=3, video=VideoOptions("follow:1", (32, 24), format="gif"),
+             progress=False)
+    assert (tmp_path / "ours.gif").stat().st_size > 0
+    with pytest.raises(ValueError, match="format"):
+        VideoOptions(format="avi")
+    with pytest.raises(ValueError, match="camera"):
+        VideoOptions(camera="behind")
