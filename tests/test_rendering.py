@@ -203,3 +203,46 @@ def test_evaluate_video_frames_show_the_shield(tmp_path):
         VideoOptions(format="avi")
     with pytest.raises(ValueError, match="camera"):
         VideoOptions(camera="behind")
+
+
+def test_contacts_are_marked_where_they_happen():
+    from agents import make_agent
+
+    env = parallel_env(world_config=WorldConfig(max_steps=80), render_mode="rgb_array", render_overlays=True)
+    obs, infos = env.reset(seed=0)
+    agents = {a: make_agent("nominal", robot_index=i) for i, a in enumerate(env.possible_agents)}
+    contact = None
+    while env.agents and contact is None:  # the nominal controller (no shield) walks into a human here
+        obs, _, _, _, infos = env.step({a: agents[a].act(obs[a], infos[a]) for a in env.agents})
+        contact = next((a for a, info in infos.items() if info["min_distance_truth"] <= 0), None)
+    assert contact is not None
+    i = infos[contact]["robot_index"]
+    overlay = env.overlay()
+    env.world.pose_bodies()
+    shot = capture(env.world, "fixed", (320, 240))
+    touch = env.world.human_contact(i)
+    bodies = {env.world.robot_bodies[i], env.world.humans[touch.human].body}
+    env.close()
+    crosses = [m for m in overlay.markers if m.shape == "cross"]
+    assert len(crosses) == 1 and any(text.startswith(f"{contact}: CONTACT") for text, _ in overlay.text)
+    (u, v), = _pixel(crosses[0].position, shot)
+    near = shot.segmentation[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2]  # the touching point: robot or human
+    assert bodies & set(near.ravel().tolist())
+
+
+def test_gym_shield_puts_the_learners_step_on_the_frames():
+    import gymnasium as gym
+
+    import cbf_gym  # noqa: F401
+    from shields import SafetyShield
+
+    env = SafetyShield(gym.make("MobileCBF-v0", world_config=SHORT, render_mode="rgb_array", render_size=(32, 24),
+                                render_overlays=True))
+    env.reset(seed=0)
+    env.step(np.zeros(11, dtype=np.float32))
+    lines = [text for text, _ in env.unwrapped.parallel.overlay().text]
+    frame = env.render()
+    env.close()
+    assert any(line.startswith("robot_0: ok") for line in lines)  # the learner, through SafetyShield
+    assert any(line.startswith("robot_1: ") for line in lines)  # the co-agent, the paper controller
+    assert frame.shape == (24, 32, 3)
