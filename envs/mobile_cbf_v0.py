@@ -50,6 +50,14 @@ compiled call per step (``cbf_gym._robot_kernels.object_distances``,
 ``_observations``); ``parallel_env(compiled=False)`` runs the numpy reference
 instead (``tests/test_env_kernels.py`` checks that they agree: bit for bit here).
 
+Rendering (``render_mode="rgb_array"``): headless TinyRenderer frames of
+``render_size`` (``(w, h)`` or ``"WxH"``) from ``render_camera`` (``fixed``,
+``top``, ``follow:<i>``; :mod:`envs.rendering`), with ``render_overlays`` the
+shield's steps (:meth:`MobileCBFParallelEnv.show_shield`, which the shield
+wrappers call), any world-space layer (:meth:`MobileCBFParallelEnv.set_overlay`)
+and the contacts drawn on them (:mod:`envs.overlays`); ``render(overlays=,
+camera=)`` overrides both for one frame. Bad values raise ``ValueError``.
+
 Lifetime: ``close()`` disconnects the PyBullet client and may be called any
 number of times, before or after ``reset()``. A closed env is not reopened:
 ``reset()``, ``step()`` and ``render()`` after ``close()`` raise

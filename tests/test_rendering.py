@@ -56,7 +56,8 @@ def test_projected_human_torso_is_on_the_humans_pixels(world, camera):
         if not (0 <= u < SIZE[0] and 0 <= v < SIZE[1]):
             continue  # out of this camera's view (the follow cameras)
         hits += 1
-        assert shot.segmentation[v, u] == human.body, f"{camera}: a human's torso projects onto {shot.segmentation[v, u]}"
+        hit = shot.segmentation[v, u]
+        assert hit == human.body, f"{camera}: a human's torso projects onto body {hit}"
     assert hits >= 1
 
 
