@@ -39,6 +39,14 @@ def _ours(robot_index: int, **kw: Any) -> Agent:
     return agent
 
 
+def _ours_passive(robot_index: int, **kw: Any) -> Agent:
+    from cbf_gym.config import ShieldConfig
+
+    agent = DCBFAgent(robot_index, mode=DEFAULT_MODE, shield=ShieldConfig(use_dclf=True, passive=True), **kw)
+    agent.name = "ours_passive"
+    return agent
+
+
 def _dwa_apf(robot_index: int, **kw: Any) -> Agent:
     from agents.dwa_apf import DWAAPFAgent
 
@@ -49,6 +57,7 @@ _FACTORIES: dict[str, Callable[..., Agent]] = {
     "paper": lambda i, **kw: DCBFAgent(i, mode="threat", **kw),
     "proximity": lambda i, **kw: DCBFAgent(i, mode="proximity", **kw),
     "ours": _ours,
+    "ours_passive": _ours_passive,
     "blend": lambda i, **kw: DCBFAgent(i, mode="blend", **kw),
     "all": lambda i, **kw: DCBFAgent(i, mode="all", **kw),
     "dwa_apf": _dwa_apf,

@@ -113,6 +113,10 @@ class ShieldConfig:
     threat_margin_gain: float = 0.5  # "per_body_margin": row margin min(gain k d, cap) (issue #8, docs/safety.md)
     threat_margin_cap: float = 0.15  # m, largest threat margin of "per_body_margin" (issue #8)
     include_other_robots: bool = True  # other robots' segments are moving obstacles (spec)
+    # Passive safety (issue 14): every robot point closer than D_min to a human gets a row that is never
+    # relaxed, n^T J_P nu >= 0: the robot may stop or retreat, never move towards that human, even when the QP
+    # must be relaxed. A contact a faster human then forces is not robot-caused (docs/safety.md).
+    passive: bool = False
     lost_track_speed: float = 2.0  # m/s, a lost human track's margin grows at this speed, straight at the robot
     # (ISO 13855's 1.6 m/s walking speed rounded up, above the 1.8 m/s of the fastest random human; docs/safety.md)
     lost_track_reach: float = 1.0  # m, a never-seen keypoint lies this close to its human's seen ones (docs/safety.md)

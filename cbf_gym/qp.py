@@ -296,7 +296,8 @@ def solve_safety_qp(nu_ref: np.ndarray, weights: np.ndarray, lower: np.ndarray, 
                     beta: float = _DEFAULTS.beta, relax_weight: float = _DEFAULTS.relax_weight,
                     solver: str | QPBackend = _DEFAULTS.solver, active_tol: float = _DEFAULTS.active_tol,
                     *, feasibility_tol: float = 1e-6, fast_path: bool = True,
-                    solver_options: Mapping[str, Any] | None = None, check: bool = True) -> QPResult:
+                    solver_options: Mapping[str, Any] | None = None, check: bool = True,
+                    hard: LinearConstraint | None = None) -> QPResult:
     r"""Closest action to ``nu_ref`` that keeps every DCBF row (eq. 11), relaxed if it must be.
 
     Args:
@@ -317,6 +318,12 @@ def solve_safety_qp(nu_ref: np.ndarray, weights: np.ndarray, lower: np.ndarray, 
             is feasible (exact); ``False`` forces a solve (tests, benchmarks).
         solver_options: Options forwarded to :func:`qpsolvers.solve_qp`
             (default: :data:`SOLVER_OPTIONS` of the backend).
+        hard: Rows :math:`G_H \nu \le h_H` that are never relaxed (passive
+            safety: a robot point close to an obstacle never moves towards
+            it), or ``None``. They hold in the ``ok`` and the ``relaxed``
+            answer alike; the caller makes sure the safe stop meets them
+            (:math:`h_H \ge 0`), and a solve that breaks them ends in the
+            safe stop, ``failed``. The report's rows are the DCBF rows only.
         check: Validate the arguments. ``False`` (the safety filter, which
             built them this step) trusts them: float arrays of shape (n_nu,),
             finite, ``weights > 0``, ``lower <= upper``, the parameters in range
@@ -342,34 +349,40 @@ def solve_safety_qp(nu_ref: np.ndarray, weights: np.ndarray, lower: np.ndarray, 
                              f"feasibility_tol={feasibility_tol!r}")
         bar = _check_rows("barrier", barrier, n)
         lyap = _check_rows("dclf", dclf, n)
+        firm = _check_rows("hard", hard, n)
     else:
         w, lo, hi = weights, lower, upper
         n = w.shape[0]
         bar = barrier if barrier is not None and barrier.G.shape[0] else None
         lyap = dclf if dclf is not None and dclf.G.shape[0] else None
+        firm = hard if hard is not None and hard.G.shape[0] else None
     G_b = bar.G if bar is not None else np.zeros((0, n))
     h_b = bar.h if bar is not None else np.zeros(0)
 
     if fast_path:
         clipped = np.minimum(np.maximum(nu_ref, lo), hi)
         residual = h_b - G_b @ clipped
-        if (bar is None or _min(residual) >= 0.0) and (lyap is None or _min(lyap.h - lyap.G @ clipped) >= 0.0):
+        if (bar is None or _min(residual) >= 0.0) and (lyap is None or _min(lyap.h - lyap.G @ clipped) >= 0.0) \
+                and (firm is None or _min(firm.h - firm.G @ clipped) >= 0.0):
             return _result(clipped, residual, "ok", lyap, active_tol, 0.0, "none")
 
+    def holds(rows: LinearConstraint | None, action: np.ndarray) -> bool:
+        return rows is None or _min(rows.h - rows.G @ action) >= -feasibility_tol
+
     backend, name = _resolve(solver, solver_options)
-    problem = _Problem(nu_ref, w, lo, hi, G_b, h_b, lyap, beta)
+    problem = _Problem(nu_ref, w, lo, hi, G_b, h_b, lyap, beta, firm)
     start = time.perf_counter()
     action = problem.solve(backend, relax_weight=None)
     solve_time = time.perf_counter() - start
     if action is not None:
         residual = h_b - G_b @ action
-        if bar is None or _min(residual) >= -feasibility_tol:
+        if (bar is None or _min(residual) >= -feasibility_tol) and holds(firm, action):
             return _result(action, residual, "ok", lyap, active_tol, solve_time, name)
     start = time.perf_counter()
     action = problem.solve(backend, relax_weight=relax_weight)
     solve_time += time.perf_counter() - start
     status = "relaxed"
-    if action is None:
+    if action is None or not holds(firm, action):
         action, status = np.minimum(np.maximum(np.zeros(n), lo), hi), "failed"  # the safe stop
     return _result(action, h_b - G_b @ action, status, lyap, active_tol, solve_time, name)
 
@@ -393,7 +406,8 @@ class _Problem:
     """
 
     def __init__(self, nu_ref: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray, G_b: np.ndarray,
-                 h_b: np.ndarray, lyap: LinearConstraint | None, beta: float) -> None:
+                 h_b: np.ndarray, lyap: LinearConstraint | None, beta: float,
+                 hard: LinearConstraint | None = None) -> None:
         self.n = nu_ref.shape[0]
         self.w = w
         self.lo, self.hi = lo, hi
@@ -401,6 +415,7 @@ class _Problem:
         self.G_b, self.h_b = G_b, h_b
         self.lyap = lyap
         self.beta = beta
+        self.hard = hard  # rows without a slack, in every solve
 
     def _slack_cap(self, G: np.ndarray, h: np.ndarray) -> float:
         # sup over the box of max_i (G nu - h)_i, plus a margin: a bound no optimal slack reaches
@@ -413,6 +428,10 @@ class _Problem:
         s = m if relax_weight is not None else 0
         nd = 1 if k else 0
         nx = n + nd + s
+        if nx == n and self.hard is not None:  # rows and hard rows, no slack
+            G_all = np.vstack([self.G_b, self.hard.G]) / self.w
+            return self._call(backend, np.eye(n), -self.z_ref, G_all, np.concatenate([self.h_b, self.hard.h]),
+                              self.w * self.lo, self.w * self.hi)
         if nx == n:  # DCBF rows and bounds only (the common case): the same data, assembled in fewer steps
             G_only = self.G_b / self.w if m else None
             return self._call(backend, np.eye(n), -self.z_ref, G_only, self.h_b.copy() if m else None,
@@ -443,7 +462,12 @@ class _Problem:
             P[slack, slack] = scale * scale
             G[np.arange(m), slack] = -1.0 / scale
             ub[n + nd:] = scale * self._slack_cap(self.G_b, self.h_b)
-        return self._call(backend, P, c, G if m + k else None, h if m + k else None, lb, ub)
+        if self.hard is not None:
+            G_h = np.zeros((self.hard.G.shape[0], nx))
+            G_h[:, :n] = self.hard.G / self.w
+            G, h = np.vstack([G, G_h]), np.concatenate([h, self.hard.h])
+        rows = G.shape[0]
+        return self._call(backend, P, c, G if rows else None, h if rows else None, lb, ub)
 
     def _call(self, backend: QPBackend, P: np.ndarray, c: np.ndarray, G: np.ndarray | None, h: np.ndarray | None,
               lb: np.ndarray, ub: np.ndarray) -> np.ndarray | None:

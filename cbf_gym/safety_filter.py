@@ -42,7 +42,7 @@ from cbf_gym.geometry import segment_distance
 from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJECT, RobotState, segment_point_jacobian
 from cbf_gym.limits import action_bounds
 from cbf_gym.modes import shield_mode
-from cbf_gym.obstacles import ObstacleSet
+from cbf_gym.obstacles import BODY_HUMAN, ObstacleSet
 from cbf_gym.qp import QPResult, solve_safety_qp
 from cbf_gym.selection import row_tightening, select_rows
 from cbf_gym.threat import select_pairs, threat_index
@@ -55,6 +55,8 @@ _SEG_B = SEGMENT_ENDPOINTS[:, 1]
 _SEG_A3, _SEG_B3 = _SEG_A[:, None], _SEG_B[:, None]  # keypoints[_SEG_A3] is (7, 1, 3)
 _OBJECT_MEMBERS = OBJECT_SEGMENTS  # (4, 4) robot segments of each object, padded with the first
 _OBJECT_ROWS = np.arange(N_OBJECTS)[:, None]
+# Keypoints spanning each object (the platform's 4 corners; a link's 2 ends, repeated): the passive rows' vertices.
+_OBJECT_KEYPOINTS = np.array([np.resize(np.unique(SEGMENT_ENDPOINTS[OBJECT_SEGMENTS[o]]), 4) for o in range(N_OBJECTS)])
 
 
 @dataclass(frozen=True)
@@ -220,6 +222,30 @@ class SafetyFilter:
                                       pairs.v_obstacle[objects, tn], self.d_min)
         return BlendedBarrier(barrier, threat_rows, sel.k_bar).constraint(self.dt, cfg.gamma)
 
+    def _passive(self, pairs: PairGeometry, obstacles: ObstacleSet, state: RobotState) -> LinearConstraint | None:
+        r"""Passive-safety rows (``ShieldConfig.passive``), never relaxed: for every (object, human segment) pair
+        closer than :math:`D_{min}`, with :math:`n` its unit normal (human to robot),
+
+        .. math:: -n^T J_k 
+u \le 0 \quad 	ext{for every keypoint } k 	ext{ of the object}
+
+        (the platform's 4 corners; a link's 2 ends). A rigid body's velocity is affine in the point, so its
+        component along a fixed :math:`n` is largest at a vertex of the body's hull: no point of the object
+        (the platform box at any height, the arm's base on it, any point of a link's segment) then moves
+        towards the human, not only the closest point of the segment model. The safe stop meets these rows,
+        so even a relaxed answer only lets a faster human close the gap. Small (pairs within :math:`D_{min}`),
+        built with numpy on both paths.
+        """
+        close = (pairs.distance < self.d_min) & (obstacles.kind == BODY_HUMAN)[None, :]
+        if not close.any():
+            return None
+        i, n = np.nonzero(close)
+        keypoints = _OBJECT_KEYPOINTS[i]  # (R, 4) keypoints of each pair's object (links padded with an end)
+        normal = pairs.normal[i, n]
+        jac = state.keypoint_jacobians[keypoints]  # (R, 4, 3, 11)
+        G = -np.einsum("ri,rkij->rkj", normal, jac).reshape(-1, jac.shape[-1])
+        return LinearConstraint.trusted(G, np.zeros(G.shape[0]))
+
     def _dclf(self, state: RobotState, target: np.ndarray | None) -> LinearConstraint | None:
         if target is None or not self.config.use_dclf:
             return None
@@ -259,9 +285,11 @@ class SafetyFilter:
             object_distance = np.full(N_OBJECTS, np.inf)
             k_bar = np.zeros(N_OBJECTS)
         lower, upper = action_bounds(state.q[3:], self.dt, self.robot)
+        hard = self._passive(pairs, obstacles, state) if cfg.passive and obstacles.size else None
         result = solve_safety_qp(nu_ref, self.weights, lower, upper, barrier, self._dclf(state, target),
                                  beta=cfg.beta, relax_weight=cfg.relax_weight, solver=cfg.solver,
-                                 active_tol=cfg.active_tol, check=False)  # every argument was built or checked here
+                                 active_tol=cfg.active_tol, check=False,  # every argument was built or checked here
+                                 hard=hard)
         weighted = self.weights * (result.action - nu_ref)
         correction = math.sqrt(weighted.dot(weighted))  # np.linalg.norm's own formula, without its overhead
         return FilterResult(result.action, nu_ref, result, rows, object_distance, k_bar, correction,
