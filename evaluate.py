@@ -1,6 +1,6 @@
 """Evaluate agents on scenarios and seeds: a results table and the paper's Figs. 7-9.
 
-    python evaluate.py --scenario paper --agents paper,proximity,dwa_apf --seeds 0 --out results/paper
+    python evaluate.py --scenario paper --agents paper,paper_d,dwa_apf --seeds 0 --out results/paper
 
 Each agent drives every robot of the scenario (one agent instance per
 robot), on the same scenario and seeds. Writes to ``--out``:
@@ -41,7 +41,7 @@ from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
 
 __all__ = ["make_episode_env", "make_episode_agents", "run_episode", "parse_seeds", "evaluate", "main"]
 
-DEFAULT_AGENTS = "paper,ours,proximity,dwa_apf"
+DEFAULT_AGENTS = "paper,paper_d,ours,proximity,dwa_apf"
 OBJECT_NAMES = ("platform", "link 1", "link 2", "link 3")
 
 

@@ -4,7 +4,11 @@ Make one by name with :func:`make_agent`:
 
 ==================  ==========================================================
 ``paper``           nominal eq. 7 + ``threat`` DCBF QP + DCLF ("DCBF (D&V)")
-``proximity``       nominal + closest-pair DCBF QP + DCLF ("DCBF (D)")
+``paper_d``         nominal + closest-pair DCBF QP, humans static at the current
+                    moment + DCLF (the paper's "DCBF (D)", Sec. 5; mode
+                    ``proximity_static``)
+``proximity``       nominal + closest-pair DCBF QP with the humans' velocity
+                    + DCLF (our variant of "DCBF (D)", stronger than the paper's)
 ``ours``            nominal + the QP in ``SafetyShield``'s default mode + DCLF
                     (``cbf_gym.modes.DEFAULT_MODE``, ``docs/design.md``)
 ``blend``, ``all``  nominal + the QP in that shield mode
@@ -39,6 +43,12 @@ def _ours(robot_index: int, **kw: Any) -> Agent:
     return agent
 
 
+def _paper_d(robot_index: int, **kw: Any) -> Agent:
+    agent = DCBFAgent(robot_index, mode="proximity_static", **kw)
+    agent.name = "paper_d"
+    return agent
+
+
 def _dwa_apf(robot_index: int, **kw: Any) -> Agent:
     from agents.dwa_apf import DWAAPFAgent
 
@@ -47,6 +57,7 @@ def _dwa_apf(robot_index: int, **kw: Any) -> Agent:
 
 _FACTORIES: dict[str, Callable[..., Agent]] = {
     "paper": lambda i, **kw: DCBFAgent(i, mode="threat", **kw),
+    "paper_d": _paper_d,
     "proximity": lambda i, **kw: DCBFAgent(i, mode="proximity", **kw),
     "ours": _ours,
     "blend": lambda i, **kw: DCBFAgent(i, mode="blend", **kw),

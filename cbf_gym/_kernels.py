@@ -57,6 +57,7 @@ _CLOSEST, _CLOSEST_THREATENED, _NEAR, _PER_BODY = (PAIR_CODES[k] for k in ("clos
                                                                         "per_body"))
 _BLENDED = BARRIER_CODES["blended"]
 _THREAT_DECAY, _THREAT_MARGIN = MARGIN_CODES["threat_decay"], MARGIN_CODES["threat_margin"]
+_BODY_HUMAN = 0  # cbf_gym.obstacles.BODY_HUMAN: the columns a mode without human velocity takes as static
 
 # Constants of the reference modules (checked equal in tests/test_kernels.py).
 ZERO_LENGTH_SQ = 1e-30  # cbf_gym.geometry.ZERO_LENGTH_SQ
@@ -384,9 +385,20 @@ def _raise_if_not_finite(jac_ok, v_ok):
         raise ValueError("obstacle_velocity contains NaN or inf")
 
 
-@njit((_I2, _F2, _F3, _F3, _I2, _F2, _F2, _F3, _f, _f, _f, _i, _i, _f, _f, _f), cache=True)
+@njit(inline="always")
+def _static_drift(normal, i, n, rate):
+    r""":math:`n^T (\dot m_n n)`: the drift of a static human's pair, its lost-track margin growth only.
+
+    ``safety_filter.SafetyFilter._row_velocity``: a static human's velocity is
+    :math:`\dot m_n n` (``with_margin``'s worst case without the observed velocity).
+    """
+    n0, n1, n2 = normal[i, n, 0], normal[i, n, 1], normal[i, n, 2]
+    return _dot3(n0, n1, n2, rate * n0, rate * n1, rate * n2)
+
+
+@njit((_I2, _F2, _F3, _F3, _I2, _F2, _F2, _F3, _f, _f, _f, _i, _i, _f, _f, _f, _i, _I1, _F1), cache=True)
 def dcbf_rows(rows, distance, normal, v_obstacle, segment, s, k, keypoint_jacobians, d_min, dt, gamma, barrier,
-              margin_kind, gamma_gain, margin_gain, margin_cap):
+              margin_kind, gamma_gain, margin_gain, margin_cap, human_velocity, kind, margin_rate):
     r"""The DCBF rows :math:`G \nu \le h` of the selected pairs (eqs. 36-37; 32, 35; tightened).
 
     Per row :math:`r` = pair (i, n), with :math:`J_B = n^T J_P` and the drift
@@ -403,7 +415,10 @@ def dcbf_rows(rows, distance, normal, v_obstacle, segment, s, k, keypoint_jacobi
     With the ``blended`` barrier (``rows`` the closest pair of every object, in object order)
     row :math:`r` is :math:`\lambda_D` times it plus :math:`1 - \lambda_D` times
     the row of the object's most threatening pair, :math:`\lambda_D = 1/(\bar k + 1)`
-    (:class:`~cbf_gym.barriers.BlendedBarrier`).
+    (:class:`~cbf_gym.barriers.BlendedBarrier`). With ``human_velocity`` 0 (the
+    mode's :attr:`~cbf_gym.modes.ShieldMode.human_velocity`) the pairs of human
+    columns (``kind`` :data:`~cbf_gym.obstacles.BODY_HUMAN`) take humans as static: :math:`V_h = \dot m_n n`,
+    their lost-track margin growth ``margin_rate`` only.
 
     Returns:
         ``(G, h)``, shapes (R, n_nu) and (R,).
@@ -420,6 +435,8 @@ def dcbf_rows(rows, distance, normal, v_obstacle, segment, s, k, keypoint_jacobi
         i, n = rows[r, 0], rows[r, 1]
         dist, drift, j_ok, vh_ok = _row(G, r, i, n, distance, normal, v_obstacle, segment, s, keypoint_jacobians)
         jac_ok, v_ok = jac_ok and j_ok, v_ok and vh_ok
+        if human_velocity == 0 and kind[n] == _BODY_HUMAN:
+            drift = _static_drift(normal, i, n, margin_rate[n])
         value[r] = dist - d_min
         h[r] = drift
     _raise_if_not_finite(jac_ok, v_ok)
@@ -434,6 +451,8 @@ def dcbf_rows(rows, distance, normal, v_obstacle, segment, s, k, keypoint_jacobi
             dist, drift, j_ok, vh_ok = _row(threat_jac, r, i, tn, distance, normal, v_obstacle, segment, s,
                                             keypoint_jacobians)
             jac_ok, v_ok = jac_ok and j_ok, v_ok and vh_ok
+            if human_velocity == 0 and kind[tn] == _BODY_HUMAN:
+                drift = _static_drift(normal, i, tn, margin_rate[tn])
             threat_value[r], threat_drift[r] = dist - d_min, drift
             lam[r] = 1.0 / (k[i, tn] + 1.0)
         _raise_if_not_finite(jac_ok, v_ok)

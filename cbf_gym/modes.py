@@ -17,7 +17,12 @@ A mode of the DCBF QP (spec section 3, "Shield modes") is three choices:
   :class:`~cbf_gym.barriers.BlendedBarrier`);
 - **margin**: ``none``, ``threat_decay`` (the row's decay rate divided by
   :math:`1 + g_\gamma k`) or ``threat_margin`` (the row's safe distance widened
-  by :math:`\min(g_m k d, m_{max})`), :func:`cbf_gym.selection.row_tightening`.
+  by :math:`\min(g_m k d, m_{max})`), :func:`cbf_gym.selection.row_tightening`;
+- **human_velocity**: whether a human's measured velocity :math:`V_h` enters
+  the row's drift :math:`\Delta t\, n^T V_h` (``True``, spec section 3) or the
+  humans are static at the current moment (``False``: the paper's "DCBF (D)",
+  Sec. 5; a lost track's margin growth still counts, other robots keep their
+  velocities).
 
 :data:`MODES` is the one table: :class:`~cbf_gym.safety_filter.SafetyFilter`,
 the numpy reference and the compiled kernels (:mod:`cbf_gym._kernels`, through
@@ -49,6 +54,7 @@ class ShieldMode:
     pairs: str
     barrier: str = "distance"
     margin: str = "none"
+    human_velocity: bool = True
     summary: str = ""
 
     def __post_init__(self) -> None:
@@ -56,6 +62,8 @@ class ShieldMode:
             value = getattr(self, field)
             if value not in table:
                 raise ValueError(f"shield mode {self.name!r}: unknown {field} {value!r}; known: {', '.join(table)}")
+        if not isinstance(self.human_velocity, bool):
+            raise ValueError(f"shield mode {self.name!r}: human_velocity must be a bool, got {self.human_velocity!r}")
         if self.barrier == "blended" and self.pairs != "closest":
             raise ValueError(f"shield mode {self.name!r}: the blended barrier mixes each object's closest pair "
                              "with its threatened pair, so its pairs must be 'closest'")
@@ -79,6 +87,8 @@ MODES: dict[str, ShieldMode] = {m.name: m for m in (
                summary="the paper's DCBF (D&V): per object the closest and the most threatening pair"),
     ShieldMode("proximity", "closest",
                summary="per object the closest pair, human velocity in the row (our variant of DCBF (D))"),
+    ShieldMode("proximity_static", "closest", human_velocity=False,
+               summary="the paper's DCBF (D): per object the closest pair, humans static at the current moment"),
     ShieldMode("blend", "closest", barrier="blended",
                summary="per object one row, closest and threatened pair weighted by 1/(k+1) (eqs. 32, 35)"),
     ShieldMode("all", "near", summary="a row for every pair within the detection distance (a reference)"),

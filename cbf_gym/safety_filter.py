@@ -42,7 +42,7 @@ from cbf_gym.geometry import segment_distance
 from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJECT, RobotState, segment_point_jacobian
 from cbf_gym.limits import action_bounds
 from cbf_gym.modes import shield_mode
-from cbf_gym.obstacles import ObstacleSet
+from cbf_gym.obstacles import BODY_HUMAN, ObstacleSet
 from cbf_gym.qp import QPResult, solve_safety_qp
 from cbf_gym.selection import row_tightening, select_rows
 from cbf_gym.threat import select_pairs, threat_index
@@ -189,20 +189,49 @@ class SafetyFilter:
         self.speed_bound = np.maximum(self.limits, self.limits.astype(np.float32))
         self.compiled = bool(compiled)
 
-    def _barrier(self, pairs: PairGeometry, rows: np.ndarray, state: RobotState) -> LinearConstraint | None:
-        """The DCBF rows (eqs. 36-37; blended, eqs. 32, 35; or tightened per row) of the selected pairs."""
+    def _row_velocity(self, pairs: PairGeometry, obstacles: ObstacleSet, i: np.ndarray, n: np.ndarray) -> np.ndarray:
+        r"""The obstacle velocity :math:`V_h` the rows of pairs (i, n) see, shape (R, 3) (m/s).
+
+        The pairs' own, unless the mode takes humans as static
+        (:attr:`~cbf_gym.modes.ShieldMode.human_velocity` false, the paper's
+        "DCBF (D)"): a human's point then moves only by its lost-track margin
+        growth, :math:`\dot m_n n` (:func:`with_margin`), so its drift
+        :math:`n^T V_h` is 0 for a tracked human. Other robots keep theirs.
+        """
+        v = pairs.v_obstacle[i, n]
+        if self.mode.human_velocity:
+            return v
+        if not np.isfinite(v).all():
+            raise ValueError("obstacle_velocity contains NaN or inf")
+        static = obstacles.margin_rate[n][:, None] * pairs.normal[i, n]
+        return np.where((obstacles.kind[n] == BODY_HUMAN)[:, None], static, v)
+
+    def _barrier(self, pairs: PairGeometry, rows: np.ndarray, state: RobotState,
+                 obstacles: ObstacleSet | None = None) -> LinearConstraint | None:
+        """The DCBF rows (eqs. 36-37; blended, eqs. 32, 35; or tightened per row) of the selected pairs.
+
+        ``obstacles`` (the set ``pairs`` was built from) says which columns are
+        humans; a mode that takes humans as static needs it.
+        """
         if rows.size == 0:
             return None
         cfg, mode = self.config, self.mode
+        if obstacles is None:
+            if not mode.human_velocity:
+                raise ValueError(f"shield mode {mode.name!r} takes humans as static: its rows need the obstacles")
+            m = pairs.distance.shape[1]
+            obstacles = ObstacleSet.trusted(*(np.zeros((m, 3)),) * 4, np.zeros(m, np.int64), np.zeros(m, np.int64))
         if self.compiled:
             G, h = _compiled().dcbf_rows(rows, pairs.distance, pairs.normal, pairs.v_obstacle, pairs.segment, pairs.s,
                                          pairs.k, np.asarray(state.keypoint_jacobians, np.float64), self.d_min,
                                          self.dt, cfg.gamma, mode.barrier_code, mode.margin_code,
-                                         cfg.threat_gamma_gain, cfg.threat_margin_gain, cfg.threat_margin_cap)
+                                         cfg.threat_gamma_gain, cfg.threat_margin_gain, cfg.threat_margin_cap,
+                                         int(mode.human_velocity), np.asarray(obstacles.kind, np.int64),
+                                         np.asarray(obstacles.margin_rate, np.float64))
             return LinearConstraint.trusted(G, h)  # built from this step's checked arrays: no re-validation
         i, n = rows[:, 0], rows[:, 1]
         jac = segment_point_jacobian(state, pairs.segment[i, n], pairs.s[i, n])
-        args = (pairs.distance[i, n], pairs.normal[i, n], jac, pairs.v_obstacle[i, n], self.d_min)
+        args = (pairs.distance[i, n], pairs.normal[i, n], jac, self._row_velocity(pairs, obstacles, i, n), self.d_min)
         tightening = row_tightening(pairs.k[i, n], pairs.distance[i, n], cfg)  # per-row threat margin/decay
         barrier = DistanceBarrier(*args) if tightening is None else TightenedBarrier(*args, *tightening)
         if mode.barrier != "blended":
@@ -212,7 +241,7 @@ class SafetyFilter:
         tn = sel.threatened
         jac_t = segment_point_jacobian(state, pairs.segment[objects, tn], pairs.s[objects, tn])
         threat_rows = DistanceBarrier(pairs.distance[objects, tn], pairs.normal[objects, tn], jac_t,
-                                      pairs.v_obstacle[objects, tn], self.d_min)
+                                      self._row_velocity(pairs, obstacles, objects, tn), self.d_min)
         return BlendedBarrier(barrier, threat_rows, sel.k_bar).constraint(self.dt, cfg.gamma)
 
     def _dclf(self, state: RobotState, target: np.ndarray | None) -> LinearConstraint | None:
@@ -247,7 +276,7 @@ class SafetyFilter:
             if obstacles.has_margin:
                 pairs = with_margin(pairs, obstacles, self.d_min, self.dt, cfg.k_max, compiled=compiled)
             rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg, compiled=compiled)
-            barrier = self._barrier(pairs, rows, state)
+            barrier = self._barrier(pairs, rows, state, obstacles)
             k_bar = pairs.k.max(axis=1)
         else:
             rows, barrier = np.zeros((0, 2), dtype=int), None

@@ -23,6 +23,7 @@ from cbf_gym import _kernels as K
 from cbf_gym import geometry, kinematics, threat
 from cbf_gym.config import SHIELD_MODES, RobotConfig, ShieldConfig, WorldConfig
 from cbf_gym.kinematics import MobileManipulator
+from cbf_gym.modes import MODES
 from cbf_gym.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.safety_filter import PairGeometry, SafetyFilter, pair_geometry, with_margin
 from cbf_gym.selection import select_rows
@@ -213,13 +214,33 @@ def test_dcbf_rows_match_the_reference(mode):
     for state, obstacles, nu_ref in _scenes(60, seed=4, margins=True):
         pairs = with_margin(pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX), obstacles, D_MIN, DT, K_MAX)
         rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
-        want, got = reference._barrier(pairs, rows, state), compiled._barrier(pairs, rows, state)
+        want, got = reference._barrier(pairs, rows, state, obstacles), compiled._barrier(pairs, rows, state, obstacles)
         if want is None:
             assert got is None and rows.size == 0
             continue
         _same(got.G, want.G, "G")
         _same(got.h, want.h, "h")
         assert got.labels is None and want.labels is None
+
+
+@pytest.mark.parametrize("mode", [m for m in SHIELD_MODES if not MODES[m].human_velocity])
+def test_static_human_rows_match_the_reference_to_rounding(mode):
+    # Runs where numpy's dot does not fuse too (the bit-exact test above is skipped there): the static-human
+    # drift (a lost track's margin growth only) and the other robots' velocities, kernel against numpy.
+    cfg = ShieldConfig(mode=mode)
+    reference, compiled = SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT), compiled=False), SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT))
+    built = 0
+    for state, obstacles, nu_ref in _scenes(60, seed=4, margins=True):
+        pairs = with_margin(pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX), obstacles, D_MIN, DT, K_MAX)
+        rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
+        want, got = reference._barrier(pairs, rows, state, obstacles), compiled._barrier(pairs, rows, state, obstacles)
+        if want is None:
+            assert got is None
+            continue
+        np.testing.assert_allclose(got.G, want.G, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(got.h, want.h, rtol=1e-9, atol=1e-12)
+        built += 1
+    assert built
 
 
 # -- the whole filter ----------------------------------------------------------------------------------
