@@ -20,6 +20,12 @@ robot), on the same scenario and seeds. Writes to ``--out``:
 
 Seeds: ``0``, ``0,3,7``, ``0-49`` (inclusive) or ``test:50`` / ``train:50``
 (the first 50 seeds of the ``random`` scenario's test or train range).
+
+Configs: ``--set SECTION.FIELD=VALUE`` (repeatable) and ``--preset NAME``
+override the frozen configs (:mod:`cbf_gym.overrides`; sections world, robot,
+shield, nominal, dwa, apf), e.g. ``--set world.d_min=0.6 --set shield.gamma=0.5``
+or ``--preset paper-fit``. Every row of ``summary.json`` records the preset and
+the overrides in force (``preset``, ``overrides``).
 """
 
 from __future__ import annotations
@@ -37,9 +43,11 @@ import numpy as np
 
 from cbf_gym.config import WorldConfig
 from cbf_gym.metrics import ContactConfig, aggregate, contact_metrics, episode_metrics
+from cbf_gym.overrides import PRESETS, Overrides, parse_overrides, valid_keys
 from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
 
-__all__ = ["make_episode_env", "make_episode_agents", "run_episode", "parse_seeds", "evaluate", "main"]
+__all__ = ["make_episode_env", "make_episode_agents", "episode_world", "run_episode", "parse_seeds", "evaluate",
+           "main"]
 
 DEFAULT_AGENTS = "paper,paper_d,ours,proximity,dwa_apf"
 OBJECT_NAMES = ("platform", "link 1", "link 2", "link 3")
@@ -81,33 +89,44 @@ def make_episode_env(scenario: str, seed: int, world_config: WorldConfig, **kwar
     return parallel_env(scenario=scenario, world_config=world_config, **kwargs), options
 
 
-def make_episode_agents(agent_name: str, names: list[str], seed: int) -> dict:
-    """One ``agent_name`` agent per robot, each reset with its own seed derived from the episode's."""
+def make_episode_agents(agent_name: str, names: list[str], seed: int, overrides: Overrides | None = None) -> dict:
+    """One ``agent_name`` agent per robot (built from ``overrides``' configs), each reset with its own seed."""
     from agents import make_agent
 
-    agents = {a: make_agent(agent_name, robot_index=i) for i, a in enumerate(names)}
+    agents = {a: make_agent(agent_name, robot_index=i, overrides=overrides) for i, a in enumerate(names)}
     for i, a in enumerate(names):
         agents[a].reset(seed=seed * 100 + i)
     return agents
 
 
+def episode_world(max_steps: int | None = None, overrides: Overrides | None = None) -> WorldConfig:
+    """The world of an evaluation episode: the defaults, ``max_steps`` if given, then the ``world`` overrides."""
+    config = WorldConfig(max_steps=max_steps) if max_steps else WorldConfig()
+    return overrides.apply("world", config) if overrides else config
+
+
 def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None = None,
                 video: bool = False, env_kwargs: dict | None = None, agents: dict | None = None,
-                contact: ContactConfig = ContactConfig()) -> dict[str, Any]:
+                contact: ContactConfig = ContactConfig(), overrides: Overrides | None = None) -> dict[str, Any]:
     """Run one episode with ``agent_name`` on every robot; metrics rows and traces.
 
     ``agents`` (``{robot name: Agent}``, already reset) replaces the agents built from ``agent_name``
-    (which then only labels the rows). At every human contact step (ground truth at most the collision
+    (which then only labels the rows). ``overrides`` (``--set``) shape the world, the robot and the agents;
+    every row records them (``preset``, ``overrides``). At every human contact step (ground truth at most the collision
     margin) the world's closest points give the robot's approach speed (:meth:`envs.world.World.human_contact`),
     reduced to ``contact_robot_caused`` / ``contact_robot_speed`` by :func:`cbf_gym.metrics.contact_metrics`.
     """
-    config = WorldConfig(max_steps=max_steps) if max_steps else WorldConfig()
+    config = episode_world(max_steps, overrides)
+    env_kwargs = dict(env_kwargs or {})
+    if overrides and overrides.section("robot"):
+        env_kwargs.setdefault("robot_config", overrides.apply("robot"))
     env, options = make_episode_env(scenario, seed, config, render_mode="rgb_array" if video else None,
-                                    **(env_kwargs or {}))
+                                    **env_kwargs)
+    record = (overrides or Overrides()).record()
     try:
         names = list(env.possible_agents)
         if agents is None:
-            agents = make_episode_agents(agent_name, names, seed)
+            agents = make_episode_agents(agent_name, names, seed, overrides)
         obs, infos = env.reset(seed=seed, options=options)
         trace = {a: {k: [] for k in ("distances", "min_distance", "min_distance_truth", "robot_distance_truth", "goal_distance",
                                      "collision", "platform_xy", "robot_speed", "step_time", "intervened",
@@ -161,15 +180,15 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
             metrics["collision_robot"] = bool(np.any(robot_truth <= config.collision_margin))
             metrics["collision_human"] = bool(np.any(np.asarray(tr["min_distance_truth"]) <= config.collision_margin))
             metrics.update(contact_metrics(np.asarray(tr["approach_speed"]), contact))
-            rows.append({"agent": agent_name, "scenario": scenario, "seed": seed, "robot": i, **metrics})
+            rows.append({"agent": agent_name, "scenario": scenario, "seed": seed, "robot": i, **metrics, **record})
         return {"rows": rows, "trace": trace, "frames": frames}
     finally:
         env.close()
 
 
 def _job(args: tuple) -> dict:
-    agent, scenario, seed, max_steps, video = args
-    out = run_episode(agent, scenario, seed, max_steps=max_steps, video=video)
+    agent, scenario, seed, max_steps, video, overrides = args
+    out = run_episode(agent, scenario, seed, max_steps=max_steps, video=video, overrides=overrides)
     if not video:
         out.pop("frames")
     return out
@@ -258,8 +277,9 @@ def plot_traces(traces: dict[str, dict], out: Path, d_min: float, dt: float) -> 
 
 
 def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, workers: int = 1,
-             max_steps: int | None = None, video: bool = False, progress: bool = True) -> list[dict]:
-    """Run every agent x seed, write the outputs, return the rows."""
+             max_steps: int | None = None, video: bool = False, progress: bool = True,
+             overrides: Overrides | None = None) -> list[dict]:
+    """Run every agent x seed (with the configs of ``overrides``), write the outputs, return the rows."""
     from tqdm import tqdm
 
     from agents import make_agent
@@ -267,9 +287,9 @@ def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, work
     if scenario not in SCENARIO_NAMES:
         raise ValueError(f"unknown scenario {scenario!r}; known scenarios: {', '.join(SCENARIO_NAMES)}")
     for name in agents:  # fail at once on an unknown name
-        make_agent(name)
+        make_agent(name, overrides=overrides)
     out.mkdir(parents=True, exist_ok=True)
-    jobs = [(a, scenario, s, max_steps, video and s == seeds[0]) for a in agents for s in seeds]
+    jobs = [(a, scenario, s, max_steps, video and s == seeds[0], overrides) for a in agents for s in seeds]
     results = []
     bar = tqdm(total=len(jobs), desc="episodes", disable=not progress)
     if workers > 1:
@@ -286,7 +306,7 @@ def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, work
     (out / "summary.json").write_text(json.dumps(rows, indent=1))
     (out / "summary.md").write_text(f"# {scenario}: {len(seeds)} seed(s)\n\n" + summary_table(rows))
     first = {job[0]: res["trace"] for job, res in zip(jobs, results) if job[2] == seeds[0]}
-    cfg = WorldConfig()
+    cfg = episode_world(max_steps, overrides)
     plot_traces(first, out, cfg.d_min, cfg.dt)
     if video:
         from envs.rendering import write_video
@@ -307,11 +327,21 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--max-steps", type=int, default=None, help="episode limit (default: WorldConfig.max_steps)")
     parser.add_argument("--video", action="store_true", help="write an MP4 per agent of the first seed")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE", dest="overrides",
+                        help="override a config field (repeatable), e.g. world.dt=0.2; keys: "
+                             + ", ".join(valid_keys()))
+    parser.add_argument("--preset", default=None, choices=sorted(PRESETS),
+                        help="a named set of --set overrides (applied first): " + "; ".join(
+                            f"{k}: {' '.join(v)}" for k, v in PRESETS.items()))
     args = parser.parse_args(argv)
+    try:
+        overrides = parse_overrides(args.overrides, args.preset)
+    except ValueError as exc:
+        parser.error(str(exc))
     out = Path(args.out)
     rows = evaluate([a.strip() for a in args.agents.split(",") if a.strip()], args.scenario, parse_seeds(args.seeds),
                     out, workers=args.workers, max_steps=args.max_steps, video=args.video,
-                    progress=not args.no_progress)
+                    progress=not args.no_progress, overrides=overrides)
     print((out / "summary.md").read_text())
     print(f"{len(rows)} rows; table, summary.json and plots in {out}{os.sep}")
 

@@ -51,6 +51,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import importlib.util
 import json
 import math
@@ -66,6 +67,7 @@ from stable_baselines3.common.vec_env import VecEnv
 
 import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
 from cbf_gym.config import SHIELD_MODES, RewardConfig, WorldConfig
+from cbf_gym.overrides import PRESETS, Overrides, parse_overrides, valid_keys
 from cbf_gym.residual import ResidualController
 from cbf_gym.scenarios import MAX_RANDOM_HUMANS, SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
 from envs.mobile_cbf_v0 import hide_humans
@@ -169,7 +171,15 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--torch-threads", type=int, default=1, help="torch CPU threads (the machine is shared)")
     p.add_argument("--verbose", type=int, default=0, help="SB3 verbosity (1: training stats on stdout)")
     p.add_argument("--out", default=None, help="output folder (default: runs/<algo>_<shield>_<seed>)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE", dest="overrides",
+                   help="override a config field (repeatable; after the flags above, which it overrides), "
+                        "e.g. world.dt=0.2; keys: " + ", ".join(valid_keys()))
+    p.add_argument("--preset", default=None, choices=sorted(PRESETS), help="a named set of --set overrides")
     args = p.parse_args(argv)
+    try:
+        parse_overrides(args.overrides, args.preset)
+    except ValueError as exc:
+        p.error(str(exc))
 
     if args.algo not in ALGOS:
         p.error(f"unknown algorithm {args.algo!r}; known: {', '.join(ALGOS)}")
@@ -240,11 +250,34 @@ def _is_positive(text: str) -> bool:
         return False
 
 
+def overrides(args: argparse.Namespace) -> Overrides:
+    """The ``--preset`` and ``--set`` overrides of ``args`` (validated in :func:`parse_args`)."""
+    return parse_overrides(getattr(args, "overrides", ()), getattr(args, "preset", None))
+
+
 def world_config(args: argparse.Namespace) -> WorldConfig:
+    """The task's flags, then the ``world`` section of ``--set`` / ``--preset``."""
     reward = RewardConfig(progress=args.reward_progress, success=args.reward_success,
                           collision=args.reward_collision, cost=args.reward_cost, time=args.reward_time,
                           precision=args.reward_precision)
-    return WorldConfig(max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, reward=reward)
+    return overrides(args).apply("world", WorldConfig(max_steps=args.max_steps, goal_tolerance=args.goal_tolerance,
+                                                      reward=reward))
+
+
+def _co_agent(name: str, configs: Overrides, robot_index: int):
+    """Co-agent ``name`` for ``robot_index``, built from ``configs`` (a module function: it pickles)."""
+    from agents import make_agent
+
+    return make_agent(name, robot_index=robot_index, overrides=configs)
+
+
+def env_kwargs(args: argparse.Namespace) -> dict[str, Any]:
+    """The configs every training and evaluation env is built from: world, robot (from ``--set``)."""
+    ov = overrides(args)
+    kwargs: dict[str, Any] = {"world_config": world_config(args)}
+    if ov.section("robot"):
+        kwargs["robot_config"] = ov.apply("robot")
+    return kwargs
 
 
 def train_seeds(args: argparse.Namespace) -> list[int]:
@@ -360,15 +393,16 @@ def make_env(args: argparse.Namespace, seeds: list[int], monitor_file: str | Non
 
         from shields import SafetyShield
 
-        co_agent = None if args.co_agent == "none" else args.co_agent
+        ov = overrides(args)
+        co_agent = None if args.co_agent == "none" else functools.partial(_co_agent, args.co_agent, ov)
         env = gym.make("MobileCBF-v0", co_agent=co_agent, scenario=args.scenario, scenario_seeds=seeds,
-                       world_config=world_config(args), disable_env_checker=True)
+                       disable_env_checker=True, **env_kwargs(args))
         if cycle and args.scenario == "random":
             env = CycleScenarios(env, seeds)
         if not args.observe_humans:
             env = HideHumans(env)
         if args.shield != "none":
-            env = SafetyShield(env, mode=args.shield)
+            env = SafetyShield(env, mode=args.shield, **ov.section("shield"))
             env = InterventionPenalty(env, args.intervention_penalty)
         if args.residual:
             env = ResidualNominal(env, args.residual, args.residual_fade, args.threat_features)
@@ -422,9 +456,9 @@ class SharedPolicyVecEnv(VecEnv):
 
         self.envs = []
         for _ in range(n):
-            env = parallel_env(scenario=args.scenario, scenario_seeds=seeds, world_config=world_config(args))
+            env = parallel_env(scenario=args.scenario, scenario_seeds=seeds, **env_kwargs(args))
             if args.shield != "none":
-                env = ParallelSafetyShield(env, mode=args.shield)
+                env = ParallelSafetyShield(env, mode=args.shield, **overrides(args).section("shield"))
             self.envs.append(env)
         base = self.envs[0].unwrapped
         self.names = list(base.possible_agents)
@@ -775,7 +809,7 @@ def save_outputs(out: Path, args: argparse.Namespace, model, env: VecEnv, wall: 
     steps = int(model.num_timesteps)
     action = (f"residual: nominal + {args.residual} x min(1, d_goal / {args.residual_fade} m) x [-1, 1] x limits"
               if args.residual else "normalised to [-1, 1]")
-    config = {**vars(args), "env_steps": steps, "wall_time_s": round(wall, 1),
+    config = {**vars(args), **overrides(args).record(), "env_steps": steps, "wall_time_s": round(wall, 1),
               "steps_per_second": round(steps / max(wall, 1e-9), 1), "checkpoint": checkpoint,
               "observation_shape": list(env.observation_space.shape), "action": action,
               "obs_norm": "obs_norm.npz" if args.normalize_obs else None,

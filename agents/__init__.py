@@ -20,6 +20,13 @@ Make one by name with :func:`make_agent`:
 ``sb3:<path>``      a saved Stable-Baselines3 model (``.zip``)
 ==================  ==========================================================
 
+``make_agent(name, overrides=...)`` builds the agent from the configs of
+``--set`` (:class:`cbf_gym.overrides.Overrides`): a DCBF agent from its
+``shield`` (over ``ShieldConfig(use_dclf=True)``, the mode its own), ``nominal``
+and ``robot`` sections, ``dwa_apf`` from ``dwa``, ``apf`` and ``robot``, the others from
+``robot``; the world's sections (``dt``, ``d_min``) reach every agent through
+the world it runs in.
+
 A trained model (``sb3:<path>`` or a name of ``models/``) runs through the
 shield it was trained with. ``<model>@<mode>`` runs it through the shield
 ``mode`` instead (``none``: without one), e.g. ``ppo_reach@threat``.
@@ -32,7 +39,9 @@ from typing import Any, Callable
 from agents.adversarial import BangBangAgent, ChaseAgent
 from agents.base import Agent
 from agents.classical import DCBFAgent, NominalAgent, RandomAgent
+from cbf_gym.config import ShieldConfig
 from cbf_gym.modes import DEFAULT_MODE, SHIELD_MODES
+from cbf_gym.overrides import Overrides
 
 __all__ = ["Agent", "make_agent", "AGENT_NAMES"]
 
@@ -71,11 +80,30 @@ _FACTORIES: dict[str, Callable[..., Agent]] = {
 
 AGENT_NAMES = tuple(_FACTORIES) + ("sb3:<path>",)
 
+_DCBF_SECTIONS = ("shield", "nominal", "robot")
+#: The config sections (``cbf_gym.overrides.SECTIONS``) each agent is built from; the others do not concern it.
+_CONFIG_SECTIONS: dict[str, tuple[str, ...]] = {
+    **{name: _DCBF_SECTIONS for name in ("paper", "paper_d", "proximity", "ours", "blend", "all")},
+    "nominal": ("nominal", "robot"),
+    "dwa_apf": ("dwa", "apf", "robot"),
+}
 
-def make_agent(name: str, robot_index: int = 0, **kwargs: Any) -> Agent:
-    """Build the agent called ``name`` for robot ``robot_index``."""
+
+def _config_kwargs(name: str, overrides: Overrides | None) -> dict[str, Any]:
+    """The keyword arguments that hand ``overrides``'s sections to agent ``name`` (only the overridden ones)."""
+    if overrides is None or not overrides:
+        return {}
+    sections = _CONFIG_SECTIONS.get(name, ("robot",))
+    bases = {"shield": ShieldConfig(use_dclf=True)}  # a DCBF agent's own default (agents.classical.DCBFAgent)
+    return {section: overrides.apply(section, bases.get(section)) for section in sections
+            if overrides.section(section)}
+
+
+def make_agent(name: str, robot_index: int = 0, overrides: Overrides | None = None, **kwargs: Any) -> Agent:
+    """Build the agent called ``name`` for robot ``robot_index``, from the configs of ``overrides`` if given."""
     if not isinstance(name, str):
         raise ValueError(f"agent name must be a string, got {name!r}")
+    kwargs = {**_config_kwargs(name, overrides), **kwargs}
     if "@" in name and "/" not in name.rsplit("@", 1)[1]:  # (a path may hold an "@" of its own)
         model, mode = name.rsplit("@", 1)
         if mode not in ("none", *SHIELD_MODES):

@@ -147,6 +147,12 @@ class NominalConfig:
     damping: float = 0.1  # damped pseudo-inverse of the limit-weighted J_e (spec: "damped"; see docs/design.md)
     orientation_weight: float = 1.0  # weight of the rotational part of the twist (1 = paper)
 
+    def __post_init__(self) -> None:
+        _require(math.isfinite(self.k_s) and self.k_s > 0, "k_s", self.k_s, "must be a positive finite number")
+        for name in ("damping", "orientation_weight"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and value >= 0, name, value, "must be a finite number >= 0")
+
 
 @dataclass(frozen=True)
 class DWAConfig:
@@ -164,6 +170,17 @@ class DWAConfig:
     max_ang_accel: float = 2.0  # rad/s^2, window half-width on w
     obstacle_radius: float = 1.0  # m, obstacle cost influence (spec is silent)
 
+    def __post_init__(self) -> None:
+        for name in ("horizon", "samples_v", "samples_w"):
+            value = getattr(self, name)
+            _require(isinstance(value, int) and value >= 1, name, value, "must be an integer >= 1")
+        for name in ("w_target", "w_velocity", "w_obstacle", "w_orientation", "w_smoothness"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and value >= 0, name, value, "must be a finite number >= 0")
+        for name in ("max_accel", "max_ang_accel", "obstacle_radius"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and value > 0, name, value, "must be a positive finite number")
+
 
 @dataclass(frozen=True)
 class APFConfig:
@@ -172,6 +189,13 @@ class APFConfig:
     k_attract: float = 1.5  # target attraction (paper)
     k_repulse: float = 0.5  # human repulsion (paper)
     influence_radius: float = 1.0  # m, repulsion acts inside this (spec: "an influence radius")
+
+    def __post_init__(self) -> None:
+        for name in ("k_attract", "k_repulse"):
+            value = getattr(self, name)
+            _require(math.isfinite(value) and value >= 0, name, value, "must be a finite number >= 0")
+        _require(math.isfinite(self.influence_radius) and self.influence_radius > 0, "influence_radius",
+                 self.influence_radius, "must be a positive finite number")
 
 
 @dataclass(frozen=True)
@@ -204,6 +228,9 @@ class WorldConfig:
     human_scale: float = 0.25  # humanoid.urdf globalScaling (spec)
     max_humans_obs: int = 8  # humans in the observation, padded (spec: "a documented maximum")
     collision_margin: float = 0.0  # m, ground truth below this is a collision
+    # every scripted human walks at its scenario speed times this (1: the scenario's; the paper scenario's
+    # humans walk at 1.0 m/s, the paper's "about 1 m/s"; a knob of the robustness study, docs/reproduction.md)
+    human_speed_scale: float = 1.0
     reward: RewardConfig = field(default_factory=RewardConfig)
 
     def __post_init__(self) -> None:
@@ -211,3 +238,5 @@ class WorldConfig:
         _require(self.max_steps > 0, "max_steps", self.max_steps, "must be > 0")
         _require(self.d_min >= 0, "d_min", self.d_min, "must be >= 0")
         _require(self.goal_tolerance > 0, "goal_tolerance", self.goal_tolerance, "must be > 0")
+        _require(math.isfinite(self.human_speed_scale) and self.human_speed_scale > 0, "human_speed_scale",
+                 self.human_speed_scale, "must be a positive finite number")

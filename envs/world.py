@@ -17,7 +17,7 @@ finite-difference velocities), never a human's future path.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import numpy as np
@@ -258,7 +258,9 @@ class World:
                              for body in self._robot_ids]
         self._robot_posed = [True] * self.n_robots
         self._robot_boxes: list[np.ndarray | None] = [None] * self.n_robots
-        self.humans = [MocapHuman(self.client, spec, scale=self.config.human_scale) for spec in scenario.humans]
+        speed = self.config.human_speed_scale  # WorldConfig: every scripted human's speed times this
+        self.humans = [MocapHuman(self.client, spec if speed == 1.0 else replace(spec, speed=spec.speed * speed),
+                                  scale=self.config.human_scale) for spec in scenario.humans]
         # The ground-truth gate's features (envs/shape_bounds.py), computed once per process and body type.
         self._robot_features = self._shape_features_of_robot() if self._robot_ids else None
         self._human_features = self.humans[0].shape_features() if self.humans else None
