@@ -46,8 +46,8 @@ from cbf_gym.metrics import ContactConfig, aggregate, contact_metrics, episode_m
 from cbf_gym.overrides import PRESETS, Overrides, parse_overrides, valid_keys
 from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
 
-__all__ = ["make_episode_env", "make_episode_agents", "episode_world", "run_episode", "parse_seeds", "evaluate",
-           "main"]
+__all__ = ["make_episode_env", "make_episode_agents", "episode_world", "run_episode", "run_jobs", "parse_seeds",
+           "evaluate", "main"]
 
 DEFAULT_AGENTS = "paper,paper_d,ours,proximity,dwa_apf"
 OBJECT_NAMES = ("platform", "link 1", "link 2", "link 3")
@@ -194,6 +194,29 @@ def _job(args: tuple) -> dict:
     return out
 
 
+def run_jobs(jobs: list[tuple], workers: int = 1, progress: bool = True) -> list[dict]:
+    """Episodes ``(agent, scenario, seed, max_steps, video, overrides)``, in order, in ``workers`` spawned processes.
+
+    The one pool of :func:`evaluate` and the sweeps (``experiments/sensitivity.py``): each episode's result is
+    :func:`run_episode`'s, without the frames unless ``video``.
+    """
+    from tqdm import tqdm
+
+    results = []
+    bar = tqdm(total=len(jobs), desc="episodes", disable=not progress)
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            for res in pool.map(_job, jobs):
+                results.append(res)
+                bar.update()
+    else:
+        for job in jobs:
+            results.append(_job(job))
+            bar.update()
+    bar.close()
+    return results
+
+
 def _fmt(value: Any, digits: int = 3) -> str:
     if value is None:
         return "-"
@@ -280,8 +303,6 @@ def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, work
              max_steps: int | None = None, video: bool = False, progress: bool = True,
              overrides: Overrides | None = None) -> list[dict]:
     """Run every agent x seed (with the configs of ``overrides``), write the outputs, return the rows."""
-    from tqdm import tqdm
-
     from agents import make_agent
 
     if scenario not in SCENARIO_NAMES:
@@ -290,18 +311,7 @@ def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, work
         make_agent(name, overrides=overrides)
     out.mkdir(parents=True, exist_ok=True)
     jobs = [(a, scenario, s, max_steps, video and s == seeds[0], overrides) for a in agents for s in seeds]
-    results = []
-    bar = tqdm(total=len(jobs), desc="episodes", disable=not progress)
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            for res in pool.map(_job, jobs):
-                results.append(res)
-                bar.update()
-    else:
-        for job in jobs:
-            results.append(_job(job))
-            bar.update()
-    bar.close()
+    results = run_jobs(jobs, workers, progress)
     rows = [row for res in results for row in res["rows"]]
     (out / "summary.json").write_text(json.dumps(rows, indent=1))
     (out / "summary.md").write_text(f"# {scenario}: {len(seeds)} seed(s)\n\n" + summary_table(rows))
