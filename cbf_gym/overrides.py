@@ -53,13 +53,14 @@ EXCLUDED: dict[str, str] = {
 }
 
 #: Named sets of overrides. ``paper-fit``: within everything the paper states (Sec. 5.1: wheel limit "10",
-#: humans at about 1 m/s; the paper gives no wheel radius, dt, gamma or K_s), the one point of a probe that
-#: reproduces its Sec. 5 pattern on the paper scenario (D&V robot 0 near 60 steps, D near 80, robot 1 at the
-#: same step with both, D&V above D_min): chosen by fit, not measured. How it was found and how robust it is:
-#: docs/reproduction.md, "paper-fit" and "How robust each claim is".
+#: humans at about 1 m/s; it gives no wheel radius, dt, D_min, gamma or K_s), the point closest to its Sec. 5
+#: step pattern with the faithful D (paper_d) that a grid search found (experiments/sensitivity.py --design fit,
+#: fit-local, 243 points, best at K_s 1; then K_s 1.1 from the study's neighbourhood, the one point with the
+#: whole pattern): D&V robot 0 at 60 steps against D's 84 (paper 60 / 80), robot 1 at 48 against 46 (paper 78
+#: with both), D&V never below D_min. Chosen by fit, not measured; docs/reproduction.md, "paper-fit".
 PRESETS: dict[str, tuple[str, ...]] = {
-    "paper-fit": ("robot.wheel_radius=0.15", "world.dt=0.2", "world.human_speed_scale=1.0", "shield.gamma=0.5",
-                  "nominal.k_s=2.0"),
+    "paper-fit": ("robot.wheel_radius=0.2", "world.dt=0.2", "world.human_speed_scale=1.0", "world.d_min=0.6",
+                  "shield.gamma=0.7", "nominal.k_s=1.1"),
 }
 
 

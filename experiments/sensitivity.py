@@ -223,10 +223,12 @@ def heat_maps(result: dict[str, Any], figures: Path) -> list[Path]:
         fig, ax = plt.subplots(figsize=(12, 3.6))
         ax.imshow(grid, cmap="RdYlGn", vmin=0, vmax=1, aspect="auto")
         ax.set_yticks(range(len(CLAIMS)), CLAIMS)
-        ax.set_xticks(range(len(cols)), [f"{param}\n{p['values'][param]:g}" for param, p in cols], fontsize=7)
-        for k in range(1, len(PARAMS)):
-            ax.axvline(3 * k - 0.5, color="k", linewidth=1)
-        ax.set_title(f"Claims of the paper's Sec. 5 (green: holds), one parameter at a time around {base}")
+        ax.set_xticks(range(len(cols)), [f"{p['values'][param]:g}" for param, p in cols], fontsize=8)
+        for k, param in enumerate(PARAMS):
+            if k:
+                ax.axvline(3 * k - 0.5, color="k", linewidth=1)
+            ax.text(3 * k + 1, -0.6, param, ha="center", va="bottom", fontsize=9)
+        ax.set_title(f"Claims of the paper's Sec. 5 (green: holds), one parameter at a time around {base}", pad=18)
         fig.tight_layout()
         path = figures / f"sensitivity_oat_{base}.png"
         fig.savefig(path, dpi=110)
@@ -274,6 +276,7 @@ def main(argv: list[str] | None = None) -> None:
                    help="JSON (default: experiments/results/sensitivity.json, or paper_fit_search.json for fit)")
     p.add_argument("--figures", type=Path, default=ROOT / "docs" / "figures")
     p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--plot-only", action="store_true", help="redraw the heat maps from --out's JSON, run nothing")
     args = p.parse_args(argv)
     if args.design.startswith("fit"):
         local = args.design == "fit-local"
@@ -282,6 +285,9 @@ def main(argv: list[str] | None = None) -> None:
     else:
         points, agents = study_design(), AGENTS
         out = args.out or ROOT / "experiments" / "results" / "sensitivity.json"
+    if args.plot_only:
+        heat_maps(json.loads(out.read_text()), args.figures)
+        return
     result = run(points, agents, args.workers, args.same_steps, progress=not args.no_progress)
     result.update(design=args.design, params=PARAMS, spec=SPEC, presets={k: list(v) for k, v in PRESETS.items()})
     if args.design.startswith("fit"):

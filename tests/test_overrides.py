@@ -105,12 +105,12 @@ def test_evaluate_records_the_preset_and_reaches_the_world_and_agents(tmp_path):
 
     out = tmp_path / "fit"
     evaluate_main(["--agents", "paper_d", "--seeds", "0", "--max-steps", "3", "--out", str(out), "--no-progress",
-                   "--preset", "paper-fit", "--set", "world.d_min=0.6"])
+                   "--preset", "paper-fit", "--set", "world.d_min=0.65"])
     rows = json.loads((out / "summary.json").read_text())
     assert len(rows) == 2
     for row in rows:
         assert row["preset"] == "paper-fit"
-        assert row["overrides"]["world.dt"] == 0.2 and row["overrides"]["world.d_min"] == 0.6
+        assert row["overrides"]["world.dt"] == 0.2 and row["overrides"]["world.d_min"] == 0.65
         assert row["seconds_to_goal"] is None or row["seconds_to_goal"] == pytest.approx(0.2 * row["steps_to_goal"])
         assert row["steps"] == 3
 
@@ -138,7 +138,7 @@ def test_train_parses_the_overrides_into_its_world_shield_and_record():
                              "--set", "shield.gamma=0.4", "--out", "/tmp/unused"])
     world = train.world_config(args)
     assert world.max_steps == 60 and world.dt == 0.2  # --set wins over the flag
-    assert train.env_kwargs(args)["robot_config"].wheel_radius == 0.15
+    assert train.env_kwargs(args)["robot_config"].wheel_radius == 0.2
     assert train.overrides(args).section("shield") == {"gamma": 0.4}
     assert train.overrides(args).record()["preset"] == "paper-fit"
     with pytest.raises(SystemExit):
