@@ -149,7 +149,7 @@ def stage_methods(cfg: ShieldConfig, steps: list[RobotStep]):
             pairs = pair_geometry(st.state, st.obstacles, st.nu_ref, WorldConfig().d_min, dt, cfg.k_max,
                                   compiled=filt.compiled)
             rows = select_rows(pairs.distance, pairs.k, st.obstacles.body, cfg, compiled=filt.compiled)
-            item[path] = (pairs, rows, filt._barrier(pairs, rows, st.state),
+            item[path] = (pairs, rows, filt._barrier(pairs, rows, st.state, st.obstacles),
                           action_bounds(st.state.q[3:], dt, filt.robot), filt._dclf(st.state, st.target))
         items.append(item)
 
@@ -167,7 +167,8 @@ def stage_methods(cfg: ShieldConfig, steps: list[RobotStep]):
                                                         compiled=filt.compiled),
             "selection": lambda item: select_rows(item[path][0].distance, item[path][0].k,
                                                   item["step"].obstacles.body, cfg, compiled=filt.compiled),
-            "rows": lambda item: (filt._barrier(item[path][0], item[path][1], item["step"].state),
+            "rows": lambda item: (filt._barrier(item[path][0], item[path][1], item["step"].state,
+                                                item["step"].obstacles),
                                   action_bounds(item["step"].state.q[3:], dt, filt.robot),
                                   filt._dclf(item["step"].state, item["step"].target)),
             "qp": qp,
@@ -209,7 +210,7 @@ def recorded_qps(filt: SafetyFilter, steps: list[RobotStep]) -> list[tuple]:
     for st in steps:
         pairs = pair_geometry(st.state, st.obstacles, st.nu_ref, WorldConfig().d_min, dt, cfg.k_max)
         rows = select_rows(pairs.distance, pairs.k, st.obstacles.body, cfg)
-        barrier = filt._barrier(pairs, rows, st.state)
+        barrier = filt._barrier(pairs, rows, st.state, st.obstacles)
         lo, hi = action_bounds(st.state.q[3:], dt, filt.robot)
         dclf = filt._dclf(st.state, st.target)
         if solve_safety_qp(st.nu_ref, filt.weights, lo, hi, barrier, dclf, cfg.beta, cfg.relax_weight,

@@ -319,7 +319,7 @@ def test_safety_filter_ok_means_every_row_holds(case):
             pairs = with_margin(pairs, obstacles, WorldConfig().d_min, 0.1, cfg.k_max)
         rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
         np.testing.assert_array_equal(rows, res.rows)
-        barrier = filt._barrier(pairs, rows, state)
+        barrier = filt._barrier(pairs, rows, state, obstacles)
     if barrier is not None:
         np.testing.assert_allclose(res.qp.residual, barrier.h - barrier.G @ res.action, atol=1e-9)
     if res.status == "ok":
