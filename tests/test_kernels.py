@@ -126,6 +126,7 @@ def test_kernel_constants_are_the_references():
     assert (K._CLOSEST, K._CLOSEST_THREATENED, K._NEAR, K._PER_BODY) == tuple(PAIR_CODES.values())
     assert K._BLENDED == BARRIER_CODES["blended"]
     assert (K._THREAT_DECAY, K._THREAT_MARGIN) == (MARGIN_CODES["threat_decay"], MARGIN_CODES["threat_margin"])
+    assert K._BODY_HUMAN == BODY_HUMAN  # the columns a mode without human velocity takes as static
 
 
 def test_numpy_dot_probe_matches_a_fused_multiply_add():
