@@ -33,7 +33,7 @@ from typing import Any
 
 from cbf_gym.config import APFConfig, DWAConfig, NominalConfig, RobotConfig, ShieldConfig, WorldConfig
 
-__all__ = ["SECTIONS", "PRESETS", "EXCLUDED", "Overrides", "parse_overrides", "valid_keys"]
+__all__ = ["SECTIONS", "PRESETS", "EXCLUDED", "Overrides", "parse_overrides", "from_record", "valid_keys"]
 
 #: The config dataclass of every section.
 SECTIONS: dict[str, type] = {

@@ -96,3 +96,10 @@ def test_static_rows_need_the_obstacles():
     res = filt(STATE, _human(1.0), np.zeros(11))
     with pytest.raises(ValueError, match="static"):
         filt._barrier(_pairs(filt, _human(1.0)), res.rows, STATE)
+
+
+def test_a_mode_entry_refuses_a_non_bool_human_velocity():
+    from cbf_gym.modes import ShieldMode
+
+    with pytest.raises(ValueError, match="human_velocity must be a bool"):
+        ShieldMode("bad", "closest", human_velocity=0)
