@@ -253,7 +253,8 @@ def test_shield_point_jacobians_match_pybullet(model: MobileManipulator, bullet)
         rows = np.array([[i, n] for i in range(4) for n in range(3)], dtype=np.int64)
         G_rows, _ = K.dcbf_rows(rows, np.ones((4, 3)), normal, np.zeros((4, 3, 3)), np.repeat(segment[:, None], 3, 1),
                                 np.repeat(s[:, None], 3, 1), zeros43, st.keypoint_jacobians, 0.5, dt, 0.3,
-                                MODES["proximity"].barrier_code, MODES["proximity"].margin_code, 0.0, 0.0, 0.0)
+                                MODES["proximity"].barrier_code, MODES["proximity"].margin_code, 0.0, 0.0, 0.0,
+                                1, np.zeros(3, dtype=np.int64), np.zeros(3))
         compiled = (G_rows / -dt).reshape(4, 3, 11)
         a, b = st.segments()
         for i, j in enumerate(segment):
