@@ -11,6 +11,7 @@ Make one by name with :func:`make_agent`:
 ``dwa_apf``         DWA for the platform + APF for the arm (paper ref. 41)
 ``nominal``         eq. 7 alone, no safety
 ``random``          uniform actions within the limits
+``predictive``      nominal + the predictive shield (horizon DCBF, issue 14) + DCLF
 ``chase``           full speed at the nearest human's pelvis (adversarial)
 ``bangbang``        every wheel and joint at +-its limit, random signs (adversarial)
 ``sb3:<path>``      a saved Stable-Baselines3 model (``.zip``)
@@ -40,6 +41,12 @@ def _ours(robot_index: int, **kw: Any) -> Agent:
     return agent
 
 
+def _predictive(robot_index: int, **kw: Any) -> Agent:
+    from agents.predictive import PredictiveAgent
+
+    return PredictiveAgent(robot_index, **kw)
+
+
 def _dwa_apf(robot_index: int, **kw: Any) -> Agent:
     from agents.dwa_apf import DWAAPFAgent
 
@@ -52,6 +59,7 @@ _FACTORIES: dict[str, Callable[..., Agent]] = {
     "ours": _ours,
     "blend": lambda i, **kw: DCBFAgent(i, mode="blend", **kw),
     "all": lambda i, **kw: DCBFAgent(i, mode="all", **kw),
+    "predictive": _predictive,
     "dwa_apf": _dwa_apf,
     "nominal": lambda i, **kw: NominalAgent(i, **kw),
     "random": lambda i, **kw: RandomAgent(i, **kw),

@@ -1,0 +1,171 @@
+r"""Humans predicted forward over a horizon, from a filtered estimate of each body (issue 14).
+
+The one-step shield extrapolates every skeleton keypoint by its own finite
+difference over the last control period; for a swinging limb that is
+typically 4 cm and up to 28 cm off after one step, and useless two seconds
+ahead. A look-ahead needs a model that is right on average for seconds,
+and honest about what it does not know. :class:`HumanPredictor` models a
+human as a **vertical cylinder** on its pelvis (the body axis):
+
+- the axis moves at the pelvis' horizontal velocity, smoothed by a first-order
+  filter of time constant :math:`\tau` (``PredictiveConfig.velocity_tau``):
+  :math:`\hat v \leftarrow \hat v + \frac{\Delta t}{\tau + \Delta t}(v_{pelvis} - \hat v)`
+  (the pelvis follows the walked path; the limbs swing about it);
+- the radius is the largest horizontal distance of any keypoint from the
+  axis now (across the direction of motion for a moving human: the width a
+  sidestep must clear), plus ``limb_swing`` (how much further a limb reaches within a
+  stride than where it is now), growing with the look-ahead time :math:`t` at
+  ``envelope_growth`` (turns, speed changes):
+  :math:`r(t) = r_0 + r_{swing} + g\,t`;
+- at look-ahead :math:`t` the axis is at :math:`c(t) = c_0 + \hat v\,t`.
+
+A human whose keypoints are stale (a lost track, :mod:`cbf_gym.tracking`)
+keeps its last filtered velocity; its cylinder is extrapolated from where it
+was last seen over its age :math:`a` as well, and widened by
+``lost_track_speed`` x :math:`a` (it may have gone anywhere at that speed).
+Past ``lost_track_timeout`` the caller ends in a protective stop
+(:attr:`HumanPrediction.timed_out`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["HumanPrediction", "HumanPredictor", "PELVIS"]
+
+#: Index of the pelvis among the human keypoints (``envs.humans.KEYPOINT_NAMES``).
+PELVIS = 0
+
+
+@dataclass(frozen=True)
+class HumanPrediction:
+    r"""The humans of one step as cylinders, ``H`` of them.
+
+    Attributes:
+        centre: Axis position (x, y) now (m), shape (H, 2) (extrapolated over the age of a stale track).
+        velocity: Filtered axis velocity (m/s), shape (H, 2).
+        radius: Cylinder radius now (m), shape (H,): keypoint spread + limb swing (+ lost-track margin).
+        top: Height of the cylinder (m), shape (H,) (the highest keypoint).
+        age: Age of each human's oldest keypoint (s), shape (H,); 0 when fully observed.
+        growth: Radius growth with look-ahead time (m/s).
+        timeout: Lost-track timeout (s).
+    """
+
+    centre: np.ndarray
+    velocity: np.ndarray
+    radius: np.ndarray
+    top: np.ndarray
+    age: np.ndarray
+    growth: float
+    timeout: float
+
+    @property
+    def size(self) -> int:
+        return int(self.centre.shape[0])
+
+    @property
+    def timed_out(self) -> bool:
+        """Whether some human has been lost for longer than the timeout (the caller stops)."""
+        return bool(self.size and self.age.max() > self.timeout)
+
+    def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r"""Axes :math:`c(t)` (T, H, 2) and radii :math:`r(t)` (T, H) at look-ahead times ``times`` (T,) (s)."""
+        t = np.asarray(times, dtype=float)
+        centre = self.centre[None] + t[:, None, None] * self.velocity[None]
+        radius = self.radius[None] + self.growth * t[:, None]
+        return centre, radius
+
+    @staticmethod
+    def empty(growth: float = 0.0, timeout: float = np.inf) -> "HumanPrediction":
+        return HumanPrediction(np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0),
+                               growth, timeout)
+
+
+class HumanPredictor:
+    r"""Filtered body velocities of the humans of one stream (one env); :meth:`reset` every episode.
+
+    Args:
+        dt: Control period (s), from the world.
+        velocity_tau: Time constant :math:`\tau` of the velocity filter (s), >= 0 (0: no smoothing).
+        limb_swing: Extra radius for the limbs' swing (m), >= 0.
+        envelope_growth: Radius growth per second of look-ahead (m/s), >= 0.
+        lost_track_speed: Margin growth of a lost track per second of age (m/s), >= 0.
+        lost_track_timeout: Age (s) beyond which :attr:`HumanPrediction.timed_out` is set, > 0.
+        moving_speed: Above this filtered speed (m/s) the radius is the keypoints' spread across the
+            direction of motion (the stride's reach ahead is left to the one-step skeleton rows); below, in
+            every direction.
+
+    :meth:`update` is called once per snapshot (the robots of one step share
+    it: a repeated call with the same time returns the same prediction).
+    """
+
+    def __init__(self, dt: float, velocity_tau: float = 0.3, limb_swing: float = 0.1, envelope_growth: float = 0.1,
+                 lost_track_speed: float = 2.0, lost_track_timeout: float = 0.5, moving_speed: float = 0.3) -> None:
+        for name, value in (("dt", dt), ("lost_track_timeout", lost_track_timeout)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name}={value!r}: must be a positive finite number (s)")
+        for name, value in (("velocity_tau", velocity_tau), ("limb_swing", limb_swing),
+                            ("envelope_growth", envelope_growth), ("lost_track_speed", lost_track_speed)):
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}={value!r}: must be a finite number >= 0")
+        self.dt = float(dt)
+        self.gain = self.dt / (float(velocity_tau) + self.dt)
+        self.limb_swing = float(limb_swing)
+        self.envelope_growth = float(envelope_growth)
+        self.lost_track_speed = float(lost_track_speed)
+        self.lost_track_timeout = float(lost_track_timeout)
+        if not (np.isfinite(moving_speed) and moving_speed >= 0):
+            raise ValueError(f"moving_speed={moving_speed!r}: must be a finite number >= 0 (m/s)")
+        self.moving_speed = float(moving_speed)
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget every estimate (a new episode)."""
+        self._velocity: np.ndarray | None = None
+        self._time: float | None = None
+        self._last: HumanPrediction | None = None
+
+    def update(self, time: float, keypoints: np.ndarray, velocity: np.ndarray, age: np.ndarray | None = None
+               ) -> HumanPrediction:
+        """The prediction at ``time`` from the tracked keypoints (H, K, 3), their velocities and ages (H, K).
+
+        Keypoints must be finite (a tracker holds lost ones, :class:`cbf_gym.tracking.TrackedWorld`).
+        """
+        kp = np.asarray(keypoints, dtype=float)
+        vel = np.asarray(velocity, dtype=float)
+        if kp.ndim != 3 or kp.shape[-1] != 3 or vel.shape != kp.shape:
+            raise ValueError(f"keypoints and velocity must have the same shape (H, K, 3), got {kp.shape}, {vel.shape}")
+        if not (np.isfinite(kp).all() and np.isfinite(vel).all()):
+            raise ValueError("HumanPredictor.update: keypoints or velocities contain NaN or inf (hold lost tracks "
+                             "with cbf_gym.tracking.TrackedWorld first)")
+        h = kp.shape[0]
+        ages = np.zeros(kp.shape[:2]) if age is None else np.asarray(age, dtype=float)
+        if self._last is not None and self._time == time and self._last.size == h:
+            return self._last
+        fresh = ages[:, PELVIS] == 0.0
+        measured = vel[:, PELVIS, :2]
+        if self._velocity is None or self._velocity.shape[0] != h:
+            self._velocity = np.where(fresh[:, None], measured, 0.0)
+        else:
+            filtered = self._velocity + self.gain * (measured - self._velocity)
+            self._velocity = np.where(fresh[:, None], filtered, self._velocity)  # a lost pelvis keeps its estimate
+        oldest = ages.max(axis=1) if h else np.zeros(0)
+        axis = kp[:, PELVIS, :2]
+        offsets = kp[..., :2] - axis[:, None]  # (H, K, 2)
+        speed = np.linalg.norm(self._velocity, axis=1)
+        along = self._velocity / np.maximum(speed, 1e-9)[:, None]
+        lateral = np.abs(offsets[..., 0] * along[:, None, 1] - offsets[..., 1] * along[:, None, 0])
+        full = np.linalg.norm(offsets, axis=-1)
+        # a walker's stride reaches ahead and behind, its width is what a sidestep must clear: the lateral
+        # spread for a moving human (the one-step skeleton rows see the limbs as they are), the full one at rest
+        moving = (speed > self.moving_speed)[:, None]
+        spread = np.where(moving, lateral, full).max(axis=1) if h else np.zeros(0)
+        centre = axis + oldest[:, None] * self._velocity
+        radius = spread + self.limb_swing + self.lost_track_speed * oldest
+        top = kp[..., 2].max(axis=1) if h else np.zeros(0)
+        self._time = time
+        self._last = HumanPrediction(centre, self._velocity.copy(), radius, top, oldest, self.envelope_growth,
+                                     self.lost_track_timeout)
+        return self._last

@@ -1,0 +1,570 @@
+r"""The predictive shield (issue 14): DCBF rows over a horizon, humans predicted forward.
+
+A one-step DCBF (eqs. 36-37) only pushes along the current normal: against a
+human faster than the platform it ends in a relaxed full-speed retreat that
+the human still catches. Here the shield looks :math:`N \Delta t \ge 1.5` s
+ahead (Zeng, Zhang & Sreenath 2021, MPC with DCBF constraints), with the
+humans as cylinders moving at their filtered velocities
+(:mod:`cbf_gym.prediction`). Two formulations (``PredictiveConfig.formulation``,
+compared in ``docs/design.md``, "Predictive shield: formulations compared"):
+
+``"horizon"`` (a): a condensed horizon QP with move-blocking. The decision is
+:math:`x = (\nu_0, \dots, \nu_{B-1})`, one action per block of
+``blocks`` control steps (``(1, 2, 3, 6, 8)``: 5 x 11 variables for 20
+steps, 2 s). The robot's kinematics are **linearised at the current state**:
+a keypoint after :math:`j` steps is :math:`p_j = p_0 + J_p D_j(x)` with
+:math:`D_j = \Delta t \sum_{i<j} \nu_{b(i)}` and :math:`J_p` the coupled
+point Jacobian now (``RobotState.keypoint_jacobians``; the platform's yaw
+enters through it, but the yaw change over the horizon is not fed back into
+:math:`J_p`). For every checkpoint step :math:`j`, robot object :math:`i`
+(platform box, arm links 1-3) and human :math:`h` within ``row_distance``,
+with the distance :math:`d_j` linearised along a guess plan
+(``guess``) with normal :math:`n_j` and closest robot point :math:`P_j`:
+
+.. math::
+
+    d_j^g + n_j^T J_{P_j} (D_j(x) - D_j^g) - r_h(t_j) - D_s \ge (1-\gamma)^j (d_0 - r_h(0) - D_s),
+
+the DCBF of eq. 9 unrolled over :math:`j` steps (step 1 is the one-step row),
+:math:`D_s = D_{min} + T_r \max(0, v_h \cdot n)` (speed and separation,
+ISO/TS 15066 style, ``reaction_time``; 0: off). Wheel and joint speed
+limits bound every block; every later block is also bounded so that the
+joints stay within their position limits over the whole horizon (a box:
+:math:`|q + t w| \le \bar q` for all :math:`t \le N\Delta t` by convexity). Cost:
+:math:`\|W(\nu_0 - \nu_{ref})\|^2 + \sum_{b \ge 1} \lambda n_b \|W(\nu_b - \nu_{ref})\|^2`.
+Only :math:`\nu_0` is applied. ``skeleton_rows`` adds the one-step
+``per_body_margin`` rows of today's shield (the full skeleton, finite
+differences) on :math:`\nu_0`, so the applied step keeps every row of today's
+shield as well.
+
+``"evasive"`` (b): the one-step shield (``per_body_margin`` rows) with an
+evasive reference: for every human whose predicted closest approach to the
+platform (constant velocities, within the horizon) comes closer than the
+clearance :math:`R`, the platform's reference velocity gets a sideways
+component along the miss vector that opens the miss distance to :math:`R`
+by the time of closest approach (:func:`evasive_reference`).
+
+``guess = "evasive"`` linearises (a) along the plan of (b), which fixes the
+side on which to pass a human (the homotopy) before the QP; ``"reference"``
+along the reference held constant; ``"plan"`` along the previous step's plan,
+shifted by one step.
+
+Statuses, as today's shield: ``ok`` only when every row of the **applied**
+step holds (the skeleton rows and the horizon's step-1 rows); ``relaxed``
+with the slack of every applied row otherwise; ``failed``: the safe stop.
+The horizon's own status (all rows of all steps) is reported beside it
+(``horizon_status``). An infeasible horizon is solved relaxed, its later
+rows' slack weighted less (``horizon_relax_scale``), and flagged. A track
+lost longer than ``lost_track_timeout`` ends in a protective stop (the safe
+stop, flagged ``protective_stop``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from cbf_gym.barriers import LinearConstraint
+from cbf_gym.config import RobotConfig, ShieldConfig
+from cbf_gym.geometry import segment_distance
+from cbf_gym.kinematics import RobotState
+from cbf_gym.limits import action_bounds
+from cbf_gym.obstacles import ObstacleSet
+from cbf_gym.prediction import HumanPrediction, HumanPredictor
+from cbf_gym.qp import QPResult, solve_safety_qp
+from cbf_gym.safety_filter import FilterResult, SafetyFilter
+
+__all__ = ["PredictiveConfig", "PredictiveResult", "PredictiveFilter", "evasive_reference", "horizon_rows",
+           "FORMULATIONS", "GUESSES"]
+
+FORMULATIONS = ("horizon", "evasive")
+GUESSES = ("evasive", "reference", "plan")
+_ARM_SEGMENTS = np.array([[4, 5], [5, 6], [6, 7]])  # keypoints of arm links 1-3 (kinematics.SEGMENT_ENDPOINTS)
+_PLATFORM_CORNERS = (0, 1, 2, 3)  # fl, fr, rr, rl
+
+
+@dataclass(frozen=True)
+class PredictiveConfig:
+    """Parameters of the predictive shield; D_min, gamma, limits and dt come from ShieldConfig, RobotConfig, world."""
+
+    formulation: str = "horizon"  # (a) "horizon" QP or (b) "evasive" reference (docs/design.md comparison)
+    guess: str = "evasive"  # plan the horizon rows are linearised along (module docstring)
+    blocks: tuple[int, ...] = (1, 2, 3, 6, 8)  # control steps per move block: 20 steps = 2 s at dt 0.1 (issue: >= 1.5 s)
+    min_horizon: float = 1.5  # s, shortest horizon accepted (issue 14)
+    dense_steps: int = 4  # rows at every step up to this one, then every `row_stride`-th (and the last)
+    row_stride: int = 2
+    later_weight: float = 0.2  # lambda: weight per step of a later block's reference tracking (block 0 weighs 1)
+    velocity_tau: float = 0.3  # s, human velocity filter (prediction.py); about 3 steps
+    limb_swing: float = 0.1  # m, limbs' reach beyond the keypoints' spread now (measured, docs/design.md)
+    envelope_growth: float = 0.1  # m/s, radius growth with look-ahead (turns, speed changes; assumed)
+    lost_track_timeout: float = 0.5  # s, a track lost longer ends in a protective stop (issue 14)
+    reaction_time: float = 0.0  # s, T_r of the speed-and-separation distance D_min + T_r v_close (0: off)
+    row_distance: float = 1.5  # m, a (step, object, human) row is kept when its guess clearance is below this
+    horizon_relax_scale: float = 0.1  # later rows scaled by this: their slack costs scale^2 of an applied row's
+    evasive_margin: float = 0.15  # m, extra clearance of the evasive reference
+    skeleton_rows: bool = True  # also apply today's one-step per_body_margin rows to the applied step
+    arm_rows: bool = True  # horizon rows for arm links 1-3 (besides the platform)
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, name: str, what: str) -> None:
+            if not ok:
+                raise ValueError(f"PredictiveConfig.{name}={getattr(self, name)!r}: {what}")
+
+        need(self.formulation in FORMULATIONS, "formulation", f"known: {', '.join(FORMULATIONS)}")
+        need(self.guess in GUESSES, "guess", f"known: {', '.join(GUESSES)}")
+        blocks = tuple(self.blocks)
+        need(len(blocks) >= 1 and all(isinstance(b, (int, np.integer)) and b >= 1 for b in blocks)
+             and blocks[0] == 1, "blocks", "positive integers, the first 1 (the applied step)")
+        object.__setattr__(self, "blocks", tuple(int(b) for b in blocks))
+        need(math.isfinite(self.min_horizon) and self.min_horizon > 0, "min_horizon", "must be > 0 (s)")
+        need(isinstance(self.dense_steps, int) and self.dense_steps >= 1, "dense_steps", "an integer >= 1")
+        need(isinstance(self.row_stride, int) and self.row_stride >= 1, "row_stride", "an integer >= 1")
+        for name in ("later_weight", "velocity_tau", "limb_swing", "envelope_growth", "reaction_time",
+                     "evasive_margin"):
+            value = getattr(self, name)
+            need(isinstance(value, (int, float)) and math.isfinite(value) and value >= 0, name, "a finite number >= 0")
+        for name in ("lost_track_timeout", "row_distance"):
+            value = getattr(self, name)
+            need(isinstance(value, (int, float)) and math.isfinite(value) and value > 0, name, "a finite number > 0")
+        need(0 < self.horizon_relax_scale <= 1, "horizon_relax_scale", "must lie in (0, 1]")
+
+    @property
+    def steps(self) -> int:
+        """Horizon length N in control steps."""
+        return int(sum(self.blocks))
+
+    def checkpoints(self) -> np.ndarray:
+        """Steps j (1..N) that get rows: every step up to ``dense_steps``, then every ``row_stride``-th and N."""
+        n = self.steps
+        steps = set(range(1, min(self.dense_steps, n) + 1)) | set(range(self.dense_steps, n + 1, self.row_stride))
+        steps.add(n)
+        return np.array(sorted(steps))
+
+
+@dataclass(frozen=True)
+class PredictiveResult(FilterResult):
+    """A :class:`FilterResult` (its ``qp`` is the applied step's) plus the horizon's outcome."""
+
+    horizon_status: str = "ok"  # status of the whole horizon's rows ("ok", "relaxed", "failed")
+    horizon_rows: int = 0  # rows of all predicted steps
+    horizon_slack: float = 0.0  # largest slack of a horizon row (m)
+    protective_stop: bool = False  # a track was lost longer than the timeout: the safe stop
+    plan: np.ndarray | None = field(default=None, repr=False)  # (B, 11) the blocks' actions
+
+
+# -- geometry ---------------------------------------------------------------------------------------------
+def _platform_frame(keypoints: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Platform centre (2,), axes (2, 2) (rows: body x, body y in the world) and half extents (2,) from its corners."""
+    fl, fr, rl = keypoints[0, :2], keypoints[1, :2], keypoints[3, :2]
+    ex, ey = fl - rl, fl - fr
+    hx, hy = 0.5 * np.linalg.norm(ex), 0.5 * np.linalg.norm(ey)
+    centre = keypoints[:4, :2].mean(axis=0)
+    return centre, np.stack([ex / (2 * hx), ey / (2 * hy)]), np.array([hx, hy])
+
+
+def _box_distance(centre: np.ndarray, axes: np.ndarray, half: np.ndarray, points: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""Signed distance of points (..., 2) to the platform box; normal (..., 2) and closest box point in local coords.
+
+    Outside: :math:`\|c - P\|`, normal :math:`(P - c)/d`; inside: :math:`\max_i (|p_i| - h_i)` (< 0),
+    normal :math:`-\mathrm{sign}(p_i) a_i` of the nearest face, so that moving the box by
+    :math:`\delta` changes the distance by :math:`n^T \delta` in both cases.
+    ``centre`` broadcasts against ``points``.
+    """
+    local = (points - centre) @ axes.T  # (..., 2)
+    clipped = np.clip(local, -half, half)
+    gap = local - clipped
+    outside_d = np.linalg.norm(gap, axis=-1)
+    excess = np.abs(local) - half
+    face = np.argmax(excess, axis=-1)
+    inside = outside_d <= 1e-9
+    sign = np.where(np.take_along_axis(local, face[..., None], -1)[..., 0] >= 0, 1.0, -1.0)
+    d = np.where(inside, np.take_along_axis(excess, face[..., None], -1)[..., 0], outside_d)
+    n_local_out = -gap / np.maximum(outside_d, 1e-12)[..., None]
+    n_local_in = -sign[..., None] * np.eye(2)[face]
+    n_local = np.where(inside[..., None], n_local_in, n_local_out)
+    on_face = np.where(np.arange(2) == face[..., None], sign[..., None] * half, local)  # inside: onto the face
+    closest = np.where(inside[..., None], on_face, clipped)
+    return d, n_local @ axes, closest
+
+
+def _platform_point_jacobian(jac: np.ndarray, closest: np.ndarray, half: np.ndarray) -> np.ndarray:
+    """Jacobians (..., 2, 11) of platform points at local coordinates ``closest`` (..., 2): corners interpolated."""
+    alpha = (half[1] - closest[..., 1]) / (2 * half[1])
+    beta = (half[0] - closest[..., 0]) / (2 * half[0])
+    jfl, jfr, jrl = jac[0, :2], jac[1, :2], jac[3, :2]
+    return jfl + alpha[..., None, None] * (jfr - jfl) + beta[..., None, None] * (jrl - jfl)
+
+
+def _pair_rows(keypoints: np.ndarray, jac: np.ndarray, centre_h: np.ndarray, top_h: np.ndarray, arm: bool
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Distance (T, H, O), normal (T, H, O, 3) and point Jacobian (T, H, O, 3, 11) of robot objects to human axes.
+
+    ``keypoints`` (T, 8, 3): the robot along a plan; ``centre_h`` (T, H, 2); ``top_h`` (H,). Objects: the
+    platform box (signed 2-D distance to the axis), then, with ``arm``, links 1-3 (3-D distance to the
+    axis segment from the floor to ``top_h``).
+    """
+    t_count, h = centre_h.shape[:2]
+    n_obj = 4 if arm else 1
+    dist = np.empty((t_count, h, n_obj))
+    normal = np.zeros((t_count, h, n_obj, 3))
+    pjac = np.zeros((t_count, h, n_obj, 3, jac.shape[-1]))
+    _, axes, half = _platform_frame(keypoints[0])
+    centres = keypoints[:, :4, :2].mean(axis=1)  # (T, 2): the box translated along the plan (yaw held)
+    d, n, closest = _box_distance(centres[:, None], axes, half, centre_h)
+    dist[..., 0] = d
+    normal[..., 0, :2] = n
+    pjac[..., 0, :2, :] = _platform_point_jacobian(jac, closest, half)
+    if arm:
+        a = keypoints[:, _ARM_SEGMENTS[:, 0]]  # (T, 3, 3)
+        b = keypoints[:, _ARM_SEGMENTS[:, 1]]
+        c = np.concatenate([centre_h, np.zeros((t_count, h, 1))], axis=-1)  # (T, H, 3)
+        dtop = np.concatenate([centre_h, np.broadcast_to(top_h[None, :, None], (t_count, h, 1))], axis=-1)
+        seg = segment_distance(a[:, None], b[:, None], c[:, :, None], dtop[:, :, None], check=False)  # (T, H, 3)
+        diff = seg.p - seg.q
+        safe = seg.distance > 1e-9
+        fallback = np.zeros_like(diff)
+        fallback[..., 0] = 1.0
+        normal[..., 1:, :] = np.where(safe[..., None], diff / np.maximum(seg.distance, 1e-12)[..., None], fallback)
+        dist[..., 1:] = seg.distance
+        ja, jb = jac[_ARM_SEGMENTS[:, 0]], jac[_ARM_SEGMENTS[:, 1]]  # (3, 3, 11)
+        s = seg.s[..., None, None]
+        pjac[..., 1:, :, :] = (1.0 - s) * ja + s * jb
+    return dist, normal, pjac
+
+
+def horizon_rows(state: RobotState, prediction: HumanPrediction, guess: np.ndarray, cfg: PredictiveConfig,
+                 d_min: float, gamma: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    r"""DCBF rows :math:`G x \le h` of the horizon (module docstring) and the step of every row.
+
+    Args:
+        state: The robot now (keypoints, coupled Jacobians).
+        prediction: The humans as cylinders.
+        guess: Action of every control step along which the rows are linearised, shape (N, 11).
+        cfg: Blocks, checkpoints, pruning, separation.
+        d_min, gamma, dt: :math:`D_{min}`, the DCBF decay and the control period.
+
+    Returns:
+        ``G`` (R, 11 B), ``h`` (R,) and ``step`` (R,) (1..N).
+    """
+    n_nu = state.keypoint_jacobians.shape[-1]
+    blocks = np.asarray(cfg.blocks)
+    nb = blocks.size
+    if prediction.size == 0:
+        return np.zeros((0, n_nu * nb)), np.zeros(0), np.zeros(0, dtype=int)
+    steps = cfg.checkpoints()
+    block_of_step = np.repeat(np.arange(nb), blocks)  # (N,) block of action i
+    # counts[j, b]: steps i < j in block b, for the checkpoints
+    counts = np.stack([np.bincount(block_of_step[:j], minlength=nb) for j in steps]).astype(float)  # (T, B)
+    jac = state.keypoint_jacobians
+    disp_g = dt * np.cumsum(guess, axis=0)[steps - 1]  # (T, 11): D_j along the guess
+    kp = state.keypoints[None] + np.einsum("kab,tb->tka", jac, disp_g)  # (T, 8, 3)
+    times = steps * dt
+    centre_h, radius_h = prediction.at(np.concatenate([[0.0], times]))
+    kp_all = np.concatenate([state.keypoints[None], kp], axis=0)
+    dist, normal, pjac = _pair_rows(kp_all, jac, centre_h, prediction.top, cfg.arm_rows)
+    closing = np.maximum(0.0, np.einsum("thoa,ha->tho", normal[..., :2], prediction.velocity))
+    sep = d_min + cfg.reaction_time * closing  # (T+1, H, O)
+    h0 = dist[0] - radius_h[0][:, None] - sep[0]  # (H, O) the barrier now
+    dist, normal, pjac, sep = dist[1:], normal[1:], pjac[1:], sep[1:]
+    clearance = dist - radius_h[1:][..., None] - sep  # (T, H, O) along the guess
+    keep = clearance < cfg.row_distance
+    if not keep.any():
+        return np.zeros((0, n_nu * nb)), np.zeros(0), np.zeros(0, dtype=int)
+    t_idx, h_idx, o_idx = np.nonzero(keep)
+    g_point = np.einsum("ra,rab->rb", normal[t_idx, h_idx, o_idx], pjac[t_idx, h_idx, o_idx])  # (R, 11): dd/dD
+    decay = (1.0 - gamma) ** steps[t_idx]
+    # clearance_g + g (D(x) - D_g) >= decay h0  <=>  -g D(x) <= clearance_g - g D_g - decay h0
+    rhs = clearance[t_idx, h_idx, o_idx] - np.einsum("rb,rb->r", g_point, disp_g[t_idx]) - decay * h0[h_idx, o_idx]
+    G = -(dt * counts[t_idx][:, :, None] * g_point[:, None, :]).reshape(t_idx.size, nb * n_nu)
+    return G, rhs, steps[t_idx]
+
+
+# -- the evasive reference (b) ------------------------------------------------------------------------------
+def evasive_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.ndarray, robot: RobotConfig,
+                      horizon: float, d_min: float, margin: float, dt: float, reaction_time: float = 0.0,
+                      sides: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    r"""``nu_ref`` with the platform turned aside from every human it would pass too close to; and the sides.
+
+    Relative to human :math:`h` (axis :math:`c_h`, velocity :math:`v_h`), the platform centre :math:`c_r`
+    moving at its reference velocity :math:`v_r` is closest at :math:`t^* = -r \cdot v / \|v\|^2`
+    (:math:`r = c_r - c_h`, :math:`v = v_r - v_h`), missing by the signed offset :math:`m = \sigma\, r \cdot l`
+    along the left normal :math:`l` of :math:`v`, on side :math:`\sigma = \pm 1`. The side is chosen once per
+    encounter (the sign of :math:`r \cdot l`; left when on the line) and kept while :math:`0 < t^* \le T`
+    (``sides``, returned for the next step), so the robot does not swing between the two ways round. If
+    :math:`m < R` (:math:`R = D_s + r_h(t^*) + \rho_r` + ``margin``, :math:`\rho_r` the robot's horizontal
+    reach from its centre), the platform's velocity along :math:`\sigma l` is raised to
+    :math:`(R - m)/\max(t^*, \Delta t)`. The sum over humans is capped at the platform's top speed and has
+    priority over the reference's own platform motion when the wheels saturate; the arm's reference is
+    unchanged.
+
+    Returns:
+        The evasive reference (11,) and the side of every human (H,) (0: no encounter).
+    """
+    h = prediction.size
+    sides = np.zeros(h) if sides is None or np.shape(sides) != (h,) else np.asarray(sides, dtype=float)
+    if h == 0:
+        return nu_ref, sides
+    jac = state.keypoint_jacobians
+    centre = state.keypoints[:4, :2].mean(axis=0)
+    v_r = jac[:4, :2].mean(axis=0) @ nu_ref
+    reach = float(np.sqrt(((state.keypoints[:, :2] - centre) ** 2).sum(axis=1).max()))
+    r = centre - prediction.centre  # (H, 2)
+    # the encounter as the robot would meet it standing still (the human's own path: a retreat only delays
+    # a faster human) and as it would meet it following the reference; the earlier one counts
+    t_star, left = np.full(h, np.inf), np.zeros((h, 2))
+    for v in (-prediction.velocity, v_r - prediction.velocity):
+        vv = (v * v).sum(axis=1)
+        t = np.where(vv > 1e-6, -(r * v).sum(axis=1) / np.maximum(vv, 1e-12), np.inf)
+        t = np.where(t > 0, t, np.inf)
+        earlier = t < t_star
+        t_star = np.where(earlier, t, t_star)
+        left = np.where(earlier[:, None], np.stack([-v[:, 1], v[:, 0]], axis=1) / np.sqrt(np.maximum(vv, 1e-12))[:, None],
+                        left)
+    active = t_star <= horizon
+    offset = (r * left).sum(axis=1)
+    chosen = np.where(offset >= 0, 1.0, -1.0)
+    sides = np.where(active, np.where(sides != 0, sides, chosen), 0.0)
+    dist = np.sqrt((r * r).sum(axis=1))
+    closing = np.maximum(0.0, (prediction.velocity * r).sum(axis=1) / np.maximum(dist, 1e-9))
+    clearance = (d_min + reaction_time * closing + prediction.radius + prediction.growth * np.minimum(t_star, horizon)
+                 + reach + margin)
+    miss = sides * offset
+    need = active & (miss < clearance)
+    if not need.any():
+        return nu_ref, sides
+    direction = sides[:, None] * left  # (H, 2)
+    wanted = (clearance - miss) / np.maximum(np.where(need, t_star, 1.0), dt)
+    extra = np.maximum(0.0, wanted - (direction @ v_r))
+    v_e = (np.where(need, extra, 0.0)[:, None] * direction).sum(axis=0)
+    top = robot.wheel_speed_limit * robot.wheel_radius
+    norm = float(np.sqrt(v_e @ v_e))
+    if norm > top:
+        v_e *= top / norm
+    theta = float(state.q[2])
+    c, s = math.cos(theta), math.sin(theta)
+    body = np.array([c * v_e[0] + s * v_e[1], -s * v_e[0] + c * v_e[1], 0.0])  # R(theta)^T v_e, no turn
+    u_e = _mecanum_pinv(robot) @ body
+    limit = robot.wheel_speed_limit
+    peak_e = float(np.abs(u_e).max())
+    if peak_e > limit:
+        u_e *= limit / peak_e
+    u_ref = nu_ref[:4]
+    # the largest share of the reference's wheel speeds that fits beside the evasion: per wheel, u_e + lam u_ref
+    # within +-limit; lam in [0, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        room = np.where(u_ref > 0, (limit - u_e) / u_ref, np.where(u_ref < 0, (-limit - u_e) / u_ref, np.inf))
+    lam = float(np.clip(room.min(), 0.0, 1.0))
+    out = np.array(nu_ref, dtype=float)
+    out[:4] = u_e + lam * u_ref
+    return out, sides
+
+
+_PINV: dict[RobotConfig, np.ndarray] = {}
+
+
+def _mecanum_pinv(robot: RobotConfig) -> np.ndarray:
+    """Pseudo-inverse (4, 3) of the mecanum map :math:`J_c` (eq. 2): wheel speeds of a body twist, once per config."""
+    pinv = _PINV.get(robot)
+    if pinv is None:
+        from cbf_gym.kinematics import mecanum_jacobian
+
+        pinv = _PINV[robot] = np.linalg.pinv(mecanum_jacobian(robot))
+    return pinv
+
+
+# -- the filter -------------------------------------------------------------------------------------------
+class PredictiveFilter:
+    """The predictive shield of one robot: a :class:`HumanPredictor` and the horizon solve.
+
+    ``__call__(state, obstacles, nu_ref, target, humans)`` takes what
+    :class:`~cbf_gym.safety_filter.SafetyFilter` takes plus ``humans``, the
+    tracked world view's ``(time, keypoints, velocity, age)``; it returns a
+    :class:`PredictiveResult`. :meth:`reset` at every episode.
+    """
+
+    def __init__(self, config: ShieldConfig | None = None, robot: RobotConfig | None = None, dt: float = 0.1,
+                 predictive: PredictiveConfig | None = None, *, compiled: bool = True) -> None:
+        base = config or ShieldConfig(mode="per_body_margin")
+        one_step_mode = base.mode if base.mode in ("per_body", "per_body_gamma", "per_body_margin", "threat",
+                                                    "proximity", "all") else "per_body_margin"
+        from dataclasses import replace
+
+        self.config = base
+        self.one_step = SafetyFilter(replace(base, mode=one_step_mode), robot, dt, compiled=compiled)
+        self.robot = self.one_step.robot
+        self.dt = self.one_step.dt
+        self.predictive = predictive or PredictiveConfig()
+        horizon = self.predictive.steps * self.dt
+        if horizon < self.predictive.min_horizon - 1e-9:
+            raise ValueError(f"PredictiveConfig.blocks={self.predictive.blocks!r}: horizon {horizon:.2f} s at dt "
+                             f"{self.dt} s is shorter than min_horizon={self.predictive.min_horizon} s")
+        self.horizon = horizon
+        p = self.predictive
+        self.predictor = HumanPredictor(self.dt, p.velocity_tau, p.limb_swing, p.envelope_growth,
+                                        base.lost_track_speed, p.lost_track_timeout)
+        self.limits = self.one_step.limits
+        self.weights = self.one_step.weights
+        nb = len(p.blocks)
+        scale = np.sqrt(np.concatenate([[1.0], p.later_weight * np.asarray(p.blocks[1:], float)]))
+        self._stack_weights = np.concatenate([self.weights * max(s, 1e-3) for s in scale])
+        self._nb = nb
+        self.reset()
+
+    def reset(self) -> None:
+        """A new episode: forget the humans' estimates and the last plan."""
+        self.predictor.reset()
+        self._plan: np.ndarray | None = None
+        self._sides: np.ndarray | None = None
+
+    # -- pieces ------------------------------------------------------------------------------------------
+    def _skeleton(self, state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray
+                  ) -> tuple[LinearConstraint | None, np.ndarray, np.ndarray, np.ndarray]:
+        """Today's one-step rows (``per_body_margin``) on the skeleton, as ``SafetyFilter`` builds them."""
+        from cbf_gym.safety_filter import N_OBJECTS, pair_geometry, with_margin
+        from cbf_gym.selection import select_rows
+
+        f, cfg = self.one_step, self.one_step.config
+        if not obstacles.size:
+            return None, np.zeros((0, 2), dtype=int), np.full(N_OBJECTS, np.inf), np.zeros(N_OBJECTS)
+        pairs = pair_geometry(state, obstacles, nu_ref, cfg.d_min, self.dt, cfg.k_max, compiled=f.compiled)
+        object_distance = pairs.distance.min(axis=1)
+        if obstacles.has_margin:
+            pairs = with_margin(pairs, obstacles, cfg.d_min, self.dt, cfg.k_max, compiled=f.compiled)
+        rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg, compiled=f.compiled)
+        return f._barrier(pairs, rows, state), rows, object_distance, pairs.k.max(axis=1)
+
+    def _evasive(self, state: RobotState, prediction: HumanPrediction, nu_ref: np.ndarray) -> np.ndarray:
+        """:func:`evasive_reference`, keeping each human's side from step to step."""
+        p = self.predictive
+        nu, self._sides = evasive_reference(state, prediction, nu_ref, self.robot, self.horizon, self.config.d_min,
+                                            p.evasive_margin, self.dt, p.reaction_time, self._sides)
+        return nu
+
+    def _object_distance(self, state: RobotState, obstacles: ObstacleSet) -> np.ndarray:
+        """Each robot object's segment-model distance to the nearest obstacle (the report's, without rows)."""
+        from cbf_gym.safety_filter import N_OBJECTS, pair_geometry
+
+        if not obstacles.size:
+            return np.full(N_OBJECTS, np.inf)
+        cfg = self.one_step.config
+        return pair_geometry(state, obstacles, np.zeros(self.limits.size), cfg.d_min, self.dt,
+                             cfg.k_max).distance.min(axis=1)
+
+    def _guess(self, state: RobotState, prediction: HumanPrediction, nu_ref: np.ndarray,
+               lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+        p = self.predictive
+        n = p.steps
+        if p.guess == "plan" and self._plan is not None:
+            per_step = np.repeat(self._plan, p.blocks, axis=0)
+            return np.concatenate([per_step[1:], per_step[-1:]], axis=0)
+        if p.guess == "evasive":
+            nu = self._evasive(state, prediction, nu_ref)
+        else:
+            nu = nu_ref
+        return np.repeat(np.clip(nu, -self.limits, self.limits)[None], n, axis=0)
+
+    def _later_bounds(self, q_arm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of a later block: speed limits, and the joints within their position limits up to the horizon."""
+        q_lim = self.robot.arm_position_limits
+        lo, hi = -self.limits.copy(), self.limits.copy()
+        lo[4:] = np.minimum(np.maximum(lo[4:], (-q_lim - q_arm) / self.horizon), 0.0)
+        hi[4:] = np.maximum(np.minimum(hi[4:], (q_lim - q_arm) / self.horizon), 0.0)
+        return lo, hi
+
+    # -- the step ----------------------------------------------------------------------------------------
+    def __call__(self, state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray, target: np.ndarray | None,
+                 humans: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None) -> PredictiveResult:
+        start = time.perf_counter()
+        nu_ref = np.asarray(nu_ref, dtype=float)
+        n_nu = self.limits.size
+        if nu_ref.shape != (n_nu,) or not np.isfinite(nu_ref).all():
+            raise ValueError(f"nu_ref must be a finite array of shape ({n_nu},), got {nu_ref!r}")
+        p, cfg = self.predictive, self.config
+        if humans is not None and np.shape(humans[1])[0]:
+            prediction = self.predictor.update(*humans)
+        else:
+            prediction = HumanPrediction.empty(p.envelope_growth, p.lost_track_timeout)
+        stop = prediction.timed_out
+        if stop:
+            nu_ref = np.zeros(n_nu)
+        lower, upper = action_bounds(state.q[3:], self.dt, self.robot)
+        reference = nu_ref
+        if p.formulation == "evasive" and not stop:
+            reference = self._evasive(state, prediction, nu_ref)
+        skeleton, rows, object_distance, k_bar = (self._skeleton(state, obstacles, reference) if p.skeleton_rows
+                                                  else (None, np.zeros((0, 2), int), np.full(4, np.inf), np.zeros(4)))
+        dclf = self.one_step._dclf(state, target)
+        nb = self._nb
+        if p.formulation == "evasive":
+            G_h, h_h, step_h = np.zeros((0, n_nu)), np.zeros(0), np.zeros(0, dtype=int)
+            guess = None
+        else:
+            guess = self._guess(state, prediction, nu_ref, lower, upper)
+            G_h, h_h, step_h = horizon_rows(state, prediction, guess, p, cfg.d_min, cfg.gamma, self.dt)
+            if not p.skeleton_rows:
+                object_distance = self._object_distance(state, obstacles)
+        # stacked problem: x = (nu_0, ..., nu_{B-1}); the evasive formulation has one block
+        width = n_nu if p.formulation == "evasive" else n_nu * nb
+        G_parts, h_parts, applied = [], [], []
+        if skeleton is not None and skeleton.G.shape[0]:
+            G_parts.append(np.pad(skeleton.G, ((0, 0), (0, width - n_nu))))
+            h_parts.append(skeleton.h)
+            applied.append(np.ones(skeleton.G.shape[0], dtype=bool))
+        if h_h.size:
+            scale = np.where(step_h == 1, 1.0, p.horizon_relax_scale)
+            G_parts.append(G_h * scale[:, None])
+            h_parts.append(h_h * scale)
+            applied.append(step_h == 1)
+        G = np.concatenate(G_parts) if G_parts else np.zeros((0, width))
+        h = np.concatenate(h_parts) if h_parts else np.zeros(0)
+        applied_mask = np.concatenate(applied) if applied else np.zeros(0, dtype=bool)
+        if width == n_nu:
+            ref_x, w_x, lo_x, hi_x = reference, self.weights, lower, upper
+        else:
+            lo_l, hi_l = self._later_bounds(state.q[3:])
+            ref_x = np.tile(reference, nb)
+            w_x = self._stack_weights
+            lo_x = np.concatenate([lower] + [lo_l] * (nb - 1))
+            hi_x = np.concatenate([upper] + [hi_l] * (nb - 1))
+        lyap = None
+        if dclf is not None:
+            lyap = LinearConstraint.trusted(np.pad(dclf.G, ((0, 0), (0, width - n_nu))), dclf.h)
+        barrier = LinearConstraint.trusted(G, h) if G.shape[0] else None
+        if stop:
+            x = np.minimum(np.maximum(np.zeros(width), lo_x), hi_x)
+            residual = h - G @ x
+            qp = QPResult(x, "ok" if residual.size == 0 or residual.min() >= 0 else "relaxed",
+                          residual <= cfg.active_tol, 0.0, np.maximum(-residual, 0), residual, 0.0, residual.size,
+                          "stop")
+        else:
+            qp = solve_safety_qp(ref_x, w_x, lo_x, hi_x, barrier, lyap, beta=cfg.beta, relax_weight=cfg.relax_weight,
+                                 solver=cfg.solver, active_tol=cfg.active_tol, check=False)
+        x = qp.action
+        action = x[:n_nu].copy()
+        if width != n_nu:
+            self._plan = x.reshape(nb, n_nu)
+        # the applied step's rows, unscaled (scale 1 for them), and its status
+        res_applied = qp.residual[applied_mask] if qp.residual.size else np.zeros(0)
+        row_slack = np.maximum(-res_applied, 0.0)
+        if qp.status == "failed":
+            status = "failed"
+        else:
+            status = "ok" if (row_slack.size == 0 or row_slack.max() <= 1e-6) else "relaxed"
+        horizon_res = qp.residual[~applied_mask] / p.horizon_relax_scale if qp.residual.size else np.zeros(0)
+        horizon_slack = float(np.maximum(-horizon_res, 0.0).max()) if horizon_res.size else 0.0
+        horizon_status = "failed" if qp.status == "failed" else (
+            "ok" if horizon_slack <= 1e-6 and status == "ok" else "relaxed")
+        applied_qp = QPResult(action=action, status=status, active=res_applied <= cfg.active_tol, slack=qp.slack,
+                              row_slack=row_slack if status != "ok" else np.zeros_like(row_slack),
+                              residual=res_applied, solve_time=qp.solve_time, n_rows=int(res_applied.size),
+                              solver=qp.solver)
+        weighted = self.weights * (action - nu_ref)
+        correction = math.sqrt(weighted.dot(weighted))
+        return PredictiveResult(action, nu_ref, applied_qp, rows, object_distance, k_bar, correction,
+                                intervened=correction > 1e-6 or stop, time=time.perf_counter() - start,
+                                horizon_status=horizon_status, horizon_rows=int(h_h.size), horizon_slack=horizon_slack,
+                                protective_stop=stop, plan=self._plan if width != n_nu else None)
