@@ -29,6 +29,7 @@ Past ``lost_track_timeout`` the caller ends in a protective stop
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -102,7 +103,7 @@ class HumanPredictor:
     """
 
     def __init__(self, dt: float, velocity_tau: float = 0.3, limb_swing: float = 0.1, envelope_growth: float = 0.1,
-                 lost_track_speed: float = 2.0, lost_track_timeout: float = 0.5, moving_speed: float = 0.3) -> None:
+                 lost_track_speed: float = 2.0, lost_track_timeout: float = 0.5, moving_speed: float = math.inf) -> None:
         for name, value in (("dt", dt), ("lost_track_timeout", lost_track_timeout)):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}={value!r}: must be a positive finite number (s)")
@@ -116,8 +117,8 @@ class HumanPredictor:
         self.envelope_growth = float(envelope_growth)
         self.lost_track_speed = float(lost_track_speed)
         self.lost_track_timeout = float(lost_track_timeout)
-        if not (np.isfinite(moving_speed) and moving_speed >= 0):
-            raise ValueError(f"moving_speed={moving_speed!r}: must be a finite number >= 0 (m/s)")
+        if not (moving_speed >= 0):  # inf: the spread in every direction, always
+            raise ValueError(f"moving_speed={moving_speed!r}: must be a number >= 0 (m/s), inf allowed")
         self.moving_speed = float(moving_speed)
         self.reset()
 

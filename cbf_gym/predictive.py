@@ -61,6 +61,7 @@ stop, flagged ``protective_stop``).
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -99,6 +100,7 @@ class PredictiveConfig:
     later_weight: float = 0.2  # lambda: weight per step of a later block's reference tracking (block 0 weighs 1)
     velocity_tau: float = 0.3  # s, human velocity filter (prediction.py); about 3 steps
     limb_swing: float = 0.1  # m, limbs' reach beyond the keypoints' spread now (measured, docs/design.md)
+    lateral_envelope: bool = False  # radius from the spread across the motion only (a moving human; train seeds: worse)
     envelope_growth: float = 0.1  # m/s, radius growth with look-ahead (turns, speed changes; assumed)
     lost_track_timeout: float = 0.5  # s, a track lost longer ends in a protective stop (issue 14)
     reaction_time: float = 0.0  # s, T_r of the speed-and-separation distance D_min + T_r v_close (0: off)
@@ -255,10 +257,7 @@ def horizon_rows(state: RobotState, prediction: HumanPrediction, guess: np.ndarr
     nb = blocks.size
     if prediction.size == 0:
         return np.zeros((0, n_nu * nb)), np.zeros(0), np.zeros(0, dtype=int)
-    steps = cfg.checkpoints()
-    block_of_step = np.repeat(np.arange(nb), blocks)  # (N,) block of action i
-    # counts[j, b]: steps i < j in block b, for the checkpoints
-    counts = np.stack([np.bincount(block_of_step[:j], minlength=nb) for j in steps]).astype(float)  # (T, B)
+    steps, counts = _layout(cfg)
     jac = state.keypoint_jacobians
     disp_g = dt * np.cumsum(guess, axis=0)[steps - 1]  # (T, 11): D_j along the guess
     kp = state.keypoints[None] + np.einsum("kab,tb->tka", jac, disp_g)  # (T, 8, 3)
@@ -281,6 +280,18 @@ def horizon_rows(state: RobotState, prediction: HumanPrediction, guess: np.ndarr
     rhs = clearance[t_idx, h_idx, o_idx] - np.einsum("rb,rb->r", g_point, disp_g[t_idx]) - decay * h0[h_idx, o_idx]
     G = -(dt * counts[t_idx][:, :, None] * g_point[:, None, :]).reshape(t_idx.size, nb * n_nu)
     return G, rhs, steps[t_idx]
+
+
+@functools.lru_cache(maxsize=32)
+def _layout(cfg: PredictiveConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Checkpoint steps (T,) and ``counts[t, b]``, the control steps before checkpoint t in block b (T, B)."""
+    steps = cfg.checkpoints()
+    nb = len(cfg.blocks)
+    block_of_step = np.repeat(np.arange(nb), cfg.blocks)  # (N,) block of action i
+    counts = np.stack([np.bincount(block_of_step[:j], minlength=nb) for j in steps]).astype(float)
+    for a in (steps, counts):
+        a.flags.writeable = False
+    return steps, counts
 
 
 # -- the evasive reference (b) ------------------------------------------------------------------------------
@@ -405,7 +416,8 @@ class PredictiveFilter:
         self.horizon = horizon
         p = self.predictive
         self.predictor = HumanPredictor(self.dt, p.velocity_tau, p.limb_swing, p.envelope_growth,
-                                        base.lost_track_speed, p.lost_track_timeout)
+                                        base.lost_track_speed, p.lost_track_timeout,
+                                        moving_speed=0.3 if p.lateral_envelope else math.inf)
         self.limits = self.one_step.limits
         self.weights = self.one_step.weights
         nb = len(p.blocks)
