@@ -17,7 +17,10 @@ human as a **vertical cylinder** on its pelvis (the body axis):
   stride than where it is now), growing with the look-ahead time :math:`t` at
   ``envelope_growth`` (turns, speed changes):
   :math:`r(t) = r_0 + r_{swing} + g\,t`;
-- at look-ahead :math:`t` the axis is at :math:`c(t) = c_0 + \hat v\,t`.
+- at look-ahead :math:`t` the axis is at :math:`c(t) = c_0 + \hat v\,t`, or, with a turn rate
+  (``max_turn_rate`` > 0), on the arc of a velocity turning at the filtered
+  rate :math:`\hat\omega` of the pelvis velocity's heading (orbits, curved paths):
+  :math:`c(t) = c_0 + \hat\omega^{-1} [[\sin \hat\omega t, \cos \hat\omega t - 1], [1 - \cos \hat\omega t, \sin \hat\omega t]]\, \hat v`.
 
 A human whose keypoints are stale (a lost track, :mod:`cbf_gym.tracking`)
 keeps its last filtered velocity; its cylinder is extrapolated from where it
@@ -52,6 +55,7 @@ class HumanPrediction:
         age: Age of each human's oldest keypoint (s), shape (H,); 0 when fully observed.
         growth: Radius growth with look-ahead time (m/s).
         timeout: Lost-track timeout (s).
+        turn_rate: Filtered turn rate :math:`\\hat\\omega` of each velocity (rad/s), shape (H,), or None.
     """
 
     centre: np.ndarray
@@ -61,6 +65,7 @@ class HumanPrediction:
     age: np.ndarray
     growth: float
     timeout: float
+    turn_rate: np.ndarray | None = None  # (H,) rad/s, filtered turn rate of the velocity (None: straight lines)
 
     @property
     def size(self) -> int:
@@ -74,9 +79,19 @@ class HumanPrediction:
     def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r"""Axes :math:`c(t)` (T, H, 2) and radii :math:`r(t)` (T, H) at look-ahead times ``times`` (T,) (s)."""
         t = np.asarray(times, dtype=float)
-        centre = self.centre[None] + t[:, None, None] * self.velocity[None]
         radius = self.radius[None] + self.growth * t[:, None]
-        return centre, radius
+        if self.turn_rate is None or not np.any(self.turn_rate):
+            return self.centre[None] + t[:, None, None] * self.velocity[None], radius
+        # along the arc of a velocity turning at w: c + (1/w) [[sin wt, cos wt - 1], [1 - cos wt, sin wt]] v
+        w = self.turn_rate[None]  # (1, H)
+        phi = t[:, None] * w
+        small = np.abs(w) < 1e-6
+        safe_w = np.where(small, 1.0, w)
+        a = np.where(small, t[:, None], np.sin(phi) / safe_w)
+        b = np.where(small, 0.5 * t[:, None] ** 2 * w, (1.0 - np.cos(phi)) / safe_w)
+        vx, vy = self.velocity[None, :, 0], self.velocity[None, :, 1]
+        step = np.stack([a * vx - b * vy, b * vx + a * vy], axis=-1)
+        return self.centre[None] + step, radius
 
     @staticmethod
     def empty(growth: float = 0.0, timeout: float = np.inf) -> "HumanPrediction":
@@ -94,6 +109,7 @@ class HumanPredictor:
         envelope_growth: Radius growth per second of look-ahead (m/s), >= 0.
         lost_track_speed: Margin growth of a lost track per second of age (m/s), >= 0.
         lost_track_timeout: Age (s) beyond which :attr:`HumanPrediction.timed_out` is set, > 0.
+        max_turn_rate: Largest turn rate (rad/s) of the velocity the prediction follows (0: straight lines).
         moving_speed: Above this filtered speed (m/s) the radius is the keypoints' spread across the
             direction of motion (the stride's reach ahead is left to the one-step skeleton rows); below, in
             every direction.
@@ -103,7 +119,8 @@ class HumanPredictor:
     """
 
     def __init__(self, dt: float, velocity_tau: float = 0.3, limb_swing: float = 0.1, envelope_growth: float = 0.1,
-                 lost_track_speed: float = 2.0, lost_track_timeout: float = 0.5, moving_speed: float = math.inf) -> None:
+                 lost_track_speed: float = 2.0, lost_track_timeout: float = 0.5, moving_speed: float = math.inf,
+                 max_turn_rate: float = 0.0) -> None:
         for name, value in (("dt", dt), ("lost_track_timeout", lost_track_timeout)):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}={value!r}: must be a positive finite number (s)")
@@ -113,6 +130,7 @@ class HumanPredictor:
                 raise ValueError(f"{name}={value!r}: must be a finite number >= 0")
         self.dt = float(dt)
         self.gain = self.dt / (float(velocity_tau) + self.dt)
+        self.tau = float(velocity_tau)
         self.limb_swing = float(limb_swing)
         self.envelope_growth = float(envelope_growth)
         self.lost_track_speed = float(lost_track_speed)
@@ -120,11 +138,19 @@ class HumanPredictor:
         if not (moving_speed >= 0):  # inf: the spread in every direction, always
             raise ValueError(f"moving_speed={moving_speed!r}: must be a number >= 0 (m/s), inf allowed")
         self.moving_speed = float(moving_speed)
+        if not (np.isfinite(max_turn_rate) and max_turn_rate >= 0):
+            raise ValueError(f"max_turn_rate={max_turn_rate!r}: must be a finite number >= 0 (rad/s)")
+        self.max_turn_rate = float(max_turn_rate)
         self.reset()
+
+    #: Speeds (m/s) below which a heading is not measured (a human at rest has none).
+    moving_floor = 0.2
 
     def reset(self) -> None:
         """Forget every estimate (a new episode)."""
         self._velocity: np.ndarray | None = None
+        self._measured: np.ndarray | None = None
+        self._turn: np.ndarray | None = None
         self._time: float | None = None
         self._last: HumanPrediction | None = None
 
@@ -149,9 +175,20 @@ class HumanPredictor:
         measured = vel[:, PELVIS, :2]
         if self._velocity is None or self._velocity.shape[0] != h:
             self._velocity = np.where(fresh[:, None], measured, 0.0)
+            self._measured, self._turn = self._velocity.copy(), np.zeros(h)
         else:
             filtered = self._velocity + self.gain * (measured - self._velocity)
             self._velocity = np.where(fresh[:, None], filtered, self._velocity)  # a lost pelvis keeps its estimate
+            if self.max_turn_rate > 0 and self._time is not None and time > self._time:
+                # heading change of the measured velocity over the step, clipped (a ping-pong reversal is not a turn)
+                prev = self._measured
+                cross = prev[:, 0] * measured[:, 1] - prev[:, 1] * measured[:, 0]
+                dot = (prev * measured).sum(axis=1)
+                moving = (np.hypot(*prev.T) > self.moving_floor) & (np.hypot(*measured.T) > self.moving_floor)
+                rate = np.where(moving, np.arctan2(cross, dot) / (time - self._time), 0.0)
+                rate = np.clip(rate, -self.max_turn_rate, self.max_turn_rate)
+                self._turn = np.where(fresh, self._turn + self.gain * (rate - self._turn), self._turn)
+            self._measured = np.where(fresh[:, None], measured, self._measured)
         oldest = ages.max(axis=1) if h else np.zeros(0)
         axis = kp[:, PELVIS, :2]
         offsets = kp[..., :2] - axis[:, None]  # (H, K, 2)
@@ -167,6 +204,13 @@ class HumanPredictor:
         radius = spread + self.limb_swing + self.lost_track_speed * oldest
         top = kp[..., 2].max(axis=1) if h else np.zeros(0)
         self._time = time
-        self._last = HumanPrediction(centre, self._velocity.copy(), radius, top, oldest, self.envelope_growth,
-                                     self.lost_track_timeout)
+        velocity = self._velocity.copy()
+        if self.max_turn_rate > 0:
+            # the filter lags a turning velocity by about w tau: turn the estimate forward by that angle
+            lag = self._turn * self.tau
+            c, s = np.cos(lag), np.sin(lag)
+            velocity = np.stack([c * velocity[:, 0] - s * velocity[:, 1], s * velocity[:, 0] + c * velocity[:, 1]], 1)
+            centre = axis + oldest[:, None] * velocity
+        self._last = HumanPrediction(centre, velocity, radius, top, oldest, self.envelope_growth,
+                                     self.lost_track_timeout, self._turn.copy() if self.max_turn_rate > 0 else None)
         return self._last

@@ -70,7 +70,6 @@ import numpy as np
 
 from cbf_gym.barriers import LinearConstraint
 from cbf_gym.config import RobotConfig, ShieldConfig
-from cbf_gym.geometry import segment_distance
 from cbf_gym.kinematics import RobotState
 from cbf_gym.limits import action_bounds
 from cbf_gym.obstacles import ObstacleSet
@@ -92,7 +91,7 @@ class PredictiveConfig:
     """Parameters of the predictive shield; D_min, gamma, limits and dt come from ShieldConfig, RobotConfig, world."""
 
     formulation: str = "horizon"  # (a) "horizon" QP or (b) "evasive" reference (docs/design.md comparison)
-    guess: str = "evasive"  # plan the horizon rows are linearised along (module docstring)
+    guess: str = "plan"  # plan the horizon rows are linearised along (module docstring; train seeds: docs/design.md)
     blocks: tuple[int, ...] = (1, 2, 3, 6, 8)  # control steps per move block: 20 steps = 2 s at dt 0.1 (issue: >= 1.5 s)
     min_horizon: float = 1.5  # s, shortest horizon accepted (issue 14)
     dense_steps: int = 4  # rows at every step up to this one, then every `row_stride`-th (and the last)
@@ -102,6 +101,8 @@ class PredictiveConfig:
     limb_swing: float = 0.1  # m, limbs' reach beyond the keypoints' spread now (measured, docs/design.md)
     lateral_envelope: bool = False  # radius from the spread across the motion only (a moving human; train seeds: worse)
     envelope_growth: float = 0.1  # m/s, radius growth with look-ahead (turns, speed changes; assumed)
+    max_turn_rate: float = 1.0  # rad/s, the prediction follows a turning velocity up to this rate (0: straight);
+    # an orbit of radius 2 m at 1.8 m/s turns at 0.9 rad/s (cbf_gym.scenarios)
     lost_track_timeout: float = 0.5  # s, a track lost longer ends in a protective stop (issue 14)
     reaction_time: float = 0.0  # s, T_r of the speed-and-separation distance D_min + T_r v_close (0: off)
     row_distance: float = 1.5  # m, a (step, object, human) row is kept when its guess clearance is below this
@@ -109,6 +110,7 @@ class PredictiveConfig:
     evasive_margin: float = 0.15  # m, extra clearance of the evasive reference
     skeleton_rows: bool = True  # also apply today's one-step per_body_margin rows to the applied step
     arm_rows: bool = True  # horizon rows for arm links 1-3 (besides the platform)
+    plan_arm: bool = True  # later blocks plan the arm too; False: only the wheels (the arm holds still after step 1)
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, what: str) -> None:
@@ -125,7 +127,7 @@ class PredictiveConfig:
         need(isinstance(self.dense_steps, int) and self.dense_steps >= 1, "dense_steps", "an integer >= 1")
         need(isinstance(self.row_stride, int) and self.row_stride >= 1, "row_stride", "an integer >= 1")
         for name in ("later_weight", "velocity_tau", "limb_swing", "envelope_growth", "reaction_time",
-                     "evasive_margin"):
+                     "evasive_margin", "max_turn_rate"):
             value = getattr(self, name)
             need(isinstance(value, (int, float)) and math.isfinite(value) and value >= 0, name, "a finite number >= 0")
         for name in ("lost_track_timeout", "row_distance"):
@@ -201,45 +203,45 @@ def _platform_point_jacobian(jac: np.ndarray, closest: np.ndarray, half: np.ndar
     return jfl + alpha[..., None, None] * (jfr - jfl) + beta[..., None, None] * (jrl - jfl)
 
 
-def _pair_rows(keypoints: np.ndarray, jac: np.ndarray, centre_h: np.ndarray, top_h: np.ndarray, arm: bool
+def _pair_rows(keypoints: np.ndarray, jac: np.ndarray, centre_h: np.ndarray, arm: bool
                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Distance (T, H, O), normal (T, H, O, 3) and point Jacobian (T, H, O, 3, 11) of robot objects to human axes.
+    """Distance (T, H, O), normal (T, H, O, 2) and point Jacobian (T, H, O, 2, 11) of robot objects to human axes.
 
-    ``keypoints`` (T, 8, 3): the robot along a plan; ``centre_h`` (T, H, 2); ``top_h`` (H,). Objects: the
-    platform box (signed 2-D distance to the axis), then, with ``arm``, links 1-3 (3-D distance to the
-    axis segment from the floor to ``top_h``).
+    ``keypoints`` (T, 8, 3): the robot along a plan; ``centre_h`` (T, H, 2). Objects, all in the floor plane
+    (the human is a vertical cylinder): the platform box (signed distance), then, with ``arm``, links 1-3
+    projected onto the floor (a lower bound of their 3-D distance to the axis: conservative for an arm above
+    a head).
     """
     t_count, h = centre_h.shape[:2]
     n_obj = 4 if arm else 1
     dist = np.empty((t_count, h, n_obj))
-    normal = np.zeros((t_count, h, n_obj, 3))
-    pjac = np.zeros((t_count, h, n_obj, 3, jac.shape[-1]))
+    normal = np.zeros((t_count, h, n_obj, 2))
+    pjac = np.zeros((t_count, h, n_obj, 2, jac.shape[-1]))
     _, axes, half = _platform_frame(keypoints[0])
     centres = keypoints[:, :4, :2].mean(axis=1)  # (T, 2): the box translated along the plan (yaw held)
     d, n, closest = _box_distance(centres[:, None], axes, half, centre_h)
     dist[..., 0] = d
-    normal[..., 0, :2] = n
-    pjac[..., 0, :2, :] = _platform_point_jacobian(jac, closest, half)
+    normal[..., 0, :] = n
+    pjac[..., 0, :, :] = _platform_point_jacobian(jac, closest, half)
     if arm:
-        a = keypoints[:, _ARM_SEGMENTS[:, 0]]  # (T, 3, 3)
-        b = keypoints[:, _ARM_SEGMENTS[:, 1]]
-        c = np.concatenate([centre_h, np.zeros((t_count, h, 1))], axis=-1)  # (T, H, 3)
-        dtop = np.concatenate([centre_h, np.broadcast_to(top_h[None, :, None], (t_count, h, 1))], axis=-1)
-        seg = segment_distance(a[:, None], b[:, None], c[:, :, None], dtop[:, :, None], check=False)  # (T, H, 3)
-        diff = seg.p - seg.q
-        safe = seg.distance > 1e-9
-        fallback = np.zeros_like(diff)
-        fallback[..., 0] = 1.0
-        normal[..., 1:, :] = np.where(safe[..., None], diff / np.maximum(seg.distance, 1e-12)[..., None], fallback)
-        dist[..., 1:] = seg.distance
-        ja, jb = jac[_ARM_SEGMENTS[:, 0]], jac[_ARM_SEGMENTS[:, 1]]  # (3, 3, 11)
-        s = seg.s[..., None, None]
-        pjac[..., 1:, :, :] = (1.0 - s) * ja + s * jb
+        a = keypoints[:, _ARM_SEGMENTS[:, 0], :2][:, None]  # (T, 1, 3, 2)
+        u = keypoints[:, _ARM_SEGMENTS[:, 1], :2][:, None] - a
+        rel = centre_h[:, :, None] - a  # (T, H, 3, 2)
+        uu = (u * u).sum(axis=-1)
+        s = np.clip(np.where(uu > 1e-12, (rel * u).sum(axis=-1) / np.maximum(uu, 1e-12), 0.0), 0.0, 1.0)
+        diff = s[..., None] * u - rel  # closest arm point minus the axis
+        dd = np.sqrt((diff * diff).sum(axis=-1))
+        normal[..., 1:, :] = np.where((dd > 1e-9)[..., None], diff / np.maximum(dd, 1e-12)[..., None],
+                                      np.array([1.0, 0.0]))
+        dist[..., 1:] = dd
+        ja, jb = jac[_ARM_SEGMENTS[:, 0], :2], jac[_ARM_SEGMENTS[:, 1], :2]  # (3, 2, 11)
+        pjac[..., 1:, :, :] = (1.0 - s)[..., None, None] * ja + s[..., None, None] * jb
     return dist, normal, pjac
 
 
 def horizon_rows(state: RobotState, prediction: HumanPrediction, guess: np.ndarray, cfg: PredictiveConfig,
-                 d_min: float, gamma: float, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                 d_min: float, gamma: float, dt: float, *, compiled: bool = False
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     r"""DCBF rows :math:`G x \le h` of the horizon (module docstring) and the step of every row.
 
     Args:
@@ -250,22 +252,31 @@ def horizon_rows(state: RobotState, prediction: HumanPrediction, guess: np.ndarr
         d_min, gamma, dt: :math:`D_{min}`, the DCBF decay and the control period.
 
     Returns:
-        ``G`` (R, 11 B), ``h`` (R,) and ``step`` (R,) (1..N).
+        ``G`` (R, 11 B), ``h`` (R,) and ``step`` (R,) (1..N), rows ordered by (step, human, object).
+
+    ``compiled=True`` computes the same with :func:`cbf_gym._predictive_kernels.horizon_rows` (numba).
     """
     n_nu = state.keypoint_jacobians.shape[-1]
-    blocks = np.asarray(cfg.blocks)
-    nb = blocks.size
+    nb = len(cfg.blocks)
     if prediction.size == 0:
         return np.zeros((0, n_nu * nb)), np.zeros(0), np.zeros(0, dtype=int)
     steps, counts = _layout(cfg)
     jac = state.keypoint_jacobians
     disp_g = dt * np.cumsum(guess, axis=0)[steps - 1]  # (T, 11): D_j along the guess
+    centre_h, radius_h = prediction.at(np.concatenate([[0.0], steps * dt]))
+    if compiled:
+        from cbf_gym import _predictive_kernels
+
+        f64 = np.float64
+        G, rhs, t_idx = _predictive_kernels.horizon_rows(
+            np.asarray(state.keypoints, f64), np.asarray(jac, f64), disp_g, counts, steps.astype(f64), centre_h,
+            radius_h, np.asarray(prediction.velocity, f64), float(d_min), float(gamma), float(dt),
+            float(cfg.reaction_time), float(cfg.row_distance), bool(cfg.arm_rows))
+        return G, rhs, steps[t_idx]
     kp = state.keypoints[None] + np.einsum("kab,tb->tka", jac, disp_g)  # (T, 8, 3)
-    times = steps * dt
-    centre_h, radius_h = prediction.at(np.concatenate([[0.0], times]))
     kp_all = np.concatenate([state.keypoints[None], kp], axis=0)
-    dist, normal, pjac = _pair_rows(kp_all, jac, centre_h, prediction.top, cfg.arm_rows)
-    closing = np.maximum(0.0, np.einsum("thoa,ha->tho", normal[..., :2], prediction.velocity))
+    dist, normal, pjac = _pair_rows(kp_all, jac, centre_h, cfg.arm_rows)
+    closing = np.maximum(0.0, np.einsum("thoa,ha->tho", normal, prediction.velocity))
     sep = d_min + cfg.reaction_time * closing  # (T+1, H, O)
     h0 = dist[0] - radius_h[0][:, None] - sep[0]  # (H, O) the barrier now
     dist, normal, pjac, sep = dist[1:], normal[1:], pjac[1:], sep[1:]
@@ -417,12 +428,16 @@ class PredictiveFilter:
         p = self.predictive
         self.predictor = HumanPredictor(self.dt, p.velocity_tau, p.limb_swing, p.envelope_growth,
                                         base.lost_track_speed, p.lost_track_timeout,
-                                        moving_speed=0.3 if p.lateral_envelope else math.inf)
+                                        moving_speed=0.3 if p.lateral_envelope else math.inf,
+                                        max_turn_rate=p.max_turn_rate)
         self.limits = self.one_step.limits
         self.weights = self.one_step.weights
         nb = len(p.blocks)
         scale = np.sqrt(np.concatenate([[1.0], p.later_weight * np.asarray(p.blocks[1:], float)]))
         self._stack_weights = np.concatenate([self.weights * max(s, 1e-3) for s in scale])
+        n_nu = self.limits.size
+        block_cols = np.arange(n_nu) if p.plan_arm else np.arange(4)  # later blocks: every joint, or the wheels
+        self._cols = np.concatenate([np.arange(n_nu)] + [b * n_nu + block_cols for b in range(1, nb)])
         self._nb = nb
         self.reset()
 
@@ -516,7 +531,8 @@ class PredictiveFilter:
             guess = None
         else:
             guess = self._guess(state, prediction, nu_ref, lower, upper)
-            G_h, h_h, step_h = horizon_rows(state, prediction, guess, p, cfg.d_min, cfg.gamma, self.dt)
+            G_h, h_h, step_h = horizon_rows(state, prediction, guess, p, cfg.d_min, cfg.gamma, self.dt,
+                                            compiled=self.one_step.compiled)
             if not p.skeleton_rows:
                 object_distance = self._object_distance(state, obstacles)
         # stacked problem: x = (nu_0, ..., nu_{B-1}); the evasive formulation has one block
@@ -534,17 +550,22 @@ class PredictiveFilter:
         G = np.concatenate(G_parts) if G_parts else np.zeros((0, width))
         h = np.concatenate(h_parts) if h_parts else np.zeros(0)
         applied_mask = np.concatenate(applied) if applied else np.zeros(0, dtype=bool)
+        lyap = None
+        if dclf is not None:
+            lyap = LinearConstraint.trusted(np.pad(dclf.G, ((0, 0), (0, width - n_nu))), dclf.h)
         if width == n_nu:
             ref_x, w_x, lo_x, hi_x = reference, self.weights, lower, upper
         else:
             lo_l, hi_l = self._later_bounds(state.q[3:])
-            ref_x = np.tile(reference, nb)
-            w_x = self._stack_weights
-            lo_x = np.concatenate([lower] + [lo_l] * (nb - 1))
-            hi_x = np.concatenate([upper] + [hi_l] * (nb - 1))
-        lyap = None
-        if dclf is not None:
-            lyap = LinearConstraint.trusted(np.pad(dclf.G, ((0, 0), (0, width - n_nu))), dclf.h)
+            cols = self._cols
+            ref_x = np.tile(reference, nb)[cols]
+            w_x = self._stack_weights[cols]
+            lo_x = np.concatenate([lower] + [lo_l] * (nb - 1))[cols]
+            hi_x = np.concatenate([upper] + [hi_l] * (nb - 1))[cols]
+            G = G[:, cols]
+            if lyap is not None:
+                lyap = LinearConstraint.trusted(lyap.G[:, cols], lyap.h)
+            width = cols.size
         barrier = LinearConstraint.trusted(G, h) if G.shape[0] else None
         if stop:
             x = np.minimum(np.maximum(np.zeros(width), lo_x), hi_x)
@@ -557,8 +578,11 @@ class PredictiveFilter:
                                  solver=cfg.solver, active_tol=cfg.active_tol, check=False)
         x = qp.action
         action = x[:n_nu].copy()
-        if width != n_nu:
-            self._plan = x.reshape(nb, n_nu)
+        planned = p.formulation != "evasive"
+        if planned:
+            full = np.zeros(nb * n_nu)
+            full[self._cols] = x
+            self._plan = full.reshape(nb, n_nu)
         # the applied step's rows, unscaled (scale 1 for them), and its status
         res_applied = qp.residual[applied_mask] if qp.residual.size else np.zeros(0)
         row_slack = np.maximum(-res_applied, 0.0)
@@ -579,4 +603,4 @@ class PredictiveFilter:
         return PredictiveResult(action, nu_ref, applied_qp, rows, object_distance, k_bar, correction,
                                 intervened=correction > 1e-6 or stop, time=time.perf_counter() - start,
                                 horizon_status=horizon_status, horizon_rows=int(h_h.size), horizon_slack=horizon_slack,
-                                protective_stop=stop, plan=self._plan if width != n_nu else None)
+                                protective_stop=stop, plan=self._plan if planned else None)

@@ -90,6 +90,27 @@ def test_filter_smooths_a_noisy_velocity_and_a_lost_pelvis_keeps_its_estimate():
     assert pred.update(201 * DT, kp, np.zeros_like(kp), age).timed_out  # past the 0.5 s timeout
 
 
+def test_turn_rate_follows_an_orbit_that_a_straight_line_leaves():
+    """A human on a 2 m circle at 1.5 m/s: the turning prediction stays near the circle 1-2 s ahead."""
+    radius, speed = 2.0, 1.5
+    w = speed / radius
+    turning = HumanPredictor(DT, velocity_tau=0.3, max_turn_rate=1.0)
+    straight = HumanPredictor(DT, velocity_tau=0.3)
+    for k in range(60):
+        a = w * k * DT
+        kp = np.zeros((1, 16, 3))
+        kp[0, :, :2] = radius * np.array([np.cos(a), np.sin(a)])
+        vel = np.zeros((1, 16, 3))
+        vel[0, :, :2] = speed * np.array([-np.sin(a), np.cos(a)])
+        out_turning, out_straight = turning.update(k * DT, kp, vel), straight.update(k * DT, kp, vel)
+    np.testing.assert_allclose(out_turning.turn_rate, [w], rtol=1e-3)
+    times = np.array([1.0, 2.0])
+    truth = radius * np.stack([np.cos(a + w * times), np.sin(a + w * times)], axis=1)
+    err_turning = np.linalg.norm(out_turning.at(times)[0][:, 0] - truth, axis=1)
+    err_straight = np.linalg.norm(out_straight.at(times)[0][:, 0] - truth, axis=1)
+    assert np.all(err_turning < 0.1 * times) and np.all(err_straight > 3 * err_turning)
+
+
 @pytest.mark.parametrize("kwargs", [dict(dt=0.0), dict(dt=0.1, velocity_tau=-1.0), dict(dt=0.1, limb_swing=np.nan),
                                     dict(dt=0.1, lost_track_timeout=0.0)])
 def test_predictor_rejects_bad_parameters(kwargs):
@@ -139,7 +160,6 @@ def _state(q=None):
 
 def test_horizon_rows_are_the_linearised_clearance_of_the_moved_robot():
     """G x predicts the change of each row's clearance when the robot moves by D_j(x) (finite differences)."""
-    from cbf_gym.geometry import segment_distance
     from cbf_gym.predictive import _layout, _platform_frame
 
     rng = np.random.default_rng(2)
@@ -161,14 +181,29 @@ def test_horizon_rows_are_the_linearised_clearance_of_the_moved_robot():
         for t in range(len(steps)):
             box = _platform_frame(keypoints[t])
             out[t, 0] = _box_distance(*box, centre[t, 0])[0]
-            a, b = keypoints[t, [4, 5, 6]], keypoints[t, [5, 6, 7]]
-            c = np.r_[centre[t, 0], 0.0]
-            d = np.r_[centre[t, 0], pred.top[0]]
-            out[t, 1:] = segment_distance(a, b, np.broadcast_to(c, a.shape), np.broadcast_to(d, a.shape)).distance
+            for link, (a, b) in enumerate(((4, 5), (5, 6), (6, 7))):  # the link's floor projection, sampled
+                line = keypoints[t, a, :2] + np.linspace(0, 1, 20001)[:, None] * (keypoints[t, b, :2] - keypoints[t, a, :2])
+                out[t, 1 + link] = np.linalg.norm(line - centre[t, 0], axis=1).min()
         return out
 
     change = (clearance(moved) - clearance(np.repeat(state.keypoints[None], len(steps), 0))).reshape(-1)
-    np.testing.assert_allclose(-(G @ x), change, atol=1e-7)  # rows are ordered (step, human, object)
+    np.testing.assert_allclose(-(G @ x), change, atol=1e-6)  # rows are ordered (step, human, object)
+
+
+def test_compiled_rows_agree_with_the_numpy_reference():
+    rng = np.random.default_rng(5)
+    for k in range(20):
+        q = np.r_[rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi), rng.uniform(-1, 1, 7) * ROBOT.arm_position_limits]
+        state = _state(q)
+        kp = np.concatenate([skeleton(q[:2] + rng.uniform(-2, 2, 2)) for _ in range(3)])
+        vel = np.concatenate([np.broadcast_to(np.r_[rng.uniform(-1.8, 1.8, 2), 0.0], (1, 16, 3)) for _ in range(3)])
+        pred = HumanPredictor(DT, max_turn_rate=1.0).update(0.0, kp, vel)
+        cfg = PredictiveConfig(reaction_time=0.3 * (k % 2), arm_rows=bool(k % 3))
+        guess = rng.uniform(-1, 1, (cfg.steps, 11)) * LIMITS
+        ref = horizon_rows(state, pred, guess, cfg, SHIELD.d_min, SHIELD.gamma, DT)
+        fast = horizon_rows(state, pred, guess, cfg, SHIELD.d_min, SHIELD.gamma, DT, compiled=True)
+        for a, b in zip(ref, fast):
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
 
 
 def test_speed_and_separation_tightens_rows_by_the_closing_speed():
