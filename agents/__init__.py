@@ -40,12 +40,6 @@ def _ours(robot_index: int, **kw: Any) -> Agent:
     return agent
 
 
-def _predictive(robot_index: int, **kw: Any) -> Agent:
-    from agents.predictive import PredictiveAgent
-
-    return PredictiveAgent(robot_index, **kw)
-
-
 def _dwa_apf(robot_index: int, **kw: Any) -> Agent:
     from agents.dwa_apf import DWAAPFAgent
 
@@ -58,7 +52,7 @@ _FACTORIES: dict[str, Callable[..., Agent]] = {
     "ours": _ours,
     "blend": lambda i, **kw: DCBFAgent(i, mode="blend", **kw),
     "all": lambda i, **kw: DCBFAgent(i, mode="all", **kw),
-    "predictive": _predictive,
+    "predictive": lambda i, **kw: DCBFAgent(i, mode="predictive", **kw),
     "dwa_apf": _dwa_apf,
     "nominal": lambda i, **kw: NominalAgent(i, **kw),
     "random": lambda i, **kw: RandomAgent(i, **kw),

@@ -19,6 +19,7 @@ from cbf_gym.modes import SHIELD_MODES  # the names of the one table of modes (r
 __all__ = [
     "RobotConfig",
     "ShieldConfig",
+    "PredictiveConfig",
     "NominalConfig",
     "DWAConfig",
     "APFConfig",
@@ -95,6 +96,76 @@ class RobotConfig:
         return np.concatenate([np.full(4, self.wheel_speed_limit), self.arm_speed_limits])
 
 
+#: Formulations of the predictive shield and the plans its rows are linearised along (cbf_gym.predictive).
+FORMULATIONS = ("horizon", "evasive")
+GUESSES = ("evasive", "reference", "plan", "plan_evasive")
+
+
+@dataclass(frozen=True)
+class PredictiveConfig:
+    """The predictive shield's horizon (``cbf_gym.predictive``, issue 14; ``ShieldConfig.predictive``).
+
+    D_min, gamma, the limits and dt come from the world, ShieldConfig and RobotConfig, never from here.
+    """
+
+    formulation: str = "horizon"  # (a) "horizon" QP or (b) "evasive" reference (docs/design.md comparison)
+    guess: str = "plan_evasive"  # plan the rows are linearised along (cbf_gym.predictive; docs/design.md)
+    blocks: tuple[int, ...] = (1, 2, 3, 6, 8)  # control steps per move block: 20 steps = 2 s at dt 0.1 (issue: >= 1.5 s)
+    min_horizon: float = 1.5  # s, shortest horizon accepted (issue 14)
+    dense_steps: int = 4  # rows at every step up to this one, then every `row_stride`-th (and the last)
+    row_stride: int = 2
+    later_weight: float = 0.2  # lambda: weight per step of a later block's reference tracking (block 0 weighs 1)
+    velocity_tau: float = 0.3  # s, human velocity filter (prediction.py); about 3 steps
+    limb_swing: float = 0.1  # m, limbs' reach beyond the keypoints' spread now (measured, docs/design.md)
+    lateral_envelope: bool = False  # radius from the spread across the motion only (a moving human; train seeds: worse)
+    envelope_growth: float = 0.1  # m/s, radius growth with look-ahead (turns, speed changes; assumed)
+    max_turn_rate: float = 1.0  # rad/s, the prediction follows a turning velocity up to this rate (0: straight);
+    # an orbit of radius 2 m at 1.8 m/s turns at 0.9 rad/s (cbf_gym.scenarios)
+    lost_track_timeout: float = 0.5  # s, a track lost longer ends in a protective stop (issue 14)
+    reaction_time: float = 0.0  # s, T_r of the speed-and-separation distance D_min + T_r v_close (0: off)
+    row_distance: float = 1.5  # m, a (step, object, human) row is kept when its guess clearance is below this
+    horizon_relax_scale: float = 0.1  # later rows scaled by this: their slack costs scale^2 of an applied row's
+    evasive_margin: float = 0.15  # m, extra clearance of the evasive reference
+    skeleton_rows: bool = True  # also apply today's one-step per_body_margin rows to the applied step
+    arm_rows: bool = True  # horizon rows for arm links 1-3 (besides the platform)
+    plan_arm: bool = True  # later blocks plan the arm too; False: only the wheels (the arm holds still after step 1)
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, name: str, what: str) -> None:
+            if not ok:
+                raise ValueError(f"PredictiveConfig.{name}={getattr(self, name)!r}: {what}")
+
+        need(self.formulation in FORMULATIONS, "formulation", f"known: {', '.join(FORMULATIONS)}")
+        need(self.guess in GUESSES, "guess", f"known: {', '.join(GUESSES)}")
+        blocks = tuple(self.blocks)
+        need(len(blocks) >= 1 and all(isinstance(b, (int, np.integer)) and b >= 1 for b in blocks)
+             and blocks[0] == 1, "blocks", "positive integers, the first 1 (the applied step)")
+        object.__setattr__(self, "blocks", tuple(int(b) for b in blocks))
+        need(math.isfinite(self.min_horizon) and self.min_horizon > 0, "min_horizon", "must be > 0 (s)")
+        need(isinstance(self.dense_steps, int) and self.dense_steps >= 1, "dense_steps", "an integer >= 1")
+        need(isinstance(self.row_stride, int) and self.row_stride >= 1, "row_stride", "an integer >= 1")
+        for name in ("later_weight", "velocity_tau", "limb_swing", "envelope_growth", "reaction_time",
+                     "evasive_margin", "max_turn_rate"):
+            value = getattr(self, name)
+            need(isinstance(value, (int, float)) and math.isfinite(value) and value >= 0, name, "a finite number >= 0")
+        for name in ("lost_track_timeout", "row_distance"):
+            value = getattr(self, name)
+            need(isinstance(value, (int, float)) and math.isfinite(value) and value > 0, name, "a finite number > 0")
+        need(0 < self.horizon_relax_scale <= 1, "horizon_relax_scale", "must lie in (0, 1]")
+
+    @property
+    def steps(self) -> int:
+        """Horizon length N in control steps."""
+        return int(sum(self.blocks))
+
+    def checkpoints(self) -> np.ndarray:
+        """Steps j (1..N) that get rows: every step up to ``dense_steps``, then every ``row_stride``-th and N."""
+        n = self.steps
+        steps = set(range(1, min(self.dense_steps, n) + 1)) | set(range(self.dense_steps, n + 1, self.row_stride))
+        steps.add(n)
+        return np.array(sorted(steps))
+
+
 @dataclass(frozen=True)
 class ShieldConfig:
     """DCBF/DCLF QP (paper eqs. 11-13, 32-40; spec section 3)."""
@@ -120,6 +191,7 @@ class ShieldConfig:
     relax_weight: float = 1e6  # weight of the per-row slack of the relaxed QP (spec)
     solver: str = "daqp-direct"  # QP backend; spec: "piqp" (docs/design.md, "Changes to the spec's defaults")
     active_tol: float = 1e-6  # a row is active when its residual is below this
+    predictive: PredictiveConfig = field(default_factory=lambda: PredictiveConfig())  # mode "predictive"'s horizon
 
     def __post_init__(self) -> None:
         _require(self.mode in SHIELD_MODES, "mode", self.mode, f"known modes: {', '.join(SHIELD_MODES)}")
@@ -134,6 +206,8 @@ class ShieldConfig:
             value = getattr(self, name)
             _require(math.isfinite(value) and value >= 0, name, value, "must be a finite number >= 0")
         _require(self.relax_weight > 0, "relax_weight", self.relax_weight, "must be > 0")
+        _require(isinstance(self.predictive, PredictiveConfig), "predictive", self.predictive,
+                 "must be a PredictiveConfig")
         for name in ("lost_track_speed", "lost_track_reach"):
             value = getattr(self, name)
             _require(math.isfinite(value) and value >= 0, name, value, "must be a finite number >= 0")

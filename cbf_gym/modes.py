@@ -50,6 +50,9 @@ class ShieldMode:
     barrier: str = "distance"
     margin: str = "none"
     summary: str = ""
+    #: The rows above hold the applied step, and a horizon of predicted steps is solved with them
+    #: (:class:`cbf_gym.predictive.PredictiveFilter`, ``ShieldConfig.predictive``).
+    horizon: bool = False
 
     def __post_init__(self) -> None:
         for field, table in (("pairs", PAIR_CODES), ("barrier", BARRIER_CODES), ("margin", MARGIN_CODES)):
@@ -87,6 +90,9 @@ MODES: dict[str, ShieldMode] = {m.name: m for m in (
                summary="per_body, each row's decay slowed by its threat index"),
     ShieldMode("per_body_margin", "per_body", margin="threat_margin",
                summary="per_body, each row's safe distance widened by its threat index"),
+    ShieldMode("predictive", "per_body", margin="threat_margin", horizon=True,
+               summary="per_body_margin's rows on the applied step, plus DCBF rows over a >= 1.5 s horizon with "
+                       "the humans predicted forward (issue 14)"),
 )}
 
 #: Names of the shield modes, in table order.

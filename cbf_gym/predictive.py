@@ -47,7 +47,8 @@ by the time of closest approach (:func:`evasive_reference`).
 ``guess = "evasive"`` linearises (a) along the plan of (b), which fixes the
 side on which to pass a human (the homotopy) before the QP; ``"reference"``
 along the reference held constant; ``"plan"`` along the previous step's plan,
-shifted by one step.
+shifted by one step; ``"plan_evasive"`` along the previous plan while its
+horizon held, else along (b)'s plan (a new way round when the old one failed).
 
 Statuses, as today's shield: ``ok`` only when every row of the **applied**
 step holds (the skeleton rows and the horizon's step-1 rows); ``relaxed``
@@ -69,7 +70,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from cbf_gym.barriers import LinearConstraint
-from cbf_gym.config import RobotConfig, ShieldConfig
+from cbf_gym.config import FORMULATIONS, GUESSES, PredictiveConfig, RobotConfig, ShieldConfig, WorldConfig
 from cbf_gym.kinematics import RobotState
 from cbf_gym.limits import action_bounds
 from cbf_gym.obstacles import ObstacleSet
@@ -80,72 +81,8 @@ from cbf_gym.safety_filter import FilterResult, SafetyFilter
 __all__ = ["PredictiveConfig", "PredictiveResult", "PredictiveFilter", "evasive_reference", "horizon_rows",
            "FORMULATIONS", "GUESSES"]
 
-FORMULATIONS = ("horizon", "evasive")
-GUESSES = ("evasive", "reference", "plan")
 _ARM_SEGMENTS = np.array([[4, 5], [5, 6], [6, 7]])  # keypoints of arm links 1-3 (kinematics.SEGMENT_ENDPOINTS)
 _PLATFORM_CORNERS = (0, 1, 2, 3)  # fl, fr, rr, rl
-
-
-@dataclass(frozen=True)
-class PredictiveConfig:
-    """Parameters of the predictive shield; D_min, gamma, limits and dt come from ShieldConfig, RobotConfig, world."""
-
-    formulation: str = "horizon"  # (a) "horizon" QP or (b) "evasive" reference (docs/design.md comparison)
-    guess: str = "plan"  # plan the horizon rows are linearised along (module docstring; train seeds: docs/design.md)
-    blocks: tuple[int, ...] = (1, 2, 3, 6, 8)  # control steps per move block: 20 steps = 2 s at dt 0.1 (issue: >= 1.5 s)
-    min_horizon: float = 1.5  # s, shortest horizon accepted (issue 14)
-    dense_steps: int = 4  # rows at every step up to this one, then every `row_stride`-th (and the last)
-    row_stride: int = 2
-    later_weight: float = 0.2  # lambda: weight per step of a later block's reference tracking (block 0 weighs 1)
-    velocity_tau: float = 0.3  # s, human velocity filter (prediction.py); about 3 steps
-    limb_swing: float = 0.1  # m, limbs' reach beyond the keypoints' spread now (measured, docs/design.md)
-    lateral_envelope: bool = False  # radius from the spread across the motion only (a moving human; train seeds: worse)
-    envelope_growth: float = 0.1  # m/s, radius growth with look-ahead (turns, speed changes; assumed)
-    max_turn_rate: float = 1.0  # rad/s, the prediction follows a turning velocity up to this rate (0: straight);
-    # an orbit of radius 2 m at 1.8 m/s turns at 0.9 rad/s (cbf_gym.scenarios)
-    lost_track_timeout: float = 0.5  # s, a track lost longer ends in a protective stop (issue 14)
-    reaction_time: float = 0.0  # s, T_r of the speed-and-separation distance D_min + T_r v_close (0: off)
-    row_distance: float = 1.5  # m, a (step, object, human) row is kept when its guess clearance is below this
-    horizon_relax_scale: float = 0.1  # later rows scaled by this: their slack costs scale^2 of an applied row's
-    evasive_margin: float = 0.15  # m, extra clearance of the evasive reference
-    skeleton_rows: bool = True  # also apply today's one-step per_body_margin rows to the applied step
-    arm_rows: bool = True  # horizon rows for arm links 1-3 (besides the platform)
-    plan_arm: bool = True  # later blocks plan the arm too; False: only the wheels (the arm holds still after step 1)
-
-    def __post_init__(self) -> None:
-        def need(ok: bool, name: str, what: str) -> None:
-            if not ok:
-                raise ValueError(f"PredictiveConfig.{name}={getattr(self, name)!r}: {what}")
-
-        need(self.formulation in FORMULATIONS, "formulation", f"known: {', '.join(FORMULATIONS)}")
-        need(self.guess in GUESSES, "guess", f"known: {', '.join(GUESSES)}")
-        blocks = tuple(self.blocks)
-        need(len(blocks) >= 1 and all(isinstance(b, (int, np.integer)) and b >= 1 for b in blocks)
-             and blocks[0] == 1, "blocks", "positive integers, the first 1 (the applied step)")
-        object.__setattr__(self, "blocks", tuple(int(b) for b in blocks))
-        need(math.isfinite(self.min_horizon) and self.min_horizon > 0, "min_horizon", "must be > 0 (s)")
-        need(isinstance(self.dense_steps, int) and self.dense_steps >= 1, "dense_steps", "an integer >= 1")
-        need(isinstance(self.row_stride, int) and self.row_stride >= 1, "row_stride", "an integer >= 1")
-        for name in ("later_weight", "velocity_tau", "limb_swing", "envelope_growth", "reaction_time",
-                     "evasive_margin", "max_turn_rate"):
-            value = getattr(self, name)
-            need(isinstance(value, (int, float)) and math.isfinite(value) and value >= 0, name, "a finite number >= 0")
-        for name in ("lost_track_timeout", "row_distance"):
-            value = getattr(self, name)
-            need(isinstance(value, (int, float)) and math.isfinite(value) and value > 0, name, "a finite number > 0")
-        need(0 < self.horizon_relax_scale <= 1, "horizon_relax_scale", "must lie in (0, 1]")
-
-    @property
-    def steps(self) -> int:
-        """Horizon length N in control steps."""
-        return int(sum(self.blocks))
-
-    def checkpoints(self) -> np.ndarray:
-        """Steps j (1..N) that get rows: every step up to ``dense_steps``, then every ``row_stride``-th and N."""
-        n = self.steps
-        steps = set(range(1, min(self.dense_steps, n) + 1)) | set(range(self.dense_steps, n + 1, self.row_stride))
-        steps.add(n)
-        return np.array(sorted(steps))
 
 
 @dataclass(frozen=True)
@@ -400,38 +337,39 @@ def _mecanum_pinv(robot: RobotConfig) -> np.ndarray:
 
 # -- the filter -------------------------------------------------------------------------------------------
 class PredictiveFilter:
-    """The predictive shield of one robot: a :class:`HumanPredictor` and the horizon solve.
+    """The predictive shield: a :class:`HumanPredictor` and the horizon solve of every robot of one env.
 
-    ``__call__(state, obstacles, nu_ref, target, humans)`` takes what
-    :class:`~cbf_gym.safety_filter.SafetyFilter` takes plus ``humans``, the
-    tracked world view's ``(time, keypoints, velocity, age)``; it returns a
+    Built like :class:`~cbf_gym.safety_filter.SafetyFilter` (``config``,
+    ``robot``, ``world``: dt and D_min from the world), the horizon from
+    ``config.predictive``. ``__call__(state, obstacles, nu_ref, target, humans,
+    robot_index)`` takes what ``SafetyFilter`` takes plus ``humans``, the
+    tracked world view's ``(time, keypoints, velocity, age)`` (the predictor
+    updates once per snapshot, shared by the robots of the step), and the
+    robot's index (its last plan is kept per robot); it returns a
     :class:`PredictiveResult`. :meth:`reset` at every episode.
     """
 
-    def __init__(self, config: ShieldConfig | None = None, robot: RobotConfig | None = None, dt: float = 0.1,
-                 predictive: PredictiveConfig | None = None, *, compiled: bool = True) -> None:
-        base = config or ShieldConfig(mode="per_body_margin")
-        one_step_mode = base.mode if base.mode in ("per_body", "per_body_gamma", "per_body_margin", "threat",
-                                                    "proximity", "all") else "per_body_margin"
-        from dataclasses import replace
-
+    def __init__(self, config: ShieldConfig | None = None, robot: RobotConfig | None = None,
+                 world: WorldConfig | None = None, *, compiled: bool = True) -> None:
+        base = config or ShieldConfig(mode="predictive")
         self.config = base
-        self.one_step = SafetyFilter(replace(base, mode=one_step_mode), robot, dt, compiled=compiled)
-        self.robot = self.one_step.robot
-        self.dt = self.one_step.dt
-        self.predictive = predictive or PredictiveConfig()
-        horizon = self.predictive.steps * self.dt
-        if horizon < self.predictive.min_horizon - 1e-9:
-            raise ValueError(f"PredictiveConfig.blocks={self.predictive.blocks!r}: horizon {horizon:.2f} s at dt "
-                             f"{self.dt} s is shorter than min_horizon={self.predictive.min_horizon} s")
+        self.one_step = SafetyFilter(base, robot, world, compiled=compiled)  # the mode's rows on the applied step
+        self.robot, self.world = self.one_step.robot, self.one_step.world
+        self.dt, self.d_min = self.one_step.dt, self.one_step.d_min
+        self.compiled = self.one_step.compiled
+        self.predictive = p = base.predictive
+        horizon = p.steps * self.dt
+        if horizon < p.min_horizon - 1e-9:
+            raise ValueError(f"PredictiveConfig.blocks={p.blocks!r}: horizon {horizon:.2f} s at dt {self.dt} s is "
+                             f"shorter than min_horizon={p.min_horizon} s")
         self.horizon = horizon
-        p = self.predictive
         self.predictor = HumanPredictor(self.dt, p.velocity_tau, p.limb_swing, p.envelope_growth,
                                         base.lost_track_speed, p.lost_track_timeout,
                                         moving_speed=0.3 if p.lateral_envelope else math.inf,
                                         max_turn_rate=p.max_turn_rate)
         self.limits = self.one_step.limits
         self.weights = self.one_step.weights
+        self.speed_bound = self.one_step.speed_bound
         nb = len(p.blocks)
         scale = np.sqrt(np.concatenate([[1.0], p.later_weight * np.asarray(p.blocks[1:], float)]))
         self._stack_weights = np.concatenate([self.weights * max(s, 1e-3) for s in scale])
@@ -444,8 +382,9 @@ class PredictiveFilter:
     def reset(self) -> None:
         """A new episode: forget the humans' estimates and the last plan."""
         self.predictor.reset()
-        self._plan: np.ndarray | None = None
-        self._sides: np.ndarray | None = None
+        self._plans: dict[int, np.ndarray] = {}
+        self._sides: dict[int, np.ndarray] = {}
+        self._feasible: dict[int, bool] = {}  # whether the robot's last horizon held (guess "plan_evasive")
 
     # -- pieces ------------------------------------------------------------------------------------------
     def _skeleton(self, state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray
@@ -457,18 +396,20 @@ class PredictiveFilter:
         f, cfg = self.one_step, self.one_step.config
         if not obstacles.size:
             return None, np.zeros((0, 2), dtype=int), np.full(N_OBJECTS, np.inf), np.zeros(N_OBJECTS)
-        pairs = pair_geometry(state, obstacles, nu_ref, cfg.d_min, self.dt, cfg.k_max, compiled=f.compiled)
+        pairs = pair_geometry(state, obstacles, nu_ref, self.d_min, self.dt, cfg.k_max, compiled=f.compiled)
         object_distance = pairs.distance.min(axis=1)
         if obstacles.has_margin:
-            pairs = with_margin(pairs, obstacles, cfg.d_min, self.dt, cfg.k_max, compiled=f.compiled)
+            pairs = with_margin(pairs, obstacles, self.d_min, self.dt, cfg.k_max, compiled=f.compiled)
         rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg, compiled=f.compiled)
         return f._barrier(pairs, rows, state), rows, object_distance, pairs.k.max(axis=1)
 
-    def _evasive(self, state: RobotState, prediction: HumanPrediction, nu_ref: np.ndarray) -> np.ndarray:
-        """:func:`evasive_reference`, keeping each human's side from step to step."""
+    def _evasive(self, state: RobotState, prediction: HumanPrediction, nu_ref: np.ndarray, robot_index: int
+                 ) -> np.ndarray:
+        """:func:`evasive_reference`, keeping each human's side from step to step (per robot)."""
         p = self.predictive
-        nu, self._sides = evasive_reference(state, prediction, nu_ref, self.robot, self.horizon, self.config.d_min,
-                                            p.evasive_margin, self.dt, p.reaction_time, self._sides)
+        nu, self._sides[robot_index] = evasive_reference(state, prediction, nu_ref, self.robot, self.horizon,
+                                                         self.d_min, p.evasive_margin, self.dt, p.reaction_time,
+                                                         self._sides.get(robot_index))
         return nu
 
     def _object_distance(self, state: RobotState, obstacles: ObstacleSet) -> np.ndarray:
@@ -477,19 +418,21 @@ class PredictiveFilter:
 
         if not obstacles.size:
             return np.full(N_OBJECTS, np.inf)
-        cfg = self.one_step.config
-        return pair_geometry(state, obstacles, np.zeros(self.limits.size), cfg.d_min, self.dt,
-                             cfg.k_max).distance.min(axis=1)
+        return pair_geometry(state, obstacles, np.zeros(self.limits.size), self.d_min, self.dt,
+                             self.config.k_max).distance.min(axis=1)
 
-    def _guess(self, state: RobotState, prediction: HumanPrediction, nu_ref: np.ndarray,
-               lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    def _guess(self, state: RobotState, prediction: HumanPrediction, nu_ref: np.ndarray, robot_index: int
+               ) -> np.ndarray:
+        """The action of every step along which the rows are linearised (``PredictiveConfig.guess``), (N, 11)."""
         p = self.predictive
         n = p.steps
-        if p.guess == "plan" and self._plan is not None:
-            per_step = np.repeat(self._plan, p.blocks, axis=0)
-            return np.concatenate([per_step[1:], per_step[-1:]], axis=0)
-        if p.guess == "evasive":
-            nu = self._evasive(state, prediction, nu_ref)
+        plan = self._plans.get(robot_index)
+        feasible = self._feasible.get(robot_index, False)
+        if plan is not None and (p.guess == "plan" or (p.guess == "plan_evasive" and feasible)):
+            per_step = np.repeat(plan, p.blocks, axis=0)
+            return np.concatenate([per_step[1:], per_step[-1:]], axis=0)  # the last plan, one step on
+        if p.guess in ("evasive", "plan_evasive"):
+            nu = self._evasive(state, prediction, nu_ref, robot_index)
         else:
             nu = nu_ref
         return np.repeat(np.clip(nu, -self.limits, self.limits)[None], n, axis=0)
@@ -503,8 +446,9 @@ class PredictiveFilter:
         return lo, hi
 
     # -- the step ----------------------------------------------------------------------------------------
-    def __call__(self, state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray, target: np.ndarray | None,
-                 humans: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None) -> PredictiveResult:
+    def __call__(self, state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray, target: np.ndarray | None = None,
+                 humans: tuple[float, np.ndarray, np.ndarray, np.ndarray] | None = None, robot_index: int = 0
+                 ) -> PredictiveResult:
         start = time.perf_counter()
         nu_ref = np.asarray(nu_ref, dtype=float)
         n_nu = self.limits.size
@@ -521,7 +465,7 @@ class PredictiveFilter:
         lower, upper = action_bounds(state.q[3:], self.dt, self.robot)
         reference = nu_ref
         if p.formulation == "evasive" and not stop:
-            reference = self._evasive(state, prediction, nu_ref)
+            reference = self._evasive(state, prediction, nu_ref, robot_index)
         skeleton, rows, object_distance, k_bar = (self._skeleton(state, obstacles, reference) if p.skeleton_rows
                                                   else (None, np.zeros((0, 2), int), np.full(4, np.inf), np.zeros(4)))
         dclf = self.one_step._dclf(state, target)
@@ -530,8 +474,8 @@ class PredictiveFilter:
             G_h, h_h, step_h = np.zeros((0, n_nu)), np.zeros(0), np.zeros(0, dtype=int)
             guess = None
         else:
-            guess = self._guess(state, prediction, nu_ref, lower, upper)
-            G_h, h_h, step_h = horizon_rows(state, prediction, guess, p, cfg.d_min, cfg.gamma, self.dt,
+            guess = self._guess(state, prediction, nu_ref, robot_index)
+            G_h, h_h, step_h = horizon_rows(state, prediction, guess, p, self.d_min, cfg.gamma, self.dt,
                                             compiled=self.one_step.compiled)
             if not p.skeleton_rows:
                 object_distance = self._object_distance(state, obstacles)
@@ -582,7 +526,8 @@ class PredictiveFilter:
         if planned:
             full = np.zeros(nb * n_nu)
             full[self._cols] = x
-            self._plan = full.reshape(nb, n_nu)
+            self._plans[robot_index] = full.reshape(nb, n_nu)
+            self._feasible[robot_index] = qp.status == "ok"
         # the applied step's rows, unscaled (scale 1 for them), and its status
         res_applied = qp.residual[applied_mask] if qp.residual.size else np.zeros(0)
         row_slack = np.maximum(-res_applied, 0.0)
@@ -603,4 +548,4 @@ class PredictiveFilter:
         return PredictiveResult(action, nu_ref, applied_qp, rows, object_distance, k_bar, correction,
                                 intervened=correction > 1e-6 or stop, time=time.perf_counter() - start,
                                 horizon_status=horizon_status, horizon_rows=int(h_h.size), horizon_slack=horizon_slack,
-                                protective_stop=stop, plan=self._plan if planned else None)
+                                protective_stop=stop, plan=self._plans[robot_index] if planned else None)

@@ -29,7 +29,10 @@ DCLF slack), ``status`` (``ok``, ``relaxed``, ``failed``), ``invalid_action``,
 ``action_clipped`` (the reference exceeded the speed limits; the QP brings it
 within them), ``lost_tracks`` (humans with a keypoint not observed this
 step), ``unknown_humans``, ``max_track_age`` (s), ``solve_time`` (s, the whole
-step) and ``min_distance_model`` (m, segment model).
+step) and ``min_distance_model`` (m, segment model). The ``predictive`` mode
+adds ``horizon_status`` (the status of every predicted step's rows),
+``horizon_rows``, ``horizon_slack`` (m) and ``protective_stop`` (a track lost
+longer than ``PredictiveConfig.lost_track_timeout``: the safe stop).
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig, world_parameter
-from cbf_gym.modes import DEFAULT_MODE, SHIELD_MODES
+from cbf_gym.modes import DEFAULT_MODE, SHIELD_MODES, shield_mode
 from cbf_gym.safety_filter import FilterResult, SafetyFilter
 from cbf_gym.tracking import TrackedWorld
 
@@ -83,7 +86,26 @@ def shield_report(result: FilterResult, invalid: bool = False, clipped: bool = F
         **tracks,
         "solve_time": result.time,
         "min_distance_model": result.min_distance,
+        **_horizon_report(result),
     }
+
+
+def _horizon_report(result: FilterResult) -> dict[str, Any]:
+    """The predictive mode's extra keys (:class:`cbf_gym.predictive.PredictiveResult`); none for the others."""
+    if not hasattr(result, "horizon_status"):
+        return {}
+    return {"horizon_status": result.horizon_status, "horizon_rows": result.horizon_rows,
+            "horizon_slack": result.horizon_slack, "protective_stop": bool(result.protective_stop)}
+
+
+def _make_filter(config: ShieldConfig, robot: RobotConfig | None, world: WorldConfig | None,
+                 compiled: bool) -> SafetyFilter:
+    """The mode's filter: :class:`SafetyFilter`, or the predictive shield for a horizon mode."""
+    if shield_mode(config.mode).horizon:
+        from cbf_gym.predictive import PredictiveFilter
+
+        return PredictiveFilter(config, robot, world, compiled=compiled)  # type: ignore[return-value]
+    return SafetyFilter(config, robot, world, compiled=compiled)
 
 
 @dataclass(frozen=True)
@@ -120,15 +142,17 @@ class Shield:
         self.filter: SafetyFilter | None = None
         self._bound: tuple[Any, Any] | None = None  # the (world, robot) config objects the filter was checked for
         if world is not None:
-            self.filter = SafetyFilter(self.config, robot, world, compiled=self.compiled)
+            self.filter = _make_filter(self.config, robot, world, self.compiled)
 
     @property
     def mode(self) -> str:
         return self.config.mode
 
     def reset(self) -> None:
-        """Start an episode: forget every track."""
+        """Start an episode: forget every track (and, in the predictive mode, the humans' estimates and plans)."""
         self.tracked.reset()
+        if self.filter is not None and hasattr(self.filter, "predictor"):
+            self.filter.reset()
 
     # -- world parameters -------------------------------------------------------
     def bind(self, world: Any) -> SafetyFilter:
@@ -146,7 +170,7 @@ class Shield:
                 world_parameter(name, getattr(self._world, name), getattr(w_cfg, name))
         robot = world_parameter("robot", self._robot, r_cfg) or RobotConfig()
         if self.filter is None or self.filter.world != w_cfg or self.filter.robot != robot:
-            self.filter = SafetyFilter(self.config, robot, w_cfg, compiled=self.compiled)
+            self.filter = _make_filter(self.config, robot, w_cfg, self.compiled)
         self._bound = (getattr(world, "config", None), r_cfg)
         return self.filter
 
@@ -177,5 +201,9 @@ class Shield:
         cfg = self.config
         obstacles = view.obstacles(robot_index, include_robots=cfg.include_other_robots,
                                    lost_track_speed=cfg.lost_track_speed)
-        result = filt(view.robots[robot_index], obstacles, nu_ref, target=view.targets[robot_index])
+        if hasattr(filt, "predictor"):  # the predictive mode: the humans as tracked, and which robot plans
+            result = filt(view.robots[robot_index], obstacles, nu_ref, view.targets[robot_index],
+                          (view.time, view.human_keypoints, view.human_velocity, view.age), robot_index)
+        else:
+            result = filt(view.robots[robot_index], obstacles, nu_ref, target=view.targets[robot_index])
         return ShieldStep(result.action, shield_report(result, invalid, clipped, tracks), result)

@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
+from cbf_gym.config import PredictiveConfig, RobotConfig, ShieldConfig, WorldConfig
 from cbf_gym.kinematics import MobileManipulator
 from cbf_gym.limits import action_bounds
 from cbf_gym.obstacles import BODY_HUMAN, ObstacleSet
 from cbf_gym.prediction import HumanPredictor
-from cbf_gym.predictive import PredictiveConfig, PredictiveFilter, _box_distance, horizon_rows
+from cbf_gym.predictive import PredictiveFilter, _box_distance, horizon_rows
 from cbf_gym.qp import register_backend
 from cbf_gym.safety_filter import SafetyFilter
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
@@ -19,8 +19,18 @@ from envs.humans import SKELETON_SEGMENTS
 
 ROBOT = RobotConfig()
 LIMITS = ROBOT.action_limits
-DT = WorldConfig().dt
-SHIELD = ShieldConfig(mode="per_body_margin")
+WORLD = WorldConfig()
+DT, D_MIN = WORLD.dt, WORLD.d_min
+SHIELD = ShieldConfig(mode="per_body_margin")  # today's default shield: the predictive mode's rows on the applied step
+GAMMA = SHIELD.gamma
+
+
+def predictive(shield: ShieldConfig | None = None, **horizon) -> PredictiveFilter:
+    """The predictive shield with ``PredictiveConfig(**horizon)``."""
+    from dataclasses import replace
+
+    base = shield or ShieldConfig(mode="predictive")
+    return PredictiveFilter(replace(base, mode="predictive", predictive=PredictiveConfig(**horizon)), ROBOT, WORLD)
 _A = np.array([a for a, _ in SKELETON_SEGMENTS])
 _B = np.array([b for _, b in SKELETON_SEGMENTS])
 # A standing skeleton (16 keypoints) around its pelvis: offsets (m) within 0.25 m horizontally.
@@ -168,7 +178,7 @@ def test_horizon_rows_are_the_linearised_clearance_of_the_moved_robot():
     pred = HumanPredictor(DT).update(0.0, skeleton((1.6, 0.4)), np.broadcast_to([-1.0, 0.1, 0.0], (1, 16, 3)))
     cfg = PredictiveConfig(row_distance=10.0)
     guess = np.zeros((cfg.steps, 11))
-    G, h, step = horizon_rows(state, pred, guess, cfg, SHIELD.d_min, SHIELD.gamma, DT)
+    G, h, step = horizon_rows(state, pred, guess, cfg, D_MIN, GAMMA, DT)
     steps, counts = _layout(cfg)
     assert G.shape == (len(steps) * 4, 11 * len(cfg.blocks))  # every (step, object) row kept
     x = rng.uniform(-1, 1, 11 * len(cfg.blocks)) * np.tile(LIMITS, len(cfg.blocks)) * 1e-4
@@ -200,8 +210,8 @@ def test_compiled_rows_agree_with_the_numpy_reference():
         pred = HumanPredictor(DT, max_turn_rate=1.0).update(0.0, kp, vel)
         cfg = PredictiveConfig(reaction_time=0.3 * (k % 2), arm_rows=bool(k % 3))
         guess = rng.uniform(-1, 1, (cfg.steps, 11)) * LIMITS
-        ref = horizon_rows(state, pred, guess, cfg, SHIELD.d_min, SHIELD.gamma, DT)
-        fast = horizon_rows(state, pred, guess, cfg, SHIELD.d_min, SHIELD.gamma, DT, compiled=True)
+        ref = horizon_rows(state, pred, guess, cfg, D_MIN, GAMMA, DT)
+        fast = horizon_rows(state, pred, guess, cfg, D_MIN, GAMMA, DT, compiled=True)
         for a, b in zip(ref, fast):
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9)
 
@@ -214,11 +224,11 @@ def test_speed_and_separation_tightens_rows_by_the_closing_speed():
                                                          np.broadcast_to([-v, 0.0, 0.0], (1, 16, 3)))
     base_cfg = PredictiveConfig(row_distance=10.0, arm_rows=False)
     guess = np.zeros((base_cfg.steps, 11))
-    _, h0, step = horizon_rows(state, pred, guess, base_cfg, SHIELD.d_min, SHIELD.gamma, DT)
+    _, h0, step = horizon_rows(state, pred, guess, base_cfg, D_MIN, GAMMA, DT)
     t_r = 0.4
     _, h1, _ = horizon_rows(state, pred, guess, PredictiveConfig(row_distance=10.0, arm_rows=False, reaction_time=t_r),
-                            SHIELD.d_min, SHIELD.gamma, DT)
-    np.testing.assert_allclose(h0 - h1, t_r * v * (1 - (1 - SHIELD.gamma) ** step), atol=1e-9)
+                            D_MIN, GAMMA, DT)
+    np.testing.assert_allclose(h0 - h1, t_r * v * (1 - (1 - GAMMA) ** step), atol=1e-9)
 
 
 # -- the filter's guarantees ------------------------------------------------------------------------------
@@ -231,7 +241,7 @@ def _call(filt, state, kp, vel, nu_ref, time=0.0, age=None, lost_track_speed=0.0
 def test_actions_are_finite_within_bounds_and_ok_means_todays_rows_hold(formulation):
     rng = np.random.default_rng(3)
     one_step = SafetyFilter(SHIELD)
-    filt = PredictiveFilter(SHIELD, ROBOT, DT, PredictiveConfig(formulation=formulation))
+    filt = predictive(formulation=formulation)
     statuses = set()
     for k in range(60):
         q = np.r_[rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi), rng.uniform(-1, 1, 7) * ROBOT.arm_position_limits]
@@ -260,7 +270,7 @@ def _rows_of(filt, state, obstacles, nu_ref):
     from cbf_gym.selection import select_rows
 
     cfg = filt.config
-    pairs = pair_geometry(state, obstacles, np.asarray(nu_ref), cfg.d_min, DT, cfg.k_max)
+    pairs = pair_geometry(state, obstacles, np.asarray(nu_ref), D_MIN, DT, cfg.k_max)
     return pairs, select_rows(pairs.distance, pairs.k, obstacles.body, cfg), state
 
 
@@ -268,14 +278,14 @@ def test_infeasible_horizon_is_flagged_and_a_failing_solver_gives_the_safe_stop(
     state = _state()
     kp = skeleton((0.75, 0.0))  # a runner right at the platform's front, coming at 1.8 m/s
     vel = np.broadcast_to([-1.8, 0.0, 0.0], kp.shape)
-    filt = PredictiveFilter(SHIELD, ROBOT, DT)
+    filt = predictive()
     out = _call(filt, state, kp, vel, np.zeros(11))
     assert out.horizon_status == "relaxed" and out.horizon_slack > 0
     assert out.status in ("ok", "relaxed")
     if out.status == "relaxed":
         assert out.qp.row_slack.max() > 0
     register_backend("test-predictive-fails", lambda P, c, G, h, lb, ub: None)
-    failing = PredictiveFilter(ShieldConfig(mode="per_body_margin", solver="test-predictive-fails"), ROBOT, DT)
+    failing = predictive(ShieldConfig(solver="test-predictive-fails"))
     out = _call(failing, state, kp, vel, np.full(11, 1.0))
     assert out.status == "failed" and out.horizon_status == "failed"
     np.testing.assert_allclose(out.action, 0.0)
@@ -285,7 +295,7 @@ def test_track_lost_past_the_timeout_ends_in_a_flagged_protective_stop():
     state = _state()
     kp = skeleton((2.5, 0.0))
     vel = np.zeros_like(kp)
-    filt = PredictiveFilter(SHIELD, ROBOT, DT, PredictiveConfig(lost_track_timeout=0.5))
+    filt = predictive(lost_track_timeout=0.5)
     nu_ref = np.r_[np.full(4, 5.0), np.zeros(7)]
     age = np.full((1, 16), 0.3)
     out = _call(filt, state, kp, vel, nu_ref, age=age, lost_track_speed=SHIELD.lost_track_speed)
@@ -302,11 +312,11 @@ def test_track_lost_past_the_timeout_ends_in_a_flagged_protective_stop():
                                     dict(lost_track_timeout=0.0), dict(row_stride=0)])
 def test_invalid_horizon_or_config_is_a_value_error(kwargs):
     with pytest.raises(ValueError):
-        PredictiveFilter(SHIELD, ROBOT, DT, PredictiveConfig(**kwargs))
+        predictive(**kwargs)
 
 
 def test_bad_reference_is_a_value_error():
-    filt = PredictiveFilter(SHIELD, ROBOT, DT)
+    filt = predictive()
     kp = skeleton((2.0, 0.0))
     with pytest.raises(ValueError):
         _call(filt, _state(), kp, np.zeros_like(kp), np.full(11, np.nan))
@@ -320,43 +330,56 @@ def runner_scenario(speed: float, offset: float) -> Scenario:
                     humans=[HumanSpec(waypoints=[(6.0, offset), (-6.0, offset)], speed=speed, clip="run")])
 
 
-def run_standing_robot(filt, scenario: Scenario, steps: int = 70) -> tuple[bool, list[np.ndarray], np.ndarray]:
-    """A policy that stands still (reference 0) through ``filt``: contact (ground truth), actions, platform poses."""
-    from envs.mobile_cbf_v0 import parallel_env
+def run_standing_robot(mode: str, scenario: Scenario, steps: int = 70, **config) -> tuple[bool, list[dict], np.ndarray]:
+    """A policy that stands still (action 0) through ``ParallelSafetyShield(mode)``.
 
-    env = parallel_env(scenario=scenario, world_config=WorldConfig(max_steps=steps))
-    tracked = TrackedWorld()
-    contact, actions, poses = False, [], []
+    Returns whether the ground truth saw a contact, every step's ``info["shield"]`` and the platform poses.
+    """
+    from envs.mobile_cbf_v0 import parallel_env
+    from shields import ParallelSafetyShield
+
+    env = ParallelSafetyShield(parallel_env(scenario=scenario, world_config=WorldConfig(max_steps=steps)), mode=mode,
+                               **config)
+    contact, reports, poses = False, [], []
     try:
-        obs, infos = env.reset(seed=0)
+        env.reset(seed=0)
         while env.agents:
-            world, _ = tracked(infos["robot_0"]["world"])
-            if isinstance(filt, PredictiveFilter):
-                out = filt(world.robots[0], world.obstacles(0), np.zeros(11), None,
-                           (world.time, world.human_keypoints, world.human_velocity, world.age))
-            else:
-                out = filt(world.robots[0], world.obstacles(0), np.zeros(11))
-            actions.append(out.action)
-            poses.append(world.robots[0].q[:3].copy())
-            obs, _, _, _, infos = env.step({"robot_0": out.action})
-            contact |= infos["robot_0"]["min_distance_truth"] <= 0.0
+            _, _, _, _, infos = env.step({"robot_0": np.zeros(11, dtype=np.float32)})
+            info = infos["robot_0"]
+            reports.append(info["shield"])
+            poses.append(info["world"].robots[0].q[:3].copy())
+            contact |= info["min_distance_truth"] <= 0.0
     finally:
         env.close()
-    return contact, actions, np.array(poses)
+    return contact, reports, np.array(poses)
 
 
 @pytest.mark.parametrize("speed, offset", [(1.5, 0.0), (1.8, 0.3)])
 def test_runner_faster_than_the_robot_hits_it_under_threat_and_not_under_predictive(speed, offset):
     scenario = runner_scenario(speed, offset)
-    hit, _, _ = run_standing_robot(SafetyFilter(ShieldConfig(mode="threat"), ROBOT, DT), scenario)
+    hit, _, _ = run_standing_robot("threat", scenario)
     assert hit  # the one-step shield only retreats along the normal, and the runner is faster
-    hit, _, poses = run_standing_robot(PredictiveFilter(SHIELD, ROBOT, DT), scenario)
+    hit, reports, poses = run_standing_robot("predictive", scenario)
     assert not hit
     assert np.abs(poses[:, 1] - offset).max() > 0.8  # it stepped out of the runner's path, not only back
+    for report in reports:  # today's report plus the horizon's; ok only with the horizon's rows' slack reported
+        assert report["status"] in ("ok", "relaxed", "failed") and report["horizon_status"] in ("ok", "relaxed", "failed")
+        assert report["status"] == "ok" or report["slack"] > 0
+        assert not report["protective_stop"]
 
 
 def test_same_seed_same_episode():
     scenario = runner_scenario(1.5, 0.1)
-    _, a, _ = run_standing_robot(PredictiveFilter(SHIELD, ROBOT, DT), scenario, steps=40)
-    _, b, _ = run_standing_robot(PredictiveFilter(SHIELD, ROBOT, DT), scenario, steps=40)
-    np.testing.assert_array_equal(np.array(a), np.array(b))
+    _, a, pa = run_standing_robot("predictive", scenario, steps=40)
+    _, b, pb = run_standing_robot("predictive", scenario, steps=40)
+    np.testing.assert_array_equal(pa, pb)
+    assert [r["horizon_status"] for r in a] == [r["horizon_status"] for r in b]
+
+
+def test_predictive_agent_and_mode_are_known_by_name():
+    from agents import make_agent
+    from cbf_gym.modes import MODES
+
+    assert MODES["predictive"].horizon and not MODES["per_body_margin"].horizon
+    agent = make_agent("predictive", 0)
+    assert agent.name == "predictive" and agent.shield.config.mode == "predictive"
