@@ -122,6 +122,7 @@ class PredictiveConfig:
     max_turn_rate: float = 1.0  # rad/s, the prediction follows a turning velocity up to this rate (0: straight);
     # an orbit of radius 2 m at 1.8 m/s turns at 0.9 rad/s (cbf_gym.scenarios)
     lost_track_timeout: float = 0.5  # s, a track lost longer ends in a protective stop (issue 14)
+    separation_scale: float = 0.5  # the horizon's rows keep this x D_min from the cylinders (train seeds: 0.5 beat 1)
     reaction_time: float = 0.0  # s, T_r of the speed-and-separation distance D_min + T_r v_close (0: off)
     row_distance: float = 1.5  # m, a (step, object, human) row is kept when its guess clearance is below this
     horizon_relax_scale: float = 0.1  # later rows scaled by this: their slack costs scale^2 of an applied row's
@@ -145,7 +146,7 @@ class PredictiveConfig:
         need(isinstance(self.dense_steps, int) and self.dense_steps >= 1, "dense_steps", "an integer >= 1")
         need(isinstance(self.row_stride, int) and self.row_stride >= 1, "row_stride", "an integer >= 1")
         for name in ("later_weight", "velocity_tau", "limb_swing", "envelope_growth", "reaction_time",
-                     "evasive_margin", "max_turn_rate"):
+                     "evasive_margin", "max_turn_rate", "separation_scale"):
             value = getattr(self, name)
             need(isinstance(value, (int, float)) and math.isfinite(value) and value >= 0, name, "a finite number >= 0")
         for name in ("lost_track_timeout", "row_distance"):

@@ -475,7 +475,8 @@ class PredictiveFilter:
             guess = None
         else:
             guess = self._guess(state, prediction, nu_ref, robot_index)
-            G_h, h_h, step_h = horizon_rows(state, prediction, guess, p, self.d_min, cfg.gamma, self.dt,
+            G_h, h_h, step_h = horizon_rows(state, prediction, guess, p, p.separation_scale * self.d_min, cfg.gamma,
+                                            self.dt,
                                             compiled=self.one_step.compiled)
             if not p.skeleton_rows:
                 object_distance = self._object_distance(state, obstacles)
@@ -487,10 +488,14 @@ class PredictiveFilter:
             h_parts.append(skeleton.h)
             applied.append(np.ones(skeleton.G.shape[0], dtype=bool))
         if h_h.size:
-            scale = np.where(step_h == 1, 1.0, p.horizon_relax_scale)
+            # the horizon's rows are predictions: with the skeleton rows on the applied step (today's rows, the
+            # real geometry) every horizon row is cheaper to relax than they are, so an infeasible horizon never
+            # buys itself a violation of the applied step's rows; without them, step 1 is the applied step
+            first = (step_h == 1) & (not p.skeleton_rows)
+            scale = np.where(first, 1.0, p.horizon_relax_scale)
             G_parts.append(G_h * scale[:, None])
             h_parts.append(h_h * scale)
-            applied.append(step_h == 1)
+            applied.append(first)
         G = np.concatenate(G_parts) if G_parts else np.zeros((0, width))
         h = np.concatenate(h_parts) if h_parts else np.zeros(0)
         applied_mask = np.concatenate(applied) if applied else np.zeros(0, dtype=bool)
