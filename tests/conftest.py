@@ -10,3 +10,11 @@ if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
 os.environ.setdefault("MPLBACKEND", "Agg")
+
+# CI (CI=true) runs the property tests on a fixed seed, so a submission is judged on the same examples every
+# run (Hypothesis' own advice for CI); a developer's runs keep exploring new ones.
+if os.environ.get("CI"):
+    from hypothesis import settings
+
+    settings.register_profile("ci", derandomize=True, database=None)
+    settings.load_profile("ci")

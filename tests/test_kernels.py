@@ -4,8 +4,14 @@ Every kernel does the reference's floating-point operations in the
 reference's order, so on a machine whose BLAS ``ddot`` fuses multiply-adds
 (numpy's ``vecdot`` of 3-vectors, the reference's dot product) the two agree
 bit for bit, and the tests say so with ``assert_array_equal``; elsewhere
-they must agree to rounding (``_same`` falls back to a 1e-12 tolerance and
-the bit-exact tests are skipped). The scenes are random and degenerate on
+they must agree to rounding (``_same`` falls back to a 1e-12 tolerance).
+Where a comparison includes discrete or ill-conditioned results (the
+parameters of parallel pairs, whose minimiser is not unique; the normals of
+touching pairs, divided by 1e-12; tie-broken rows; QP actions) rounding can
+flip them, so those tests are bit-exact only and skip on an unfused numpy;
+``test_pair_geometry_against_exact_distances_and_the_spec_threat_index``
+and ``tests/test_segment_kernel.py`` check the kernels against independent
+oracles everywhere. The scenes are random and degenerate on
 purpose: zero-length, parallel, collinear, duplicated and touching segments,
 obstacles at relative rest, lost-track margins (larger than the distance
 too), every shield mode, empty obstacle sets and non-finite input.
@@ -140,6 +146,7 @@ def test_numpy_dot_probe_matches_a_fused_multiply_add():
 # -- pair geometry, margins ------------------------------------------------------------------------------
 
 
+@exact
 def test_pair_geometry_matches_the_reference():
     for state, obstacles, nu_ref in _scenes(150):
         want = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX)
@@ -147,6 +154,7 @@ def test_pair_geometry_matches_the_reference():
         _assert_pairs_equal(got, want)
 
 
+@exact
 def test_pair_geometry_handles_every_degenerate_pair_kind():
     # One robot segment against each kind alone, both orders of the obstacle's endpoints.
     state = MODEL.forward(np.zeros(10))
@@ -163,6 +171,7 @@ def test_pair_geometry_handles_every_degenerate_pair_kind():
                                 pair_geometry(state, obstacles, nu, D_MIN, DT, K_MAX))
 
 
+@exact
 @pytest.mark.parametrize("d_min", [0.0, 1e-320, 0.5])
 def test_pair_geometry_threat_edge_parameters(d_min):
     # D_min = 0 and a subnormal D_min take the reference's k_A = 1 / -inf branch.
@@ -176,6 +185,59 @@ def test_with_margin_matches_the_reference():
         pairs = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX)
         _assert_pairs_equal(with_margin(pairs, obstacles, D_MIN, DT, K_MAX, compiled=True),
                             with_margin(pairs, obstacles, D_MIN, DT, K_MAX))
+
+
+def _spec_threat_index(p, q, v_robot, v_obstacle, d_min, dt, k_max):
+    """Threat index of SPEC.md (eqs. 25-27) from the angle: cos(theta) = v.(Q - P)/(|v| d), k_I = |v| dt/(d cos),
+    k_A = (D_min - d sin)/D_min, k = 0 if receding, at rest or k_A < 0, else k_I (k_A + 1), capped at k_max."""
+    w, v = q - p, v_robot - v_obstacle
+    d, speed = np.linalg.norm(w), np.linalg.norm(v)
+    if speed <= 1e-9:
+        return 0.0
+    cos = float(v @ w) / (speed * d)
+    if cos <= 0.0:
+        return 0.0
+    sin = np.linalg.norm(np.cross(v, w)) / (speed * d)
+    k_i, k_a = speed * dt / (d * cos), (d_min - d * sin) / d_min
+    return 0.0 if k_a < 0 else min(k_i * (k_a + 1.0), k_max)
+
+
+def test_pair_geometry_against_exact_distances_and_the_spec_threat_index():
+    """The compiled pairs checked without the numpy twin: each object's distance is the exact minimum over its
+    member segments (rational arithmetic), P and Q lie on the segments at s and t, and k is the spec's formula."""
+    from oracles import exact_distances
+
+    checked = 0
+    for state, obstacles, nu_ref in _scenes(12, seed=21):
+        got = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX, compiled=True)
+        kp, (a, b) = state.keypoints, state.segments()
+        m = obstacles.size
+        j, n = np.meshgrid(np.arange(7), np.arange(m), indexing="ij")
+        exact = exact_distances(a[j.ravel()], b[j.ravel()], obstacles.c[n.ravel()], obstacles.d[n.ravel()])
+        exact = exact.reshape(7, m)
+        want = np.stack([exact[kinematics.SEGMENT_OBJECT == i].min(axis=0) for i in range(4)])
+        np.testing.assert_allclose(got.distance, want, rtol=0, atol=1e-12)
+        seg = got.segment
+        np.testing.assert_allclose(got.p, a[seg] + got.s[..., None] * (b[seg] - a[seg]), rtol=0, atol=1e-14)
+        v_kp = state.keypoint_jacobians @ nu_ref
+        ends = kinematics.SEGMENT_ENDPOINTS
+        np.testing.assert_allclose(got.v_robot, (1 - got.s[..., None]) * v_kp[ends[seg, 0]]
+                                   + got.s[..., None] * v_kp[ends[seg, 1]], rtol=1e-12, atol=1e-14)
+        for i in range(4):
+            for k in range(m):
+                if got.distance[i, k] < 1e-9:  # touching: the angle is undefined (the kernel's k_max branch)
+                    continue
+                want_k = _spec_threat_index(got.p[i, k], got.q[i, k], got.v_robot[i, k], got.v_obstacle[i, k],
+                                            D_MIN, DT, K_MAX)
+                near_edge = abs(got.k[i, k] - want_k) > 0 and (want_k == 0.0 or got.k[i, k] == 0.0)
+                if near_edge:  # k_A or cos(theta) within rounding of 0: either side of the jump is right
+                    w, v = got.q[i, k] - got.p[i, k], got.v_robot[i, k] - got.v_obstacle[i, k]
+                    miss = np.linalg.norm(np.cross(v, w)) / np.linalg.norm(v)
+                    assert abs(miss - D_MIN) < 1e-9 or abs(v @ w) < 1e-9 * np.linalg.norm(v) * np.linalg.norm(w)
+                    continue
+                assert got.k[i, k] == pytest.approx(want_k, rel=1e-7, abs=1e-12), (i, k)
+                checked += want_k > 0
+    assert checked > 100  # many threatening pairs among them
 
 
 # -- selection and rows -------------------------------------------------------------------------------
@@ -235,6 +297,7 @@ def _assert_results_equal(got, want) -> None:
     assert got.intervened == want.intervened and got.qp.slack == pytest.approx(want.qp.slack, abs=1e-12)
 
 
+@exact
 @pytest.mark.parametrize("mode", SHIELD_MODES)
 @pytest.mark.parametrize("margins", [False, True])
 def test_filter_matches_the_reference_in_every_mode(mode, margins):
@@ -253,6 +316,51 @@ def test_filter_matches_the_reference_in_every_mode(mode, margins):
             statuses.add(got.status)
             solved += got.qp.solver != "none"
     assert statuses >= {"ok", "relaxed"} and solved  # fast path, solver and relaxation all reached
+
+
+def _generic_scenes(n: int, seed: int):
+    """Scenes without the degenerate kinds of :func:`_obstacles`: segments 0.6-2.5 m out from the robot's keypoints."""
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        state = _state(rng)
+        m = int(rng.integers(5, 40))
+        kp = state.keypoints
+        direction = rng.normal(size=(m, 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        c = kp[rng.integers(0, kp.shape[0], m)] + rng.uniform(0.6, 2.5, (m, 1)) * direction
+        d = c + rng.normal(scale=0.3, size=(m, 3))
+        vc = rng.normal(scale=1.0, size=(m, 3))
+        vd = vc + rng.normal(scale=0.3, size=(m, 3))
+        body = np.sort(rng.integers(0, max(1, m // 5), m))
+        yield state, ObstacleSet(c, d, vc, vd, body, np.zeros(m, dtype=int)), rng.uniform(-1, 1, 11) * ROBOT.action_limits
+
+
+@pytest.mark.parametrize("mode", SHIELD_MODES)
+def test_filter_agrees_with_the_reference_to_rounding_in_every_mode(mode):
+    """Every machine: the compiled path and the numpy reference read the same mode entry (``cbf_gym.modes``).
+
+    Where numpy's dot does not fuse, the two round differently, so a near-tie between two pairs may select
+    another row, and the normal of a touching pair (d near 0) is ill-conditioned. On scenes without touching
+    pairs they select the same rows in nearly every scene, and there the actions agree to 1e-9 of the limits.
+    """
+    cfg = ShieldConfig(mode=mode, use_dclf=True)
+    reference, compiled = (SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT), compiled=False),
+                           SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT)))
+    same = scenes = 0
+    statuses = set()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for state, obstacles, nu_ref in _generic_scenes(40, seed=11):
+            want, got = reference(state, obstacles, nu_ref), compiled(state, obstacles, nu_ref)
+            scenes += 1
+            np.testing.assert_allclose(got.object_distance, want.object_distance, rtol=1e-12, atol=1e-12)
+            if np.array_equal(got.rows, want.rows):
+                same += 1
+                assert got.status == want.status
+                statuses.add(got.status)
+                np.testing.assert_allclose(got.action / ROBOT.action_limits, want.action / ROBOT.action_limits,
+                                           rtol=0, atol=1e-9)
+    assert same >= 0.9 * scenes and "relaxed" in statuses
 
 
 def test_filter_without_obstacles():
