@@ -28,8 +28,10 @@ import numpy as np
 
 from common import interleaved, machine, native_output_silenced, summary, write_json
 
-from cbf_gym.config import ShieldConfig
-from cbf_gym.predictive import PredictiveConfig, PredictiveFilter
+from dataclasses import replace
+
+from cbf_gym.config import PredictiveConfig, ShieldConfig
+from cbf_gym.predictive import PredictiveFilter
 from cbf_gym.safety_filter import SafetyFilter
 
 
@@ -41,6 +43,7 @@ class Step:
     target: np.ndarray
     humans: tuple
     first: bool
+    robot_index: int
 
 
 def record(scenario: str, seed: int, max_steps: int) -> list[Step]:
@@ -61,7 +64,7 @@ def record(scenario: str, seed: int, max_steps: int) -> list[Step]:
                 world, i = info["world"], info["robot_index"]
                 steps[a].append(Step(world.robots[i], world.obstacles(i), agents[a].reference(info), world.targets[i],
                                      (world.time, world.human_keypoints, world.human_velocity, world.age),
-                                     not steps[a]))
+                                     not steps[a], i))
             actions = {a: agents[a].act(obs[a], infos[a]) for a in env.agents}
             obs, _, _, _, infos = env.step(actions)
         return [s for a in steps for s in steps[a]]  # robot by robot: each robot's sequence in order
@@ -79,14 +82,15 @@ def main() -> None:
         items += record("random", seed, max_steps)
     shield = ShieldConfig(mode="per_body_margin", use_dclf=True)
     one = SafetyFilter(shield)
-    filters = {"predictive": PredictiveFilter(shield), "evasive": PredictiveFilter(shield, predictive=PredictiveConfig(
-        formulation="evasive"))}
+    horizon = replace(shield, mode="predictive")
+    filters = {"predictive": PredictiveFilter(horizon),
+               "evasive": PredictiveFilter(replace(horizon, predictive=PredictiveConfig(formulation="evasive")))}
 
     def predictive_call(filt: PredictiveFilter):
         def call(s: Step):
             if s.first:
                 filt.reset()
-            return filt(s.state, s.obstacles, s.nu_ref, s.target, s.humans)
+            return filt(s.state, s.obstacles, s.nu_ref, s.target, s.humans, s.robot_index)
         return call
 
     methods = {"one_step": lambda s: one(s.state, s.obstacles, s.nu_ref, s.target)}
