@@ -129,6 +129,7 @@ class PredictiveConfig:
     evasive_margin: float = 0.15  # m, extra clearance of the evasive reference
     skeleton_rows: bool = True  # also apply today's one-step per_body_margin rows to the applied step
     arm_rows: bool = True  # horizon rows for arm links 1-3 (besides the platform)
+    hold_arm_when_relaxed: bool = False  # an infeasible horizon: re-solve with the arm held still (issue 14 trace)
     plan_arm: bool = True  # later blocks plan the arm too; False: only the wheels (the arm holds still after step 1)
 
     def __post_init__(self) -> None:

@@ -525,6 +525,17 @@ class PredictiveFilter:
         else:
             qp = solve_safety_qp(ref_x, w_x, lo_x, hi_x, barrier, lyap, beta=cfg.beta, relax_weight=cfg.relax_weight,
                                  solver=cfg.solver, active_tol=cfg.active_tol, check=False)
+            if p.hold_arm_when_relaxed and qp.status == "relaxed":
+                # no admissible plan: keep the arm still (0 is inside its bounds) and let the platform evade
+                arm = np.zeros(width, dtype=bool)
+                arm[4:n_nu] = True
+                if p.plan_arm and width > n_nu:
+                    arm[n_nu:] = np.tile(np.arange(n_nu) >= 4, nb - 1)
+                held = solve_safety_qp(ref_x, w_x, np.where(arm, 0.0, lo_x), np.where(arm, 0.0, hi_x), barrier, lyap,
+                                       beta=cfg.beta, relax_weight=cfg.relax_weight, solver=cfg.solver,
+                                       active_tol=cfg.active_tol, check=False)
+                if held.status != "failed":
+                    qp = held
         x = qp.action
         action = x[:n_nu].copy()
         planned = p.formulation != "evasive"
