@@ -291,6 +291,17 @@ def test_infeasible_horizon_is_flagged_and_a_failing_solver_gives_the_safe_stop(
     np.testing.assert_allclose(out.action, 0.0)
 
 
+def test_arm_is_held_when_the_horizon_is_infeasible_if_asked():
+    state = _state(np.r_[0.0, 0.0, 0.0, 0.3, 0.5, 0.0, -0.8, 0.0, 0.4, 0.0])
+    kp = skeleton((0.75, 0.0))
+    vel = np.broadcast_to([-1.8, 0.0, 0.0], kp.shape)
+    nu_ref = np.r_[np.zeros(4), np.full(7, 1.0)]
+    out = _call(predictive(hold_arm_when_relaxed=True), state, kp, vel, nu_ref)
+    assert out.horizon_status == "relaxed"
+    np.testing.assert_array_equal(out.action[4:], 0.0)
+    assert np.any(_call(predictive(), state, kp, vel, nu_ref).action[4:] != 0.0)
+
+
 def test_track_lost_past_the_timeout_ends_in_a_flagged_protective_stop():
     state = _state()
     kp = skeleton((2.5, 0.0))
