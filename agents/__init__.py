@@ -15,6 +15,7 @@ Make one by name with :func:`make_agent`:
 ``dwa_apf``         DWA for the platform + APF for the arm (paper ref. 41)
 ``nominal``         eq. 7 alone, no safety
 ``random``          uniform actions within the limits
+``predictive``      nominal + the predictive shield (horizon DCBF, issue 14) + DCLF
 ``chase``           full speed at the nearest human's pelvis (adversarial)
 ``bangbang``        every wheel and joint at +-its limit, random signs (adversarial)
 ``sb3:<path>``      a saved Stable-Baselines3 model (``.zip``)
@@ -80,6 +81,7 @@ _FACTORIES: dict[str, Callable[..., Agent]] = {
     "ours_passive": _ours_passive,
     "blend": lambda i, **kw: DCBFAgent(i, mode="blend", **kw),
     "all": lambda i, **kw: DCBFAgent(i, mode="all", **kw),
+    "predictive": lambda i, **kw: DCBFAgent(i, mode="predictive", **kw),
     "dwa_apf": _dwa_apf,
     "nominal": lambda i, **kw: NominalAgent(i, **kw),
     "random": lambda i, **kw: RandomAgent(i, **kw),
