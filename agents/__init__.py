@@ -9,8 +9,9 @@ Make one by name with :func:`make_agent`:
                     ``proximity_static``)
 ``proximity``       nominal + closest-pair DCBF QP with the humans' velocity
                     + DCLF (our variant of "DCBF (D)", stronger than the paper's)
-``ours``            nominal + the QP in ``SafetyShield``'s default mode + DCLF
-                    (``cbf_gym.modes.DEFAULT_MODE``, ``docs/design.md``)
+``ours``            nominal + the QP of ``SafetyShield``'s default: mode
+                    ``cbf_gym.modes.DEFAULT_MODE`` with passive safety, + DCLF
+                    (``docs/design.md``, ``docs/safety.md``)
 ``blend``, ``all``  nominal + the QP in that shield mode
 ``dwa_apf``         DWA for the platform + APF for the arm (paper ref. 41)
 ``nominal``         eq. 7 alone, no safety
@@ -48,16 +49,11 @@ from cbf_gym.overrides import Overrides
 __all__ = ["Agent", "make_agent", "AGENT_NAMES"]
 
 
-def _ours(robot_index: int, **kw: Any) -> Agent:
-    agent = DCBFAgent(robot_index, mode=DEFAULT_MODE, **kw)
-    agent.name = "ours"
-    return agent
-
-
-def _ours_passive(robot_index: int, shield: ShieldConfig | None = None, **kw: Any) -> Agent:
+def _ours(robot_index: int, shield: ShieldConfig | None = None, **kw: Any) -> Agent:
+    # The product's shield: the default mode with passive safety (cbf_gym.shield.shield_config, docs/safety.md).
     shield = replace(shield or ShieldConfig(use_dclf=True), passive=True)
     agent = DCBFAgent(robot_index, mode=DEFAULT_MODE, shield=shield, **kw)
-    agent.name = "ours_passive"
+    agent.name = "ours"
     return agent
 
 
@@ -78,7 +74,6 @@ _FACTORIES: dict[str, Callable[..., Agent]] = {
     "paper_d": _paper_d,
     "proximity": lambda i, **kw: DCBFAgent(i, mode="proximity", **kw),
     "ours": _ours,
-    "ours_passive": _ours_passive,
     "blend": lambda i, **kw: DCBFAgent(i, mode="blend", **kw),
     "all": lambda i, **kw: DCBFAgent(i, mode="all", **kw),
     "predictive": lambda i, **kw: DCBFAgent(i, mode="predictive", **kw),
@@ -94,7 +89,7 @@ AGENT_NAMES = tuple(_FACTORIES) + ("sb3:<path>",)
 _DCBF_SECTIONS = ("shield", "nominal", "robot")
 #: The config sections (``cbf_gym.overrides.SECTIONS``) each agent is built from; the others do not concern it.
 _CONFIG_SECTIONS: dict[str, tuple[str, ...]] = {
-    **{name: _DCBF_SECTIONS for name in ("paper", "paper_d", "proximity", "ours", "ours_passive", "blend", "all")},
+    **{name: _DCBF_SECTIONS for name in ("paper", "paper_d", "proximity", "ours", "blend", "all")},
     "nominal": ("nominal", "robot"),
     "dwa_apf": ("dwa", "apf", "robot"),
 }

@@ -51,10 +51,16 @@ __all__ = ["Shield", "ShieldStep", "shield_config", "shield_report", "DEFAULT_MO
 
 
 def shield_config(mode: str | None = None, **config: Any) -> ShieldConfig:
-    """A :class:`ShieldConfig` for ``mode`` (default :data:`DEFAULT_MODE`) with overrides.
+    """The product's :class:`ShieldConfig` for ``mode`` (default :data:`DEFAULT_MODE`) with overrides.
 
-    Unknown modes and option names are ``ValueError``\\ s that list the known ones.
+    The shields built from it (``SafetyShield``, ``ParallelSafetyShield``, a
+    trained model's, ``train.py``'s) are passive by default (``passive=True``:
+    a robot point within D_min of a human never moves towards it, even when
+    the QP is relaxed; ``docs/safety.md``); ``passive=False`` gives the mode's
+    rows alone, as the paper's agents use them. Unknown modes and option names
+    are ``ValueError``\\ s that list the known ones.
     """
+    config.setdefault("passive", True)
     mode = DEFAULT_MODE if mode is None else mode
     if mode not in SHIELD_MODES:
         raise ValueError(f"unknown shield mode {mode!r}; known modes: {', '.join(SHIELD_MODES)}")
@@ -62,7 +68,7 @@ def shield_config(mode: str | None = None, **config: Any) -> ShieldConfig:
     unknown = sorted(set(config) - known)
     if unknown:
         raise ValueError(f"unknown shield option(s) {unknown}; known options: {sorted(known)}")
-    return replace(ShieldConfig(**config), mode=mode) if config else ShieldConfig(mode=mode)
+    return replace(ShieldConfig(**config), mode=mode)
 
 
 _NO_TRACK_LOSS = {"lost_tracks": 0, "unknown_humans": 0, "max_track_age": 0.0}

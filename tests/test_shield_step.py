@@ -22,7 +22,7 @@ from agents import make_agent
 from agents.base import Agent
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
 from cbf_gym.modes import MODES, SHIELD_MODES
-from cbf_gym.shield import Shield
+from cbf_gym.shield import Shield, shield_config
 from envs.faults import SensorFaults
 from envs.mobile_cbf_v0 import parallel_env
 from shields import ParallelSafetyShield, SafetyShield
@@ -126,7 +126,7 @@ class _Scripted(Agent):
     def __init__(self, robot_index: int = 0, shield: str | None = None) -> None:
         super().__init__(robot_index)
         self.rng = np.random.default_rng(7 + robot_index)
-        self.shield = Shield(ShieldConfig(mode=shield)) if shield else None
+        self.shield = Shield(shield_config(shield)) if shield else None
 
     def reset(self, seed: int | None = None) -> None:
         self.rng = np.random.default_rng(7 + self.robot_index)
