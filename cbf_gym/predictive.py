@@ -387,21 +387,11 @@ class PredictiveFilter:
         self._feasible: dict[int, bool] = {}  # whether the robot's last horizon held (guess "plan_evasive")
 
     # -- pieces ------------------------------------------------------------------------------------------
-    def _skeleton(self, state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray
-                  ) -> tuple[LinearConstraint | None, np.ndarray, np.ndarray, np.ndarray]:
-        """Today's one-step rows (``per_body_margin``) on the skeleton, as ``SafetyFilter`` builds them."""
-        from cbf_gym.safety_filter import N_OBJECTS, pair_geometry, with_margin
-        from cbf_gym.selection import select_rows
-
-        f, cfg = self.one_step, self.one_step.config
-        if not obstacles.size:
-            return None, np.zeros((0, 2), dtype=int), np.full(N_OBJECTS, np.inf), np.zeros(N_OBJECTS)
-        pairs = pair_geometry(state, obstacles, nu_ref, self.d_min, self.dt, cfg.k_max, compiled=f.compiled)
-        object_distance = pairs.distance.min(axis=1)
-        if obstacles.has_margin:
-            pairs = with_margin(pairs, obstacles, self.d_min, self.dt, cfg.k_max, compiled=f.compiled)
-        rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg, compiled=f.compiled)
-        return f._barrier(pairs, rows, state), rows, object_distance, pairs.k.max(axis=1)
+    def _skeleton(self, state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray):
+        """Today's one-step rows (``per_body_margin``, and the passive rows) on the skeleton: the one-step
+        filter's own :meth:`~cbf_gym.safety_filter.SafetyFilter.constraints`."""
+        c = self.one_step.constraints(state, obstacles, nu_ref)
+        return c.barrier, c.hard, c.rows, c.object_distance, c.k_bar
 
     def _evasive(self, state: RobotState, prediction: HumanPrediction, nu_ref: np.ndarray, robot_index: int
                  ) -> np.ndarray:
@@ -466,8 +456,9 @@ class PredictiveFilter:
         reference = nu_ref
         if p.formulation == "evasive" and not stop:
             reference = self._evasive(state, prediction, nu_ref, robot_index)
-        skeleton, rows, object_distance, k_bar = (self._skeleton(state, obstacles, reference) if p.skeleton_rows
-                                                  else (None, np.zeros((0, 2), int), np.full(4, np.inf), np.zeros(4)))
+        skeleton, hard, rows, object_distance, k_bar = (
+            self._skeleton(state, obstacles, reference) if p.skeleton_rows
+            else (None, None, np.zeros((0, 2), int), np.full(4, np.inf), np.zeros(4)))
         dclf = self.one_step._dclf(state, target)
         nb = self._nb
         if p.formulation == "evasive":
@@ -516,6 +507,9 @@ class PredictiveFilter:
                 lyap = LinearConstraint.trusted(lyap.G[:, cols], lyap.h)
             width = cols.size
         barrier = LinearConstraint.trusted(G, h) if G.shape[0] else None
+        if hard is not None:  # passive rows: on the applied step, never relaxed
+            G_hard = np.pad(hard.G, ((0, 0), (0, n_nu * nb - n_nu))) if width != n_nu else hard.G
+            hard = LinearConstraint.trusted(G_hard[:, self._cols] if width != n_nu else G_hard, hard.h)
         if stop:
             x = np.minimum(np.maximum(np.zeros(width), lo_x), hi_x)
             residual = h - G @ x
@@ -524,7 +518,7 @@ class PredictiveFilter:
                           "stop")
         else:
             qp = solve_safety_qp(ref_x, w_x, lo_x, hi_x, barrier, lyap, beta=cfg.beta, relax_weight=cfg.relax_weight,
-                                 solver=cfg.solver, active_tol=cfg.active_tol, check=False)
+                                 solver=cfg.solver, active_tol=cfg.active_tol, check=False, hard=hard)
             if p.hold_arm_when_relaxed and qp.status == "relaxed":
                 # no admissible plan: keep the arm still (0 is inside its bounds) and let the platform evade
                 arm = np.zeros(width, dtype=bool)
@@ -533,7 +527,7 @@ class PredictiveFilter:
                     arm[n_nu:] = np.tile(np.arange(n_nu) >= 4, nb - 1)
                 held = solve_safety_qp(ref_x, w_x, np.where(arm, 0.0, lo_x), np.where(arm, 0.0, hi_x), barrier, lyap,
                                        beta=cfg.beta, relax_weight=cfg.relax_weight, solver=cfg.solver,
-                                       active_tol=cfg.active_tol, check=False)
+                                       active_tol=cfg.active_tol, check=False, hard=hard)
                 if held.status != "failed":
                     qp = held
         x = qp.action

@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -165,6 +166,19 @@ def resolve_d_min(config: ShieldConfig, world: WorldConfig) -> float:
     return float(world.d_min)
 
 
+class StepConstraints(NamedTuple):
+    """The rows of one step (:meth:`SafetyFilter.constraints`): ``pairs`` (None without obstacles), the DCBF
+    ``rows`` (R, 2) and their ``barrier``, the never-relaxed passive rows ``hard``, ``object_distance`` (4,)
+    and ``k_bar`` (4,)."""
+
+    pairs: PairGeometry | None
+    rows: np.ndarray
+    barrier: LinearConstraint | None
+    hard: LinearConstraint | None
+    object_distance: np.ndarray
+    k_bar: np.ndarray
+
+
 class SafetyFilter:
     """Project a reference action through the DCBF QP of one robot (eq. 11).
 
@@ -255,8 +269,7 @@ class SafetyFilter:
         r"""Passive-safety rows (``ShieldConfig.passive``), never relaxed: for every (object, human segment) pair
         closer than :math:`D_{min}`, with :math:`n` its unit normal (human to robot),
 
-        .. math:: -n^T J_k 
-u \le 0 \quad 	ext{for every keypoint } k 	ext{ of the object}
+        .. math:: -n^T J_k \nu \le 0 \quad \text{for every keypoint } k \text{ of the object}
 
         (the platform's 4 corners; a link's 2 ends). A rigid body's velocity is affine in the point, so its
         component along a fixed :math:`n` is largest at a vertex of the body's hull: no point of the object
@@ -284,6 +297,26 @@ u \le 0 \quad 	ext{for every keypoint } k 	ext{ of the object}
             return None
         return GoalLyapunov(d_g, error / d_g, state.ee_position_jacobian, self.config.alpha).constraint(self.dt)
 
+    def constraints(self, state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray) -> StepConstraints:
+        """The rows of one step: pair geometry, the mode's DCBF rows and the passive rows (:class:`StepConstraints`).
+
+        The one place they are built: :meth:`__call__` solves with them, and the predictive shield
+        (:class:`cbf_gym.predictive.PredictiveFilter`) puts them on its applied step.
+        """
+        cfg = self.config
+        if not obstacles.size:
+            return StepConstraints(None, np.zeros((0, 2), dtype=int), None, None, np.full(N_OBJECTS, np.inf),
+                                   np.zeros(N_OBJECTS))
+        compiled = self.compiled
+        pairs = pair_geometry(state, obstacles, nu_ref, self.d_min, self.dt, cfg.k_max, compiled=compiled)
+        object_distance = pairs.distance.min(axis=1)  # the segment model, before any lost-track margin
+        if obstacles.has_margin:
+            pairs = with_margin(pairs, obstacles, self.d_min, self.dt, cfg.k_max, compiled=compiled)
+        rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg, compiled=compiled)
+        barrier = self._barrier(pairs, rows, state, obstacles)
+        hard = self._passive(pairs, obstacles, state) if cfg.passive else None
+        return StepConstraints(pairs, rows, barrier, hard, object_distance, pairs.k.max(axis=1))
+
     # -- the step ---------------------------------------------------------
     def __call__(self, state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray,
                  target: np.ndarray | None = None) -> FilterResult:
@@ -300,21 +333,8 @@ u \le 0 \quad 	ext{for every keypoint } k 	ext{ of the object}
         if not np.isfinite(nu_ref).all():
             raise ValueError(f"nu_ref contains NaN or inf: {nu_ref}")
         cfg = self.config
-        if obstacles.size:
-            compiled = self.compiled
-            pairs = pair_geometry(state, obstacles, nu_ref, self.d_min, self.dt, cfg.k_max, compiled=compiled)
-            object_distance = pairs.distance.min(axis=1)  # the segment model, before any lost-track margin
-            if obstacles.has_margin:
-                pairs = with_margin(pairs, obstacles, self.d_min, self.dt, cfg.k_max, compiled=compiled)
-            rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg, compiled=compiled)
-            barrier = self._barrier(pairs, rows, state, obstacles)
-            k_bar = pairs.k.max(axis=1)
-        else:
-            rows, barrier, pairs = np.zeros((0, 2), dtype=int), None, None
-            object_distance = np.full(N_OBJECTS, np.inf)
-            k_bar = np.zeros(N_OBJECTS)
+        pairs, rows, barrier, hard, object_distance, k_bar = self.constraints(state, obstacles, nu_ref)
         lower, upper = action_bounds(state.q[3:], self.dt, self.robot)
-        hard = self._passive(pairs, obstacles, state) if cfg.passive and obstacles.size else None
         result = solve_safety_qp(nu_ref, self.weights, lower, upper, barrier, self._dclf(state, target),
                                  beta=cfg.beta, relax_weight=cfg.relax_weight, solver=cfg.solver,
                                  active_tol=cfg.active_tol, check=False,  # every argument was built or checked here
