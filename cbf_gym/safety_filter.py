@@ -57,6 +57,7 @@ _SEG_A3, _SEG_B3 = _SEG_A[:, None], _SEG_B[:, None]  # keypoints[_SEG_A3] is (7,
 _OBJECT_MEMBERS = OBJECT_SEGMENTS  # (4, 4) robot segments of each object, padded with the first
 _OBJECT_ROWS = np.arange(N_OBJECTS)[:, None]
 # Keypoints spanning each object (the platform's 4 corners; a link's 2 ends, repeated): the passive rows' vertices.
+_PLATFORM = 0  # object 0, the platform outline (cbf_gym.kinematics.OBJECT_NAMES)
 _OBJECT_KEYPOINTS = np.array([np.resize(np.unique(SEGMENT_ENDPOINTS[OBJECT_SEGMENTS[o]]), 4) for o in range(N_OBJECTS)])
 
 
@@ -271,7 +272,8 @@ class SafetyFilter:
 
         .. math:: -n^T J_k \nu \le 0 \quad \text{for every keypoint } k \text{ of the object}
 
-        (the platform's 4 corners; a link's 2 ends). A rigid body's velocity is affine in the point, so its
+        (the platform's 4 corners, with :math:`n` in the floor plane; a link's 2 ends). A rigid body's
+        velocity is affine in the point, so its
         component along a fixed :math:`n` is largest at a vertex of the body's hull: no point of the object
         (the platform box at any height, the arm's base on it, any point of a link's segment) then moves
         towards the human, not only the closest point of the segment model. The safe stop meets these rows,
@@ -283,7 +285,19 @@ class SafetyFilter:
             return None
         i, n = np.nonzero(close)
         keypoints = _OBJECT_KEYPOINTS[i]  # (R, 4) keypoints of each pair's object (links padded with an end)
-        normal = pairs.normal[i, n]
+        normal = pairs.normal[i, n].copy()
+        # The platform is a box from the floor to its top (and the arm's base above it), moving in the plane,
+        # while its segments sit at half height: a hand above an edge gives a nearly vertical normal that no
+        # planar motion can violate. Its rows take the normal's direction in the floor plane instead.
+        flat = i == _PLATFORM
+        horizontal = np.hypot(normal[flat, 0], normal[flat, 1])
+        keep = ~flat
+        keep[flat] = horizontal > 1e-6  # straight above the segment: no horizontal direction to keep
+        normal[flat, 2] = 0.0
+        normal[flat, :2] /= np.maximum(horizontal, 1e-12)[:, None]
+        keypoints, normal = keypoints[keep], normal[keep]
+        if not normal.shape[0]:
+            return None
         jac = state.keypoint_jacobians[keypoints]  # (R, 4, 3, 11)
         G = -np.einsum("ri,rkij->rkj", normal, jac).reshape(-1, jac.shape[-1])
         return LinearConstraint.trusted(G, np.zeros(G.shape[0]))
