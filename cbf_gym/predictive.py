@@ -94,6 +94,10 @@ class PredictiveResult(FilterResult):
     horizon_slack: float = 0.0  # largest slack of a horizon row (m)
     protective_stop: bool = False  # a track was lost longer than the timeout: the safe stop
     plan: np.ndarray | None = field(default=None, repr=False)  # (B, 11) the blocks' actions
+    # What the horizon saw, for drawing (envs/overlays.py): the humans' predicted axes (H, T + 1, 3) and the
+    # platform centre along the plan (T + 1, 3), both at the look-ahead times 0, dt, ..., T dt (linearised).
+    human_paths: np.ndarray | None = field(default=None, repr=False)
+    robot_path: np.ndarray | None = field(default=None, repr=False)
 
 
 # -- geometry ---------------------------------------------------------------------------------------------
@@ -555,7 +559,22 @@ class PredictiveFilter:
                               solver=qp.solver)
         weighted = self.weights * (action - nu_ref)
         correction = math.sqrt(weighted.dot(weighted))
+        plan = self._plans[robot_index] if planned else None
+        human_paths, robot_path = self._paths(state, prediction, plan if plan is not None else action[None])
         return PredictiveResult(action, nu_ref, applied_qp, rows, object_distance, k_bar, correction,
                                 intervened=correction > 1e-6 or stop, time=time.perf_counter() - start,
                                 horizon_status=horizon_status, horizon_rows=int(h_h.size), horizon_slack=horizon_slack,
-                                protective_stop=stop, plan=self._plans[robot_index] if planned else None)
+                                protective_stop=stop, plan=plan, human_paths=human_paths, robot_path=robot_path)
+
+    def _paths(self, state: RobotState, prediction: HumanPrediction, plan: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """The humans' predicted axes and the platform centre along ``plan`` (blocks of actions), for drawing."""
+        steps = np.repeat(np.arange(plan.shape[0]), self.predictive.blocks[:plan.shape[0]])  # block of each step
+        times = self.dt * np.arange(steps.size + 1)
+        axes, _ = prediction.at(times)  # (T + 1, H, 2)
+        height = np.broadcast_to(0.5 * prediction.top, (times.size, prediction.size))[..., None]
+        human_paths = np.concatenate([axes, height], axis=-1).transpose(1, 0, 2)
+        centre_jac = state.keypoint_jacobians[:4].mean(axis=0)  # the platform centre's velocity map (3, 11)
+        moves = (plan[steps] @ centre_jac.T) * self.dt  # (T, 3)
+        robot_path = state.keypoints[:4].mean(axis=0) + np.concatenate([np.zeros((1, 3)), np.cumsum(moves, axis=0)])
+        return human_paths, robot_path

@@ -181,8 +181,9 @@ def shield_overlay(result: Any, name: str, d_min: float, config: OverlayConfig =
     status_line = (f"{name}: {qp.status}  |W dnu| {result.correction:.2f}  rows {n_active}/{int(qp.n_rows)} "
                    f"active  d {result.min_distance:.2f} m", STATUS_COLORS.get(qp.status, TEXT))
     pairs = getattr(result, "pairs", None)
+    horizon = _horizon_lines(result)
     if pairs is None or not len(rows):
-        return Overlay(text=(status_line,))
+        return Overlay(horizon, text=(status_line,))
     i, n = rows[:, 0], rows[:, 1]
     p, q, k, d = pairs.p[i, n], pairs.q[i, n], pairs.k[i, n], pairs.distance[i, n]
     is_active = active if active.shape == (len(rows),) else np.zeros(len(rows), dtype=bool)
@@ -193,7 +194,15 @@ def shield_overlay(result: Any, name: str, d_min: float, config: OverlayConfig =
     closest = int(np.argmin(d))
     ring = Polyline(_ring(q[closest], d_min, config.ring_segments), STATUS_COLORS["failed"] if d[closest] < d_min
                     else RING, 1, closed=True)
-    return Overlay(lines + (ring,), markers, (), (status_line,))
+    return Overlay(horizon + lines + (ring,), markers, (), (status_line,))
+
+
+def _horizon_lines(result: Any) -> tuple[Polyline, ...]:
+    """The predictive mode's horizon (``PredictiveResult.human_paths``, ``robot_path``): the humans' predicted
+    axes and the platform centre along the plan; nothing for the one-step modes."""
+    humans, robot = getattr(result, "human_paths", None), getattr(result, "robot_path", None)
+    lines = tuple(Polyline(path, PREDICTED_HUMAN, 1) for path in (humans if humans is not None else ()))
+    return lines + ((Polyline(robot, PLANNED_ROBOT, 2),) if robot is not None and len(robot) > 1 else ())
 
 
 def contact_overlay(contact: Any, name: str) -> Overlay:
