@@ -7,7 +7,9 @@ humans (keypoints, velocities, ages). On those steps, in interleaved passes
 predictors reset at its first step):
 
 - ``one_step``: :class:`~cbf_gym.safety_filter.SafetyFilter` in
-  ``per_body_margin`` mode with the DCLF row (the ``ours`` agent's filter);
+  ``per_body_margin`` mode with the DCLF row, without passive rows;
+- ``one_step_passive``: the same with passive rows (``ShieldConfig.passive``:
+  the ``ours`` agent's filter and the product's default);
 - ``predictive``: :class:`~cbf_gym.predictive.PredictiveFilter` (default
   config: the horizon QP);
 - ``evasive``: the same with ``formulation="evasive"``.
@@ -93,7 +95,9 @@ def main() -> None:
             return filt(s.state, s.obstacles, s.nu_ref, s.target, s.humans, s.robot_index)
         return call
 
-    methods = {"one_step": lambda s: one(s.state, s.obstacles, s.nu_ref, s.target)}
+    passive = SafetyFilter(replace(shield, passive=True))  # the product's default (shield_config)
+    methods = {"one_step": lambda s: one(s.state, s.obstacles, s.nu_ref, s.target),
+               "one_step_passive": lambda s: passive(s.state, s.obstacles, s.nu_ref, s.target)}
     methods.update({name: predictive_call(f) for name, f in filters.items()})
     times = interleaved(methods, items, passes)
     stats = {name: summary(t) for name, t in times.items()}
