@@ -21,7 +21,6 @@ from __future__ import annotations
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from cbf_gym.shield import DEFAULT_MODE, Shield, shield_config, shield_report

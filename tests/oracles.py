@@ -78,3 +78,26 @@ def grid_distance_sq(a, b, c, d, n: int = 101, refine: int = 4) -> np.ndarray:
             pts = 21
         out[sl] = best
     return out
+
+
+def scipy_distance_sq(a, b, c, d, target: float, tol: float) -> float:
+    """Program (16) solved by L-BFGS-B on [0, 1]^2 (a general solver): the smallest squared distance found.
+
+    Starts from the centre, then the corners, stopping once within ``tol`` of ``target`` (more starts only
+    if one stalls on a flat, near-parallel valley).
+    """
+    from scipy.optimize import minimize
+
+    u, v, r = b - a, d - c, a - c
+
+    def f(x):
+        g = r + x[0] * u - x[1] * v
+        return g @ g, np.array([2.0 * u @ g, -2.0 * v @ g])
+
+    best = np.inf
+    for x0 in ((0.5, 0.5), (0.0, 1.0), (1.0, 0.0), (0.0, 0.0), (1.0, 1.0)):
+        best = min(best, minimize(f, x0, jac=True, method="L-BFGS-B", bounds=[(0, 1), (0, 1)],
+                                  options={"ftol": 1e-15, "gtol": 1e-13, "maxiter": 500}).fun)
+        if best - target <= tol:
+            break
+    return float(best)

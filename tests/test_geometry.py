@@ -15,9 +15,9 @@ import pybullet
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-from scipy.optimize import minimize
 
 from cbf_gym.geometry import PARALLEL_SIN_SQ, SegmentDistance, segment_distance
+from oracles import scipy_distance_sq
 
 KINDS = ("generic", "a_point", "c_point", "both_points", "parallel", "antiparallel", "collinear",
          "near_parallel", "crossing", "identical", "shared_endpoint")
@@ -123,19 +123,7 @@ def test_agrees_with_scipy_on_program_16(pairs):
     f_ours = objective(a, b, c, d, res.s, res.t)
     scale = problem_scale(a, b, c, d)
     for i in range(a.shape[0]):
-        u, v, r = b[i] - a[i], d[i] - c[i], a[i] - c[i]
-
-        def f(x, u=u, v=v, r=r):
-            g = r + x[0] * u - x[1] * v
-            return g @ g, np.array([2.0 * u @ g, -2.0 * v @ g])
-
-        best = np.inf
-        for x0 in ((0.5, 0.5), (0.0, 1.0), (1.0, 0.0), (0.0, 0.0), (1.0, 1.0)):
-            sol = minimize(f, x0, jac=True, method="L-BFGS-B", bounds=[(0, 1), (0, 1)],
-                           options={"ftol": 1e-15, "gtol": 1e-13, "maxiter": 500})
-            best = min(best, sol.fun)
-            if best - f_ours[i] <= 1e-8 * scale[i] ** 2:
-                break
+        best = scipy_distance_sq(a[i], b[i], c[i], d[i], f_ours[i], 1e-8 * scale[i] ** 2)
         # The closed form is never worse than the solver, and the solver reaches it.
         assert f_ours[i] <= best + 1e-12 * scale[i] ** 2
         assert best - f_ours[i] <= 1e-8 * scale[i] ** 2

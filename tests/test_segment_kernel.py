@@ -19,11 +19,10 @@ import textwrap
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize
 
 from cbf_gym import _segment_kernel as sk
 from cbf_gym import geometry
-from oracles import exact_distances, grid_distance_sq
+from oracles import exact_distances, grid_distance_sq, scipy_distance_sq
 from test_geometry import KINDS, problem_scale, random_pairs
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -86,18 +85,7 @@ def test_agrees_with_scipy(pairs):
     got, _, _ = sk.segment_distances(a, b, c, d)
     scale = problem_scale(a, b, c, d)
     for i in range(a.shape[0]):
-        u, v, r = b[i] - a[i], d[i] - c[i], a[i] - c[i]
-
-        def f(x, u=u, v=v, r=r):
-            g = r + x[0] * u - x[1] * v
-            return g @ g, np.array([2.0 * u @ g, -2.0 * v @ g])
-
-        best = np.inf
-        for x0 in ((0.5, 0.5), (0.0, 1.0), (1.0, 0.0), (0.0, 0.0), (1.0, 1.0)):  # more starts if one stalls
-            best = min(best, minimize(f, x0, jac=True, method="L-BFGS-B", bounds=[(0, 1), (0, 1)],
-                                      options={"ftol": 1e-15, "gtol": 1e-13, "maxiter": 500}).fun)
-            if best - got[i] ** 2 <= 1e-8 * scale[i] ** 2:
-                break
+        best = scipy_distance_sq(a[i], b[i], c[i], d[i], got[i] ** 2, 1e-8 * scale[i] ** 2)
         assert got[i] ** 2 <= best + 1e-12 * scale[i] ** 2
         assert best - got[i] ** 2 <= 1e-8 * scale[i] ** 2
 
