@@ -143,6 +143,7 @@ class Shield:
                  world: WorldConfig | None = None, *, compiled: bool = True) -> None:
         self.config = config or shield_config()
         self.compiled = bool(compiled)
+        self._horizon = shield_mode(self.config.mode).horizon  # the predictive mode: a stateful, predicting filter
         self.tracked = TrackedWorld(self.config.lost_track_speed, self.config.lost_track_reach)
         self._robot, self._world = robot, world
         self.filter: SafetyFilter | None = None
@@ -157,7 +158,7 @@ class Shield:
     def reset(self) -> None:
         """Start an episode: forget every track (and, in the predictive mode, the humans' estimates and plans)."""
         self.tracked.reset()
-        if self.filter is not None and hasattr(self.filter, "predictor"):
+        if self.filter is not None and self._horizon:
             self.filter.reset()
 
     # -- world parameters -------------------------------------------------------
@@ -207,7 +208,7 @@ class Shield:
         cfg = self.config
         obstacles = view.obstacles(robot_index, include_robots=cfg.include_other_robots,
                                    lost_track_speed=cfg.lost_track_speed)
-        if hasattr(filt, "predictor"):  # the predictive mode: the humans as tracked, and which robot plans
+        if self._horizon:  # the predictive mode: the humans as tracked, and which robot plans
             result = filt(view.robots[robot_index], obstacles, nu_ref, view.targets[robot_index],
                           (view.time, view.human_keypoints, view.human_velocity, view.age), robot_index)
         else:
