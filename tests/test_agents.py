@@ -10,7 +10,7 @@ import pytest
 from agents import AGENT_NAMES, make_agent
 from cbf_gym.scenarios import SCENARIO_NAMES
 from evaluate import main as evaluate_main
-from evaluate import parse_seeds, run_episode
+from cbf_gym.rollout import parse_seeds, run_episode
 
 CLASSICAL = [name for name in AGENT_NAMES if not name.startswith("sb3")]
 

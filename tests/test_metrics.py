@@ -10,7 +10,7 @@ from cbf_gym.config import RobotConfig, WorldConfig
 from cbf_gym.metrics import ContactConfig, aggregate, contact_metrics, episode_metrics
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 from envs.mobile_cbf_v0 import parallel_env
-from evaluate import run_episode
+from cbf_gym.rollout import run_episode
 
 
 class ConstantAgent(Agent):

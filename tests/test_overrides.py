@@ -124,7 +124,7 @@ def test_evaluate_rejects_a_bad_override(capsys):
 
 
 def test_a_world_override_reaches_the_episode():
-    from evaluate import run_episode
+    from cbf_gym.rollout import run_episode
 
     rows = run_episode("nominal", "paper", 0, max_steps=2, overrides=parse_overrides(["world.dt=0.05"]))["rows"]
     assert rows[0]["overrides"] == {"world.dt": 0.05}
@@ -133,13 +133,14 @@ def test_a_world_override_reaches_the_episode():
 
 def test_train_parses_the_overrides_into_its_world_shield_and_record():
     import train
+    from cbf_gym.rl.config import env_kwargs, overrides, world_config
 
     args = train.parse_args(["--max-steps", "50", "--preset", "paper-fit", "--set", "world.max_steps=60",
                              "--set", "shield.gamma=0.4", "--out", "/tmp/unused"])
-    world = train.world_config(args)
+    world = world_config(args)
     assert world.max_steps == 60 and world.dt == 0.2  # --set wins over the flag
-    assert train.env_kwargs(args)["robot_config"].wheel_radius == 0.2
-    assert train.overrides(args).section("shield") == {"gamma": 0.4}
-    assert train.overrides(args).record()["preset"] == "paper-fit"
+    assert env_kwargs(args)["robot_config"].wheel_radius == 0.2
+    assert overrides(args).section("shield") == {"gamma": 0.4}
+    assert overrides(args).record()["preset"] == "paper-fit"
     with pytest.raises(SystemExit):
         train.parse_args(["--set", "shield.nosuch=1"])

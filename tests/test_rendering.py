@@ -190,7 +190,8 @@ def test_overlay_geometry_is_checked():
 
 
 def test_evaluate_video_frames_show_the_shield(tmp_path):
-    from evaluate import VideoOptions, evaluate, run_episode
+    from cbf_gym.rollout import VideoOptions, run_episode
+    from evaluate import evaluate
 
     opts = VideoOptions(camera="top", size=(64, 48))
     out = run_episode("ours", "paper", 0, max_steps=4, video=opts)

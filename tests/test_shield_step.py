@@ -79,7 +79,7 @@ def test_every_committed_model_runs_through_heavy_dropout(name):
 
 
 def test_residual_wrapper_with_threat_features_runs_through_heavy_dropout():
-    from train import ResidualNominal
+    from cbf_gym.rl.wrappers import ResidualNominal
 
     base = gym.make("MobileCBF-v0", co_agent="paper", scenario="dense", world_config=WorldConfig(max_steps=20))
     base.unwrapped.parallel = SensorFaults(base.unwrapped.parallel, **FAULTS)

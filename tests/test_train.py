@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import argparse
+import functools
 import json
 
 import numpy as np
@@ -11,12 +11,16 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 import train  # noqa: E402
+from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+
 from agents import make_agent  # noqa: E402
+from cbf_gym.rl.callbacks import HumanCurriculum  # noqa: E402
+from cbf_gym.rl.vec_env import SharedPolicyVecEnv  # noqa: E402
+from cbf_gym.rollout import run_episode  # noqa: E402
 from cbf_gym.config import WorldConfig  # noqa: E402
 from cbf_gym.qp import QP_STATUSES, check_solution  # noqa: E402
 from cbf_gym.safety_filter import SafetyFilter  # noqa: E402
 from cbf_gym.scenarios import RobotSpec, Scenario, paper_scenario  # noqa: E402
-from evaluate import run_episode  # noqa: E402
 
 TINY = ["--timesteps", "64", "--n-steps", "32", "--batch-size", "32", "--learning-starts", "16", "--net", "16",
         "--max-steps", "20", "--n-envs", "1", "--eval-freq", "0", "--no-progress"]
@@ -28,7 +32,7 @@ def _train(tmp_path, *flags: str, callbacks=None) -> tuple[dict, str]:
     return config, out
 
 
-class InfoRecorder(train.BaseCallback):
+class InfoRecorder(BaseCallback):
     """Every training step's info (of every VecEnv slot)."""
 
     def __init__(self) -> None:
@@ -130,11 +134,11 @@ def _one_robot_at_its_target() -> Scenario:
 
 def test_shared_policy_vec_env_meets_sb3_expectations():
     """Shapes, dones, terminal observations, black death and the second ``done`` that closes it."""
-    args = argparse.Namespace(scenario=_one_robot_at_its_target(), max_steps=5, shield="none",
-                              intervention_penalty=0.0, residual=0.0, **{f"reward_{k}": v for k, v in
-                                                           vars(WorldConfig().reward).items()},
-                              goal_tolerance=WorldConfig().goal_tolerance)
-    venv = train.SharedPolicyVecEnv(args, 2, [0])
+    from envs.mobile_cbf_v0 import parallel_env
+
+    scenario = _one_robot_at_its_target()
+    make = functools.partial(parallel_env, scenario=scenario, world_config=WorldConfig(max_steps=5))
+    venv = SharedPolicyVecEnv([make, make])
     assert venv.num_envs == 4 and venv.action_space.shape == (11,)
     venv.seed(3)
     obs = venv.reset()
@@ -295,7 +299,7 @@ def test_checkpoints_load_like_a_finished_model(tmp_path):
     """A run stopped after a checkpoint leaves model, statistics and config that evaluate.py can use."""
     seen = []
 
-    class AfterCheckpoint(train.BaseCallback):
+    class AfterCheckpoint(BaseCallback):
         def _on_step(self) -> bool:
             path = tmp_path / "run" / "config.json"
             if self.model.num_timesteps == 48 and path.is_file():
@@ -383,7 +387,7 @@ def test_bad_sac_entropy_coefficient_fails_at_once(capsys, value):
     assert "--sac-ent-coef" in capsys.readouterr().err
 
 
-class HumanCounter(train.BaseCallback):
+class HumanCounter(BaseCallback):
     """At every step, the curriculum's cap and the number of humans in each training world."""
 
     def __init__(self) -> None:
@@ -392,9 +396,9 @@ class HumanCounter(train.BaseCallback):
 
     def _on_step(self) -> bool:
         env = self.training_env.venv if hasattr(self.training_env, "venv") else self.training_env
-        worlds = (env.get_attr("world") if isinstance(env, train.SharedPolicyVecEnv)
+        worlds = (env.get_attr("world") if isinstance(env, SharedPolicyVecEnv)
                   else [p.world for p in env.get_attr("parallel")])
-        caps = (env.get_attr("human_cap") if isinstance(env, train.SharedPolicyVecEnv)
+        caps = (env.get_attr("human_cap") if isinstance(env, SharedPolicyVecEnv)
                 else [p.human_cap for p in env.get_attr("parallel")])
         for world, cap in zip(worlds, caps):
             self.seen.append((self.model.num_timesteps, cap, len(world.scenario.humans)))
@@ -406,14 +410,14 @@ def test_human_curriculum_caps_the_training_humans(tmp_path, flags):
     counter = HumanCounter()
     _train(tmp_path, "--algo", "ppo", "--shield", "none", "--co-agent", "none", "--human-curriculum", "20,52",
            "--obs-stats-steps", "40", "--timesteps", "96", "--max-steps", "3", *flags, callbacks=[counter])
-    curriculum = train.HumanCurriculum(20, 52)
+    curriculum = HumanCurriculum(20, 52)
     for t, cap, humans in counter.seen:
         assert cap == curriculum.cap_at(t)
         if cap is not None:  # caps only grow, so a world reset under an earlier cap has no more humans
             assert humans <= cap
     assert counter.seen[0][1] == 0 and counter.seen[0][2] == 0  # no humans at first
     assert {cap for _, cap, _ in counter.seen} == {0, *range(1, 9), None}  # every stage, in one run
-    assert [train.HumanCurriculum(10, 90).cap_at(t) for t in (0, 9, 10, 19, 20, 79, 80, 89, 90)] == \
+    assert [HumanCurriculum(10, 90).cap_at(t) for t in (0, 9, 10, 19, 20, 79, 80, 89, 90)] == \
         [0, 0, 1, 1, 2, 7, 8, 8, None]
 
 
@@ -441,7 +445,7 @@ def test_curriculum_fits_fixed_observation_statistics_on_the_whole_distribution(
     assert all(float(line.split(",")[1]) <= 20 for line in lines)  # no fitting episode in the monitor
 
 
-class ObservationRecorder(train.BaseCallback):
+class ObservationRecorder(BaseCallback):
     """Every observation the policy got, and the number of humans in each training world."""
 
     def __init__(self) -> None:
@@ -452,7 +456,7 @@ class ObservationRecorder(train.BaseCallback):
     def _on_step(self) -> bool:
         self.obs.append(np.array(self.locals["new_obs"]))
         env = self.training_env.venv if hasattr(self.training_env, "venv") else self.training_env
-        worlds = (env.get_attr("world") if isinstance(env, train.SharedPolicyVecEnv)
+        worlds = (env.get_attr("world") if isinstance(env, SharedPolicyVecEnv)
                   else [p.world for p in env.get_attr("parallel")])
         self.humans.extend(len(w.scenario.humans) for w in worlds)
         return True

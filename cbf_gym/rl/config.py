@@ -1,0 +1,196 @@
+"""The run config, ``config.json``: written by ``train.py``, read by :class:`agents.sb3_agent.SB3Agent`.
+
+One owner of the format. A run's record holds every training flag (``--kebab-case`` as ``snake_case``),
+the ``--set`` / ``--preset`` overrides (``preset``, ``overrides``) and :func:`run_record`'s extras
+(``env_steps``, ``wall_time_s``, ``steps_per_second``, ``checkpoint``, ``observation_shape``, ``action``,
+``obs_norm``, ``versions``, ``shield_audit``, ``final_eval``). What an agent needs to act as it was
+trained is :class:`PolicySpec`. Also here: the checks on the training flags (:func:`check_args`) and the
+configs every training env is built from (:func:`world_config`, :func:`env_kwargs`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from cbf_gym.config import SHIELD_MODES, RewardConfig, WorldConfig
+from cbf_gym.overrides import Overrides, parse_overrides
+from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
+
+__all__ = ["CONFIG_FILE", "ALGOS", "SHIELDS", "PolicySpec", "read_run_config", "write_run_config", "run_record",
+           "check_args", "overrides", "world_config", "env_kwargs", "train_seeds", "eval_seeds",
+           "fixed_observation_statistics"]
+
+CONFIG_FILE = "config.json"
+ALGOS = ("ppo", "sac")
+SHIELDS = ("none",) + SHIELD_MODES
+
+
+@dataclass(frozen=True)
+class PolicySpec:
+    """What a saved policy needs at evaluation to act as it was trained (the keys of the run config)."""
+
+    algo: str = "ppo"
+    shield: str = "none"  # the mode it was trained through; "none": unshielded
+    obs_norm: str | None = None  # file of the observation statistics beside the model; None: raw observations
+    observe_humans: bool = True  # False: trained (and so evaluated) blind to the humans
+    residual: float = 0.0  # > 0: the policy corrects the nominal controller by this x its action x limits
+    residual_fade: float = 0.0  # the correction fades to 0 within this distance of the target (m); older runs: 0
+    threat_features: bool = False  # the residual's observation carries the shield's closest obstacles
+
+    @classmethod
+    def from_record(cls, record: dict[str, Any]) -> PolicySpec:
+        return cls(**{f.name: record[f.name] for f in fields(cls) if record.get(f.name) is not None})
+
+
+def read_run_config(model: str | Path) -> dict[str, Any]:
+    """The record beside ``model`` (``<model>.json``, else ``config.json`` in its folder; ``{}`` without)."""
+    model = Path(model)
+    for candidate in (model.with_suffix(".json"), model.parent / CONFIG_FILE):
+        if candidate.is_file():
+            try:
+                return json.loads(candidate.read_text())
+            except ValueError as exc:
+                raise ValueError(f"{candidate} (the config of {model}) is not valid JSON: {exc}") from None
+    return {}
+
+
+def write_run_config(folder: str | Path, record: dict[str, Any]) -> Path:
+    path = Path(folder) / CONFIG_FILE
+    path.write_text(json.dumps(record, indent=1))
+    return path
+
+
+def run_record(args, *, env_steps: int, wall: float, observation_shape: tuple[int, ...], obs_norm: str | None,
+               checkpoint: bool = False, shield_audit: dict | None = None, final_eval: dict | None = None) -> dict:
+    """The run config of a training run with flags ``args`` (an ``argparse.Namespace``)."""
+    import stable_baselines3
+    import torch
+
+    action = (f"residual: nominal + {args.residual} x min(1, d_goal / {args.residual_fade} m) x [-1, 1] x limits"
+              if args.residual else "normalised to [-1, 1]")
+    record = {**vars(args), **overrides(args).record(), "env_steps": int(env_steps), "wall_time_s": round(wall, 1),
+              "steps_per_second": round(env_steps / max(wall, 1e-9), 1), "checkpoint": checkpoint,
+              "observation_shape": list(observation_shape), "action": action, "obs_norm": obs_norm,
+              "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__}}
+    if shield_audit is not None:
+        record["shield_audit"] = shield_audit
+    if final_eval is not None:
+        record["final_eval"] = {**final_eval, "seeds": eval_seeds(args)}
+    return record
+
+
+# ---------------------------------------------------------------------------------------------- the flags
+def _is_positive(text: str) -> bool:
+    try:
+        return math.isfinite(float(text)) and float(text) > 0
+    except ValueError:
+        return False
+
+
+def check_args(args):
+    """Check ``train.py``'s flags; normalise ``init_model`` (a file), ``human_curriculum`` (a (start, end)
+    pair) and ``out``. Raises ``ValueError`` with the message for the user."""
+    parse_overrides(args.overrides, args.preset)
+    if args.algo not in ALGOS:
+        raise ValueError(f"unknown algorithm {args.algo!r}; known: {', '.join(ALGOS)}")
+    if args.shield not in SHIELDS:
+        raise ValueError(f"unknown shield {args.shield!r}; known: {', '.join(SHIELDS)}")
+    if args.scenario not in SCENARIO_NAMES:
+        raise ValueError(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIO_NAMES)}")
+    if args.co_agent != "none":
+        from agents import make_agent
+
+        try:
+            make_agent(args.co_agent)
+        except ValueError as exc:
+            raise ValueError(f"--co-agent: {exc}") from None
+    if args.checkpoint_freq < 0:
+        raise ValueError("--checkpoint-freq must be >= 0 (0: save only at the end)")
+    if args.init_model:
+        path = Path(args.init_model)
+        path = path / "model.zip" if path.is_dir() else path
+        if not path.is_file():
+            raise ValueError(f"--init-model: model file not found: {path}")
+        args.init_model = str(path)
+    if args.human_cap is not None:
+        if args.human_cap < 0:
+            raise ValueError(f"--human-cap {args.human_cap}: must be >= 0")
+        if args.human_curriculum:
+            raise ValueError("--human-cap and --human-curriculum both set the training humans; give one")
+        if args.scenario != "random":
+            raise ValueError(f"--human-cap needs --scenario random (scenario {args.scenario!r} is fixed)")
+    if args.human_curriculum and not isinstance(args.human_curriculum, tuple):
+        try:
+            start, end = (int(v) for v in args.human_curriculum.split(","))
+        except ValueError:
+            start = end = -1
+        if not 0 <= start < end:
+            raise ValueError(f"--human-curriculum {args.human_curriculum!r}: START,END with 0 <= START < END, "
+                             "e.g. 300000,900000")
+        args.human_curriculum = (start, end)
+        if args.scenario != "random":
+            raise ValueError(f"--human-curriculum needs --scenario random (scenario {args.scenario!r} is fixed)")
+    if fixed_observation_statistics(args) and args.obs_stats_steps < 1:
+        raise ValueError("--obs-stats-steps must be >= 1 with --human-curriculum or --human-cap and --normalize-obs")
+    for name in ("timesteps", "n_envs", "max_steps", "batch_size", "n_steps", "eval_episodes", "torch_threads"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
+    if not (math.isfinite(args.residual) and args.residual >= 0):
+        raise ValueError(f"--residual {args.residual!r} must be a finite number >= 0 (0: no residual)")
+    if args.threat_features and not args.residual:
+        raise ValueError("--threat-features needs --residual (the features come with the residual's observation)")
+    if args.threat_features and not args.observe_humans:
+        raise ValueError("--threat-features shows the humans to the policy; it contradicts --no-observe-humans")
+    if not (math.isfinite(args.residual_fade) and args.residual_fade >= 0):
+        raise ValueError(f"--residual-fade {args.residual_fade!r} must be a finite number >= 0 (m; 0: no fade)")
+    ent = args.sac_ent_coef
+    if not (ent == "auto" or (ent.startswith("auto_") and _is_positive(ent[5:])) or _is_positive(ent)):
+        raise ValueError(f"--sac-ent-coef {ent!r}: a number > 0, 'auto' or 'auto_<initial value > 0>'")
+    if not all(x.strip().isdigit() for x in args.net.split(",")):
+        raise ValueError(f"--net {args.net!r}: comma-separated layer sizes, e.g. 128,128")
+    if args.out is None:
+        args.out = f"runs/{args.algo}_{args.shield}_{args.seed}"
+    return args
+
+
+def overrides(args) -> Overrides:
+    """The ``--preset`` and ``--set`` overrides of ``args``."""
+    return parse_overrides(getattr(args, "overrides", ()), getattr(args, "preset", None))
+
+
+def world_config(args) -> WorldConfig:
+    """The task's flags, then the ``world`` section of ``--set`` / ``--preset``."""
+    reward = RewardConfig(progress=args.reward_progress, success=args.reward_success,
+                          collision=args.reward_collision, cost=args.reward_cost, time=args.reward_time,
+                          precision=args.reward_precision)
+    return overrides(args).apply("world", WorldConfig(max_steps=args.max_steps, goal_tolerance=args.goal_tolerance,
+                                                      reward=reward))
+
+
+def env_kwargs(args) -> dict[str, Any]:
+    """The configs every training and evaluation env is built from: world, robot (from ``--set``)."""
+    ov = overrides(args)
+    kwargs: dict[str, Any] = {"world_config": world_config(args)}
+    if ov.section("robot"):
+        kwargs["robot_config"] = ov.apply("robot")
+    return kwargs
+
+
+def train_seeds(args) -> list[int]:
+    return list(TRAIN_SEEDS) if args.scenario == "random" else [0]
+
+
+def eval_seeds(args) -> list[int]:
+    """The last ``--eval-episodes`` test seeds: held out from training, disjoint from ``evaluate.py --seeds test:N``."""
+    return list(TEST_SEEDS[-args.eval_episodes:]) if args.scenario == "random" else [0]
+
+
+def fixed_observation_statistics(args) -> bool:
+    """Whether training fits the observation statistics once: when the policy sees the humans but training
+    hides some of them (``--human-cap``, ``--human-curriculum``)."""
+    return bool((args.human_curriculum or args.human_cap is not None) and args.observe_humans
+                and args.normalize_obs)
