@@ -516,3 +516,33 @@ def test_init_model_starts_from_the_weights_and_statistics(tmp_path):
     with pytest.raises(ValueError, match="--init-model"):  # another net
         train.main([*TINY, "--algo", "ppo", "--shield", "none", "--co-agent", "none", "--init-model", out,
                     "--net", "8", "--out", str(tmp_path / "other")])
+
+
+def test_a_trained_model_loads_through_sb3_agent_with_its_statistics(tmp_path):
+    """A few hundred steps of train.py, then SB3Agent: the saved observation statistics normalise its input
+    (computed here from obs_norm.npz by hand), and the shield's rates reach the CSV and TensorBoard logs."""
+    import csv
+
+    from agents.sb3_agent import SB3Agent
+    from cbf_gym.config import RobotConfig
+    from envs.mobile_cbf_v0 import parallel_env
+
+    _, out = _train(tmp_path, "--algo", "ppo", "--shield", "threat", "--co-agent", "none", "--timesteps", "320",
+                    "--n-steps", "64", "--batch-size", "64")
+    stats = np.load(f"{out}/obs_norm.npz")
+    assert np.abs(stats["mean"]).max() > 0 and stats["var"].min() > 0  # fitted during training, not the prior
+    agent = SB3Agent(out, shield=None)
+    env = parallel_env(scenario="paper", world_config=WorldConfig(max_steps=5))
+    try:
+        obs, infos = env.reset(seed=0)
+        normalised = np.clip((obs["robot_0"] - stats["mean"]) / np.sqrt(stats["var"] + float(stats["epsilon"])),
+                             -float(stats["clip"]), float(stats["clip"])).astype(np.float32)
+        action, _ = agent.model.predict(normalised, deterministic=True)
+        np.testing.assert_allclose(agent.act(obs["robot_0"], infos["robot_0"]),
+                                   np.clip(action, -1, 1) * RobotConfig().action_limits, rtol=1e-5, atol=1e-6)
+    finally:
+        env.close()
+    with open(f"{out}/progress.csv") as f:
+        header = next(csv.reader(f))
+    assert {"shield/intervention_rate", "shield/relaxed_rate", "shield/cost_rate"} <= set(header)
+    assert list((tmp_path / "run" / "tensorboard").rglob("events.out.tfevents.*"))
