@@ -13,7 +13,7 @@ Three ways to get them, timed side by side in one run:
 
 All three must agree. Results go to ``benchmarks/results/bench_distance.json``.
 
-Run: ``python benchmarks/bench_distance.py`` (about 10-30 s).
+Run: ``python -m benchmarks.bench_distance`` (about 10-30 s).
 """
 
 from __future__ import annotations
@@ -32,8 +32,6 @@ import scipy
 from scipy.optimize import minimize
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
 
 from cbf_gym.config import RobotConfig  # noqa: E402
 from cbf_gym.geometry import segment_distance  # noqa: E402

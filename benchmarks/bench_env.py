@@ -21,7 +21,7 @@ sampled before timing (so the robots do run into humans and episodes end and
 reset, as in training; resets are counted in the time). Writes
 ``benchmarks/results/bench_env.json``.
 
-Run: ``python benchmarks/bench_env.py`` (about 2 min; ``--quick``: about 40 s).
+Run: ``python -m benchmarks.bench_env`` (about 2 min; ``--quick``: about 40 s).
 """
 
 from __future__ import annotations
@@ -34,7 +34,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from common import machine, native_output_silenced, write_json
+from benchmarks.common import machine, native_output_silenced, write_json
 
 import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
 from cbf_gym.config import RobotConfig

@@ -17,7 +17,7 @@ predictors reset at its first step):
 Prints median and p99 per call (us) and the ratios to ``one_step``; writes
 ``benchmarks/results/bench_predictive.json``.
 
-Run: ``python benchmarks/bench_predictive.py`` (about 1 min; ``--quick``: shorter episodes, fewer passes).
+Run: ``python -m benchmarks.bench_predictive`` (about 1 min; ``--quick``: shorter episodes, fewer passes).
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from common import interleaved, machine, native_output_silenced, summary, write_json
+from benchmarks.common import interleaved, machine, native_output_silenced, summary, write_json
 
 from dataclasses import replace
 
@@ -52,7 +52,7 @@ def record(scenario: str, seed: int, max_steps: int) -> list[Step]:
     """Every robot step of one ``paper``-agent episode, with the humans as the shields see them."""
     from agents import make_agent
     from cbf_gym.config import WorldConfig
-    from evaluate import make_episode_env
+    from cbf_gym.rollout import make_episode_env
 
     with native_output_silenced():
         env, options = make_episode_env(scenario, seed, WorldConfig(max_steps=max_steps))

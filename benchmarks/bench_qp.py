@@ -18,7 +18,7 @@ Backends compared (all through :func:`cbf_gym.qp.solve_safety_qp` unless noted):
 
 Prints median and p99 per solve (microseconds), the ratio to the default, and
 the largest difference of the action to quadprog's; writes
-``benchmarks/results/bench_qp.json``. Run: ``python benchmarks/bench_qp.py``.
+``benchmarks/results/bench_qp.json``. Run: ``python -m benchmarks.bench_qp``.
 """
 
 from __future__ import annotations
@@ -36,7 +36,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 from cbf_gym.barriers import DistanceBarrier, GoalLyapunov, LinearConstraint  # noqa: E402
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig  # noqa: E402

@@ -12,7 +12,7 @@ agent on both robots (recorded once, then replayed):
 
 Writes ``benchmarks/results/bench_render.json``.
 
-Run: ``python benchmarks/bench_render.py`` (about 1 min; ``--quick``: fewer states and passes).
+Run: ``python -m benchmarks.bench_render`` (about 1 min; ``--quick``: fewer states and passes).
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import argparse
 
 import numpy as np
 
-from common import interleaved, machine, native_output_silenced, summary, write_json
+from benchmarks.common import interleaved, machine, native_output_silenced, summary, write_json
 
 from envs.overlays import draw_overlay
 from envs.rendering import capture

@@ -18,7 +18,7 @@ Least-squares lines of time against pairs give the slopes (us per pair); the
 plot ``benchmarks/results/bench_scaling.png`` shows both. Writes
 ``benchmarks/results/bench_scaling.json``.
 
-Run: ``python benchmarks/bench_scaling.py`` (about 1 min; ``--quick``: about 15 s).
+Run: ``python -m benchmarks.bench_scaling`` (about 1 min; ``--quick``: about 15 s).
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from common import RESULTS, RobotStep, machine, native_output_silenced, summary, write_json
+from benchmarks.common import RESULTS, RobotStep, machine, native_output_silenced, summary, write_json
 
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
 from cbf_gym.safety_filter import SafetyFilter

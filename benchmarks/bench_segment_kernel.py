@@ -16,7 +16,7 @@ machine hits both alike:
   45 obstacle segments, the paper's count), ``object_distances`` (2 robots x
   45) and ``link_pair_bounds`` (a robot's features against 3 humanoids').
 
-Run: ``python benchmarks/bench_segment_kernel.py --before <ref>`` (about 2-4 min).
+Run: ``python -m benchmarks.bench_segment_kernel --before <ref>`` (about 2-4 min).
 Results go to ``benchmarks/results/bench_segment_kernel.json``.
 """
 
@@ -30,7 +30,6 @@ import sys
 import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
 
 from benchmarks.common import machine, write_json  # noqa: E402
 

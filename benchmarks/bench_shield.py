@@ -31,7 +31,7 @@ side by side in one run:
 Prints medians and p99 per call (us) and the ratios; writes
 ``benchmarks/results/bench_shield.json``.
 
-Run: ``python benchmarks/bench_shield.py`` (about 1-2 min; ``--quick``: a
+Run: ``python -m benchmarks.bench_shield`` (about 1-2 min; ``--quick``: a
 100-step episode, fewer passes, about 20 s).
 """
 
@@ -44,7 +44,7 @@ import warnings
 
 import numpy as np
 
-from common import ROOT, RobotStep, interleaved, machine, record_paper_episode, summary, write_json
+from benchmarks.common import ROOT, RobotStep, interleaved, machine, record_paper_episode, summary, write_json
 
 from cbf_gym.config import ShieldConfig, WorldConfig
 from cbf_gym.geometry import segment_distance

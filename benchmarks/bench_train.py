@@ -16,7 +16,7 @@ Side by side in one run:
 
 Prints steps/s and ratios, and the predicted training steps/s
 (1 / (env time + SB3 time)); writes ``benchmarks/results/bench_train.json``.
-Run: ``python benchmarks/bench_train.py``.
+Run: ``python -m benchmarks.bench_train``.
 """
 
 from __future__ import annotations
@@ -27,11 +27,12 @@ import time
 import gymnasium as gym
 import numpy as np
 
-from common import machine, native_output_silenced, write_json
+from benchmarks.common import machine, native_output_silenced, write_json
 
 
 def env_steps_per_second(blocks: int, block: int, max_steps: int) -> dict[str, float]:
     import train
+    from cbf_gym.rl.config import train_seeds
     from shields import DEFAULT_MODE
 
     configs = {f"shield {shield}, co-agent {co}": (shield, co) for co in ("none", "paper")
@@ -40,7 +41,7 @@ def env_steps_per_second(blocks: int, block: int, max_steps: int) -> dict[str, f
     with native_output_silenced():
         for name, (shield, co) in configs.items():
             args = train.parse_args(["--shield", shield, "--co-agent", co, "--max-steps", str(max_steps)])
-            envs[name] = train.make_env(args, train.train_seeds(args), None)()
+            envs[name] = train.make_env(args, train_seeds(args), None)()
             envs[name].reset(seed=0)
             rngs[name] = np.random.default_rng(0)
     elapsed = {name: 0.0 for name in configs}

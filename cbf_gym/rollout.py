@@ -9,6 +9,7 @@ unlike the core math of :mod:`cbf_gym`.
 
 from __future__ import annotations
 
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -23,7 +24,7 @@ from cbf_gym.overrides import Overrides
 from cbf_gym.scenarios import TEST_SEEDS, TRAIN_SEEDS
 
 __all__ = ["VideoOptions", "parse_seeds", "make_episode_env", "make_episode_agents", "episode_world", "run_episode",
-           "run_jobs"]
+           "run_jobs", "quiet_worker"]
 
 
 @dataclass(frozen=True)
@@ -217,3 +218,10 @@ def run_jobs(jobs: list[tuple], workers: int = 1, progress: bool = True) -> list
             bar.update()
     bar.close()
     return results
+
+
+def quiet_worker() -> None:
+    """Process-pool initializer: PyBullet prints URDF warnings for every humanoid it loads (C level, to
+    stdout); a worker's stdout goes to /dev/null so the log stays readable."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)

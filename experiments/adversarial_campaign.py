@@ -1,7 +1,7 @@
 """Adversarial campaign: hostile policies with and without each shield mode (``docs/safety.md``).
 
-    python experiments/adversarial_campaign.py --workers 2            # run (resumable), then report
-    python experiments/adversarial_campaign.py --report-only          # tables and figures from the log
+    python -m experiments.adversarial_campaign --workers 2            # run (resumable), then report
+    python -m experiments.adversarial_campaign --report-only          # tables and figures from the log
 
 Every robot of the scenario is driven by the same hostile policy
 (``agents/adversarial.py``, ``agents/classical.py``):
@@ -37,8 +37,6 @@ from __future__ import annotations
 import argparse
 import gzip
 import json
-import os
-import sys
 import time
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -49,9 +47,8 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
+from cbf_gym.rollout import quiet_worker  # noqa: E402
 from cbf_gym.scenarios import TEST_SEEDS  # noqa: E402
 from cbf_gym.violations import CLOSING_TOL, closing_speeds  # noqa: E402
 
@@ -72,7 +69,7 @@ def classify_step(world: Any, robot_index: int, d_min: float):
 def run_episode(policy: str, scenario: str, seed: int, mode: str, max_steps: int) -> dict[str, Any]:
     """One episode; per-robot rows of the campaign's metrics."""
     from cbf_gym.config import WorldConfig
-    from evaluate import make_episode_agents, make_episode_env
+    from cbf_gym.rollout import make_episode_agents, make_episode_env
     from shields import ParallelSafetyShield
 
     config = WorldConfig(max_steps=max_steps)
@@ -147,12 +144,6 @@ def job_key(policy: str, scenario: str, seed: int, mode: str) -> str:
     return f"{policy}|{scenario}|{seed}|{mode}"
 
 
-def _quiet_worker() -> None:
-    # PyBullet prints URDF warnings for every humanoid it loads (C level, to stdout): keep the log readable.
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
-
-
 def _job(args: tuple) -> dict[str, Any]:
     return run_episode(*args)
 
@@ -204,7 +195,7 @@ def run_campaign(jobs: list[tuple], log: Path, workers: int) -> None:
             out.write("\n")  # end a line cut short by an interrupted run
         if workers > 1:
             with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
-                                     initializer=_quiet_worker) as pool:
+                                     initializer=quiet_worker) as pool:
                 futures = [pool.submit(_job, j) for j in todo]
                 for k, fut in enumerate(as_completed(futures), 1):
                     out.write(json.dumps(fut.result()) + "\n")

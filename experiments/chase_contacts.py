@@ -1,6 +1,6 @@
 """Who causes the contacts of a hostile policy through the shield (issue 14: the ``chase`` target).
 
-    python experiments/chase_contacts.py --seeds test:50 --out experiments/results/chase_contacts.json
+    python -m experiments.chase_contacts --seeds test:50 --out experiments/results/chase_contacts.json
 
 Every robot is driven by ``chase`` (platform and end effector at full speed at the nearest human's pelvis,
 ``agents/adversarial.py``) through the product's shield (:func:`cbf_gym.shield.shield_config`: the default
@@ -22,7 +22,7 @@ import numpy as np
 from agents.adversarial import ChaseAgent
 from agents.base import Agent
 from cbf_gym.shield import Shield, shield_config
-from evaluate import parse_seeds, run_episode
+from cbf_gym.rollout import parse_seeds, run_episode
 
 NAMED = ("paper", "crossing", "dense")
 

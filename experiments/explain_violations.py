@@ -1,6 +1,6 @@
 """Why did a shielded robot close in below D_min? Rerun campaign episodes and decompose each such step.
 
-    python experiments/explain_violations.py --per-mode 30 --workers 2
+    python -m experiments.explain_violations --per-mode 30 --workers 2
 
 Reads the campaign log (``experiments/adversarial_campaign.py``), picks the
 shielded episodes in which a robot closed the gap below D_min (cause
@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
@@ -38,8 +37,6 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 from cbf_gym.config import WorldConfig  # noqa: E402
 from cbf_gym.violations import CLOSING_TOL, closing_speeds  # noqa: E402
@@ -58,7 +55,7 @@ def _pair(state, obstacles, nu, i: int, n: int, cfg, dt: float) -> dict[str, Any
 
 def explain_episode(policy: str, scenario: str, seed: int, mode: str, max_steps: int) -> dict[str, Any]:
     from cbf_gym.config import WorldConfig
-    from evaluate import make_episode_agents, make_episode_env
+    from cbf_gym.rollout import make_episode_agents, make_episode_env
     from shields import shield_config
     from cbf_gym.safety_filter import SafetyFilter
 
@@ -159,9 +156,9 @@ def main(argv: list[str] | None = None) -> None:
     jobs = pick(Path(args.log), args.per_mode)
     print(f"{len(jobs)} episodes to rerun", flush=True)
     if args.workers > 1:
-        from experiments.adversarial_campaign import _quiet_worker
+        from cbf_gym.rollout import quiet_worker
 
-        with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn"), initializer=_quiet_worker) as pool:
+        with ProcessPoolExecutor(args.workers, mp_context=get_context("spawn"), initializer=quiet_worker) as pool:
             results = list(pool.map(_job, jobs))
     else:
         results = [_job(j) for j in jobs]

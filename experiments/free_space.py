@@ -1,6 +1,6 @@
 """Free-space time of the paper scenario's robots: the nominal controller alone, no humans, one robot at a time.
 
-    python experiments/free_space.py
+    python -m experiments.free_space
 
 Shows where the time goes (docs/reproduction.md, claim 4): the platform moves
 at most ``r u_max dt`` per step (0.1 m with the spec's r = 0.1 m, 10 rad/s,
@@ -13,18 +13,15 @@ platform's step length and ``|vx| + |vy|`` (world frame) per setting.
 from __future__ import annotations
 
 import dataclasses
-import sys
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 from cbf_gym.overrides import parse_overrides  # noqa: E402
 from cbf_gym.scenarios import paper_scenario  # noqa: E402
-from evaluate import run_episode  # noqa: E402
+from cbf_gym.rollout import run_episode  # noqa: E402
 
 
 

@@ -1,9 +1,9 @@
 """Leak of the paper's pair selection, and the shield modes compared on it (issue #8).
 
     # the campaign -> experiments/results/leak.json
-    python experiments/leak.py --seeds test:50 --chase-steps 120 --workers 2
+    python -m experiments.leak --seeds test:50 --chase-steps 120 --workers 2
     # per-step time of the modes on the same dense inputs -> --out
-    python experiments/leak.py --timing --modes threat,proximity,all,per_body,per_body_gamma,per_body_margin
+    python -m experiments.leak --timing --modes threat,proximity,all,per_body,per_body_gamma,per_body_margin
         --out experiments/results/leak_timing.json
 
 The paper keeps two DCBF rows per robot object (eqs. 36, 37): the closest
@@ -49,7 +49,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
@@ -60,8 +59,6 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 from agents.adversarial import ChaseAgent  # noqa: E402
 from agents.base import Agent  # noqa: E402

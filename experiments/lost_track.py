@@ -1,6 +1,6 @@
 """A lost human track through the shield: the robot charging a standing human, the track lost mid-way.
 
-    python experiments/lost_track.py
+    python -m experiments.lost_track
 
 Robot 0 drives platform and end effector at the human's pelvis at full speed
 (``agents.adversarial.ChaseAgent``) through ``ParallelSafetyShield`` (mode
@@ -14,14 +14,11 @@ from step 8 to step 20, and at random (20 % chance per step of a loss lasting
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 STEPS = 60
 CASES = {

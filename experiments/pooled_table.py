@@ -1,7 +1,7 @@
 """Per-agent table of an ``evaluate.py`` run, both robots pooled (the tables of ``docs/rl.md``).
 
-    python experiments/pooled_table.py results/rl/summary.json
-    python experiments/pooled_table.py results/rl/summary.json --agents nominal,paper,ppo_residual
+    python -m experiments.pooled_table results/rl/summary.json
+    python -m experiments.pooled_table results/rl/summary.json --agents nominal,paper,ppo_residual
 
 Columns: robot-episodes; success (reached the target); collision (a
 ground-truth contact with a human or a robot); violation (at least one step

@@ -1,7 +1,7 @@
 """How robust is each claim of the paper's Sec. 5 to the parameters the paper leaves open?
 
-    python experiments/sensitivity.py                    # the study: docs/reproduction.md, "How robust each claim is"
-    python experiments/sensitivity.py --design fit       # the search that chose the preset paper-fit
+    python -m experiments.sensitivity                    # the study: docs/reproduction.md, "How robust each claim is"
+    python -m experiments.sensitivity --design fit       # the search that chose the preset paper-fit
 
 The paper gives no wheel radius, control period, D_min, gamma or K_s, and
 says only "about" of the humans' speed. On the paper scenario (seed 0) this
@@ -33,17 +33,14 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 from cbf_gym.overrides import PRESETS, parse_overrides  # noqa: E402
-from evaluate import run_jobs  # noqa: E402
+from cbf_gym.rollout import run_jobs  # noqa: E402
 
 #: The parameters the paper leaves open, by short name: their --set key.
 PARAMS: dict[str, str] = {

@@ -1,7 +1,7 @@
 """Soak test: many short episodes in one process, no memory growth, no leaked PyBullet clients.
 
-    python experiments/soak.py                       # 1000 episodes x 30 steps (docs/safety.md)
-    python experiments/soak.py --episodes 100 --steps 10 --out /tmp/soak.json   # a quick look
+    python -m experiments.soak                       # 1000 episodes x 30 steps (docs/safety.md)
+    python -m experiments.soak --episodes 100 --steps 10 --out /tmp/soak.json   # a quick look
 
 Episodes rotate through scenarios (``paper``, ``crossing``, ``dense``, ``random``
 with test seeds), agents (adversarial, classical, random), shield modes
@@ -35,8 +35,6 @@ from typing import Any
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
 
 SCENARIOS = ("paper", "crossing", "dense", "random")
 AGENTS = ("chase", "random", "bangbang", "paper", "proximity", "nominal", "dwa_apf")
