@@ -36,8 +36,8 @@ is imported (the safety filter imports it at its first compiled step), and
 cached on disk (in ``__pycache__`` or ``NUMBA_CACHE_DIR``), keyed on this
 file and, for the kernels that call it, on :mod:`cbf_gym._segment_kernel`
 (:func:`cbf_gym._numba_cache.njit_cached`): the first import after an
-install or an edit of either file compiles (about 9 s), later imports load
-the cache (about 0.5 s, plus numba's own import, 0.3 s).
+install or an edit of either file compiles, later imports load the cache
+(times: ``docs/benchmarks.md``, "Figures moved from docstrings").
 The constants below repeat those of the reference modules (numba freezes
 globals into its cache, so they live in this file; the tests check that
 they agree).

@@ -169,7 +169,7 @@ def segment_distance(a: ArrayLike, b: ArrayLike, c: ArrayLike, d: ArrayLike, *,
         d: End points of the second segments, m, shape (..., 3).
         check: Validate the inputs (numeric, last dimension 3, broadcastable,
             finite). The finiteness scan runs only if the result is not finite,
-            so this costs a few microseconds; ``False`` skips it all for the
+            so this is cheap; ``False`` skips it all for the
             per-step hot path, and the inputs must then already be finite float
             arrays of shape (..., 3) that broadcast.
 

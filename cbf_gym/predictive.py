@@ -6,7 +6,7 @@ the human still catches. Here the shield looks :math:`N \Delta t \ge 1.5` s
 ahead (Zeng, Zhang & Sreenath 2021, MPC with DCBF constraints), with the
 humans as cylinders moving at their filtered velocities
 (:mod:`cbf_gym.prediction`). Two formulations (``PredictiveConfig.formulation``,
-compared in ``docs/design.md``, "Predictive shield: formulations compared"):
+compared in ``docs/logs/2026-12-design-changes.md``, "Predictive shield: formulations compared"):
 
 ``"horizon"`` (a): a condensed horizon QP with move-blocking. The decision is
 :math:`x = (\nu_0, \dots, \nu_{B-1})`, one action per block of

@@ -161,7 +161,7 @@ class DaqpBackend:
     The same ``daqp.solve`` call as qpsolvers' ``"daqp"`` interface makes (the
     box as DAQP's simple bounds, then the rows :math:`G x \le h` with lower
     bound -1e30), so it returns the same solution, without qpsolvers'
-    problem checks and conversions (about 30 us a call, ``bench_shield.py``).
+    problem checks and conversions (their cost: ``docs/benchmarks.md``).
     An active-set method ends on an exact KKT point (to rounding), so
     ``QPResult.active`` is crisp. Registered as ``"daqp-direct"``.
     """

@@ -190,9 +190,9 @@ class SafetyFilter:
 
     ``compiled`` (default) runs pair geometry, selection and rows as the
     kernels of :mod:`cbf_gym._kernels`; ``False`` runs the numpy reference
-    (the same numbers, about 4x slower; ``benchmarks/bench_shield.py``). The
-    first compiled step of a process loads the kernels (about 1 s from
-    numba's disk cache; about 9 s once, when the cache is empty).
+    (the same numbers, slower; ``benchmarks/bench_shield.py``). The first
+    compiled step of a process loads the kernels from numba's disk cache, or
+    compiles them once when the cache is empty (times: ``docs/benchmarks.md``).
     """
 
     def __init__(self, config: ShieldConfig | None = None, robot: RobotConfig | None = None,
@@ -395,7 +395,7 @@ _KERNELS = None
 
 
 def _compiled():
-    """:mod:`cbf_gym._kernels`, imported on first use (numba and the kernels' disk cache take ~1 s to load)."""
+    """:mod:`cbf_gym._kernels`, imported on first use (loading numba and the kernels' disk cache takes a while)."""
     global _KERNELS
     if _KERNELS is None:
         from cbf_gym import _kernels

@@ -314,7 +314,7 @@ class HumanPath:
         return position, np.arctan2(tangent[..., 1], tangent[..., 0]), distance
 
     def _scalar_state(self, t: float, turn_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`state` for one time, in plain floats (the same arithmetic, ~10x faster than numpy on scalars)."""
+        """:meth:`state` for one time, in plain floats (the same arithmetic, without numpy's cost on scalars; ``docs/benchmarks.md``)."""
         c = self._scalar
         distance = self.spec.phase + self.spec.speed * t
         s = distance % self.period

@@ -178,8 +178,8 @@ def matrix_to_rotvec(R: np.ndarray) -> np.ndarray:
 
 def _matrix_to_rotvec_one(R: np.ndarray) -> np.ndarray:
     """:func:`matrix_to_rotvec` of one matrix in scalar arithmetic: the same operations, so the same bits,
-    without the cost of numpy calls on 0-d arrays (20x faster; the env and the nominal controller call it
-    every step)."""
+    without the cost of numpy calls on 0-d arrays (the env and the nominal controller call it every step;
+    timing: ``docs/benchmarks.md``, "Figures moved from docstrings")."""
     (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R.tolist()
     cand = (1.0 + r00 + r11 + r22, 1.0 + r00 - r11 - r22, 1.0 - r00 + r11 - r22, 1.0 - r00 - r11 + r22)
     best = max(range(4), key=cand.__getitem__)  # the first largest, as np.argmax

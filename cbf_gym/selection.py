@@ -16,7 +16,7 @@ of :mod:`cbf_gym._kernels` read the same entry). Spec section 3, "Shield modes":
   whose nearest segment is within the detection distance, the closest pair of
   that body and its most threatening pair. The paper's two rows per object can
   both land on one of two humans converging at once, leaving the other with no
-  row at all (``docs/safety.md``, "Leak of the paper's pair selection");
+  row at all (``docs/logs/2026-12-safety-studies.md``, "Leak of the paper's pair selection");
   here every nearby body is constrained, and the QP grows with the bodies
   nearby, not with all pairs;
 - ``per_body_gamma``, ``per_body_margin``: the rows of ``per_body``, each
