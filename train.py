@@ -7,14 +7,9 @@ Reads top to bottom: flags (``--help`` shows every default), ``make_env``, ``mai
 (wrappers, the shared-policy VecEnv, callbacks, the run-config format, model and statistics I/O) live in
 :mod:`cbf_gym.rl`. The reference runs behind ``models/``: ``docs/rl.md``.
 
-One training env, innermost first: ``MobileCBF-v0`` (the learner drives ``robot_0``, the other robot
-follows ``--co-agent``) -> ``HideHumans`` (``--no-observe-humans``) -> ``SafetyShield`` (``--shield``) ->
-``InterventionPenalty`` -> ``ResidualNominal`` (``--residual``: the policy corrects the nominal controller,
-eqs. 5-7) -> ``EpisodeStats`` -> ``RescaleAction`` to [-1, 1] (without ``--residual``) -> ``Monitor``; then
-``DummyVecEnv`` / ``SubprocVecEnv`` and ``VecNormalize``. ``--multi-agent``: one policy shared by all
-robots of the PettingZoo env (:class:`cbf_gym.rl.vec_env.SharedPolicyVecEnv`). ``--human-curriculum``
-and ``--human-cap`` thin the training humans; the observation statistics are then fitted once on the
-uncapped scenarios and fixed.
+One training env: ``MobileCBF-v0`` (the learner drives ``robot_0``; the other follows ``--co-agent``),
+then the wrappers of :mod:`cbf_gym.rl.wrappers` and the shield (``make_env``), ``VecNormalize`` on top.
+``--multi-agent``: one policy shared by all robots (:class:`cbf_gym.rl.vec_env.SharedPolicyVecEnv`).
 
 Writes to ``--out``: ``model.zip``, ``obs_norm.npz``, ``config.json`` (:mod:`cbf_gym.rl.config`),
 ``monitor/*.monitor.csv``, ``progress.csv``, ``tensorboard/`` (SB3's ``tensorboard_log``, with the
@@ -204,22 +199,8 @@ def make_vec_env(args: argparse.Namespace, n: int, seeds: list[int], monitor_dir
 
 
 def fit_observation_statistics(args: argparse.Namespace, steps: int) -> io.FixedRunningMeanStd:
-    """Observation mean and variance over ``steps`` robot steps of random actions on the uncapped training
-    scenarios (a separate env), fixed from then on: fitted to a curriculum's early stages instead, a human
-    slot that is always padding there would get variance 0 and its first human be clipped."""
-    from stable_baselines3.common.running_mean_std import RunningMeanStd
-
-    env = make_vec_env(args, 1, rc.train_seeds(args), None)
-    rms, rng = RunningMeanStd(shape=env.observation_space.shape), np.random.default_rng(args.seed)
-    env.seed(args.seed)
-    obs, seen = env.reset(), 0
-    low, high = env.action_space.low, env.action_space.high
-    while seen < steps:
-        rms.update(obs)
-        seen += len(obs)
-        obs, _, _, _ = env.step(rng.uniform(low, high, size=(env.num_envs, *low.shape)).astype(np.float32))
-    env.close()
-    return io.FixedRunningMeanStd(rms)
+    """Fixed observation statistics of the uncapped training scenarios (``--human-curriculum``, ``--human-cap``)."""
+    return io.fit_observation_statistics(make_vec_env(args, 1, rc.train_seeds(args), None), steps, args.seed)
 
 
 def build_model(args: argparse.Namespace, env: VecEnv, tensorboard_log: str | None = None):
@@ -296,14 +277,7 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
     tensorboard = str(out / "tensorboard") if importlib.util.find_spec("tensorboard") else None
     model = build_model(args, env, tensorboard)
     if args.init_model:
-        path = Path(args.init_model)
-        try:
-            model.set_parameters(str(path), exact_match=True, device="cpu")
-        except Exception as exc:
-            raise ValueError(f"--init-model {path}: cannot start a {type(model).__name__} of this net and these "
-                             f"spaces from it: {exc}") from exc
-        if args.normalize_obs and (path.parent / io.OBS_NORM_FILE).is_file():
-            io.load_obs_statistics(env, path.parent / io.OBS_NORM_FILE, what=f"--init-model {path}: ")
+        io.init_from(model, env if args.normalize_obs else None, Path(args.init_model))
     start = time.perf_counter()
     model.learn(total_timesteps=args.timesteps, callback=callbacks, progress_bar=sb3_bar, tb_log_name=args.algo)
     wall = time.perf_counter() - start

@@ -17,8 +17,8 @@ import numpy as np
 from cbf_gym.rl.config import read_run_config
 from cbf_gym.rl.wrappers import INFO_KEYWORDS
 
-__all__ = ["ALGOS", "OBS_NORM_FILE", "load_model", "save_obs_norm", "load_obs_norm", "load_obs_statistics",
-           "FixedRunningMeanStd", "read_monitor", "episode_end_steps", "plot_learning_curve"]
+__all__ = ["ALGOS", "OBS_NORM_FILE", "load_model", "save_obs_norm", "load_obs_norm", "load_obs_statistics", "init_from",
+           "FixedRunningMeanStd", "fit_observation_statistics", "read_monitor", "episode_end_steps", "plot_learning_curve"]
 
 ALGOS = ("ppo", "sac")
 OBS_NORM_FILE = "obs_norm.npz"
@@ -92,6 +92,18 @@ def load_obs_statistics(env, file: Path, what: str = "") -> None:
         env.obs_rms.count = 1e6
 
 
+def init_from(model, env, path: Path) -> None:
+    """``model`` takes the weights (and optimiser state) of the model file ``path`` and, when ``env`` is a
+    normalising VecEnv, ``env`` the observation statistics beside it (``--init-model``)."""
+    try:
+        model.set_parameters(str(path), exact_match=True, device="cpu")
+    except Exception as exc:
+        raise ValueError(f"--init-model {path}: cannot start a {type(model).__name__} of this net and these "
+                         f"spaces from it: {exc}") from exc
+    if env is not None and (path.parent / OBS_NORM_FILE).is_file():
+        load_obs_statistics(env, path.parent / OBS_NORM_FILE, what=f"--init-model {path}: ")
+
+
 try:
     from stable_baselines3.common.running_mean_std import RunningMeanStd
 except ImportError:  # pragma: no cover - the rl extra is missing: loading a model says so
@@ -107,6 +119,25 @@ class FixedRunningMeanStd(RunningMeanStd):
 
     def update(self, arr: np.ndarray) -> None:
         pass
+
+
+def fit_observation_statistics(env, steps: int, seed: int) -> FixedRunningMeanStd:
+    """Mean and variance of ``env``'s observations over ``steps`` robot steps of uniformly random actions
+    (``env``: a VecEnv of its own, closed here, so nothing reaches the training monitor), fixed from then on.
+
+    Fitted to a human curriculum's early stages instead, a human slot that is always padding there would
+    get variance 0, and the first human seen in it would be clipped to +-``clip_obs``.
+    """
+    rms, rng = RunningMeanStd(shape=env.observation_space.shape), np.random.default_rng(seed)
+    env.seed(seed)
+    obs, seen = env.reset(), 0
+    low, high = env.action_space.low, env.action_space.high
+    while seen < steps:
+        rms.update(obs)
+        seen += len(obs)
+        obs, _, _, _ = env.step(rng.uniform(low, high, size=(env.num_envs, *low.shape)).astype(np.float32))
+    env.close()
+    return FixedRunningMeanStd(rms)
 
 
 def read_monitor(folder: Path) -> dict[str, np.ndarray]:
