@@ -41,8 +41,6 @@ import json
 import os
 import time
 from dataclasses import dataclass
-from concurrent.futures import ProcessPoolExecutor
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -230,26 +228,24 @@ def _job(args: tuple) -> dict:
     return out
 
 
-def run_jobs(jobs: list[tuple], workers: int = 1, progress: bool = True) -> list[dict]:
-    """Episodes ``(agent, scenario, seed, max_steps, video, overrides)``, in order, in ``workers`` spawned processes.
+def run_jobs(jobs: list[tuple], workers: int = 1, progress: bool = True, backend: str = "pool",
+             address: str | None = None) -> list[dict]:
+    """Episodes ``(agent, scenario, seed, max_steps, video, overrides)``, in order, on ``backend``.
 
-    The one pool of :func:`evaluate` and the sweeps (``experiments/sensitivity.py``): each episode's result is
-    :func:`run_episode`'s, without the frames unless ``video``.
+    The one job map of :func:`evaluate` and the sweeps (``experiments/sensitivity.py``): each episode's result is
+    :func:`run_episode`'s, without the frames unless ``video``. ``backend`` (:mod:`cbf_gym.backends`): ``pool``,
+    ``workers`` spawned processes; ``ray``, a local Ray of ``workers`` CPUs or the cluster at ``address``.
     """
     from tqdm import tqdm
 
+    from cbf_gym.backends import make_backend
+
     results = []
-    bar = tqdm(total=len(jobs), desc="episodes", disable=not progress)
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            for res in pool.map(_job, jobs):
-                results.append(res)
-                bar.update()
-    else:
-        for job in jobs:
-            results.append(_job(job))
+    with make_backend(backend, workers, address) as runner, \
+            tqdm(total=len(jobs), desc="episodes", disable=not progress) as bar:
+        for res in runner.imap(_job, jobs):
+            results.append(res)
             bar.update()
-    bar.close()
     return results
 
 
@@ -337,9 +333,9 @@ def plot_traces(traces: dict[str, dict], out: Path, d_min: float, dt: float) -> 
 
 def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, workers: int = 1,
              max_steps: int | None = None, video: bool | VideoOptions = False, progress: bool = True,
-             overrides: Overrides | None = None) -> list[dict]:
-    """Run every agent x seed (with the configs of ``overrides``), write the outputs, return the rows
-    (``video``: of the first seed)."""
+             overrides: Overrides | None = None, backend: str = "pool", address: str | None = None) -> list[dict]:
+    """Run every agent x seed (with the configs of ``overrides``) on ``backend`` (:func:`run_jobs`), write the
+    outputs, return the rows (``video``: of the first seed)."""
     from agents import make_agent
 
     if scenario not in SCENARIO_NAMES:
@@ -349,7 +345,7 @@ def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, work
     out.mkdir(parents=True, exist_ok=True)
     video = VideoOptions() if video is True else (video or None)
     jobs = [(a, scenario, s, max_steps, video if s == seeds[0] else None, overrides) for a in agents for s in seeds]
-    results = run_jobs(jobs, workers, progress)
+    results = run_jobs(jobs, workers, progress, backend, address)
     rows = [row for res in results for row in res["rows"]]
     (out / "summary.json").write_text(json.dumps(rows, indent=1))
     (out / "summary.md").write_text(f"# {scenario}: {len(seeds)} seed(s)\n\n" + summary_table(rows))
@@ -372,6 +368,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", default="0", help="seeds: 0 | 0,3 | 0-49 | test:50 | train:50 (default: 0)")
     parser.add_argument("--out", default="results/paper", help="output folder (default: results/paper)")
     parser.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (default: 1)")
+    parser.add_argument("--backend", default="pool", choices=("pool", "ray"),
+                        help="where episodes run: pool (processes here) | ray (docs/scale.md) (default: pool)")
+    parser.add_argument("--address", default=None,
+                        help="--backend ray: join this cluster (auto | HOST:PORT) instead of a local Ray of --workers")
     parser.add_argument("--max-steps", type=int, default=None, help="episode limit (default: WorldConfig.max_steps)")
     parser.add_argument("--video", action="store_true", help="write a video per agent of the first seed")
     parser.add_argument("--camera", default="fixed", help="video camera: fixed | top | follow:<robot> (default: fixed)")
@@ -390,6 +390,8 @@ def main(argv: list[str] | None = None) -> None:
         overrides = parse_overrides(args.overrides, args.preset)
     except ValueError as exc:
         parser.error(str(exc))
+    if args.address and args.backend != "ray":
+        parser.error("--address joins a Ray cluster: use it with --backend ray")
     out = Path(args.out)
     try:
         video = VideoOptions(args.camera, args.video_size, not args.no_overlays, args.video_format) \
@@ -398,7 +400,7 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(str(error))
     rows = evaluate([a.strip() for a in args.agents.split(",") if a.strip()], args.scenario, parse_seeds(args.seeds),
                     out, workers=args.workers, max_steps=args.max_steps, video=video,
-                    progress=not args.no_progress, overrides=overrides)
+                    progress=not args.no_progress, overrides=overrides, backend=args.backend, address=args.address)
     print((out / "summary.md").read_text())
     print(f"{len(rows)} rows; table, summary.json and plots in {out}{os.sep}")
 
