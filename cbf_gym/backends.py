@@ -8,7 +8,8 @@ One small API, used by :func:`evaluate.run_jobs` and the campaigns of ``experime
         for result in backend.imap(fn, jobs, ordered=False):   # as they finish
             ...
 
-``fn`` must be picklable (a module-level function; Ray pickles one of a
+``initializer`` runs once in each worker process (never in this one), e.g.
+to silence a C library's prints. ``fn`` must be picklable (a module-level function; Ray pickles one of a
 script's ``__main__`` by value) and each job independent. Both backends
 return the same results for the same jobs: the work is the same function
 on the same arguments, only the process differs.
@@ -67,10 +68,7 @@ class PoolBackend(Backend):
 
     def imap(self, fn: Callable[[Any], Any], jobs: Iterable[Any], ordered: bool = True) -> Iterator[Any]:
         jobs = list(jobs)
-        if self.workers <= 1:
-            if self.initializer is not None:
-                self.initializer()
-                self.initializer = None  # once per process, as a pool's worker
+        if self.workers <= 1:  # here: the initializer is for worker processes, not this one
             yield from map(fn, jobs)
             return
         from concurrent.futures import ProcessPoolExecutor, as_completed

@@ -2,6 +2,7 @@
 
     python experiments/adversarial_campaign.py --workers 2            # run (resumable), then report
     python experiments/adversarial_campaign.py --report-only          # tables and figures from the log
+    python experiments/adversarial_campaign.py --backend ray --address auto   # on a Ray cluster (docs/scale.md)
 
 Every robot of the scenario is driven by the same hostile policy
 (``agents/adversarial.py``, ``agents/classical.py``):
@@ -41,8 +42,6 @@ import os
 import sys
 import time
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -191,7 +190,10 @@ def load_log(path: Path) -> dict[str, dict]:
     return done
 
 
-def run_campaign(jobs: list[tuple], log: Path, workers: int) -> None:
+def run_campaign(jobs: list[tuple], log: Path, workers: int, backend: str = "pool", address: str | None = None) -> None:
+    """Run the episodes not yet in ``log`` on ``backend`` (:mod:`cbf_gym.backends`), appending each as it finishes."""
+    from cbf_gym.backends import make_backend
+
     if not log.exists() and _gz(log).exists():  # resume from the committed copy
         log.write_bytes(gzip.decompress(_gz(log).read_bytes()))
     done = load_log(log)
@@ -199,22 +201,13 @@ def run_campaign(jobs: list[tuple], log: Path, workers: int) -> None:
     print(f"{len(jobs)} episodes, {len(jobs) - len(todo)} already in {log}, {len(todo)} to run", flush=True)
     log.parent.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    with open(log, "a") as out:
+    with open(log, "a") as out, make_backend(backend, workers, address, initializer=_quiet_worker) as runner:
         if log.stat().st_size and not log.read_bytes().endswith(b"\n"):
             out.write("\n")  # end a line cut short by an interrupted run
-        if workers > 1:
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"),
-                                     initializer=_quiet_worker) as pool:
-                futures = [pool.submit(_job, j) for j in todo]
-                for k, fut in enumerate(as_completed(futures), 1):
-                    out.write(json.dumps(fut.result()) + "\n")
-                    out.flush()
-                    _progress(k, len(todo), start)
-        else:
-            for k, job in enumerate(todo, 1):
-                out.write(json.dumps(_job(job)) + "\n")
-                out.flush()
-                _progress(k, len(todo), start)
+        for k, rec in enumerate(runner.imap(_job, todo, ordered=False), 1):
+            out.write(json.dumps(rec) + "\n")
+            out.flush()
+            _progress(k, len(todo), start)
 
 
 def _progress(k: int, n: int, start: float) -> None:
@@ -409,6 +402,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--random-max-steps", type=int, default=150,
                         help="episode limit, random scenarios (default: 150)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
+    parser.add_argument("--backend", default="pool", choices=("pool", "ray"),
+                        help="where episodes run: pool | ray (docs/scale.md) (default: pool)")
+    parser.add_argument("--address", default=None, help="--backend ray: join this cluster (auto | HOST:PORT)")
     parser.add_argument("--log", default=str(ROOT / "experiments/results/adversarial_episodes.jsonl"))
     parser.add_argument("--summary", default=str(ROOT / "experiments/results/adversarial_campaign.json"))
     parser.add_argument("--figures", default=str(ROOT / "docs/figures"))
@@ -419,7 +415,7 @@ def main(argv: list[str] | None = None) -> None:
         jobs = make_jobs([p for p in args.policies.split(",") if p], [m for m in args.modes.split(",") if m],
                          args.named_seeds, args.random_seeds, args.max_steps, args.random_max_steps,
                          args.random_seeds_other)
-        run_campaign(jobs, log, args.workers)
+        run_campaign(jobs, log, args.workers, args.backend, args.address)
         # The complete log is kept gzipped (about 5x smaller); a later run resumes from it.
         _gz(log).write_bytes(gzip.compress(log.read_bytes(), 9))
         log.unlink()
