@@ -20,6 +20,7 @@ Make one by name with :func:`make_agent`:
 ``chase``           full speed at the nearest human's pelvis (adversarial)
 ``bangbang``        every wheel and joint at +-its limit, random signs (adversarial)
 ``sb3:<path>``      a saved Stable-Baselines3 model (``.zip``)
+``rllib:<path>``    a ``train_rllib.py`` run (or its RLlib checkpoint), one RL module per robot or shared
 ==================  ==========================================================
 
 ``make_agent(name, overrides=...)`` builds the agent from the configs of
@@ -29,7 +30,7 @@ and ``robot`` sections, ``dwa_apf`` from ``dwa``, ``apf`` and ``robot``, the oth
 ``robot``; the world's sections (``dt``, ``d_min``) reach every agent through
 the world it runs in.
 
-A trained model (``sb3:<path>`` or a name of ``models/``) runs through the
+A trained model (``sb3:<path>``, ``rllib:<path>`` or a name of ``models/``) runs through the
 shield it was trained with. ``<model>@<mode>`` runs it through the shield
 ``mode`` instead (``none``: without one), e.g. ``ppo_reach@threat``.
 """
@@ -84,7 +85,7 @@ _FACTORIES: dict[str, Callable[..., Agent]] = {
     "bangbang": lambda i, **kw: BangBangAgent(i, **kw),
 }
 
-AGENT_NAMES = tuple(_FACTORIES) + ("sb3:<path>",)
+AGENT_NAMES = tuple(_FACTORIES) + ("sb3:<path>", "rllib:<path>")
 
 _DCBF_SECTIONS = ("shield", "nominal", "robot")
 #: The config sections (``cbf_gym.overrides.SECTIONS``) each agent is built from; the others do not concern it.
@@ -123,6 +124,10 @@ def make_agent(name: str, robot_index: int = 0, overrides: Overrides | None = No
         from agents.sb3_agent import SB3Agent
 
         return SB3Agent(name[4:], robot_index=robot_index, **kwargs)
+    if name.startswith("rllib:"):
+        from agents.rllib_agent import RLlibAgent
+
+        return RLlibAgent(name[6:], robot_index=robot_index, **kwargs)
     try:
         factory = _FACTORIES[name]
     except KeyError:

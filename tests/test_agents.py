@@ -12,7 +12,7 @@ from cbf_gym.scenarios import SCENARIO_NAMES
 from evaluate import main as evaluate_main
 from evaluate import parse_seeds, run_episode
 
-CLASSICAL = [name for name in AGENT_NAMES if not name.startswith("sb3")]
+CLASSICAL = [name for name in AGENT_NAMES if ":" not in name]
 
 
 @pytest.mark.parametrize("scenario", SCENARIO_NAMES)

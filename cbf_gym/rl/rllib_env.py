@@ -98,7 +98,7 @@ class ShieldAudit(RLlibCallback):
     """RLlib callback: every applied action must be the shield's (``train.py``'s audit, under RLlib).
 
     Per env step and agent with a shield report it logs, summed over the
-    env runners and the run (lifetime counts): ``shield_steps``, ``shield_intervened`` and
+    env runners and the run (per iteration; ``train_rllib.py`` adds them up): ``shield_steps``, ``shield_intervened`` and
     ``shield_unsafe_applied`` (the world applied anything but
     ``info["safe_action"]``; must stay 0), and ``shield_status_<status>``.
     """
@@ -117,8 +117,8 @@ class ShieldAudit(RLlibCallback):
             unsafe += not np.allclose(infos["applied_action"], infos["safe_action"], atol=1e-6)
             status[report["status"]] = status.get(report["status"], 0) + 1
         if steps:
-            metrics_logger.log_value("shield_steps", steps, reduce="sum")
-            metrics_logger.log_value("shield_intervened", intervened, reduce="sum")
-            metrics_logger.log_value("shield_unsafe_applied", unsafe, reduce="sum")
+            metrics_logger.log_value("shield_steps", steps, reduce="sum", clear_on_reduce=True)
+            metrics_logger.log_value("shield_intervened", intervened, reduce="sum", clear_on_reduce=True)
+            metrics_logger.log_value("shield_unsafe_applied", unsafe, reduce="sum", clear_on_reduce=True)
             for name, count in status.items():
-                metrics_logger.log_value(f"shield_status_{name}", count, reduce="sum")
+                metrics_logger.log_value(f"shield_status_{name}", count, reduce="sum", clear_on_reduce=True)
