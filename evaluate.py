@@ -24,6 +24,10 @@ robot), on the same scenario and seeds. Writes to ``--out``:
   ``top`` or ``follow:<robot>``) at ``--video-size`` (default 480x360).
   Each frame shows a state and the shield decision taken on it.
 
+Episodes run on ``--backend pool`` (``--workers`` processes here) or ``ray``
+(a local Ray of ``--workers`` CPUs, or the cluster at ``--address``), with the
+same rows (:mod:`cbf_gym.backends`, ``docs/scale.md``).
+
 Seeds: ``0``, ``0,3,7``, ``0-49`` (inclusive) or ``test:50`` / ``train:50``
 (the first 50 seeds of the ``random`` scenario's test or train range).
 
