@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
-from multiprocessing import get_context
 from typing import Any
 
 import numpy as np
@@ -24,7 +22,7 @@ from cbf_gym.overrides import Overrides
 from cbf_gym.scenarios import TEST_SEEDS, TRAIN_SEEDS
 
 __all__ = ["VideoOptions", "parse_seeds", "make_episode_env", "make_episode_agents", "episode_world", "run_episode",
-           "run_jobs", "quiet_worker"]
+           "run_job", "run_jobs", "quiet_worker"]
 
 
 @dataclass(frozen=True)
@@ -189,7 +187,9 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
         env.close()
 
 
-def _job(args: tuple) -> dict:
+def run_job(args: tuple) -> dict:
+    """One job of :func:`run_jobs`, ``(agent, scenario, seed, max_steps, video, overrides)``: a module function
+    that pickles to pool workers and Ray tasks."""
     agent, scenario, seed, max_steps, video, overrides = args
     out = run_episode(agent, scenario, seed, max_steps=max_steps, video=video or False, overrides=overrides)
     if not video:
@@ -197,26 +197,24 @@ def _job(args: tuple) -> dict:
     return out
 
 
-def run_jobs(jobs: list[tuple], workers: int = 1, progress: bool = True) -> list[dict]:
-    """Episodes ``(agent, scenario, seed, max_steps, video, overrides)``, in order, in ``workers`` spawned processes.
+def run_jobs(jobs: list[tuple], workers: int = 1, progress: bool = True, backend: str = "pool",
+             address: str | None = None) -> list[dict]:
+    """Episodes ``(agent, scenario, seed, max_steps, video, overrides)``, in order, on ``backend``.
 
-    The one pool of ``evaluate.py`` and the sweeps (``experiments/sensitivity.py``): each episode's result is
-    :func:`run_episode`'s, without the frames unless ``video``.
+    The one job map of ``evaluate.py`` and the sweeps (``experiments/sensitivity.py``): each episode's result is
+    :func:`run_episode`'s, without the frames unless ``video``. ``backend`` (:mod:`cbf_gym.backends`): ``pool``,
+    ``workers`` spawned processes; ``ray``, a local Ray of ``workers`` CPUs or the cluster at ``address``.
     """
     from tqdm import tqdm
 
+    from cbf_gym.backends import make_backend
+
     results = []
-    bar = tqdm(total=len(jobs), desc="episodes", disable=not progress)
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-            for res in pool.map(_job, jobs):
-                results.append(res)
-                bar.update()
-    else:
-        for job in jobs:
-            results.append(_job(job))
+    with make_backend(backend, workers, address) as runner, \
+            tqdm(total=len(jobs), desc="episodes", disable=not progress) as bar:
+        for res in runner.imap(run_job, jobs):
+            results.append(res)
             bar.update()
-    bar.close()
     return results
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import pkgutil
 import subprocess
 import sys
@@ -9,6 +10,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("cbf_gym", "envs", "shields", "agents")
+#: Modules of an optional extra: imported when the extra is installed (CI installs them all).
+EXTRAS = {"cbf_gym.rl.rllib_env": "ray", "agents.rllib_agent": "ray"}
 
 
 def _modules() -> list[str]:
@@ -17,7 +20,7 @@ def _modules() -> list[str]:
         names.append(package)
         for info in pkgutil.walk_packages([str(ROOT / package)], prefix=f"{package}."):
             names.append(info.name)
-    return names
+    return [n for n in names if n not in EXTRAS or importlib.util.find_spec(EXTRAS[n]) is not None]
 
 
 def test_every_package_module_imports_without_a_warning():
