@@ -29,6 +29,12 @@ distances             4       segment-model distance of each robot object
                               at 5 m
 ====================  ======  ==================================================
 
+With ``observation="egocentric"`` the humans block is instead the nearest
+:data:`envs.egocentric.SLOTS` humans' closest pairs (14 values each: distance,
+distance rate, threat index, relative position and velocity; the table of
+:mod:`envs.egocentric`), sorted by distance, so the policy sees the humans
+independently of their order and number.
+
 Reward (``RewardConfig``): ``progress`` x metres of end-effector distance
 gained, ``success`` once on reaching the target, ``collision`` on a
 ground-truth contact, ``cost`` x the step's cost, ``time`` per step, and
@@ -84,6 +90,7 @@ from cbf_gym.geometry import segment_distance
 from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJECT
 from cbf_gym.scenarios import TRAIN_SEEDS, Scenario, get_scenario
 from cbf_gym.se3 import matrix_to_rotvec
+from envs.egocentric import OBSERVATIONS, egocentric_observation, observation_size
 from envs.humans import SKELETON_SEGMENTS
 from envs.rendering import parse_camera, parse_size
 from envs.world import World, WorldSnapshot
@@ -206,7 +213,12 @@ class MobileCBFParallelEnv(ParallelEnv):
                  world_config: WorldConfig | None = None, robot_config: RobotConfig | None = None,
                  scenario_seeds: range | list[int] | None = None, n_robots: int = 2,
                  render_size: tuple[int, int] | str = (480, 360), compiled: bool = True,
-                 render_camera: str = "fixed", render_overlays: bool = False) -> None:
+                 render_camera: str = "fixed", render_overlays: bool = False,
+                 observation: str = "keypoints") -> None:
+        if observation not in OBSERVATIONS:
+            raise ValueError(f"observation={observation!r}: known layouts {', '.join(OBSERVATIONS)}")
+        #: Observation layout: ``"keypoints"`` (the table above) or ``"egocentric"`` (:mod:`envs.egocentric`).
+        self.observation = observation
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode={render_mode!r}: known modes {self.metadata['render_modes']}")
         self.render_mode = render_mode
@@ -240,7 +252,8 @@ class MobileCBFParallelEnv(ParallelEnv):
         if len(first.humans) > self.max_humans:
             raise ValueError(f"scenario {first.name!r} has {len(first.humans)} humans; the observation holds "
                              f"max_humans_obs={self.max_humans} (raise it in WorldConfig)")
-        self.obs_size = _OWN + _OTHER * (self.n_robots - 1) + _HUMAN * self.max_humans + _N_OBJECTS
+        self.obs_size = observation_size(
+            self.n_robots, observation, _OWN + _OTHER * (self.n_robots - 1) + _HUMAN * self.max_humans + _N_OBJECTS)
         box = spaces.Box(-np.inf, np.inf, shape=(self.obs_size,), dtype=np.float32)
         act = spaces.Box(-self.limits.astype(np.float32), self.limits.astype(np.float32), dtype=np.float32)
         self._box_limit = np.maximum(act.high.astype(float), self.limits)
@@ -437,6 +450,12 @@ class MobileCBFParallelEnv(ParallelEnv):
         self._cost = (self._object_distance.min(axis=1) < self.world_config.d_min).astype(float)
 
     def _observe(self, i: int) -> np.ndarray:
+        obs = self._observe_keypoints(i)
+        if self.observation == "egocentric":
+            return egocentric_observation(obs, self._snapshot, i)
+        return obs
+
+    def _observe_keypoints(self, i: int) -> np.ndarray:
         if not self.compiled:
             return self._observe_numpy(i)
         if self._observations is None:
