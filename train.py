@@ -39,6 +39,7 @@ from cbf_gym.rl import config as rc
 from cbf_gym.rl import io, wrappers
 from cbf_gym.rl.vec_env import SharedPolicyVecEnv
 from cbf_gym.scenarios import SCENARIO_NAMES, TRAIN_SEEDS
+from envs.egocentric import OBSERVATIONS
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -79,12 +80,21 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     g = p.add_argument_group("humans in training")
     g.add_argument("--observe-humans", action=argparse.BooleanOptionalAction, default=True,
                    help="the policy sees the humans; --no-observe-humans hides them (leaving them to the shield)")
+    g.add_argument("--observation", default="keypoints", choices=OBSERVATIONS, help="observation layout: every "
+                   "keypoint, or the humans' closest pairs, egocentric and sorted (envs.egocentric)")
     g.add_argument("--human-cap", type=int, default=None, help="random training scenarios keep at most this many "
                    "humans (0: none; default: all)")
     g.add_argument("--human-curriculum", default="", help="START,END: no humans until step START, then one more "
                    "every (END-START)/8 steps, all from END ('': off)")
     g.add_argument("--obs-stats-steps", type=int, default=20_000, help="with --human-curriculum or --human-cap: "
                    "robot steps of random actions on uncapped scenarios that fit the fixed observation statistics")
+    g = p.add_argument_group("behaviour-cloning warm start (cbf_gym.rl.imitation)")
+    g.add_argument("--bc-teacher", default="", help="clone this agent (e.g. ours) before RL ('': none)")
+    g.add_argument("--bc-steps", type=int, default=100_000, help="env steps of the teacher's demonstrations")
+    g.add_argument("--bc-epochs", type=int, default=20, help="passes over the demonstrations")
+    g.add_argument("--bc-noise", type=float, default=0.1, help="executed action = teacher's + N(0, this^2) x limits "
+                   "(DART)")
+    g.add_argument("--bc-learning-rate", type=float, default=1e-3, help="Adam step size of the clone")
     g = p.add_argument_group("learner")
     g.add_argument("--normalize-obs", action=argparse.BooleanOptionalAction, default=True,
                    help="running mean/variance normalisation of observations (VecNormalize)")
@@ -221,6 +231,34 @@ def build_model(args: argparse.Namespace, env: VecEnv, tensorboard_log: str | No
                use_sde=args.use_sde, policy_kwargs=policy_kwargs, **common)
 
 
+def warm_start(args: argparse.Namespace, model, env: VecEnv) -> dict[str, Any]:
+    """``--bc-teacher``: the teacher's demonstrations in the training pipeline (env, shield, seeds), the
+    observation statistics fitted on them, the policy and critic fitted to them. Returns the record."""
+    from cbf_gym.rl.imitation import behaviour_clone, collect_demonstrations
+
+    start = time.perf_counter()
+    demo_env = make_parallel_env(args, rc.train_seeds(args))
+    teacher = functools.partial(_co_agent, args.bc_teacher, rc.overrides(args))
+    demos = collect_demonstrations(demo_env, teacher, args.bc_steps, rc.train_seeds(args), gamma=args.gamma,
+                                   noise=args.bc_noise, seed=args.seed,
+                                   intervention_penalty=args.intervention_penalty, progress=args.progress)
+    demo_env.close()
+    collected = time.perf_counter() - start
+    obs = demos.obs
+    if getattr(env, "norm_obs", False):
+        env.obs_rms.mean, env.obs_rms.var = obs.mean(axis=0).astype(float), obs.var(axis=0).astype(float)
+        env.obs_rms.count = 1e6  # a fitted estimate: training refines it slowly
+        obs = env.normalize_obs(obs)
+    fit = behaviour_clone(model.policy, obs, demos.actions, demos.returns, epochs=args.bc_epochs,
+                          batch_size=args.batch_size, learning_rate=args.bc_learning_rate, seed=args.seed)
+    record = {"teacher": args.bc_teacher, "rows": int(len(obs)), "episodes": demos.episodes,
+              "teacher_reached": round(demos.reached, 4), "teacher_collided": round(demos.collided, 4),
+              "collect_s": round(collected, 1), "fit_s": round(time.perf_counter() - start - collected, 1),
+              **{k: round(v, 6) for k, v in fit.items()}}
+    print(f"behaviour cloning of {args.bc_teacher}: {record}")
+    return record
+
+
 def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = None) -> dict[str, Any]:
     """Train, save and plot; returns the saved config. ``callbacks``: extra SB3 callbacks (tests use them)."""
     args = parse_args(argv)
@@ -256,15 +294,17 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
         callbacks.insert(0, cb.HumanCurriculum(*args.human_curriculum))
         callbacks[0].apply(env, 0)
 
-    def save(model, checkpoint: bool = False) -> dict[str, Any]:
+    def save(model, checkpoint: bool = False, folder: Path = out) -> dict[str, Any]:
         """``model.zip``, ``obs_norm.npz`` and ``config.json``: what :class:`agents.sb3_agent.SB3Agent` loads."""
-        model.save(str(out / "model.zip"))
+        folder.mkdir(parents=True, exist_ok=True)
+        model.save(str(folder / "model.zip"))
         record = rc.run_record(args, env_steps=model.num_timesteps, wall=time.perf_counter() - start,
                                observation_shape=env.observation_space.shape, checkpoint=checkpoint,
-                               obs_norm=io.save_obs_norm(out, env) if args.normalize_obs else None,
+                               obs_norm=io.save_obs_norm(folder, env) if args.normalize_obs else None,
+                               behaviour_cloning=cloning,
                                shield_audit=audit.summary() if audit else None,
                                final_eval=evaluation.final() if evaluation else None)
-        rc.write_run_config(out, record)
+        rc.write_run_config(folder, record)
         return record
 
     if args.checkpoint_freq > 0:
@@ -278,7 +318,10 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
     model = build_model(args, env, tensorboard)
     if args.init_model:
         io.init_from(model, env if args.normalize_obs else None, Path(args.init_model))
-    start = time.perf_counter()
+    start, cloning = time.perf_counter(), None
+    if args.bc_teacher:  # the clone alone is saved too, in out/bc
+        cloning = warm_start(args, model, env)
+        save(model, folder=out / "bc")
     model.learn(total_timesteps=args.timesteps, callback=callbacks, progress_bar=sb3_bar, tb_log_name=args.algo)
     wall = time.perf_counter() - start
 

@@ -70,6 +70,11 @@ class SB3Agent(Agent):
             from envs.mobile_cbf_v0 import hide_humans
 
             self.hide_humans = hide_humans
+        self.egocentric = None
+        if spec.observation == "egocentric":  # trained on envs.egocentric's layout: built from the env's default
+            from envs.egocentric import egocentric_observation
+
+            self.egocentric = egocentric_observation
         mode = spec.shield if shield == "auto" else (shield or "none")
         self.shield = Shield(shield_config(mode), robot) if mode and mode != "none" else None
         self.residual = None
@@ -92,6 +97,8 @@ class SB3Agent(Agent):
         i = info.get("robot_index", self.robot_index)
         if self.hide_humans is not None:  # trained blind to the humans: evaluated so
             obs = self.hide_humans(obs, len(world.robots))
+        if self.egocentric is not None and obs.shape != self._obs_shape:  # the env's default layout: convert
+            obs = self.egocentric(obs, world, i)
         if self.residual is not None:
             nominal = self.residual.nominal(world, i)
             obs = self.residual.observation(obs, nominal)

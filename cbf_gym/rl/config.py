@@ -40,6 +40,7 @@ class PolicySpec:
     residual: float = 0.0  # > 0: the policy corrects the nominal controller by this x its action x limits
     residual_fade: float = 0.0  # the correction fades to 0 within this distance of the target (m); older runs: 0
     threat_features: bool = False  # the residual's observation carries the shield's closest obstacles
+    observation: str = "keypoints"  # the env's observation layout it saw (envs.egocentric.OBSERVATIONS)
 
     @classmethod
     def from_record(cls, record: dict[str, Any]) -> PolicySpec:
@@ -65,7 +66,8 @@ def write_run_config(folder: str | Path, record: dict[str, Any]) -> Path:
 
 
 def run_record(args, *, env_steps: int, wall: float, observation_shape: tuple[int, ...], obs_norm: str | None,
-               checkpoint: bool = False, shield_audit: dict | None = None, final_eval: dict | None = None) -> dict:
+               checkpoint: bool = False, shield_audit: dict | None = None, final_eval: dict | None = None,
+               behaviour_cloning: dict | None = None) -> dict:
     """The run config of a training run with flags ``args`` (an ``argparse.Namespace``)."""
     import stable_baselines3
     import torch
@@ -76,6 +78,8 @@ def run_record(args, *, env_steps: int, wall: float, observation_shape: tuple[in
               "steps_per_second": round(env_steps / max(wall, 1e-9), 1), "checkpoint": checkpoint,
               "observation_shape": list(observation_shape), "action": action, "obs_norm": obs_norm,
               "versions": {"stable_baselines3": stable_baselines3.__version__, "torch": torch.__version__}}
+    if behaviour_cloning is not None:
+        record["behaviour_cloning"] = behaviour_cloning
     if shield_audit is not None:
         record["shield_audit"] = shield_audit
     if final_eval is not None:
@@ -141,6 +145,24 @@ def check_args(args):
             raise ValueError(f"--{name.replace('_', '-')} must be >= 1")
     if not (math.isfinite(args.residual) and args.residual >= 0):
         raise ValueError(f"--residual {args.residual!r} must be a finite number >= 0 (0: no residual)")
+    if args.observation != "keypoints" and not args.observe_humans:
+        raise ValueError(f"--observation {args.observation} shows the humans; it contradicts --no-observe-humans")
+    if args.bc_teacher:
+        from agents import make_agent
+
+        try:
+            make_agent(args.bc_teacher)
+        except ValueError as exc:
+            raise ValueError(f"--bc-teacher: {exc}") from None
+        if args.algo != "ppo" or args.residual or args.init_model:
+            raise ValueError("--bc-teacher warm-starts a PPO policy of the whole command (not with --residual "
+                             "or --init-model)")
+        if args.normalize_reward:
+            raise ValueError("--bc-teacher fits the critic to raw returns: give --no-normalize-reward")
+        if args.bc_steps < 1 or args.bc_epochs < 1:
+            raise ValueError("--bc-steps and --bc-epochs must be >= 1")
+        if not (math.isfinite(args.bc_noise) and args.bc_noise >= 0):
+            raise ValueError(f"--bc-noise {args.bc_noise!r} must be a finite number >= 0")
     if args.threat_features and not args.residual:
         raise ValueError("--threat-features needs --residual (the features come with the residual's observation)")
     if args.threat_features and not args.observe_humans:
@@ -174,7 +196,8 @@ def world_config(args) -> WorldConfig:
 def env_kwargs(args) -> dict[str, Any]:
     """The configs every training and evaluation env is built from: world, robot (from ``--set``)."""
     ov = overrides(args)
-    kwargs: dict[str, Any] = {"world_config": world_config(args)}
+    kwargs: dict[str, Any] = {"world_config": world_config(args), "observation": getattr(args, "observation",
+                                                                                          "keypoints")}
     if ov.section("robot"):
         kwargs["robot_config"] = ov.apply("robot")
     return kwargs
