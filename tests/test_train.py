@@ -546,3 +546,37 @@ def test_a_trained_model_loads_through_sb3_agent_with_its_statistics(tmp_path):
         header = next(csv.reader(f))
     assert {"shield/intervention_rate", "shield/relaxed_rate", "shield/cost_rate"} <= set(header)
     assert list((tmp_path / "run" / "tensorboard").rglob("events.out.tfevents.*"))
+
+
+def test_behaviour_cloning_warm_start_on_the_egocentric_layout(tmp_path):
+    """``--bc-teacher ours --observation egocentric``: the clone (out/bc) and the fine-tuned model load through
+    SB3Agent, which builds the egocentric layout from the env's default one, and act within the limits."""
+    from agents.sb3_agent import SB3Agent
+    from envs.mobile_cbf_v0 import parallel_env
+
+    config, out = _train(tmp_path, "--multi-agent", "--observation", "egocentric", "--bc-teacher", "ours",
+                         "--bc-steps", "30", "--bc-epochs", "2", "--bc-noise", "0.1", "--no-normalize-reward")
+    bc = config["behaviour_cloning"]
+    assert bc["teacher"] == "ours" and bc["rows"] >= 30 and config["observation_shape"] == [99]
+    env = parallel_env(scenario="random", scenario_seeds=[3])
+    try:
+        obs, infos = env.reset(seed=3)
+        for model in (f"{out}/model.zip", f"{out}/bc/model.zip"):
+            agent = SB3Agent(model, robot_index=0)
+            assert agent.egocentric is not None
+            action = agent.act(obs["robot_0"], infos["robot_0"])
+            assert action.shape == (11,) and np.all(np.abs(action) <= env.limits + 1e-9)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--bc-teacher", "ours"], "--no-normalize-reward"),
+    (["--bc-teacher", "nobody", "--no-normalize-reward"], "--bc-teacher"),
+    (["--bc-teacher", "ours", "--residual", "0.5", "--no-normalize-reward"], "not with --residual"),
+    (["--observation", "egocentric", "--no-observe-humans"], "contradicts"),
+])
+def test_bad_warm_start_flags_fail_at_once(capsys, flags, message):
+    with pytest.raises(SystemExit):
+        train.parse_args(flags)
+    assert message in capsys.readouterr().err
