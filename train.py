@@ -73,6 +73,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     g.add_argument("--intervention-penalty", type=float, default=0.0, help="reward -= this x shield correction")
     g.add_argument("--residual", type=float, default=0.0, help="residual policy: action = nominal (eq. 7) + this "
                    "x policy action x limits (0: the policy's action is the whole action)")
+    g.add_argument("--residual-base", default="nominal", help="with --residual: the controller corrected, eq. 7 "
+                   "('nominal') or an agent's name (e.g. ours: a = 0 is that agent)")
     g.add_argument("--threat-features", action="store_true", help="with --residual: the observation also carries, "
                    "per robot object, the closest obstacle as the shield sees it (cbf_gym.residual)")
     g.add_argument("--residual-fade", type=float, default=0.5, help="with --residual: the correction fades to 0 "
@@ -150,6 +152,13 @@ def _co_agent(name: str, configs, robot_index: int):
     return make_agent(name, robot_index=robot_index, overrides=configs)
 
 
+def residual_base(args: argparse.Namespace):
+    """``--residual-base``: ``robot_index -> agent`` (picklable), or None for eq. 7."""
+    if args.residual_base == "nominal":
+        return None
+    return functools.partial(_co_agent, args.residual_base, rc.overrides(args))
+
+
 def make_env(args: argparse.Namespace, seeds: list[int], monitor_file: str | None, cycle: bool = False):
     """Factory of one single-agent training (or, with ``cycle``, evaluation) env."""
 
@@ -171,7 +180,8 @@ def make_env(args: argparse.Namespace, seeds: list[int], monitor_file: str | Non
             env = SafetyShield(env, mode=args.shield, **ov.section("shield"))
             env = wrappers.InterventionPenalty(env, args.intervention_penalty)
         if args.residual:
-            env = wrappers.ResidualNominal(env, args.residual, args.residual_fade, args.threat_features)
+            env = wrappers.ResidualNominal(env, args.residual, args.residual_fade, args.threat_features,
+                                           residual_base(args))
         env = wrappers.EpisodeStats(env)
         if not args.residual:
             env = RescaleAction(env, np.float32(-1.0), np.float32(1.0))
@@ -199,7 +209,8 @@ def make_vec_env(args: argparse.Namespace, n: int, seeds: list[int], monitor_dir
         from cbf_gym.residual import ResidualController
 
         residual = (functools.partial(ResidualController, args.residual, fade=args.residual_fade,
-                                      features=args.threat_features) if args.residual else None)
+                                      features=args.threat_features, base=residual_base(args))
+                    if args.residual else None)
         return SharedPolicyVecEnv([functools.partial(make_parallel_env, args, seeds) for _ in range(n)],
                                   intervention_penalty=args.intervention_penalty, hide_humans=not args.observe_humans,
                                   residual=residual, cycle_seeds=seeds if evaluation and args.scenario == "random"

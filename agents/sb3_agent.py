@@ -17,6 +17,8 @@ Models committed under ``models/<name>/`` are known by name (``ppo``,
 
 from __future__ import annotations
 
+import functools
+
 from pathlib import Path
 from typing import Any
 
@@ -81,8 +83,13 @@ class SB3Agent(Agent):
         if spec.residual:
             from cbf_gym.residual import ResidualController
 
+            base = None
+            if spec.residual_base != "nominal":  # the controller it corrects: built as in training
+                from agents import make_agent
+
+                base = functools.partial(make_agent, spec.residual_base, robot=robot)
             self.residual = ResidualController(spec.residual, robot, fade=spec.residual_fade,
-                                               features=spec.threat_features, shield=self.shield)
+                                               features=spec.threat_features, shield=self.shield, base=base)
         self.report: dict[str, Any] | None = None
 
     def reset(self, seed: int | None = None) -> None:

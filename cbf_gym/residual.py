@@ -1,4 +1,4 @@
-r"""Residual policies: a learned correction on top of the nominal controller.
+r"""Residual policies: a learned correction on top of the nominal controller (or of another controller).
 
 In residual policy learning (Silver et al., 2018; Johannink et al., 2019) the
 policy does not produce the whole action. It adds a bounded correction to a
@@ -33,6 +33,11 @@ threat index (eqs. 25-31). The env's own observation lists every human's
 keypoints in fixed slots; these 24 values say directly which part of the robot
 is threatened, from where, and how fast.
 
+With ``base`` (``train.py --residual-base ours``) the corrected controller is
+an agent instead of eq. 7, e.g. ``ours`` (the nominal controller through the
+default shield with DCLF): :math:`a = 0` is then that agent, step for step,
+and the policy learns what it lacks.
+
 ``train.py`` builds its training envs with :class:`ResidualController`, and
 :class:`agents.sb3_agent.SB3Agent` evaluates a residual model with it, so a
 model is judged exactly as it was trained.
@@ -41,6 +46,7 @@ model is judged exactly as it was trained.
 from __future__ import annotations
 
 import math
+from typing import Any, Callable
 
 import numpy as np
 
@@ -101,8 +107,13 @@ class ResidualController:
     """The nominal controller of one robot, and the residual action and observation built on it."""
 
     def __init__(self, scale: float, robot: RobotConfig | None = None, nominal: NominalConfig | None = None,
-                 fade: float = 0.0, features: bool = False, shield: Shield | None = None) -> None:
+                 fade: float = 0.0, features: bool = False, shield: Shield | None = None,
+                 base: Callable[[int], Any] | None = None) -> None:
         self.scale = check_scale(scale)
+        #: ``base(robot_index)`` builds the controller corrected instead of eq. 7 (an agent with
+        #: ``act(observation, info)`` and ``reset()``, e.g. ``agents.make_agent("ours", ...)``); None: eq. 7.
+        self.base = base
+        self._base_agents: dict[int, Any] = {}
         self.fade = float(fade)
         if not (math.isfinite(self.fade) and self.fade >= 0):
             raise ValueError(f"residual fade radius {fade!r}: must be a finite number >= 0 (m; 0: no fade)")
@@ -121,6 +132,8 @@ class ResidualController:
         """Start an episode (forgets the tracks of a shield this controller owns)."""
         if self._own_shield:
             self.shield.reset()
+        for agent in self._base_agents.values():
+            agent.reset()
 
     def nominal(self, world, robot_index: int) -> np.ndarray:
         r"""$\nu_{nom}$ (eq. 7) of robot ``robot_index`` in a :class:`~envs.world.WorldSnapshot`.
@@ -136,7 +149,13 @@ class ResidualController:
             self.robot, self.limits = robot, robot.action_limits
         state, target = world.robots[robot_index], world.targets[robot_index]
         self.goal_distance = float(np.linalg.norm(target[:3, 3] - state.ee_pose[:3, 3]))
-        nu = nominal_action(state, target, self.robot, self.nominal_config)
+        if self.base is None:
+            nu = nominal_action(state, target, self.robot, self.nominal_config)
+        else:  # the base controller's action, as it would act on this snapshot
+            if robot_index not in self._base_agents:
+                self._base_agents[robot_index] = self.base(robot_index)
+            nu = np.asarray(self._base_agents[robot_index].act(None, {"world": world, "robot_index": robot_index}),
+                            dtype=float)
         if self.features:
             self._features = threat_features(self.shield, world, robot_index, nu)
         return nu

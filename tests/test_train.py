@@ -580,3 +580,28 @@ def test_bad_warm_start_flags_fail_at_once(capsys, flags, message):
     with pytest.raises(SystemExit):
         train.parse_args(flags)
     assert message in capsys.readouterr().err
+
+
+def test_zero_residual_on_ours_is_ours_step_for_step(tmp_path):
+    """``--residual-base ours``: with the policy's action forced to zero, the model through the default
+    shield is the agent ``ours``, step for step (ours's action already satisfies the default shield's rows)."""
+    from agents.sb3_agent import load_model
+
+    config, out = _train(tmp_path, "--multi-agent", "--observation", "egocentric", "--residual", "0.5",
+                         "--residual-base", "ours")
+    assert config["residual_base"] == "ours" and config["observation_shape"] == [99 + 11]
+    model, _, _ = load_model(f"{out}/model.zip")
+    model.predict = lambda obs, deterministic=True: (np.zeros(11, np.float32), None)
+    got = run_episode(f"sb3:{out}/model.zip", "paper", 0, max_steps=40)["rows"]
+    ref = run_episode("ours", "paper", 0, max_steps=40)["rows"]
+    for a, b in zip(got, ref):
+        assert a["final_goal_distance"] == pytest.approx(b["final_goal_distance"], abs=1e-6)
+        assert a["path_length"] == pytest.approx(b["path_length"], abs=1e-6)
+
+
+def test_residual_base_needs_the_residual_and_a_known_agent(capsys):
+    for flags, message in ((["--residual-base", "ours"], "needs --residual"),
+                           (["--residual", "0.5", "--residual-base", "nobody"], "--residual-base")):
+        with pytest.raises(SystemExit):
+            train.parse_args(flags)
+        assert message in capsys.readouterr().err

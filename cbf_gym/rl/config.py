@@ -40,6 +40,7 @@ class PolicySpec:
     residual: float = 0.0  # > 0: the policy corrects the nominal controller by this x its action x limits
     residual_fade: float = 0.0  # the correction fades to 0 within this distance of the target (m); older runs: 0
     threat_features: bool = False  # the residual's observation carries the shield's closest obstacles
+    residual_base: str = "nominal"  # the controller the residual corrects: eq. 7, or an agent's name (ours)
     observation: str = "keypoints"  # the env's observation layout it saw (envs.egocentric.OBSERVATIONS)
 
     @classmethod
@@ -72,7 +73,7 @@ def run_record(args, *, env_steps: int, wall: float, observation_shape: tuple[in
     import stable_baselines3
     import torch
 
-    action = (f"residual: nominal + {args.residual} x min(1, d_goal / {args.residual_fade} m) x [-1, 1] x limits"
+    action = (f"residual: {getattr(args, 'residual_base', 'nominal')} + {args.residual} x min(1, d_goal / {args.residual_fade} m) x [-1, 1] x limits"
               if args.residual else "normalised to [-1, 1]")
     record = {**vars(args), **overrides(args).record(), "env_steps": int(env_steps), "wall_time_s": round(wall, 1),
               "steps_per_second": round(env_steps / max(wall, 1e-9), 1), "checkpoint": checkpoint,
@@ -163,6 +164,15 @@ def check_args(args):
             raise ValueError("--bc-steps and --bc-epochs must be >= 1")
         if not (math.isfinite(args.bc_noise) and args.bc_noise >= 0):
             raise ValueError(f"--bc-noise {args.bc_noise!r} must be a finite number >= 0")
+    if getattr(args, "residual_base", "nominal") != "nominal":
+        if not args.residual:
+            raise ValueError("--residual-base needs --residual (the base is what the residual corrects)")
+        from agents import make_agent
+
+        try:
+            make_agent(args.residual_base)
+        except ValueError as exc:
+            raise ValueError(f"--residual-base: {exc}") from None
     if args.threat_features and not args.residual:
         raise ValueError("--threat-features needs --residual (the features come with the residual's observation)")
     if args.threat_features and not args.observe_humans:

@@ -56,10 +56,11 @@ class ResidualNominal(gym.Wrapper):
     Sits between the shield (or the env) and the policy, where ``info["world"]`` is still there.
     """
 
-    def __init__(self, env: gym.Env, scale: float, fade: float = 0.0, features: bool = False) -> None:
+    def __init__(self, env: gym.Env, scale: float, fade: float = 0.0, features: bool = False,
+                 base: Any = None) -> None:
         super().__init__(env)
         self.controller = ResidualController(scale, env.unwrapped.parallel.robot_config, fade=fade,
-                                             features=features)
+                                             features=features, base=base)
         size = self.controller.limits.size
         n = env.observation_space.shape[0] + self.controller.extra_size
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)
