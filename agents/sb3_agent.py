@@ -12,7 +12,7 @@ sees the nominal action in its observation and corrects it
 (:mod:`cbf_gym.residual`).
 
 Models committed under ``models/<name>/`` are known by name (``ppo``,
-``ppo_shielded``, ...): see :data:`MODEL_NAMES`.
+``ppo_reach_shielded``, ...): see :data:`MODEL_NAMES`.
 """
 
 from __future__ import annotations

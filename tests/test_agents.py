@@ -34,12 +34,12 @@ def test_unknown_agent_lists_known_names():
 def test_a_trained_model_runs_through_the_shield_named_after_at():
     from shields import shield_config
 
-    through = make_agent("ppo@threat", robot_index=1)
-    assert through.name == "ppo@threat" and through.robot_index == 1
+    through = make_agent("ppo_reach@threat", robot_index=1)
+    assert through.name == "ppo_reach@threat" and through.robot_index == 1
     assert through.shield is not None and through.shield.config == shield_config("threat")
-    assert make_agent("ppo_shielded@none").shield is None
-    assert make_agent("ppo_shielded").shield is not None  # the shield it was trained with
-    for bad, message in (("ppo@nosuch", "unknown shield 'nosuch'"), ("paper@threat", "has its own QP"),
+    assert make_agent("ppo_reach_shielded@none").shield is None
+    assert make_agent("ppo_reach_shielded").shield is not None  # the shield it was trained with
+    for bad, message in (("ppo_reach@nosuch", "unknown shield 'nosuch'"), ("paper@threat", "has its own QP"),
                          ("nosuch@threat", "unknown agent 'nosuch'")):
         with pytest.raises(ValueError, match=message):
             make_agent(bad)
