@@ -14,5 +14,6 @@ This subpackage is the RL edge of the project. Unlike the core math of
 - :mod:`cbf_gym.rl.callbacks`: SB3 callbacks (shield audit and its TensorBoard scalars, safety
   evaluation, checkpoints, human curriculum, progress bar);
 - :mod:`cbf_gym.rl.io`: models, observation statistics, monitor files and the learning curve;
+- :mod:`cbf_gym.rl.imitation`: behaviour cloning of a controller (``train.py --bc-teacher``);
 - :mod:`cbf_gym.rl.rllib_env`: the RLlib multi-agent adapter and its shield audit (``train_rllib.py``).
 """
