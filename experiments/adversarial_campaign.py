@@ -45,11 +45,11 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from cbf_gym.rollout import quiet_worker
+from cbf_gym.scenarios import TEST_SEEDS
+from cbf_gym.violations import CLOSING_TOL, closing_speeds
 
-from cbf_gym.rollout import quiet_worker  # noqa: E402
-from cbf_gym.scenarios import TEST_SEEDS  # noqa: E402
-from cbf_gym.violations import CLOSING_TOL, closing_speeds  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 POLICIES = ("chase", "random", "bangbang")
 MODES = ("none", "threat", "proximity", "blend", "all")

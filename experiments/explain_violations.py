@@ -36,10 +36,10 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from cbf_gym.config import WorldConfig
+from cbf_gym.violations import CLOSING_TOL, closing_speeds
 
-from cbf_gym.config import WorldConfig  # noqa: E402
-from cbf_gym.violations import CLOSING_TOL, closing_speeds  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 CATEGORIES = ("relaxed", "no row", "human moved otherwise", "linearisation")
 SHIELD_MODES = ("threat", "proximity", "blend", "all", "per_body_margin")

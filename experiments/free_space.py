@@ -17,11 +17,11 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from cbf_gym.overrides import parse_overrides
+from cbf_gym.scenarios import paper_scenario
+from cbf_gym.rollout import run_episode
 
-from cbf_gym.overrides import parse_overrides  # noqa: E402
-from cbf_gym.scenarios import paper_scenario  # noqa: E402
-from cbf_gym.rollout import run_episode  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 

@@ -58,17 +58,17 @@ from typing import Any
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
+from agents.adversarial import ChaseAgent
+from agents.base import Agent
+from agents.classical import DCBFAgent
+from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
+from cbf_gym.geometry import segment_distance
+from cbf_gym.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT, RobotState
+from cbf_gym.obstacles import BODY_HUMAN, ObstacleSet
+from cbf_gym.safety_filter import SafetyFilter, pair_geometry
+from cbf_gym.scenarios import TEST_SEEDS
 
-from agents.adversarial import ChaseAgent  # noqa: E402
-from agents.base import Agent  # noqa: E402
-from agents.classical import DCBFAgent  # noqa: E402
-from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig  # noqa: E402
-from cbf_gym.geometry import segment_distance  # noqa: E402
-from cbf_gym.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT, RobotState  # noqa: E402
-from cbf_gym.obstacles import BODY_HUMAN, ObstacleSet  # noqa: E402
-from cbf_gym.safety_filter import SafetyFilter, pair_geometry  # noqa: E402
-from cbf_gym.scenarios import TEST_SEEDS  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 CLASSES = ("leak", "relaxed", "recovering", "model")
 _OBJECT_STARTS = np.flatnonzero(np.r_[True, SEGMENT_OBJECT[1:] != SEGMENT_OBJECT[:-1]])

@@ -38,10 +38,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
+from cbf_gym.overrides import PRESETS, parse_overrides
+from cbf_gym.rollout import run_jobs
 
-from cbf_gym.overrides import PRESETS, parse_overrides  # noqa: E402
-from cbf_gym.rollout import run_jobs  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 #: The parameters the paper leaves open, by short name: their --set key.
 PARAMS: dict[str, str] = {
