@@ -257,8 +257,7 @@ def warm_start(args: argparse.Namespace, model, env: VecEnv) -> dict[str, Any]:
     collected = time.perf_counter() - start
     obs = demos.obs
     if getattr(env, "norm_obs", False):
-        env.obs_rms.mean, env.obs_rms.var = obs.mean(axis=0).astype(float), obs.var(axis=0).astype(float)
-        env.obs_rms.count = 1e6  # a fitted estimate: training refines it slowly
+        io.set_obs_statistics(env, obs.mean(axis=0), obs.var(axis=0))
         obs = env.normalize_obs(obs)
     fit = behaviour_clone(model.policy, obs, demos.actions, demos.returns, epochs=args.bc_epochs,
                           batch_size=args.batch_size, learning_rate=args.bc_learning_rate, seed=args.seed)

@@ -18,7 +18,6 @@ Models committed under ``models/<name>/`` are known by name (``ppo``,
 from __future__ import annotations
 
 import functools
-
 from pathlib import Path
 from typing import Any
 

@@ -42,6 +42,7 @@ from __future__ import annotations
 import numpy as np
 
 from cbf_gym._kernels import pair_geometry
+from cbf_gym.config import ShieldConfig
 from cbf_gym.kinematics import SEGMENT_OBJECT
 from envs.humans import SKELETON_SEGMENTS
 
@@ -60,11 +61,13 @@ THREAT_CAP = 10.0
 _N_OBJECTS = int(SEGMENT_OBJECT.max()) + 1
 _H_A = np.asarray(SKELETON_SEGMENTS)[:, 0]
 _H_B = np.asarray(SKELETON_SEGMENTS)[:, 1]
-_THREAT_K_MAX = 1e6  # ShieldConfig.k_max: the index as the shield computes it, before the observation's cap
 
 
-def human_features(snapshot, robot_index: int, distance_cap: float = 5.0) -> np.ndarray:
-    """The human slots of robot ``robot_index`` in ``snapshot``, shape (:data:`SLOTS`, :data:`FEATURES`)."""
+def human_features(snapshot, robot_index: int, distance_cap: float | None = None) -> np.ndarray:
+    """The human slots of robot ``robot_index`` in ``snapshot``, shape (:data:`SLOTS`, :data:`FEATURES`);
+    distances capped at ``distance_cap`` (default :data:`envs.mobile_cbf_v0.DISTANCE_CAP`)."""
+    if distance_cap is None:
+        from envs.mobile_cbf_v0 import DISTANCE_CAP as distance_cap
     out = np.zeros((SLOTS, FEATURES))
     out[:, 1] = distance_cap
     kp, vel = snapshot.human_keypoints, snapshot.human_velocity
@@ -84,7 +87,7 @@ def human_features(snapshot, robot_index: int, distance_cap: float = 5.0) -> np.
     config = snapshot.config
     distance, _, _, _, p, q, normal, v_robot, v_human, k = pair_geometry(
         np.ascontiguousarray(state.keypoints, dtype=float), np.ascontiguousarray(kv, dtype=float), c, d, vc, vd,
-        float(config.d_min), float(config.dt), _THREAT_K_MAX)
+        float(config.d_min), float(config.dt), ShieldConfig.k_max)  # the index as the shield computes it
     h, n_seg = humans.size, _H_A.size
     flat = distance.reshape(_N_OBJECTS, h, n_seg).transpose(1, 0, 2).reshape(h, -1)  # (h, objects x segments)
     best = np.argmin(flat, axis=1)
@@ -121,7 +124,7 @@ def observation_size(n_robots: int, observation: str, keypoints_size: int) -> in
 def egocentric_observation(obs: np.ndarray, snapshot, robot_index: int) -> np.ndarray:
     """Robot ``robot_index``'s observation ``obs`` (the default layout) with its human block replaced by
     :func:`human_features` (own state, other robots and distances unchanged), float32."""
-    from envs.mobile_cbf_v0 import _HUMAN, _OTHER, _OWN, DISTANCE_CAP
+    from envs.mobile_cbf_v0 import _HUMAN, _OTHER, _OWN
 
     obs = np.asarray(obs, dtype=np.float32)
     start = _OWN + _OTHER * (snapshot.n_robots - 1)
@@ -129,5 +132,5 @@ def egocentric_observation(obs: np.ndarray, snapshot, robot_index: int) -> np.nd
     if obs.ndim != 1 or rest or slots < 0:
         raise ValueError(f"egocentric_observation: an observation of shape {obs.shape} is not the keypoints "
                          f"layout of {snapshot.n_robots} robots")
-    features = human_features(snapshot, robot_index, DISTANCE_CAP)
+    features = human_features(snapshot, robot_index)
     return np.concatenate([obs[:start], features.ravel().astype(np.float32), obs[obs.shape[-1] - _N_OBJECTS:]])

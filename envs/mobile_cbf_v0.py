@@ -90,7 +90,7 @@ from cbf_gym.geometry import segment_distance
 from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJECT
 from cbf_gym.scenarios import TRAIN_SEEDS, Scenario, get_scenario
 from cbf_gym.se3 import matrix_to_rotvec
-from envs.egocentric import OBSERVATIONS, egocentric_observation, observation_size
+from envs.egocentric import egocentric_observation, observation_size
 from envs.humans import SKELETON_SEGMENTS
 from envs.rendering import parse_camera, parse_size
 from envs.world import World, WorldSnapshot
@@ -215,8 +215,6 @@ class MobileCBFParallelEnv(ParallelEnv):
                  render_size: tuple[int, int] | str = (480, 360), compiled: bool = True,
                  render_camera: str = "fixed", render_overlays: bool = False,
                  observation: str = "keypoints") -> None:
-        if observation not in OBSERVATIONS:
-            raise ValueError(f"observation={observation!r}: known layouts {', '.join(OBSERVATIONS)}")
         #: Observation layout: ``"keypoints"`` (the table above) or ``"egocentric"`` (:mod:`envs.egocentric`).
         self.observation = observation
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:

@@ -73,7 +73,7 @@ def run_record(args, *, env_steps: int, wall: float, observation_shape: tuple[in
     import stable_baselines3
     import torch
 
-    action = (f"residual: {getattr(args, 'residual_base', 'nominal')} + {args.residual} x min(1, d_goal / {args.residual_fade} m) x [-1, 1] x limits"
+    action = (f"residual: {args.residual_base} + {args.residual} x min(1, d_goal / {args.residual_fade} m) x [-1, 1] x limits"
               if args.residual else "normalised to [-1, 1]")
     record = {**vars(args), **overrides(args).record(), "env_steps": int(env_steps), "wall_time_s": round(wall, 1),
               "steps_per_second": round(env_steps / max(wall, 1e-9), 1), "checkpoint": checkpoint,
@@ -164,7 +164,7 @@ def check_args(args):
             raise ValueError("--bc-steps and --bc-epochs must be >= 1")
         if not (math.isfinite(args.bc_noise) and args.bc_noise >= 0):
             raise ValueError(f"--bc-noise {args.bc_noise!r} must be a finite number >= 0")
-    if getattr(args, "residual_base", "nominal") != "nominal":
+    if args.residual_base != "nominal":
         if not args.residual:
             raise ValueError("--residual-base needs --residual (the base is what the residual corrects)")
         from agents import make_agent
@@ -206,8 +206,7 @@ def world_config(args) -> WorldConfig:
 def env_kwargs(args) -> dict[str, Any]:
     """The configs every training and evaluation env is built from: world, robot (from ``--set``)."""
     ov = overrides(args)
-    kwargs: dict[str, Any] = {"world_config": world_config(args), "observation": getattr(args, "observation",
-                                                                                          "keypoints")}
+    kwargs: dict[str, Any] = {"world_config": world_config(args), "observation": args.observation}
     if ov.section("robot"):
         kwargs["robot_config"] = ov.apply("robot")
     return kwargs

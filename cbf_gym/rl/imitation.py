@@ -92,7 +92,7 @@ def collect_demonstrations(env, teacher: Callable[[int], Any], steps: int, seeds
         scenario = seeds[int(order[k % len(order)])]
         obs, infos = env.reset(seed=int(rng.integers(2**31)), options={"scenario_seed": int(scenario)})
         k += 1
-        for i, agent in enumerate(agents):
+        for agent in agents:
             agent.reset(seed=int(rng.integers(2**31)))
         trace: dict[str, list] = {a: [] for a in names}  # (obs, action, reward) per step
         while env.agents:

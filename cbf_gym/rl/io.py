@@ -17,8 +17,8 @@ import numpy as np
 from cbf_gym.rl.config import read_run_config
 from cbf_gym.rl.wrappers import INFO_KEYWORDS
 
-__all__ = ["ALGOS", "OBS_NORM_FILE", "load_model", "save_obs_norm", "load_obs_norm", "load_obs_statistics", "init_from",
-           "FixedRunningMeanStd", "fit_observation_statistics", "read_monitor", "episode_end_steps", "plot_learning_curve"]
+__all__ = ["ALGOS", "OBS_NORM_FILE", "load_model", "save_obs_norm", "load_obs_norm", "load_obs_statistics",
+           "set_obs_statistics", "init_from", "FixedRunningMeanStd", "fit_observation_statistics", "read_monitor", "episode_end_steps", "plot_learning_curve"]
 
 ALGOS = ("ppo", "sac")
 OBS_NORM_FILE = "obs_norm.npz"
@@ -88,8 +88,14 @@ def load_obs_statistics(env, file: Path, what: str = "") -> None:
         if data["mean"].shape != env.obs_rms.mean.shape:
             raise ValueError(f"{what}{file} has {data['mean'].shape[0]} observation values, "
                              f"this env {env.obs_rms.mean.shape[0]}")
-        env.obs_rms.mean, env.obs_rms.var = data["mean"].astype(float), data["var"].astype(float)
-        env.obs_rms.count = 1e6
+        set_obs_statistics(env, data["mean"], data["var"])
+
+
+def set_obs_statistics(env, mean: np.ndarray, var: np.ndarray) -> None:
+    """A ``VecNormalize`` ``env`` takes fitted observation statistics, which training then keeps refining
+    (count 1e6: a fitted estimate, not the 1e-4 prior)."""
+    env.obs_rms.mean, env.obs_rms.var = np.asarray(mean, dtype=float), np.asarray(var, dtype=float)
+    env.obs_rms.count = 1e6
 
 
 def init_from(model, env, path: Path) -> None:
