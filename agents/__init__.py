@@ -9,14 +9,17 @@ Make one by name with :func:`make_agent`:
                     ``proximity_static``)
 ``proximity``       nominal + closest-pair DCBF QP with the humans' velocity
                     + DCLF (our variant of "DCBF (D)", stronger than the paper's)
-``ours``            nominal + the QP of ``SafetyShield``'s default: mode
-                    ``cbf_gym.modes.DEFAULT_MODE`` with passive safety, + DCLF
-                    (``docs/design.md``, ``docs/safety.md``)
+``ours``            nominal + ``SafetyShield``'s default: mode
+                    ``cbf_gym.modes.DEFAULT_MODE`` (``predictive``: the space-time
+                    search steers, ``per_body_margin``'s rows project) with
+                    passive safety, + DCLF (``docs/design.md``, ``docs/safety.md``)
+``reactive``        ``ours`` without the search: ``per_body_margin`` + passive
+                    rows + DCLF (the default before issue 14's search)
 ``blend``, ``all``  nominal + the QP in that shield mode
 ``dwa_apf``         DWA for the platform + APF for the arm (paper ref. 41)
 ``nominal``         eq. 7 alone, no safety
 ``random``          uniform actions within the limits
-``predictive``      nominal + the predictive shield (horizon DCBF, issue 14) + DCLF
+``predictive``      ``ours`` without passive rows
 ``chase``           full speed at the nearest human's pelvis (adversarial)
 ``bangbang``        every wheel and joint at +-its limit, random signs (adversarial)
 ``sb3:<path>``      a saved Stable-Baselines3 model (``.zip``)
@@ -58,6 +61,14 @@ def _ours(robot_index: int, shield: ShieldConfig | None = None, **kw: Any) -> Ag
     return agent
 
 
+def _reactive(robot_index: int, shield: ShieldConfig | None = None, **kw: Any) -> Agent:
+    # The product's shield before issue 14's search: per_body_margin's one-step rows with passive rows.
+    shield = replace(shield or ShieldConfig(use_dclf=True), passive=True)
+    agent = DCBFAgent(robot_index, mode="per_body_margin", shield=shield, **kw)
+    agent.name = "reactive"
+    return agent
+
+
 def _paper_d(robot_index: int, **kw: Any) -> Agent:
     agent = DCBFAgent(robot_index, mode="proximity_static", **kw)
     agent.name = "paper_d"
@@ -78,6 +89,7 @@ _FACTORIES: dict[str, Callable[..., Agent]] = {
     "blend": lambda i, **kw: DCBFAgent(i, mode="blend", **kw),
     "all": lambda i, **kw: DCBFAgent(i, mode="all", **kw),
     "predictive": lambda i, **kw: DCBFAgent(i, mode="predictive", **kw),
+    "reactive": _reactive,
     "dwa_apf": _dwa_apf,
     "nominal": lambda i, **kw: NominalAgent(i, **kw),
     "random": lambda i, **kw: RandomAgent(i, **kw),
@@ -90,7 +102,7 @@ AGENT_NAMES = tuple(_FACTORIES) + ("sb3:<path>", "rllib:<path>")
 _DCBF_SECTIONS = ("shield", "nominal", "robot")
 #: The config sections (``cbf_gym.overrides.SECTIONS``) each agent is built from; the others do not concern it.
 _CONFIG_SECTIONS: dict[str, tuple[str, ...]] = {
-    **{name: _DCBF_SECTIONS for name in ("paper", "paper_d", "proximity", "ours", "blend", "all")},
+    **{name: _DCBF_SECTIONS for name in ("paper", "paper_d", "proximity", "ours", "blend", "all", "reactive", "predictive")},
     "nominal": ("nominal", "robot"),
     "dwa_apf": ("dwa", "apf", "robot"),
 }

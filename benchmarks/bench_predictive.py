@@ -10,9 +10,11 @@ predictors reset at its first step):
   ``per_body_margin`` mode with the DCLF row, without passive rows;
 - ``one_step_passive``: the same with passive rows (``ShieldConfig.passive``:
   the ``ours`` agent's filter and the product's default);
-- ``predictive``: :class:`~cbf_gym.predictive.PredictiveFilter` (default
-  config: the horizon QP);
-- ``evasive``: the same with ``formulation="evasive"``.
+- ``horizon``, ``evasive``, ``search``: :class:`~cbf_gym.predictive.PredictiveFilter`
+  with each ``PredictiveConfig.formulation`` (the horizon QP, the evasive
+  reference, the space-time search of :mod:`cbf_gym.spacetime`);
+- ``search_passive``: the search with passive rows (agent ``ours``, the
+  product's default).
 
 Prints median and p99 per call (us) and the ratios to ``one_step``; writes
 ``benchmarks/results/bench_predictive.json``.
@@ -85,8 +87,11 @@ def main() -> None:
     shield = ShieldConfig(mode="per_body_margin", use_dclf=True)
     one = SafetyFilter(shield)
     horizon = replace(shield, mode="predictive")
-    filters = {"predictive": PredictiveFilter(horizon),
-               "evasive": PredictiveFilter(replace(horizon, predictive=PredictiveConfig(formulation="evasive")))}
+    filters = {name: PredictiveFilter(replace(horizon, predictive=PredictiveConfig(formulation=name)))
+               for name in ("horizon", "evasive", "search")}
+    # the search with passive rows: the agent ours, SafetyShield and train.py's default (shield_config)
+    filters["search_passive"] = PredictiveFilter(replace(horizon, passive=True,
+                                                         predictive=PredictiveConfig(formulation="search")))
 
     def predictive_call(filt: PredictiveFilter):
         def call(s: Step):

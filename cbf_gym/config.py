@@ -97,7 +97,7 @@ class RobotConfig:
 
 
 #: Formulations of the predictive shield and the plans its rows are linearised along (cbf_gym.predictive).
-FORMULATIONS = ("horizon", "evasive")
+FORMULATIONS = ("horizon", "evasive", "search")
 GUESSES = ("evasive", "reference", "plan", "plan_evasive")
 
 
@@ -108,7 +108,7 @@ class PredictiveConfig:
     D_min, gamma, the limits and dt come from the world, ShieldConfig and RobotConfig, never from here.
     """
 
-    formulation: str = "horizon"  # (a) "horizon" QP or (b) "evasive" reference (docs/design.md comparison)
+    formulation: str = "search"  # (c) the space-time search (cbf_gym.spacetime); (a) "horizon" QP; (b) "evasive"
     guess: str = "plan_evasive"  # plan the rows are linearised along (cbf_gym.predictive; docs/design.md)
     blocks: tuple[int, ...] = (1, 2, 3, 6, 8)  # control steps per move block: 20 steps = 2 s at dt 0.1 (issue: >= 1.5 s)
     min_horizon: float = 1.5  # s, shortest horizon accepted (issue 14)
@@ -127,6 +127,8 @@ class PredictiveConfig:
     row_distance: float = 1.5  # m, a (step, object, human) row is kept when its guess clearance is below this
     horizon_relax_scale: float = 0.1  # later rows scaled by this: their slack costs scale^2 of an applied row's
     evasive_margin: float = 0.15  # m, extra clearance of the evasive reference
+    search_lookahead: int = 6  # "search": the reference heads for the chosen way's cell this many steps ahead
+    search_separation: float = 0.5  # "search": wanted footprint-to-cylinder clearance, x D_min
     skeleton_rows: bool = True  # also apply today's one-step per_body_margin rows to the applied step
     arm_rows: bool = True  # horizon rows for arm links 1-3 (besides the platform)
     hold_arm_when_relaxed: bool = False  # an infeasible horizon: re-solve with the arm held still (issue 14 trace)
@@ -146,8 +148,10 @@ class PredictiveConfig:
         need(math.isfinite(self.min_horizon) and self.min_horizon > 0, "min_horizon", "must be > 0 (s)")
         need(isinstance(self.dense_steps, int) and self.dense_steps >= 1, "dense_steps", "an integer >= 1")
         need(isinstance(self.row_stride, int) and self.row_stride >= 1, "row_stride", "an integer >= 1")
+        need(isinstance(self.search_lookahead, int) and self.search_lookahead >= 1, "search_lookahead",
+             "an integer >= 1")
         for name in ("later_weight", "velocity_tau", "limb_swing", "envelope_growth", "reaction_time",
-                     "evasive_margin", "max_turn_rate", "separation_scale"):
+                     "evasive_margin", "max_turn_rate", "separation_scale", "search_separation"):
             value = getattr(self, name)
             need(isinstance(value, (int, float)) and math.isfinite(value) and value >= 0, name, "a finite number >= 0")
         for name in ("lost_track_timeout", "row_distance"):

@@ -42,6 +42,7 @@ from cbf_gym.config import RobotConfig
 from cbf_gym.se3 import hat
 
 __all__ = [
+    "mecanum_pinv",
     "N_Q",
     "N_NU",
     "N_KEYPOINTS",
@@ -158,6 +159,14 @@ def _mecanum_jacobian(cfg: RobotConfig) -> np.ndarray:
     jc = mecanum_jacobian(cfg)
     jc.flags.writeable = False
     return jc
+
+
+@lru_cache(maxsize=16)
+def mecanum_pinv(cfg: RobotConfig) -> np.ndarray:
+    """Pseudo-inverse (4, 3) of :func:`mecanum_jacobian`: the wheel speeds of a body twist (read-only, once per config)."""
+    pinv = np.linalg.pinv(mecanum_jacobian(cfg))
+    pinv.flags.writeable = False
+    return pinv
 
 
 @lru_cache(maxsize=16)

@@ -101,18 +101,20 @@ MODES: dict[str, ShieldMode] = {m.name: m for m in (
     ShieldMode("per_body_margin", "per_body", margin="threat_margin",
                summary="per_body, each row's safe distance widened by its threat index"),
     ShieldMode("predictive", "per_body", margin="threat_margin", horizon=True,
-               summary="per_body_margin's rows on the applied step, plus DCBF rows over a >= 1.5 s horizon with "
-                       "the humans predicted forward (issue 14)"),
+               summary="per_body_margin's rows on the applied step, its reference steered along the safest way "
+                       "over a >= 1.5 s horizon with the humans predicted forward (issue 14)"),
 )}
 
 #: Names of the shield modes, in table order.
 SHIELD_MODES = tuple(MODES)
 
-#: The mode ``SafetyShield(env)``, ``ParallelSafetyShield`` and ``train.py`` use, and agent ``ours``: the paper's
-#: closest and most threatening pair per robot object *and per nearby body*, each row's safe distance widened by
-#: its threat index. Not the paper's ``threat`` (kept for the ``paper`` agent): it leaves a converging second
-#: human without a row. Evidence: ``docs/design.md``, "Default shield mode: why it differs from the paper".
-DEFAULT_MODE = "per_body_margin"
+#: The mode ``SafetyShield(env)``, ``ParallelSafetyShield`` and ``train.py`` use, and agent ``ours``: on the
+#: applied step, the paper's closest and most threatening pair per robot object *and per nearby body*, each row's
+#: safe distance widened by its threat index (``per_body_margin``'s rows); its reference steered by the
+#: space-time search over the humans' predicted 2 s (``PredictiveConfig.formulation = "search"``, issue 14).
+#: Not the paper's ``threat`` (kept for the ``paper`` agent): it leaves a converging second human without a row.
+#: Evidence: ``docs/design.md``, "Default shield mode: why it differs from the paper".
+DEFAULT_MODE = "predictive"
 
 
 def shield_mode(name: str) -> ShieldMode:

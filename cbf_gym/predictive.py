@@ -71,12 +71,13 @@ import numpy as np
 
 from cbf_gym.barriers import LinearConstraint
 from cbf_gym.config import FORMULATIONS, GUESSES, PredictiveConfig, RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.kinematics import RobotState
+from cbf_gym.kinematics import RobotState, mecanum_pinv
 from cbf_gym.limits import action_bounds
 from cbf_gym.obstacles import ObstacleSet
 from cbf_gym.prediction import HumanPrediction, HumanPredictor
 from cbf_gym.qp import QPResult, solve_safety_qp
 from cbf_gym.safety_filter import FilterResult, SafetyFilter
+from cbf_gym.spacetime import search_reference
 
 __all__ = ["PredictiveConfig", "PredictiveResult", "PredictiveFilter", "evasive_reference", "horizon_rows",
            "FORMULATIONS", "GUESSES"]
@@ -310,7 +311,7 @@ def evasive_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np
     theta = float(state.q[2])
     c, s = math.cos(theta), math.sin(theta)
     body = np.array([c * v_e[0] + s * v_e[1], -s * v_e[0] + c * v_e[1], 0.0])  # R(theta)^T v_e, no turn
-    u_e = _mecanum_pinv(robot) @ body
+    u_e = mecanum_pinv(robot) @ body
     limit = robot.wheel_speed_limit
     peak_e = float(np.abs(u_e).max())
     if peak_e > limit:
@@ -324,19 +325,6 @@ def evasive_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np
     out = np.array(nu_ref, dtype=float)
     out[:4] = u_e + lam * u_ref
     return out, sides
-
-
-_PINV: dict[RobotConfig, np.ndarray] = {}
-
-
-def _mecanum_pinv(robot: RobotConfig) -> np.ndarray:
-    """Pseudo-inverse (4, 3) of the mecanum map :math:`J_c` (eq. 2): wheel speeds of a body twist, once per config."""
-    pinv = _PINV.get(robot)
-    if pinv is None:
-        from cbf_gym.kinematics import mecanum_jacobian
-
-        pinv = _PINV[robot] = np.linalg.pinv(mecanum_jacobian(robot))
-    return pinv
 
 
 # -- the filter -------------------------------------------------------------------------------------------
@@ -395,7 +383,7 @@ class PredictiveFilter:
         """Today's one-step rows (``per_body_margin``, and the passive rows) on the skeleton: the one-step
         filter's own :meth:`~cbf_gym.safety_filter.SafetyFilter.constraints`."""
         c = self.one_step.constraints(state, obstacles, nu_ref)
-        return c.barrier, c.hard, c.rows, c.object_distance, c.k_bar
+        return c.barrier, c.hard, c.rows, c.object_distance, c.k_bar, c.pairs
 
     def _evasive(self, state: RobotState, prediction: HumanPrediction, nu_ref: np.ndarray, robot_index: int
                  ) -> np.ndarray:
@@ -458,14 +446,19 @@ class PredictiveFilter:
             nu_ref = np.zeros(n_nu)
         lower, upper = action_bounds(state.q[3:], self.dt, self.robot)
         reference = nu_ref
+        one_step = p.formulation in ("evasive", "search")  # a one-step QP with a reference of its own
+        searched = None
         if p.formulation == "evasive" and not stop:
             reference = self._evasive(state, prediction, nu_ref, robot_index)
-        skeleton, hard, rows, object_distance, k_bar = (
+        elif p.formulation == "search" and not stop:
+            reference, searched = search_reference(state, prediction, nu_ref, self.robot, p.steps, self.dt,
+                                                   p.search_separation * self.d_min, p.search_lookahead)
+        skeleton, hard, rows, object_distance, k_bar, pairs = (
             self._skeleton(state, obstacles, reference) if p.skeleton_rows
-            else (None, None, np.zeros((0, 2), int), np.full(4, np.inf), np.zeros(4)))
+            else (None, None, np.zeros((0, 2), int), np.full(4, np.inf), np.zeros(4), None))
         dclf = self.one_step._dclf(state, target)
         nb = self._nb
-        if p.formulation == "evasive":
+        if one_step:
             G_h, h_h, step_h = np.zeros((0, n_nu)), np.zeros(0), np.zeros(0, dtype=int)
             guess = None
         else:
@@ -475,8 +468,8 @@ class PredictiveFilter:
                                             compiled=self.one_step.compiled)
             if not p.skeleton_rows:
                 object_distance = self._object_distance(state, obstacles)
-        # stacked problem: x = (nu_0, ..., nu_{B-1}); the evasive formulation has one block
-        width = n_nu if p.formulation == "evasive" else n_nu * nb
+        # stacked problem: x = (nu_0, ..., nu_{B-1}); the one-step formulations have one block
+        width = n_nu if one_step else n_nu * nb
         G_parts, h_parts, applied = [], [], []
         if skeleton is not None and skeleton.G.shape[0]:
             G_parts.append(np.pad(skeleton.G, ((0, 0), (0, width - n_nu))))
@@ -536,7 +529,7 @@ class PredictiveFilter:
                     qp = held
         x = qp.action
         action = x[:n_nu].copy()
-        planned = p.formulation != "evasive"
+        planned = not one_step
         if planned:
             full = np.zeros(nb * n_nu)
             full[self._cols] = x
@@ -551,6 +544,8 @@ class PredictiveFilter:
             status = "ok" if (row_slack.size == 0 or row_slack.max() <= 1e-6) else "relaxed"
         horizon_res = qp.residual[~applied_mask] / p.horizon_relax_scale if qp.residual.size else np.zeros(0)
         horizon_slack = float(np.maximum(-horizon_res, 0.0).max()) if horizon_res.size else 0.0
+        if searched is not None and searched.active:  # "search": the chosen way's shortfall of the separation
+            horizon_slack = max(0.0, p.search_separation * self.d_min - searched.clearance)
         horizon_status = "failed" if qp.status == "failed" else (
             "ok" if horizon_slack <= 1e-6 and status == "ok" else "relaxed")
         applied_qp = QPResult(action=action, status=status, active=res_applied <= cfg.active_tol, slack=qp.slack,
@@ -560,10 +555,14 @@ class PredictiveFilter:
         weighted = self.weights * (action - nu_ref)
         correction = math.sqrt(weighted.dot(weighted))
         plan = self._plans[robot_index] if planned else None
-        human_paths, robot_path = self._paths(state, prediction, plan if plan is not None else action[None])
+        # drawn over the whole horizon: the plan, or the applied action held (the one-step formulations)
+        human_paths, robot_path = self._paths(state, prediction, plan if plan is not None else
+                                              np.repeat(action[None], nb, axis=0))
+        if searched is not None and searched.active:  # the way the search chose
+            robot_path = np.concatenate([searched.path, np.full((len(searched.path), 1), robot_path[0, 2])], axis=1)
         return PredictiveResult(action, nu_ref, applied_qp, rows, object_distance, k_bar, correction,
                                 intervened=correction > 1e-6 or stop, time=time.perf_counter() - start,
-                                horizon_status=horizon_status, horizon_rows=int(h_h.size), horizon_slack=horizon_slack,
+                                pairs=pairs, horizon_status=horizon_status, horizon_rows=int(h_h.size), horizon_slack=horizon_slack,
                                 protective_stop=stop, plan=plan, human_paths=human_paths, robot_path=robot_path)
 
     def _paths(self, state: RobotState, prediction: HumanPrediction, plan: np.ndarray

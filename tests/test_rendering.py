@@ -106,7 +106,11 @@ def test_overlays_show_the_shield_rows():
     np.testing.assert_allclose(np.linalg.norm(pairs.p[i, n] - pairs.q[i, n], axis=1), pairs.distance[i, n],
                                atol=1e-9)
     overlay = shield_overlay(result, "robot_0", SHORT.d_min)
-    assert len(overlay.polylines) == result.rows.shape[0] + 1  # a line per row and the D_min ring
+    from envs.overlays import _horizon_lines
+
+    horizon = _horizon_lines(result)  # the default shield looks ahead: the humans' predicted paths and its own
+    assert len(horizon) == result.human_paths.shape[0] + 1
+    assert len(overlay.polylines) == result.rows.shape[0] + 1 + len(horizon)  # a line per row, the D_min ring
     assert overlay.text[0][0].startswith(f"robot_0: {result.qp.status}")
     assert (frame != bare).any()
 

@@ -212,7 +212,9 @@ def test_safety_shield_uses_the_default_mode():
     try:
         assert env.mode == DEFAULT_MODE
         assert env.filter.config.mode == DEFAULT_MODE
-        assert DEFAULT_MODE in PER_BODY_MODES  # complete: no nearby body left without a row
+        from cbf_gym.modes import shield_mode
+
+        assert shield_mode(DEFAULT_MODE).pairs == "per_body"  # complete: no nearby body left without a row
     finally:
         env.close()
 

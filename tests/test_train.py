@@ -583,12 +583,14 @@ def test_bad_warm_start_flags_fail_at_once(capsys, flags, message):
 
 
 def test_zero_residual_on_ours_is_ours_step_for_step(tmp_path):
-    """``--residual-base ours``: with the policy's action forced to zero, the model through the default
-    shield is the agent ``ours``, step for step (ours's action already satisfies the default shield's rows)."""
+    """``--residual-base ours``: with the policy's action forced to zero, the model through a one-step shield
+    with ours's rows is the agent ``ours``, step for step (ours's action already satisfies those rows). Through
+    the default shield it is not: its search steers a reference again, and ours's steered action, held over
+    the horizon, may still come within the separation of a predicted human."""
     from agents.sb3_agent import load_model
 
     config, out = _train(tmp_path, "--multi-agent", "--observation", "egocentric", "--residual", "0.5",
-                         "--residual-base", "ours")
+                         "--residual-base", "ours", "--shield", "per_body_margin")
     assert config["residual_base"] == "ours" and config["observation_shape"] == [99 + 11]
     model, _, _ = load_model(f"{out}/model.zip")
     model.predict = lambda obs, deterministic=True: (np.zeros(11, np.float32), None)

@@ -1,0 +1,161 @@
+r"""Where can the platform be, step by step, without meeting a predicted human? (issue 14)
+
+A one-step DCBF pushes along the current normal; a horizon QP linearised
+along one guess keeps that guess's side of every human. Both fail in a
+crowd, where the way out may lie on the far side of a human or between two.
+This module searches instead: a **time-expanded reachable set** of the
+platform centre on a grid in the platform's frame (the mecanum platform
+translates without turning over the horizon):
+
+- the lattice has the cell edge of one step at top speed
+  (:math:`h = r\,\bar u\,\Delta t`, 0.1 m), and a step moves to one of the
+  four neighbours or stays: exactly the mecanum diamond
+  :math:`|v_x| + |v_y| \le r \bar u` on the lattice;
+- at look-ahead step :math:`j` a cell is blocked when the platform's
+  footprint there comes closer than :math:`r_h(t_j) + D_s` to a predicted
+  human axis (:meth:`HumanPrediction.at`: filtered velocity, turn rate,
+  the envelope growing with :math:`t`);
+- :math:`R_0 = \{0\}`, :math:`R_j = \mathrm{grow}(R_{j-1}) \setminus B_j`.
+
+:func:`search_reference` keeps the reference when its own platform path
+stays free; otherwise it heads for the cell of the deepest reachable layer
+nearest to where the reference would have gone (at the horizon when the set
+survives it; when no way survives, the cell that keeps clear longest, the
+farthest from the humans), back-tracked to its cell a few steps ahead, and
+replaces the reference's platform translation by the velocity towards it.
+The arm's reference and the yaw rate are kept. The one-step shield then
+projects that reference as any other: the search only chooses where to go.
+
+The study ``experiments/avoidability.py`` grows sets with the same
+:func:`cross_grow`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from cbf_gym._spacetime_kernel import backtrack as _backtrack
+from cbf_gym._spacetime_kernel import maximin as _maximin
+from cbf_gym.config import RobotConfig
+from cbf_gym.kinematics import RobotState, mecanum_jacobian, mecanum_pinv
+from cbf_gym.prediction import HumanPrediction
+
+__all__ = ["cross_max", "cross_grow", "SearchResult", "maximin_layers", "search_reference"]
+
+
+def cross_max(values: np.ndarray) -> np.ndarray:
+    """Per cell of a 2-D array, the largest value of the cell and its four neighbours (bool: the cross dilation)."""
+    out = values.copy()
+    np.maximum(out[1:], values[:-1], out=out[1:])
+    np.maximum(out[:-1], values[1:], out=out[:-1])
+    np.maximum(out[:, 1:], values[:, :-1], out=out[:, 1:])
+    np.maximum(out[:, :-1], values[:, 1:], out=out[:, :-1])
+    return out
+
+
+def cross_grow(mask: np.ndarray, times: int = 1) -> np.ndarray:
+    """``mask`` (2-D, bool) dilated ``times`` times by the 4-neighbour cross (the L1 ball of radius ``times``)."""
+    out = np.asarray(mask, dtype=bool)
+    for _ in range(int(times)):
+        out = cross_max(out)
+    return out.copy()
+
+
+class SearchResult(NamedTuple):
+    """What :func:`search_reference` decided (for the report and the overlays)."""
+
+    active: bool  # the reference's own path came closer than the separation and was replaced
+    clearance: float  # the chosen way's worst predicted clearance over the horizon (m), capped at the separation
+    path: np.ndarray  # (steps + 1, 2) world x, y of the platform centre along the chosen way
+
+
+def _platform_frame(prediction: HumanPrediction, centre: np.ndarray, theta: float, steps: int, dt: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The humans' predicted axes at steps 1..``steps`` in the platform frame: x, y (T, H) and radii (T, H)."""
+    axes, radii = prediction.at(dt * np.arange(1, steps + 1))  # (T, H, 2), (T, H)
+    c, s = math.cos(theta), math.sin(theta)
+    d = axes - centre
+    return c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], radii
+
+
+def maximin_layers(lx: np.ndarray, ly: np.ndarray, radii: np.ndarray, cell: float, steps: int,
+                   half: tuple[float, float], cap: float) -> np.ndarray:
+    r"""(T + 1, n, n): :math:`V_j`, the best worst clearance of a lattice path from the centre cell to each cell.
+
+    :math:`C_j(c)` is the footprint centred on cell :math:`c` to the nearest predicted cylinder at step
+    :math:`j` (m, at most ``cap``); :math:`V_0` is :math:`+\infty` at the centre and :math:`-\infty`
+    elsewhere; :math:`V_j = \min(C_j, \max_{\text{cross}} V_{j-1})`, a step moving to a neighbour or staying.
+    ``lx``, ``ly``, ``radii``: the humans at steps 1..T in the platform frame, (T, H) each.
+    """
+    return _maximin(np.ascontiguousarray(lx, dtype=float), np.ascontiguousarray(ly, dtype=float),
+                    np.ascontiguousarray(radii, dtype=float), float(cell), int(steps), float(half[0]),
+                    float(half[1]), float(cap))
+
+
+def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.ndarray, robot: RobotConfig,
+                     steps: int, dt: float, separation: float, lookahead: int = 6, tolerance: float = 0.02
+                     ) -> tuple[np.ndarray, SearchResult]:
+    """``nu_ref`` with its platform translation along the safest way, when its own path comes too close.
+
+    The reference is kept when its own platform path (the reference held over the horizon) keeps at least
+    ``separation`` from every predicted cylinder. Otherwise the lattice paths are ranked by their worst
+    clearance over the horizon (:func:`maximin_layers`, clearance capped at ``separation``, so every way
+    that keeps it ranks first); among the ends within ``tolerance`` of the best, the one nearest to where
+    the reference was going is taken, back-tracked, and the platform heads for its cell ``lookahead`` steps
+    ahead at up to top speed. The reference's yaw rate is kept while the wheels have room; the arm's always.
+
+    Args:
+        state: The robot now (platform keypoints 0-3, yaw ``q[2]``).
+        prediction: The humans over the horizon.
+        nu_ref: The reference (11,): wheel speeds then arm joint speeds.
+        robot: Its config (top speed ``wheel_speed_limit * wheel_radius``, footprint).
+        steps: Look-ahead in control steps.
+        dt: Control period (s).
+        separation: Wanted between footprint and predicted cylinder (m).
+        lookahead: Steps ahead of the chosen cell the velocity points at.
+        tolerance: Ends this close (m) to the best worst clearance count as equally safe.
+    """
+    nu_ref = np.asarray(nu_ref, dtype=float)
+    centre = state.keypoints[:4, :2].mean(axis=0)
+    none = SearchResult(False, separation, centre[None].copy())
+    if prediction.size == 0:
+        return nu_ref, none
+    theta = float(state.q[2])
+    cell = robot.wheel_speed_limit * robot.wheel_radius * dt
+    half = (0.5 * robot.platform_length, 0.5 * robot.platform_width)
+    lx, ly, radii = _platform_frame(prediction, centre, theta, steps, dt)
+    # the reference's own platform path (platform frame, m): kept when the footprint stays clear along it
+    twist = mecanum_jacobian(robot) @ nu_ref[:4]  # body (vx, vy, w)
+    along = np.outer(np.arange(1, steps + 1) * dt, twist[:2])  # (T, 2)
+    gap_x = np.maximum(np.abs(lx - along[:, :1]) - half[0], 0.0)
+    gap_y = np.maximum(np.abs(ly - along[:, 1:]) - half[1], 0.0)
+    if (gap_x ** 2 + gap_y ** 2 >= (radii + separation) ** 2).all():
+        return nu_ref, none
+    values = maximin_layers(lx, ly, radii, cell, steps, half, separation)
+    last = values[-1]
+    level = float(last.max())
+    ii, kk = np.nonzero(last >= level - tolerance)
+    goal = along[-1] / cell + steps
+    pick = int(np.argmin((ii - goal[0]) ** 2 + (kk - goal[1]) ** 2))
+    end = (int(ii[pick]), int(kk[pick]))
+    path = _backtrack(values, end[0], end[1], float(last[end]))
+    m = min(lookahead, steps)
+    offset = (path[m].astype(float) - steps) * cell / (m * dt)  # body-frame velocity
+    top = robot.wheel_speed_limit * robot.wheel_radius
+    l1 = abs(offset[0]) + abs(offset[1])
+    if l1 > top:
+        offset *= top / l1
+    pinv = mecanum_pinv(robot)
+    u = pinv @ np.array([offset[0], offset[1], twist[2]])
+    if np.abs(u).max() > robot.wheel_speed_limit:  # no room to turn as well: translate only
+        u = pinv @ np.array([offset[0], offset[1], 0.0])
+    out = nu_ref.copy()
+    out[:4] = np.clip(u, -robot.wheel_speed_limit, robot.wheel_speed_limit)
+    c, s = math.cos(theta), math.sin(theta)
+    local = (path.astype(float) - steps) * cell
+    world = centre + np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1]], axis=1)
+    return out, SearchResult(True, float(last[end]), world)
+
