@@ -66,6 +66,7 @@ import functools
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -95,10 +96,28 @@ class PredictiveResult(FilterResult):
     horizon_slack: float = 0.0  # largest slack of a horizon row (m)
     protective_stop: bool = False  # a track was lost longer than the timeout: the safe stop
     plan: np.ndarray | None = field(default=None, repr=False)  # (B, 11) the blocks' actions
-    # What the horizon saw, for drawing (envs/overlays.py): the humans' predicted axes (H, T + 1, 3) and the
-    # platform centre along the plan (T + 1, 3), both at the look-ahead times 0, dt, ..., T dt (linearised).
-    human_paths: np.ndarray | None = field(default=None, repr=False)
-    robot_path: np.ndarray | None = field(default=None, repr=False)
+    # What the horizon saw, for drawing (envs/overlays.py), computed when first read (the shield's step does
+    # not pay for it): ``drawing()`` -> (human_paths, robot_path).
+    drawing: Callable[[], tuple[np.ndarray, np.ndarray]] | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def human_paths(self) -> np.ndarray | None:
+        """The humans' predicted axes (H, T + 1, 3) at the look-ahead times 0, dt, ..., T dt."""
+        return self._drawn()[0]
+
+    @property
+    def robot_path(self) -> np.ndarray | None:
+        """The platform centre along the plan (T + 1, 3) (linearised), or along the search's way when it steered."""
+        return self._drawn()[1]
+
+    def _drawn(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        if self.drawing is None:
+            return None, None
+        cached = self.__dict__.get("_drawing_cache")
+        if cached is None:
+            cached = self.drawing()
+            object.__setattr__(self, "_drawing_cache", cached)
+        return cached
 
 
 # -- geometry ---------------------------------------------------------------------------------------------
@@ -472,7 +491,7 @@ class PredictiveFilter:
         width = n_nu if one_step else n_nu * nb
         G_parts, h_parts, applied = [], [], []
         if skeleton is not None and skeleton.G.shape[0]:
-            G_parts.append(np.pad(skeleton.G, ((0, 0), (0, width - n_nu))))
+            G_parts.append(skeleton.G if width == n_nu else np.pad(skeleton.G, ((0, 0), (0, width - n_nu))))
             h_parts.append(skeleton.h)
             applied.append(np.ones(skeleton.G.shape[0], dtype=bool))
         if h_h.size:
@@ -489,7 +508,8 @@ class PredictiveFilter:
         applied_mask = np.concatenate(applied) if applied else np.zeros(0, dtype=bool)
         lyap = None
         if dclf is not None:
-            lyap = LinearConstraint.trusted(np.pad(dclf.G, ((0, 0), (0, width - n_nu))), dclf.h)
+            lyap = LinearConstraint.trusted(dclf.G if width == n_nu else np.pad(dclf.G, ((0, 0), (0, width - n_nu))),
+                                            dclf.h)
         if width == n_nu:
             ref_x, w_x, lo_x, hi_x = reference, self.weights, lower, upper
         else:
@@ -555,15 +575,21 @@ class PredictiveFilter:
         weighted = self.weights * (action - nu_ref)
         correction = math.sqrt(weighted.dot(weighted))
         plan = self._plans[robot_index] if planned else None
-        # drawn over the whole horizon: the plan, or the applied action held (the one-step formulations)
-        human_paths, robot_path = self._paths(state, prediction, plan if plan is not None else
-                                              np.repeat(action[None], nb, axis=0))
-        if searched is not None and searched.active:  # the way the search chose
-            robot_path = np.concatenate([searched.path, np.full((len(searched.path), 1), robot_path[0, 2])], axis=1)
+        # drawn over the whole horizon: the plan, or the applied action held (the one-step formulations); the
+        # way the search chose instead when it steered
+        drawn_plan = plan if plan is not None else np.repeat(action[None], nb, axis=0)
+        way = searched.path if searched is not None and searched.active else None
+
+        def drawing() -> tuple[np.ndarray, np.ndarray]:
+            human_paths, robot_path = self._paths(state, prediction, drawn_plan)
+            if way is not None:
+                robot_path = np.concatenate([way, np.full((len(way), 1), robot_path[0, 2])], axis=1)
+            return human_paths, robot_path
+
         return PredictiveResult(action, nu_ref, applied_qp, rows, object_distance, k_bar, correction,
                                 intervened=correction > 1e-6 or stop, time=time.perf_counter() - start,
                                 pairs=pairs, horizon_status=horizon_status, horizon_rows=int(h_h.size), horizon_slack=horizon_slack,
-                                protective_stop=stop, plan=plan, human_paths=human_paths, robot_path=robot_path)
+                                protective_stop=stop, plan=plan, drawing=drawing)
 
     def _paths(self, state: RobotState, prediction: HumanPrediction, plan: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:

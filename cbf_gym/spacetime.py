@@ -40,7 +40,7 @@ import numpy as np
 from cbf_gym._spacetime_kernel import backtrack as _backtrack
 from cbf_gym._spacetime_kernel import maximin as _maximin
 from cbf_gym.config import RobotConfig
-from cbf_gym.kinematics import RobotState, mecanum_jacobian, mecanum_pinv
+from cbf_gym.kinematics import RobotState, _mecanum_jacobian, mecanum_pinv
 from cbf_gym.prediction import HumanPrediction
 
 __all__ = ["cross_max", "cross_grow", "SearchResult", "maximin_layers", "search_reference"]
@@ -128,7 +128,7 @@ def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.
     half = (0.5 * robot.platform_length, 0.5 * robot.platform_width)
     lx, ly, radii = _platform_frame(prediction, centre, theta, steps, dt)
     # the reference's own platform path (platform frame, m): kept when the footprint stays clear along it
-    twist = mecanum_jacobian(robot) @ nu_ref[:4]  # body (vx, vy, w)
+    twist = _mecanum_jacobian(robot) @ nu_ref[:4]  # body (vx, vy, w); J_c cached per config
     along = np.outer(np.arange(1, steps + 1) * dt, twist[:2])  # (T, 2)
     gap_x = np.maximum(np.abs(lx - along[:, :1]) - half[0], 0.0)
     gap_y = np.maximum(np.abs(ly - along[:, 1:]) - half[1], 0.0)
