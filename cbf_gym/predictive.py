@@ -5,8 +5,16 @@ human faster than the platform it ends in a relaxed full-speed retreat that
 the human still catches. Here the shield looks :math:`N \Delta t \ge 1.5` s
 ahead (Zeng, Zhang & Sreenath 2021, MPC with DCBF constraints), with the
 humans as cylinders moving at their filtered velocities
-(:mod:`cbf_gym.prediction`). Two formulations (``PredictiveConfig.formulation``,
-compared in ``docs/logs/2026-12-design-changes.md``, "Predictive shield: formulations compared"):
+(:mod:`cbf_gym.prediction`). Three formulations (``PredictiveConfig.formulation``,
+compared in ``docs/logs/2026-12-design-changes.md``, "Predictive shield: formulations compared"
+and "the space-time search"):
+
+``"search"`` (c, the default and the product's shield): the one-step shield
+(``per_body_margin`` rows) with its platform reference steered along the way
+that stays clearest of the predicted cylinders over the horizon, found by a
+max-min search over a lattice of the platform's positions
+(:func:`cbf_gym.spacetime.search_reference`), whenever the reference's own
+path comes closer than ``search_separation`` x D_min to one.
 
 ``"horizon"`` (a): a condensed horizon QP with move-blocking. The decision is
 :math:`x = (\nu_0, \dots, \nu_{B-1})`, one action per block of
