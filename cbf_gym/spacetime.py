@@ -1,30 +1,32 @@
-r"""Where can the platform be, step by step, without meeting a predicted human? (issue 14)
+r"""Which way keeps the platform clearest of the predicted humans over the next seconds? (issue 14)
 
 A one-step DCBF pushes along the current normal; a horizon QP linearised
 along one guess keeps that guess's side of every human. Both fail in a
 crowd, where the way out may lie on the far side of a human or between two.
-This module searches instead: a **time-expanded reachable set** of the
-platform centre on a grid in the platform's frame (the mecanum platform
-translates without turning over the horizon):
+This module searches instead, over every lattice path of the platform
+centre in the platform's frame (the mecanum platform translates without
+turning over the horizon):
 
 - the lattice has the cell edge of one step at top speed
-  (:math:`h = r\,\bar u\,\Delta t`, 0.1 m), and a step moves to one of the
-  four neighbours or stays: exactly the mecanum diamond
-  :math:`|v_x| + |v_y| \le r \bar u` on the lattice;
-- at look-ahead step :math:`j` a cell is blocked when the platform's
-  footprint there comes closer than :math:`r_h(t_j) + D_s` to a predicted
-  human axis (:meth:`HumanPrediction.at`: filtered velocity, turn rate,
-  the envelope growing with :math:`t`);
-- :math:`R_0 = \{0\}`, :math:`R_j = \mathrm{grow}(R_{j-1}) \setminus B_j`.
+  (:math:`h = r\,\bar u\,\Delta t`, 0.1 m, from the robot's config and the
+  world's dt), and a step moves to one of the four neighbours or stays:
+  exactly the mecanum diamond :math:`|v_x| + |v_y| \le r \bar u` on the lattice;
+- :math:`C_j(c)`, the clearance of the footprint centred on cell :math:`c`
+  to the nearest predicted cylinder at step :math:`j`
+  (:meth:`HumanPrediction.at`: filtered velocity, turn rate, the envelope
+  growing with :math:`t`), capped at the wanted separation;
+- :math:`V_j = \min(C_j, \max_{\text{cross}} V_{j-1})` from the centre: the
+  best worst clearance of any path to each cell (:func:`maximin_layers`,
+  compiled in :mod:`cbf_gym._spacetime_kernel`).
 
 :func:`search_reference` keeps the reference when its own platform path
-stays free; otherwise it heads for the cell of the deepest reachable layer
-nearest to where the reference would have gone (at the horizon when the set
-survives it; when no way survives, the cell that keeps clear longest, the
-farthest from the humans), back-tracked to its cell a few steps ahead, and
-replaces the reference's platform translation by the velocity towards it.
-The arm's reference and the yaw rate are kept. The one-step shield then
-projects that reference as any other: the search only chooses where to go.
+keeps the separation; otherwise, among the ends of the last layer within a
+tolerance of the best, it takes the one nearest to where the reference was
+going, back-tracks its path and points the platform's velocity at the
+path's cell a few steps ahead. When no way keeps the separation the ranking
+still holds: it takes the way that stays clearest. The arm's reference and
+the yaw rate are kept. The one-step shield then projects that reference as
+any other: the search only chooses where to go.
 
 The study ``experiments/avoidability.py`` grows sets with the same
 :func:`cross_grow`.
