@@ -54,6 +54,7 @@ from cbf_gym.config import RobotConfig, WorldConfig
 from cbf_gym.kinematics import MobileManipulator
 from cbf_gym.rollout import parse_seeds, quiet_worker
 from cbf_gym.scenarios import ARENA_HALF_SIZE, HUMAN_REACH, make_random_scenario
+from cbf_gym.spacetime import cross_grow
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
@@ -101,8 +102,6 @@ def _local_samples(core: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndar
 
 def human_samples(world, max_steps: int, dt: float) -> list[list[HumanSamples]]:
     """Per step 0..max_steps, per human of ``world`` (an :class:`envs.world.World`), its shape samples."""
-    import pybullet as p
-
     from envs.shape_bounds import _inertial_frame, _shape_cores
 
     client = world.client
@@ -130,7 +129,6 @@ def human_samples(world, max_steps: int, dt: float) -> list[list[HumanSamples]]:
                 inner.append(i)
             now.append(HumanSamples(np.concatenate(pts), np.concatenate(outer), np.concatenate(inner)))
         steps.append(now)
-    del p
     return steps
 
 
@@ -162,19 +160,6 @@ def _stamp(shape: tuple[int, int], centres: np.ndarray, radii: np.ndarray, sign:
     return grid
 
 
-def _cross_grow(mask: np.ndarray, times: int) -> np.ndarray:
-    """``mask`` dilated ``times`` times by the 4-neighbour cross: by the diamond of L1 radius ``times``."""
-    out = mask.copy()
-    for _ in range(times):
-        grown = out.copy()
-        grown[1:] |= out[:-1]
-        grown[:-1] |= out[1:]
-        grown[:, 1:] |= out[:, :-1]
-        grown[:, :-1] |= out[:, 1:]
-        out = grown
-    return out
-
-
 def _square_grow(mask: np.ndarray) -> np.ndarray:
     out = mask.copy()
     out[1:] |= mask[:-1]
@@ -189,7 +174,7 @@ def _disc_grow(mask: np.ndarray, radius: float) -> np.ndarray:
     """``mask`` dilated by an octagon that contains the disc of ``radius`` cells (a superset)."""
     m = int(math.ceil(radius * (math.sqrt(2.0) - 1.0)))  # 3 x 3 squares
     k = int(math.ceil(max(radius - m, radius * math.sqrt(2.0) - 2 * m)))  # crosses
-    out = _cross_grow(mask, k)
+    out = cross_grow(mask, k)
     for _ in range(m):
         out = _square_grow(out)
     return out
@@ -213,8 +198,8 @@ def classify(samples: list[list[HumanSamples]], start: np.ndarray, target_xy: np
     # Optimistic robot: its inscribed disc (in the slab 0..height), 1 m/s any direction, grid over-approximation.
     disc_r = 0.5 * min(robot.platform_length, robot.platform_width)
     grow = (step + math.sqrt(2.0) * CELL) / CELL  # cells, a superset of every next position
-    reach = (MobileManipulator(robot).forward(np.zeros(10)).keypoints[7, 2]
-             - MobileManipulator(robot).forward(np.zeros(10)).keypoints[4, 2]) + world.goal_tolerance
+    rest = MobileManipulator(robot).forward(np.zeros(10)).keypoints  # arm straight up: flange above shoulder
+    reach = rest[7, 2] - rest[4, 2] + world.goal_tolerance
     target = to_cells(np.asarray(target_xy, dtype=float)[None])[0]
     ii, jj = np.meshgrid(np.arange(n) + 0.5, np.arange(n) + 0.5, indexing="ij")
     goal = (ii - target[0]) ** 2 + (jj - target[1]) ** 2 <= ((reach + math.sqrt(0.5) * CELL) / CELL) ** 2
@@ -226,14 +211,11 @@ def classify(samples: list[list[HumanSamples]], start: np.ndarray, target_xy: np
             int(math.ceil((0.5 * robot.platform_width + 0.5 * CELL) / CELL)))
     # A cell no human ever comes near: beyond the arena by the clips' reach plus the footprint's half-diagonal.
     safe_far = (n_humans_reach + math.hypot(0.5 * robot.platform_length, 0.5 * robot.platform_width)) / CELL
-    arena_world = np.array([[x, y] for x in (-1, 1) for y in (-1, 1)], dtype=float) * ARENA_HALF_SIZE
-    corners = to_cells(arena_world)
     # Cells whose centre is outside the arena square grown by safe_far (in world coordinates).
     wx = x0 + CELL * ((ii - mid - 0.5) * c - (jj - mid - 0.5) * s)
     wy = y0 + CELL * ((ii - mid - 0.5) * s + (jj - mid - 0.5) * c)
     far = np.maximum(np.abs(wx), np.abs(wy)) > ARENA_HALF_SIZE + safe_far * CELL
     outside = np.maximum(np.abs(wx), np.abs(wy)) > ARENA_HALF_SIZE  # the centre leaves the arena
-    del corners
 
     optimistic = np.zeros(shape, dtype=bool)
     optimistic[mid, mid] = True
@@ -245,10 +227,10 @@ def classify(samples: list[list[HumanSamples]], start: np.ndarray, target_xy: np
         humans = samples[k]
         pts = np.concatenate([h.points for h in humans]) if humans else np.zeros((0, 3))
         if certain is None:
-            outer_inner = np.concatenate([h.inner for h in humans]) if humans else np.zeros(0)
+            inner = np.concatenate([h.inner for h in humans]) if humans else np.zeros(0)
             dz = np.maximum(0.0, np.maximum(pts[:, 2] - height, -pts[:, 2]))
-            inside = dz < outer_inner
-            rho = np.sqrt(np.maximum(outer_inner[inside] ** 2 - dz[inside] ** 2, 0.0))
+            inside = dz < inner
+            rho = np.sqrt(np.maximum(inner[inside] ** 2 - dz[inside] ** 2, 0.0))
             blocked = _stamp(shape, to_cells(pts[inside, :2]), (rho + disc_r) / CELL - math.sqrt(0.5), -1.0)  # every point of the cell
             optimistic = _disc_grow(optimistic, grow) & ~blocked
             if not optimistic.any():
@@ -260,14 +242,14 @@ def classify(samples: list[list[HumanSamples]], start: np.ndarray, target_xy: np
             occupied = _stamp(shape, to_cells(pts[:, :2]), (outer + 0.005) / CELL + math.sqrt(0.5), 1.0)
             hit = ndimage.maximum_filter(occupied, size=(2 * half[0] + 1, 2 * half[1] + 1))
         if avoidable is None:
-            pessimistic = _cross_grow(pessimistic, diamond) & ~hit & ~border
+            pessimistic = cross_grow(pessimistic, diamond) & ~hit & ~border
             if not pessimistic.any():
                 avoidable = False
             elif (pessimistic & far).any():
                 avoidable = True
             survived = k
         if arena_survived == k - 1:
-            in_arena = _cross_grow(in_arena, diamond) & ~hit & ~outside
+            in_arena = cross_grow(in_arena, diamond) & ~hit & ~outside
             arena_survived = k if in_arena.any() else arena_survived
         if certain is not None and avoidable is not None and arena_survived < k:
             break
