@@ -57,7 +57,7 @@ from cbf_gym.scenarios import SCENARIO_NAMES
 __all__ = ["make_episode_env", "make_episode_agents", "episode_world", "run_episode", "run_jobs", "parse_seeds",
            "evaluate", "main", "VideoOptions"]
 
-DEFAULT_AGENTS = "paper,paper_d,ours,proximity,dwa_apf"
+DEFAULT_AGENTS = "paper,paper_d,ours,reactive,proximity,dwa_apf"
 OBJECT_NAMES = ("platform", "link 1", "link 2", "link 3")
 
 
