@@ -102,7 +102,8 @@ AGENT_NAMES = tuple(_FACTORIES) + ("sb3:<path>", "rllib:<path>")
 _DCBF_SECTIONS = ("shield", "nominal", "robot")
 #: The config sections (``cbf_gym.overrides.SECTIONS``) each agent is built from; the others do not concern it.
 _CONFIG_SECTIONS: dict[str, tuple[str, ...]] = {
-    **{name: _DCBF_SECTIONS for name in ("paper", "paper_d", "proximity", "ours", "blend", "all", "reactive", "predictive")},
+    **{name: _DCBF_SECTIONS
+       for name in ("paper", "paper_d", "proximity", "ours", "reactive", "predictive", "blend", "all")},
     "nominal": ("nominal", "robot"),
     "dwa_apf": ("dwa", "apf", "robot"),
 }

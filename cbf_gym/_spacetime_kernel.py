@@ -1,6 +1,7 @@
-r"""Compiled core of :func:`cbf_gym.spacetime.search_reference` (numba): the maximin layers and the
-back-tracking, the one implementation, run every step the search is active. ``tests/test_spacetime.py`` checks it against an enumeration of every lattice path
-with clearances from a sampled footprint. Compiled for one signature at import, cached on disk.
+r"""Compiled core of :func:`cbf_gym.spacetime.search_reference` (numba): the max-min layers and the
+back-tracking, the one implementation, run every step the search is active. ``tests/test_spacetime.py``
+checks it against an enumeration of every lattice path with clearances from a sampled footprint.
+Compiled for one signature at import, cached on disk.
 """
 
 from __future__ import annotations

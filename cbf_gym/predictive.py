@@ -111,21 +111,16 @@ class PredictiveResult(FilterResult):
     @property
     def human_paths(self) -> np.ndarray | None:
         """The humans' predicted axes (H, T + 1, 3) at the look-ahead times 0, dt, ..., T dt."""
-        return self._drawn()[0]
+        return self._drawn[0]
 
     @property
     def robot_path(self) -> np.ndarray | None:
         """The platform centre along the plan (T + 1, 3) (linearised), or along the search's way when it steered."""
-        return self._drawn()[1]
+        return self._drawn[1]
 
+    @functools.cached_property
     def _drawn(self) -> tuple[np.ndarray | None, np.ndarray | None]:
-        if self.drawing is None:
-            return None, None
-        cached = self.__dict__.get("_drawing_cache")
-        if cached is None:
-            cached = self.drawing()
-            object.__setattr__(self, "_drawing_cache", cached)
-        return cached
+        return (None, None) if self.drawing is None else self.drawing()
 
 
 # -- geometry ---------------------------------------------------------------------------------------------
@@ -478,8 +473,9 @@ class PredictiveFilter:
         if p.formulation == "evasive" and not stop:
             reference = self._evasive(state, prediction, nu_ref, robot_index)
         elif p.formulation == "search" and not stop:
+            separation = p.search_separation * self.d_min
             reference, searched = search_reference(state, prediction, nu_ref, self.robot, p.steps, self.dt,
-                                                   p.search_separation * self.d_min, p.search_lookahead)
+                                                   separation, p.search_lookahead)
         skeleton, hard, rows, object_distance, k_bar, pairs = (
             self._skeleton(state, obstacles, reference) if p.skeleton_rows
             else (None, None, np.zeros((0, 2), int), np.full(4, np.inf), np.zeros(4), None))
@@ -573,7 +569,7 @@ class PredictiveFilter:
         horizon_res = qp.residual[~applied_mask] / p.horizon_relax_scale if qp.residual.size else np.zeros(0)
         horizon_slack = float(np.maximum(-horizon_res, 0.0).max()) if horizon_res.size else 0.0
         if searched is not None and searched.active:  # "search": the chosen way's shortfall of the separation
-            horizon_slack = max(0.0, p.search_separation * self.d_min - searched.clearance)
+            horizon_slack = max(0.0, separation - searched.clearance)
         horizon_status = "failed" if qp.status == "failed" else (
             "ok" if horizon_slack <= 1e-6 and status == "ok" else "relaxed")
         applied_qp = QPResult(action=action, status=status, active=res_applied <= cfg.active_tol, slack=qp.slack,
@@ -586,18 +582,19 @@ class PredictiveFilter:
         # drawn over the whole horizon: the plan, or the applied action held (the one-step formulations); the
         # way the search chose instead when it steered
         drawn_plan = plan if plan is not None else np.repeat(action[None], nb, axis=0)
-        way = searched.path if searched is not None and searched.active else None
+        steered = searched is not None and searched.active
 
         def drawing() -> tuple[np.ndarray, np.ndarray]:
             human_paths, robot_path = self._paths(state, prediction, drawn_plan)
-            if way is not None:
+            if steered:
+                way = searched.path
                 robot_path = np.concatenate([way, np.full((len(way), 1), robot_path[0, 2])], axis=1)
             return human_paths, robot_path
 
         return PredictiveResult(action, nu_ref, applied_qp, rows, object_distance, k_bar, correction,
                                 intervened=correction > 1e-6 or stop, time=time.perf_counter() - start,
-                                pairs=pairs, horizon_status=horizon_status, horizon_rows=int(h_h.size), horizon_slack=horizon_slack,
-                                protective_stop=stop, plan=plan, drawing=drawing)
+                                pairs=pairs, horizon_status=horizon_status, horizon_rows=int(h_h.size),
+                                horizon_slack=horizon_slack, protective_stop=stop, plan=plan, drawing=drawing)
 
     def _paths(self, state: RobotState, prediction: HumanPrediction, plan: np.ndarray
                ) -> tuple[np.ndarray, np.ndarray]:

@@ -27,9 +27,6 @@ path's cell a few steps ahead. When no way keeps the separation the ranking
 still holds: it takes the way that stays clearest. The arm's reference and
 the yaw rate are kept. The one-step shield then projects that reference as
 any other: the search only chooses where to go.
-
-The study ``experiments/avoidability.py`` grows sets with the same
-:func:`cross_grow`.
 """
 
 from __future__ import annotations
@@ -45,25 +42,7 @@ from cbf_gym.config import RobotConfig
 from cbf_gym.kinematics import RobotState, _mecanum_jacobian, mecanum_pinv
 from cbf_gym.prediction import HumanPrediction
 
-__all__ = ["cross_max", "cross_grow", "SearchResult", "maximin_layers", "search_reference"]
-
-
-def cross_max(values: np.ndarray) -> np.ndarray:
-    """Per cell of a 2-D array, the largest value of the cell and its four neighbours (bool: the cross dilation)."""
-    out = values.copy()
-    np.maximum(out[1:], values[:-1], out=out[1:])
-    np.maximum(out[:-1], values[1:], out=out[:-1])
-    np.maximum(out[:, 1:], values[:, :-1], out=out[:, 1:])
-    np.maximum(out[:, :-1], values[:, 1:], out=out[:, :-1])
-    return out
-
-
-def cross_grow(mask: np.ndarray, times: int = 1) -> np.ndarray:
-    """``mask`` (2-D, bool) dilated ``times`` times by the 4-neighbour cross (the L1 ball of radius ``times``)."""
-    out = np.asarray(mask, dtype=bool)
-    for _ in range(int(times)):
-        out = cross_max(out)
-    return out.copy()
+__all__ = ["SearchResult", "maximin_layers", "search_reference"]
 
 
 class SearchResult(NamedTuple):
@@ -71,7 +50,17 @@ class SearchResult(NamedTuple):
 
     active: bool  # the reference's own path came closer than the separation and was replaced
     clearance: float  # the chosen way's worst predicted clearance over the horizon (m), capped at the separation
-    path: np.ndarray  # (steps + 1, 2) world x, y of the platform centre along the chosen way
+    cells: np.ndarray  # (steps + 1, 2) lattice cells of the chosen way, platform frame, centre cell (steps, steps)
+    frame: tuple[float, float, float, float]  # platform centre x, y (m), yaw (rad) and lattice cell edge (m)
+
+    @property
+    def path(self) -> np.ndarray:
+        """(steps + 1, 2) world x, y of the platform centre along the chosen way (for drawing; not on the step)."""
+        x, y, theta, cell = self.frame
+        c, s = math.cos(theta), math.sin(theta)
+        local = (self.cells.astype(float) - (len(self.cells) - 1)) * cell
+        return np.array([x, y]) + np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1]],
+                                           axis=1)
 
 
 def _platform_frame(prediction: HumanPrediction, centre: np.ndarray, theta: float, steps: int, dt: float
@@ -122,11 +111,12 @@ def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.
     """
     nu_ref = np.asarray(nu_ref, dtype=float)
     centre = state.keypoints[:4, :2].mean(axis=0)
-    none = SearchResult(False, separation, centre[None].copy())
-    if prediction.size == 0:
-        return nu_ref, none
     theta = float(state.q[2])
     cell = robot.wheel_speed_limit * robot.wheel_radius * dt
+    frame = (float(centre[0]), float(centre[1]), theta, cell)
+    none = SearchResult(False, separation, np.full((1, 2), 0, dtype=np.int64), frame)
+    if prediction.size == 0:
+        return nu_ref, none
     half = (0.5 * robot.platform_length, 0.5 * robot.platform_width)
     lx, ly, radii = _platform_frame(prediction, centre, theta, steps, dt)
     # the reference's own platform path (platform frame, m): kept when the footprint stays clear along it
@@ -146,7 +136,7 @@ def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.
     path = _backtrack(values, end[0], end[1], float(last[end]))
     m = min(lookahead, steps)
     offset = (path[m].astype(float) - steps) * cell / (m * dt)  # body-frame velocity
-    top = robot.wheel_speed_limit * robot.wheel_radius
+    top = cell / dt
     l1 = abs(offset[0]) + abs(offset[1])
     if l1 > top:
         offset *= top / l1
@@ -156,8 +146,5 @@ def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.
         u = pinv @ np.array([offset[0], offset[1], 0.0])
     out = nu_ref.copy()
     out[:4] = np.clip(u, -robot.wheel_speed_limit, robot.wheel_speed_limit)
-    c, s = math.cos(theta), math.sin(theta)
-    local = (path.astype(float) - steps) * cell
-    world = centre + np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1]], axis=1)
-    return out, SearchResult(True, float(last[end]), world)
+    return out, SearchResult(True, float(last[end]), path, frame)
 

@@ -1,7 +1,8 @@
 """Which human contacts could any controller have avoided? Bounds from the humans' known future.
 
     python -m experiments.avoidability --seeds test:50 --workers 2
-    python -m experiments.avoidability --seeds test:200 --workers 2 --compare experiments/results/evaluate_random_test200.json
+    python -m experiments.avoidability --seeds test:200 --workers 2 \
+        --compare experiments/results/evaluate_random_test200.json
 
 The scripted humans ignore the robots, so a random scenario's future is a
 function of its seed. This study computes, per robot-episode, by a
@@ -54,7 +55,6 @@ from cbf_gym.config import RobotConfig, WorldConfig
 from cbf_gym.kinematics import MobileManipulator
 from cbf_gym.rollout import parse_seeds, quiet_worker
 from cbf_gym.scenarios import ARENA_HALF_SIZE, HUMAN_REACH, make_random_scenario
-from cbf_gym.spacetime import cross_grow
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
@@ -160,6 +160,24 @@ def _stamp(shape: tuple[int, int], centres: np.ndarray, radii: np.ndarray, sign:
     return grid
 
 
+def cross_max(values: np.ndarray) -> np.ndarray:
+    """Per cell of a 2-D array, the largest value of the cell and its four neighbours (bool: the cross dilation)."""
+    out = values.copy()
+    np.maximum(out[1:], values[:-1], out=out[1:])
+    np.maximum(out[:-1], values[1:], out=out[:-1])
+    np.maximum(out[:, 1:], values[:, :-1], out=out[:, 1:])
+    np.maximum(out[:, :-1], values[:, 1:], out=out[:, :-1])
+    return out
+
+
+def cross_grow(mask: np.ndarray, times: int = 1) -> np.ndarray:
+    """``mask`` (2-D, bool) dilated ``times`` times by the 4-neighbour cross (the L1 ball of radius ``times``)."""
+    out = np.asarray(mask, dtype=bool)
+    for _ in range(int(times)):
+        out = cross_max(out)
+    return out.copy()
+
+
 def _square_grow(mask: np.ndarray) -> np.ndarray:
     out = mask.copy()
     out[1:] |= mask[:-1]
@@ -231,7 +249,8 @@ def classify(samples: list[list[HumanSamples]], start: np.ndarray, target_xy: np
             dz = np.maximum(0.0, np.maximum(pts[:, 2] - height, -pts[:, 2]))
             inside = dz < inner
             rho = np.sqrt(np.maximum(inner[inside] ** 2 - dz[inside] ** 2, 0.0))
-            blocked = _stamp(shape, to_cells(pts[inside, :2]), (rho + disc_r) / CELL - math.sqrt(0.5), -1.0)  # every point of the cell
+            # cells every point of which collides: half a diagonal off the radius (and _stamp's own)
+            blocked = _stamp(shape, to_cells(pts[inside, :2]), (rho + disc_r) / CELL - math.sqrt(0.5), -1.0)
             optimistic = _disc_grow(optimistic, grow) & ~blocked
             if not optimistic.any():
                 certain = k

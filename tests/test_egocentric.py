@@ -25,6 +25,16 @@ def _walk(env, steps: int, seed: int = 0):
     return obs, infos
 
 
+def _snapshot(seed: int, steps: int):
+    """The world snapshot after ``steps`` random steps of random scenario ``seed`` (the env closed)."""
+    env = parallel_env(scenario="random", scenario_seeds=[seed])
+    try:
+        _, infos = _walk(env, steps, seed)
+        return infos["robot_0"]["world"]
+    finally:
+        env.close()
+
+
 def _pair_by_pair(snap, i: int) -> np.ndarray:
     """Every (robot segment, human segment) pair in Python loops: the numpy geometry, the exact distance,
     the numpy threat index; the nearest pair per human, humans sorted by distance."""
@@ -66,45 +76,30 @@ def _pair_by_pair(snap, i: int) -> np.ndarray:
 
 @pytest.mark.parametrize("seed", [3, 11])
 def test_human_features_match_a_pair_by_pair_computation(seed):
-    env = parallel_env(scenario="random", scenario_seeds=[seed])
-    try:
-        _, infos = _walk(env, 15, seed)
-        snap = infos["robot_0"]["world"]
-        assert snap.n_humans >= 1
-        for i in range(snap.n_robots):
-            got, want = human_features(snap, i, DISTANCE_CAP), _pair_by_pair(snap, i)
-            np.testing.assert_allclose(got[:, :2], want[:, :2], atol=1e-9)  # flag and exact distance
-            np.testing.assert_allclose(got[:, 10:], want[:, 10:])  # the object of the pair
-            np.testing.assert_allclose(got, want, atol=1e-6)
-    finally:
-        env.close()
+    snap = _snapshot(seed, 15)
+    assert snap.n_humans >= 1
+    for i in range(snap.n_robots):
+        got, want = human_features(snap, i, DISTANCE_CAP), _pair_by_pair(snap, i)
+        np.testing.assert_allclose(got[:, :2], want[:, :2], atol=1e-9)  # flag and exact distance
+        np.testing.assert_allclose(got[:, 10:], want[:, 10:])  # the object of the pair
+        np.testing.assert_allclose(got, want, atol=1e-6)
 
 
 def test_features_do_not_depend_on_the_order_of_the_humans():
-    env = parallel_env(scenario="random", scenario_seeds=[5])
-    try:
-        _, infos = _walk(env, 10, 5)
-        snap = infos["robot_0"]["world"]
-        perm = np.random.default_rng(0).permutation(snap.n_humans)
-        shuffled = replace(snap, human_keypoints=snap.human_keypoints[perm], human_velocity=snap.human_velocity[perm],
-                           valid=snap.valid[perm], age=snap.age[perm])
-        np.testing.assert_array_equal(human_features(snap, 1), human_features(shuffled, 1))
-    finally:
-        env.close()
+    snap = _snapshot(5, 10)
+    perm = np.random.default_rng(0).permutation(snap.n_humans)
+    shuffled = replace(snap, human_keypoints=snap.human_keypoints[perm], human_velocity=snap.human_velocity[perm],
+                       valid=snap.valid[perm], age=snap.age[perm])
+    np.testing.assert_array_equal(human_features(snap, 1), human_features(shuffled, 1))
 
 
 def test_lost_tracks_are_left_out_and_empty_slots_are_far():
-    env = parallel_env(scenario="random", scenario_seeds=[5])
-    try:
-        _, infos = _walk(env, 3, 5)
-        snap = infos["robot_0"]["world"]
-        kp = snap.human_keypoints.copy()
-        kp[:] = np.nan
-        lost = replace(snap, human_keypoints=kp)
-        f = human_features(lost, 0)
-        assert np.all(f[:, 0] == 0) and np.all(f[:, 1] == DISTANCE_CAP) and np.all(f[:, 2:] == 0)
-    finally:
-        env.close()
+    snap = _snapshot(5, 3)
+    kp = snap.human_keypoints.copy()
+    kp[:] = np.nan
+    lost = replace(snap, human_keypoints=kp)
+    f = human_features(lost, 0)
+    assert np.all(f[:, 0] == 0) and np.all(f[:, 1] == DISTANCE_CAP) and np.all(f[:, 2:] == 0)
 
 
 def test_env_option_builds_the_layout_from_the_default_one():

@@ -11,7 +11,7 @@ import pytest
 from cbf_gym.config import PredictiveConfig, RobotConfig, WorldConfig
 from cbf_gym.kinematics import MobileManipulator, mecanum_jacobian, mecanum_pinv
 from cbf_gym.prediction import HumanPrediction
-from cbf_gym.spacetime import cross_grow, cross_max, maximin_layers, search_reference
+from cbf_gym.spacetime import maximin_layers, search_reference
 
 ROBOT = RobotConfig()
 WORLD = WorldConfig()
@@ -19,6 +19,8 @@ MOVES = ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1))
 
 
 def test_cross_max_is_the_largest_of_each_cell_and_its_four_neighbours():
+    from experiments.avoidability import cross_grow, cross_max
+
     rng = np.random.default_rng(0)
     values = rng.normal(size=(7, 9))
     out = cross_max(values)
