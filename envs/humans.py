@@ -16,7 +16,8 @@ right shoulder (4), right elbow (1), left hip (4), left knee (1), left ankle
 
 The human skeleton the controllers see (:data:`KEYPOINT_NAMES`,
 :data:`SKELETON_SEGMENTS`) joins link origins of the humanoid, plus the top of
-its head sphere.
+its head sphere and the toe of each foot box (the spec's 13 segments and two
+feet: a foot reaches 13 cm ahead of its ankle, ``docs/design.md``).
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ __all__ = [
     "CLIP_SCALE",
     "TURN_DISTANCE",
     "KEYPOINT_NAMES",
+    "SPEC_KEYPOINTS",
     "SKELETON_SEGMENTS",
     "ClipPose",
     "MocapClip",
@@ -65,30 +67,35 @@ _CLIP_JOINTS = (
 _SPHERICAL = tuple(name for name, n in _CLIP_JOINTS if n == 4)
 _REVOLUTE = tuple(name for name, n in _CLIP_JOINTS if n == 1)
 
-#: Keypoints of a human, in the order of :meth:`MocapHuman.keypoints` (K = 16).
+#: Keypoints of a human, in the order of :meth:`MocapHuman.keypoints` (K = 18): the spec's 16, then the toes.
 KEYPOINT_NAMES = (
     "pelvis", "chest", "neck", "head_top",
     "left_shoulder", "left_elbow", "left_wrist",
     "right_shoulder", "right_elbow", "right_wrist",
     "left_hip", "left_knee", "left_ankle",
     "right_hip", "right_knee", "right_ankle",
+    "left_toe", "right_toe",
 )
-# Link whose frame origin is each keypoint ("head_top" is offset from the neck link).
+#: The spec's keypoints (the first 16 of :data:`KEYPOINT_NAMES`): what the env's observation carries.
+SPEC_KEYPOINTS = 16
+# Link whose frame origin is each keypoint ("head_top" is offset from the neck link, a toe from its ankle link).
 _KEYPOINT_LINKS = (
     "root", "chest", "neck", "neck",
     "left_shoulder", "left_elbow", "left_wrist",
     "right_shoulder", "right_elbow", "right_wrist",
     "left_hip", "left_knee", "left_ankle",
     "right_hip", "right_knee", "right_ankle",
+    "left_ankle", "right_ankle",
 )
 _HEAD_TOP = KEYPOINT_NAMES.index("head_top")
+_TOES = (KEYPOINT_NAMES.index("left_toe"), KEYPOINT_NAMES.index("right_toe"))
 
 
 def _k(name: str) -> int:
     return KEYPOINT_NAMES.index(name)
 
 
-#: The 13 skeleton segments (keypoint index pairs) of spec section 2.
+#: The skeleton segments (keypoint index pairs): the 13 of spec section 2, then the two feet (ankle to toe).
 SKELETON_SEGMENTS: tuple[tuple[int, int], ...] = (
     (_k("pelvis"), _k("chest")),
     (_k("chest"), _k("neck")),
@@ -103,6 +110,8 @@ SKELETON_SEGMENTS: tuple[tuple[int, int], ...] = (
     (_k("right_knee"), _k("right_ankle")),
     (_k("left_shoulder"), _k("right_shoulder")),
     (_k("left_hip"), _k("right_hip")),
+    (_k("left_ankle"), _k("left_toe")),
+    (_k("right_ankle"), _k("right_toe")),
 )
 _SEG_A = np.array([a for a, _ in SKELETON_SEGMENTS])
 _SEG_B = np.array([b for _, b in SKELETON_SEGMENTS])
@@ -388,6 +397,7 @@ class MocapHuman:
         self._joint_indices = [links[n] for n in self.clip.spherical_joints + self.clip.revolute_joints]
         self._keypoint_links = [links[n] for n in _KEYPOINT_LINKS]
         self._head_offset = self._head_top_offset(links["neck"])
+        self._toe_offset = [self._toe_point(links[name]) for name in ("left_ankle", "right_ankle")]
         #: Links that carry a collision shape (for per-link ground-truth queries).
         self.collision_links = tuple(link for link in range(-1, len(links))
                                      if p.getCollisionShapeData(self._body, link, physicsClientId=self.client))
@@ -407,6 +417,17 @@ class MocapHuman:
         inertial = p.getDynamicsInfo(self._body, neck, physicsClientId=self.client)
         centre, _ = p.multiplyTransforms(inertial[3], inertial[4], shape[5], shape[6])
         return (np.asarray(centre) + radius * _Y).tolist()  # the link frames are y-up like the clip
+
+    def _toe_point(self, ankle: int) -> list[float]:
+        """The toe keypoint in the ankle link's frame (m): on the foot box's long (x) axis, half the box's width
+        short of its front face, so the foot segment with the shin's radius reaches the box's front."""
+        shape = p.getCollisionShapeData(self._body, ankle, physicsClientId=self.client)[0]
+        if shape[2] != p.GEOM_BOX:
+            raise ValueError(f"humanoid link {ankle}: the foot is not a box (geometry type {shape[2]})")
+        length, _, width = (float(v) for v in shape[3])  # full extents: forward, up, across
+        inertial = p.getDynamicsInfo(self._body, ankle, physicsClientId=self.client)
+        centre, _ = p.multiplyTransforms(inertial[3], inertial[4], shape[5], shape[6])
+        return (np.asarray(centre) + 0.5 * (length - width) * _X).tolist()
 
     @property
     def phase(self) -> float:
@@ -469,7 +490,7 @@ class MocapHuman:
         self._posed = True
 
     def keypoints(self) -> np.ndarray:
-        """World positions (K = 16, 3) m of :data:`KEYPOINT_NAMES` at the current pose.
+        """World positions (K = 18, 3) m of :data:`KEYPOINT_NAMES` at the current pose.
 
         One ``getLinkStates`` call the first time a pose is read (see
         :meth:`update`); the array is kept and read-only (copy it to modify it).
@@ -491,6 +512,9 @@ class MocapHuman:
         points = np.array([s[4] for s in states])
         neck = states[_HEAD_TOP]
         points[_HEAD_TOP] = p.multiplyTransforms(neck[4], neck[5], self._head_offset, _IDENTITY)[0]
+        for toe, offset in zip(_TOES, self._toe_offset):
+            ankle = states[toe]
+            points[toe] = p.multiplyTransforms(ankle[4], ankle[5], offset, _IDENTITY)[0]
         return points
 
     def _random_pose(self, rng: np.random.Generator) -> None:
@@ -541,7 +565,7 @@ class MocapHuman:
         return pose.aabbs
 
     def segments(self) -> tuple[np.ndarray, np.ndarray]:
-        """Endpoints ``(C, D)``, each (13, 3) m, of :data:`SKELETON_SEGMENTS` at the current pose."""
+        """Endpoints ``(C, D)``, each (15, 3) m, of :data:`SKELETON_SEGMENTS` at the current pose."""
         points = self.keypoints()
         return points[_SEG_A], points[_SEG_B]
 

@@ -21,7 +21,8 @@ other robots          10 each relative platform position (2), cos/sin of the
                               relative heading (2), relative end-effector
                               position (3), platform velocity (3)
 humans                (1 + 3K + 3) x ``max_humans``: present flag, the K
-                              skeleton keypoints (3 each), pelvis velocity
+                              keypoints of the spec (K = 16, 3 each; not the
+                              toes), pelvis velocity
                               estimated from the last two observations;
                               zero-padded up to ``WorldConfig.max_humans_obs``
 distances             4       segment-model distance of each robot object
@@ -91,13 +92,13 @@ from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJEC
 from cbf_gym.scenarios import TRAIN_SEEDS, Scenario, get_scenario
 from cbf_gym.se3 import matrix_to_rotvec
 from envs.egocentric import egocentric_observation, observation_size
-from envs.humans import SKELETON_SEGMENTS
+from envs.humans import SPEC_KEYPOINTS
 from envs.rendering import parse_camera, parse_size
 from envs.world import World, WorldSnapshot
 
 __all__ = ["MobileCBFParallelEnv", "parallel_env", "env", "hide_humans", "N_KEYPOINTS", "DISTANCE_CAP"]
 
-N_KEYPOINTS = int(np.asarray(SKELETON_SEGMENTS).max()) + 1
+N_KEYPOINTS = SPEC_KEYPOINTS  # observed: the spec's keypoints (the toes serve the shields, not the policy)
 DISTANCE_CAP = 5.0  # m, distances in the observation are capped here
 _N_OBJECTS = int(SEGMENT_OBJECT.max()) + 1
 _OWN = 7 + 4 + 7 + 11
@@ -463,7 +464,8 @@ class MobileCBFParallelEnv(ParallelEnv):
             self._observations = _observations(
                 np.stack([s.q for s in snap.robots]), np.stack([s.ee_pose for s in snap.robots]), snap.targets,
                 rot_err, self._goal_distance, snap.robot_velocity,
-                np.stack([s.keypoint_jacobians[:4] for s in snap.robots]), snap.human_keypoints,
+                np.stack([s.keypoint_jacobians[:4] for s in snap.robots]),
+                np.ascontiguousarray(snap.human_keypoints[:, :N_KEYPOINTS]),
                 np.ascontiguousarray(snap.human_velocity[:, _PELVIS]).reshape(-1, 3), self._object_distance,
                 self.limits, self._arm_position_limits, self.max_humans, DISTANCE_CAP)
         return self._observations[i].copy()
@@ -495,7 +497,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         humans = np.zeros((self.max_humans, _HUMAN))
         h = snap.n_humans
         if h:
-            kp = (snap.human_keypoints - origin) @ rot.T
+            kp = (snap.human_keypoints[:, :N_KEYPOINTS] - origin) @ rot.T
             vel = snap.human_velocity[:, _PELVIS] @ rot.T
             humans[:h, 0] = 1.0
             humans[:h, 1:1 + 3 * N_KEYPOINTS] = kp.reshape(h, -1)

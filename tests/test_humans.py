@@ -218,17 +218,20 @@ def test_turnarounds_are_gradual(client: int) -> None:
 
 
 def test_skeleton_segments_are_rigid_bones(human: MocapHuman) -> None:
-    assert len(SKELETON_SEGMENTS) == 13
+    assert len(SKELETON_SEGMENTS) == 15  # the spec's 13 and two feet
     used = {i for pair in SKELETON_SEGMENTS for i in pair}
     assert used == set(range(len(KEYPOINT_NAMES)))
     s = 0.25  # bone lengths of humanoid.urdf (joint origins, unscaled) times globalScaling
     bones = {("left_hip", "left_knee"): 1.686184 * s, ("right_knee", "right_ankle"): 1.639480 * s,
              ("left_shoulder", "left_elbow"): 1.099152 * s, ("right_elbow", "right_wrist"): 1.035788 * s,
-             ("left_hip", "right_hip"): 2 * 0.339548 * s, ("pelvis", "chest"): 0.944604 * s}
+             ("left_hip", "right_hip"): 2 * 0.339548 * s, ("pelvis", "chest"): 0.944604 * s,
+             # foot box of size (0.708, 0.22, 0.36) at (0.18, -0.09, 0) in the ankle frame: the toe half a width
+             # (0.18) short of its front face
+             ("left_ankle", "left_toe"): np.hypot(0.18 + 0.354 - 0.18, 0.09) * s}
     for t in np.linspace(0.0, 3.0, 13):
         human.update(t)
         c, d = human.segments()
-        assert c.shape == d.shape == (13, 3)
+        assert c.shape == d.shape == (15, 3)
         kp = human.keypoints()
         for n, (a, b) in enumerate(SKELETON_SEGMENTS):
             np.testing.assert_array_equal(c[n], kp[a])
@@ -236,6 +239,10 @@ def test_skeleton_segments_are_rigid_bones(human: MocapHuman) -> None:
         for (a, b), length in bones.items():
             assert np.linalg.norm(kp[K[a]] - kp[K[b]]) == pytest.approx(length, abs=1e-5)
         assert kp[K["head_top"], 2] > kp[K["neck"], 2] + 0.2
+        links = dict(zip(KEYPOINT_NAMES, human._keypoint_links))
+        for toe in ("left_toe", "right_toe"):  # inside its foot's collision box, as PyBullet has it
+            low, high = (np.asarray(v) for v in p.getAABB(human.body, links[toe], physicsClientId=human.client))
+            assert np.all(kp[K[toe]] > low) and np.all(kp[K[toe]] < high)
 
 
 def test_keypoints_are_deterministic(client: int) -> None:

@@ -15,7 +15,7 @@ from cbf_gym.qp import register_backend
 from cbf_gym.safety_filter import SafetyFilter
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 from cbf_gym.tracking import TrackedWorld
-from envs.humans import SKELETON_SEGMENTS
+from envs.humans import KEYPOINT_NAMES, SKELETON_SEGMENTS
 
 ROBOT = RobotConfig()
 LIMITS = ROBOT.action_limits
@@ -33,16 +33,19 @@ def predictive(shield: ShieldConfig | None = None, **horizon) -> PredictiveFilte
     return PredictiveFilter(replace(base, mode="predictive", predictive=PredictiveConfig(**horizon)), ROBOT, WORLD)
 _A = np.array([a for a, _ in SKELETON_SEGMENTS])
 _B = np.array([b for _, b in SKELETON_SEGMENTS])
-# A standing skeleton (16 keypoints) around its pelvis: offsets (m) within 0.25 m horizontally.
+# A standing skeleton (18 keypoints, the toes 9 cm ahead of the ankles) around its pelvis: offsets (m) within
+# 0.25 m horizontally.
 _OFFSETS = np.array([[0, 0, 0], [0, 0, 0.3], [0, 0, 0.5], [0, 0, 0.75],
                      [0, 0.2, 0.45], [0.05, 0.25, 0.2], [0.1, 0.25, 0.0],
                      [0, -0.2, 0.45], [-0.05, -0.25, 0.2], [-0.1, -0.25, 0.0],
                      [0, 0.1, 0], [0.1, 0.1, -0.45], [0.15, 0.1, -0.9],
-                     [0, -0.1, 0], [-0.1, -0.1, -0.45], [-0.15, -0.1, -0.9]], dtype=float)
+                     [0, -0.1, 0], [-0.1, -0.1, -0.45], [-0.15, -0.1, -0.9],
+                     [0.24, 0.1, -0.92], [-0.06, -0.1, -0.92]], dtype=float)
+K = len(KEYPOINT_NAMES)
 
 
 def skeleton(pelvis_xy, height: float = 0.95) -> np.ndarray:
-    """Keypoints (1, 16, 3) of one human with its pelvis at ``pelvis_xy``."""
+    """Keypoints (1, K, 3) of one human with its pelvis at ``pelvis_xy``."""
     return (np.array([pelvis_xy[0], pelvis_xy[1], height]) + _OFFSETS)[None]
 
 
@@ -90,7 +93,7 @@ def test_filter_smooths_a_noisy_velocity_and_a_lost_pelvis_keeps_its_estimate():
             errors_filtered.append(np.linalg.norm(out.velocity[0] - v))
     assert np.mean(errors_filtered) < 0.5 * np.mean(errors_raw)
     held = out.velocity[0].copy()
-    age = np.zeros((1, 16))
+    age = np.zeros((1, K))
     age[0, :] = 0.3
     lost = pred.update(200 * DT, kp, np.zeros_like(kp), age)
     np.testing.assert_allclose(lost.velocity[0], held)
@@ -108,9 +111,9 @@ def test_turn_rate_follows_an_orbit_that_a_straight_line_leaves():
     straight = HumanPredictor(DT, velocity_tau=0.3)
     for k in range(60):
         a = w * k * DT
-        kp = np.zeros((1, 16, 3))
+        kp = np.zeros((1, K, 3))
         kp[0, :, :2] = radius * np.array([np.cos(a), np.sin(a)])
-        vel = np.zeros((1, 16, 3))
+        vel = np.zeros((1, K, 3))
         vel[0, :, :2] = speed * np.array([-np.sin(a), np.cos(a)])
         out_turning, out_straight = turning.update(k * DT, kp, vel), straight.update(k * DT, kp, vel)
     np.testing.assert_allclose(out_turning.turn_rate, [w], rtol=1e-3)
@@ -175,7 +178,7 @@ def test_horizon_rows_are_the_linearised_clearance_of_the_moved_robot():
     rng = np.random.default_rng(2)
     q = np.r_[0.2, -0.1, 0.3, rng.uniform(-0.8, 0.8, 7)]
     state = _state(q)
-    pred = HumanPredictor(DT).update(0.0, skeleton((1.6, 0.4)), np.broadcast_to([-1.0, 0.1, 0.0], (1, 16, 3)))
+    pred = HumanPredictor(DT).update(0.0, skeleton((1.6, 0.4)), np.broadcast_to([-1.0, 0.1, 0.0], (1, K, 3)))
     cfg = PredictiveConfig(row_distance=10.0)
     guess = np.zeros((cfg.steps, 11))
     G, h, step = horizon_rows(state, pred, guess, cfg, D_MIN, GAMMA, DT)
@@ -206,7 +209,7 @@ def test_compiled_rows_agree_with_the_numpy_reference():
         q = np.r_[rng.uniform(-1, 1, 2), rng.uniform(-np.pi, np.pi), rng.uniform(-1, 1, 7) * ROBOT.arm_position_limits]
         state = _state(q)
         kp = np.concatenate([skeleton(q[:2] + rng.uniform(-2, 2, 2)) for _ in range(3)])
-        vel = np.concatenate([np.broadcast_to(np.r_[rng.uniform(-1.8, 1.8, 2), 0.0], (1, 16, 3)) for _ in range(3)])
+        vel = np.concatenate([np.broadcast_to(np.r_[rng.uniform(-1.8, 1.8, 2), 0.0], (1, K, 3)) for _ in range(3)])
         pred = HumanPredictor(DT, max_turn_rate=1.0).update(0.0, kp, vel)
         cfg = PredictiveConfig(reaction_time=0.3 * (k % 2), arm_rows=bool(k % 3))
         guess = rng.uniform(-1, 1, (cfg.steps, 11)) * LIMITS
@@ -221,7 +224,7 @@ def test_speed_and_separation_tightens_rows_by_the_closing_speed():
     state = _state()
     v = 1.5
     pred = HumanPredictor(DT, envelope_growth=0.0).update(0.0, skeleton((4.0, 0.0)),
-                                                         np.broadcast_to([-v, 0.0, 0.0], (1, 16, 3)))
+                                                         np.broadcast_to([-v, 0.0, 0.0], (1, K, 3)))
     base_cfg = PredictiveConfig(row_distance=10.0, arm_rows=False)
     guess = np.zeros((base_cfg.steps, 11))
     _, h0, step = horizon_rows(state, pred, guess, base_cfg, D_MIN, GAMMA, DT)
@@ -308,10 +311,10 @@ def test_track_lost_past_the_timeout_ends_in_a_flagged_protective_stop():
     vel = np.zeros_like(kp)
     filt = predictive(lost_track_timeout=0.5)
     nu_ref = np.r_[np.full(4, 5.0), np.zeros(7)]
-    age = np.full((1, 16), 0.3)
+    age = np.full((1, K), 0.3)
     out = _call(filt, state, kp, vel, nu_ref, age=age, lost_track_speed=SHIELD.lost_track_speed)
     assert not out.protective_stop
-    age = np.full((1, 16), 0.6)
+    age = np.full((1, K), 0.6)
     out = _call(filt, state, kp, vel, nu_ref, time=0.3, age=age, lost_track_speed=SHIELD.lost_track_speed)
     assert out.protective_stop and out.intervened
     np.testing.assert_allclose(out.action, 0.0)

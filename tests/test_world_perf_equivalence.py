@@ -18,9 +18,11 @@ from cbf_gym.config import WorldConfig
 from cbf_gym.obstacles import ObstacleSet
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 from cbf_gym.tracking import HumanTracker, TrackedWorld
-from envs.humans import link_aabbs
+from envs.humans import KEYPOINT_NAMES, link_aabbs
 from envs.mobile_cbf_v0 import parallel_env
 from envs.world import WorldSnapshot
+
+K = len(KEYPOINT_NAMES)
 
 def _random_actions(env, rng):
     limits = env.limits
@@ -41,6 +43,8 @@ def _fresh_keypoints(human) -> np.ndarray:
     points = np.array([s[4] for s in states])
     neck = states[3]
     points[3] = p.multiplyTransforms(neck[4], neck[5], human._head_offset, (0.0, 0.0, 0.0, 1.0))[0]
+    for toe, offset in zip((16, 17), human._toe_offset):
+        points[toe] = p.multiplyTransforms(states[toe][4], states[toe][5], offset, (0.0, 0.0, 0.0, 1.0))[0]
     return points
 
 
@@ -134,7 +138,7 @@ def test_snapshot_obstacles_equal_the_checked_construction(env):
         from envs.world import _H_A, _H_B, _R_A, _R_B
         h = snap.n_humans
         parts = [ObstacleSet(kp[:, _H_A].reshape(-1, 3), kp[:, _H_B].reshape(-1, 3), vel[:, _H_A].reshape(-1, 3),
-                             vel[:, _H_B].reshape(-1, 3), np.repeat(np.arange(h), 13), np.zeros(13 * h, dtype=int))]
+                             vel[:, _H_B].reshape(-1, 3), np.repeat(np.arange(h), _H_A.size), np.zeros(_H_A.size * h, dtype=int))]
         for j, state in enumerate(snap.robots):
             if j != i:
                 kv = state.keypoint_jacobians @ snap.robot_velocity[j]
@@ -153,8 +157,8 @@ def test_concatenate_of_one_set_is_the_set():
 
 
 def test_stale_snapshot_margins_are_still_checked():
-    snap = WorldSnapshot(0, 0.0, 0.1, (), np.zeros((0, 4, 4)), np.zeros((0, 11)), np.zeros((1, 16, 3)),
-                         np.zeros((1, 16, 3)), age=np.full((1, 16), -1.0))
+    snap = WorldSnapshot(0, 0.0, 0.1, (), np.zeros((0, 4, 4)), np.zeros((0, 11)), np.zeros((1, K, 3)),
+                         np.zeros((1, K, 3)), age=np.full((1, K), -1.0))
     with pytest.raises(ValueError, match="margin"):
         snap.human_obstacles(lost_track_speed=2.0)
 
@@ -170,8 +174,8 @@ def test_tracker_fast_path_matches_the_general_update():
 
     for step in range(12):
         t = 0.1 * step
-        kp = rng.normal(size=(2, 16, 3))
-        valid = np.ones((2, 16), dtype=bool)
+        kp = rng.normal(size=(2, K, 3))
+        valid = np.ones((2, K), dtype=bool)
         if step in (5, 6, 9):  # a dropout: the general path on both
             valid[1, 3:7] = False
         view, report = fast(snapshot(t, kp, valid))
