@@ -1,7 +1,9 @@
-r"""Compiled core of :func:`cbf_gym.spacetime.search_reference` (numba): the max-min layers and the
-back-tracking, the one implementation, run every step the search is active. ``tests/test_spacetime.py``
-checks it against an enumeration of every lattice path with clearances from a sampled footprint.
-Compiled for one signature at import, cached on disk.
+r"""Compiled core of :func:`cbf_gym.spacetime.search_reference` (numba), the one implementation, run every
+step: the humans' predicted axes (:func:`predict_axes`, also :meth:`cbf_gym.prediction.HumanPrediction.at`),
+the check of the reference's own path, the max-min layers, the choice of the end and the back-tracking
+(:func:`search`). ``tests/test_spacetime.py`` checks the layers against an enumeration of every lattice path
+with clearances from a sampled footprint, and the search's choices against their definitions. Compiled for
+one signature each at import, cached on disk.
 """
 
 from __future__ import annotations
@@ -11,10 +13,40 @@ import math
 import numpy as np
 from numba import njit, types
 
-__all__ = ["maximin", "backtrack"]
+__all__ = ["predict_axes", "maximin", "backtrack", "search"]
 
+_F1 = types.Array(types.float64, 1, "A", readonly=True)
 _F2 = types.Array(types.float64, 2, "A", readonly=True)
 _f = types.float64
+
+
+@njit(types.Tuple((types.float64[:, :, ::1], types.float64[:, ::1]))(_F2, _F2, _F1, _F1, _f, _F1), cache=True)
+def predict_axes(centre, velocity, turn, radius, growth, times):
+    r"""Axes :math:`c(t)` (T, H, 2) and radii :math:`r(t) = r + g t` (T, H) at look-ahead ``times`` (T,).
+
+    Each axis moves along the arc of its velocity turning at ``turn`` (rad/s; a straight line at 0):
+    :math:`c(t) = c + \frac{1}{\omega}\begin{pmatrix}\sin\omega t & \cos\omega t - 1\\
+    1 - \cos\omega t & \sin\omega t\end{pmatrix} v`, with its limit :math:`t v` (to second order) for
+    :math:`|\omega| < 10^{-6}`.
+    """
+    n_t, n_h = times.shape[0], centre.shape[0]
+    axes = np.empty((n_t, n_h, 2))
+    radii = np.empty((n_t, n_h))
+    for j in range(n_t):
+        t = times[j]
+        for h in range(n_h):
+            w = turn[h]
+            if abs(w) < 1e-6:
+                a = t
+                b = 0.5 * t * t * w
+            else:
+                a = math.sin(t * w) / w
+                b = (1.0 - math.cos(t * w)) / w
+            vx, vy = velocity[h, 0], velocity[h, 1]
+            axes[j, h, 0] = centre[h, 0] + (a * vx - b * vy)
+            axes[j, h, 1] = centre[h, 1] + (b * vx + a * vy)
+            radii[j, h] = radius[h] + growth * t
+    return axes, radii
 
 
 @njit(types.float64[:, :, ::1](_F2, _F2, _F2, _f, types.int64, _f, _f, _f), cache=True)
@@ -95,3 +127,63 @@ def backtrack(values, end_i, end_k, level):
                     best_i, best_k, best_cost = a, b, cost
         path[j, 0], path[j, 1] = best_i, best_k
     return path
+
+
+
+@njit(types.Tuple((types.boolean, types.float64, types.int64[:, ::1]))(
+    _F2, _F2, _F1, _F1, _f, _f, _f, _f, _f, _f, _f, _f, types.int64, _f, _f, _f, _f), cache=True)
+def search(centre, velocity, turn, radius, growth, x, y, theta, vx, vy, dt, cell, steps, hx, hy, separation,
+           tolerance):
+    r"""One search of :func:`cbf_gym.spacetime.search_reference`: ``(active, clearance, path)``.
+
+    The humans (``centre``, ``velocity``, ``turn``, ``radius``, ``growth`` of a
+    :class:`~cbf_gym.prediction.HumanPrediction`) are predicted at steps 1..T (:func:`predict_axes`) and put
+    in the frame of the platform at ``(x, y, theta)``. When the reference's own path (body velocity
+    ``(vx, vy)`` held, footprint half sizes ``hx``, ``hy``) keeps ``separation`` from every cylinder at
+    every step: ``(False, separation, [[0, 0]])``. Otherwise the layers of :func:`maximin` on the lattice
+    of edge ``cell``, the end of the last layer within ``tolerance`` of the best that is nearest (first in
+    row-major order) to where the reference was going, and its :func:`backtrack`:
+    ``(True, the end's clearance, path)``.
+    """
+    times = np.empty(steps)
+    for j in range(steps):
+        times[j] = dt * (j + 1)
+    axes, radii = predict_axes(centre, velocity, turn, radius, growth, times)
+    n_h = centre.shape[0]
+    c, s = math.cos(theta), math.sin(theta)
+    lx = np.empty((steps, n_h))
+    ly = np.empty((steps, n_h))
+    clear = True
+    for j in range(steps):
+        ax, ay = times[j] * vx, times[j] * vy
+        for h in range(n_h):
+            dx, dy = axes[j, h, 0] - x, axes[j, h, 1] - y
+            lx[j, h] = c * dx + s * dy
+            ly[j, h] = -s * dx + c * dy
+            gx = abs(lx[j, h] - ax) - hx
+            gy = abs(ly[j, h] - ay) - hy
+            gx = gx if gx > 0.0 else 0.0
+            gy = gy if gy > 0.0 else 0.0
+            reach = radii[j, h] + separation
+            if gx * gx + gy * gy < reach * reach:
+                clear = False
+    if clear:
+        return False, separation, np.zeros((1, 2), dtype=np.int64)
+    values = maximin(lx, ly, radii, cell, steps, hx, hy, separation)
+    last = values[steps]
+    n = last.shape[0]
+    level = -np.inf
+    for i in range(n):
+        for k in range(n):
+            if last[i, k] > level:
+                level = last[i, k]
+    goal_i = times[steps - 1] * vx / cell + steps
+    goal_k = times[steps - 1] * vy / cell + steps
+    end_i, end_k, best = 0, 0, np.inf
+    for i in range(n):
+        for k in range(n):
+            if last[i, k] >= level - tolerance:
+                cost = (i - goal_i) ** 2 + (k - goal_k) ** 2
+                if cost < best:
+                    end_i, end_k, best = i, k, cost
+    return True, last[end_i, end_k], backtrack(values, end_i, end_k, last[end_i, end_k])

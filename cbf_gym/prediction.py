@@ -37,6 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from cbf_gym._prediction_kernel import predictor_step
+from cbf_gym._spacetime_kernel import predict_axes
+
 __all__ = ["HumanPrediction", "HumanPredictor", "PELVIS"]
 
 #: Index of the pelvis among the human keypoints (``envs.humans.KEYPOINT_NAMES``).
@@ -78,20 +81,9 @@ class HumanPrediction:
 
     def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r"""Axes :math:`c(t)` (T, H, 2) and radii :math:`r(t)` (T, H) at look-ahead times ``times`` (T,) (s)."""
-        t = np.asarray(times, dtype=float)
-        radius = self.radius[None] + self.growth * t[:, None]
-        if self.turn_rate is None or not np.any(self.turn_rate):
-            return self.centre[None] + t[:, None, None] * self.velocity[None], radius
-        # along the arc of a velocity turning at w: c + (1/w) [[sin wt, cos wt - 1], [1 - cos wt, sin wt]] v
-        w = self.turn_rate[None]  # (1, H)
-        phi = t[:, None] * w
-        small = np.abs(w) < 1e-6
-        safe_w = np.where(small, 1.0, w)
-        a = np.where(small, t[:, None], np.sin(phi) / safe_w)
-        b = np.where(small, 0.5 * t[:, None] ** 2 * w, (1.0 - np.cos(phi)) / safe_w)
-        vx, vy = self.velocity[None, :, 0], self.velocity[None, :, 1]
-        step = np.stack([a * vx - b * vy, b * vx + a * vy], axis=-1)
-        return self.centre[None] + step, radius
+        turn = self.turn_rate if self.turn_rate is not None else np.zeros(self.size)
+        return predict_axes(self.centre, self.velocity, turn, self.radius, float(self.growth),
+                            np.asarray(times, dtype=float).reshape(-1))
 
     @staticmethod
     def empty(growth: float = 0.0, timeout: float = np.inf) -> "HumanPrediction":
@@ -169,48 +161,18 @@ class HumanPredictor:
                              "with cbf_gym.tracking.TrackedWorld first)")
         h = kp.shape[0]
         ages = np.zeros(kp.shape[:2]) if age is None else np.asarray(age, dtype=float)
+        if ages.shape != kp.shape[:2]:
+            raise ValueError(f"age must have the shape (H, K) of the keypoints {kp.shape[:2]}, got {ages.shape}")
         if self._last is not None and self._time == time and self._last.size == h:
             return self._last
-        fresh = ages[:, PELVIS] == 0.0
-        measured = vel[:, PELVIS, :2]
-        if self._velocity is None or self._velocity.shape[0] != h:
-            self._velocity = np.where(fresh[:, None], measured, 0.0)
-            self._measured, self._turn = self._velocity.copy(), np.zeros(h)
-        else:
-            filtered = self._velocity + self.gain * (measured - self._velocity)
-            self._velocity = np.where(fresh[:, None], filtered, self._velocity)  # a lost pelvis keeps its estimate
-            if self.max_turn_rate > 0 and self._time is not None and time > self._time:
-                # heading change of the measured velocity over the step, clipped (a ping-pong reversal is not a turn)
-                prev = self._measured
-                cross = prev[:, 0] * measured[:, 1] - prev[:, 1] * measured[:, 0]
-                dot = (prev * measured).sum(axis=1)
-                moving = (np.hypot(*prev.T) > self.moving_floor) & (np.hypot(*measured.T) > self.moving_floor)
-                rate = np.where(moving, np.arctan2(cross, dot) / (time - self._time), 0.0)
-                rate = np.clip(rate, -self.max_turn_rate, self.max_turn_rate)
-                self._turn = np.where(fresh, self._turn + self.gain * (rate - self._turn), self._turn)
-            self._measured = np.where(fresh[:, None], measured, self._measured)
-        oldest = ages.max(axis=1) if h else np.zeros(0)
-        axis = kp[:, PELVIS, :2]
-        offsets = kp[..., :2] - axis[:, None]  # (H, K, 2)
-        speed = np.linalg.norm(self._velocity, axis=1)
-        along = self._velocity / np.maximum(speed, 1e-9)[:, None]
-        lateral = np.abs(offsets[..., 0] * along[:, None, 1] - offsets[..., 1] * along[:, None, 0])
-        full = np.linalg.norm(offsets, axis=-1)
-        # a walker's stride reaches ahead and behind, its width is what a sidestep must clear: the lateral
-        # spread for a moving human (the one-step skeleton rows see the limbs as they are), the full one at rest
-        moving = (speed > self.moving_speed)[:, None]
-        spread = np.where(moving, lateral, full).max(axis=1) if h else np.zeros(0)
-        centre = axis + oldest[:, None] * self._velocity
-        radius = spread + self.limb_swing + self.lost_track_speed * oldest
-        top = kp[..., 2].max(axis=1) if h else np.zeros(0)
+        first = self._velocity is None or self._velocity.shape[0] != h
+        state = (np.zeros((h, 2)), np.zeros((h, 2)), np.zeros(h)) if first else (self._velocity, self._measured,
+                                                                                 self._turn)
+        elapsed = time - self._time if self._time is not None else 0.0
+        (self._velocity, self._measured, self._turn, centre, velocity, radius, top, oldest) = predictor_step(
+            kp, vel, ages, *state, first, self.gain, float(elapsed), self.max_turn_rate, self.moving_floor,
+            self.moving_speed, self.limb_swing, self.lost_track_speed, self.tau, PELVIS)
         self._time = time
-        velocity = self._velocity.copy()
-        if self.max_turn_rate > 0:
-            # the filter lags a turning velocity by about w tau: turn the estimate forward by that angle
-            lag = self._turn * self.tau
-            c, s = np.cos(lag), np.sin(lag)
-            velocity = np.stack([c * velocity[:, 0] - s * velocity[:, 1], s * velocity[:, 0] + c * velocity[:, 1]], 1)
-            centre = axis + oldest[:, None] * velocity
         self._last = HumanPrediction(centre, velocity, radius, top, oldest, self.envelope_growth,
                                      self.lost_track_timeout, self._turn.copy() if self.max_turn_rate > 0 else None)
         return self._last

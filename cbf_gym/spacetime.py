@@ -36,8 +36,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from cbf_gym._spacetime_kernel import backtrack as _backtrack
 from cbf_gym._spacetime_kernel import maximin as _maximin
+from cbf_gym._spacetime_kernel import search as _search
 from cbf_gym.config import RobotConfig
 from cbf_gym.kinematics import RobotState, _mecanum_jacobian, mecanum_pinv
 from cbf_gym.prediction import HumanPrediction
@@ -61,15 +61,6 @@ class SearchResult(NamedTuple):
         local = (self.cells.astype(float) - (len(self.cells) - 1)) * cell
         return np.array([x, y]) + np.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1]],
                                            axis=1)
-
-
-def _platform_frame(prediction: HumanPrediction, centre: np.ndarray, theta: float, steps: int, dt: float
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The humans' predicted axes at steps 1..``steps`` in the platform frame: x, y (T, H) and radii (T, H)."""
-    axes, radii = prediction.at(dt * np.arange(1, steps + 1))  # (T, H, 2), (T, H)
-    c, s = math.cos(theta), math.sin(theta)
-    d = axes - centre
-    return c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], radii
 
 
 def maximin_layers(lx: np.ndarray, ly: np.ndarray, radii: np.ndarray, cell: float, steps: int,
@@ -118,22 +109,14 @@ def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.
     if prediction.size == 0:
         return nu_ref, none
     half = (0.5 * robot.platform_length, 0.5 * robot.platform_width)
-    lx, ly, radii = _platform_frame(prediction, centre, theta, steps, dt)
-    # the reference's own platform path (platform frame, m): kept when the footprint stays clear along it
     twist = _mecanum_jacobian(robot) @ nu_ref[:4]  # body (vx, vy, w); J_c cached per config
-    along = np.outer(np.arange(1, steps + 1) * dt, twist[:2])  # (T, 2)
-    gap_x = np.maximum(np.abs(lx - along[:, :1]) - half[0], 0.0)
-    gap_y = np.maximum(np.abs(ly - along[:, 1:]) - half[1], 0.0)
-    if (gap_x ** 2 + gap_y ** 2 >= (radii + separation) ** 2).all():
+    turn = prediction.turn_rate if prediction.turn_rate is not None else np.zeros(prediction.size)
+    active, clearance, path = _search(prediction.centre, prediction.velocity, turn, prediction.radius,
+                                      float(prediction.growth), frame[0], frame[1], theta, float(twist[0]),
+                                      float(twist[1]), float(dt), cell, int(steps), half[0], half[1],
+                                      float(separation), float(tolerance))
+    if not active:  # the reference's own path keeps the separation
         return nu_ref, none
-    values = maximin_layers(lx, ly, radii, cell, steps, half, separation)
-    last = values[-1]
-    level = float(last.max())
-    ii, kk = np.nonzero(last >= level - tolerance)
-    goal = along[-1] / cell + steps
-    pick = int(np.argmin((ii - goal[0]) ** 2 + (kk - goal[1]) ** 2))
-    end = (int(ii[pick]), int(kk[pick]))
-    path = _backtrack(values, end[0], end[1], float(last[end]))
     m = min(lookahead, steps)
     offset = (path[m].astype(float) - steps) * cell / (m * dt)  # body-frame velocity
     top = cell / dt
@@ -146,5 +129,5 @@ def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.
         u = pinv @ np.array([offset[0], offset[1], 0.0])
     out = nu_ref.copy()
     out[:4] = np.clip(u, -robot.wheel_speed_limit, robot.wheel_speed_limit)
-    return out, SearchResult(True, float(last[end]), path, frame)
+    return out, SearchResult(True, float(clearance), path, frame)
 

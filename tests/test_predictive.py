@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -129,6 +131,80 @@ def test_turn_rate_follows_an_orbit_that_a_straight_line_leaves():
 def test_predictor_rejects_bad_parameters(kwargs):
     with pytest.raises(ValueError):
         HumanPredictor(**kwargs)
+
+
+def _predictor_oracle(stream, dt, tau, swing, growth, lost_speed, moving_speed, max_turn):
+    """The predictions of HumanPredictor's docstring formulas, in plain Python, human by human."""
+    gain = dt / (tau + dt)
+    v = m = w = last_t = None
+    out = []
+    for t, kp, vel, age in stream:
+        h = kp.shape[0]
+        fresh = [age[i, 0] == 0.0 for i in range(h)]
+        meas = [vel[i, 0, :2].copy() for i in range(h)]
+        if v is None:
+            v = [meas[i] if fresh[i] else np.zeros(2) for i in range(h)]
+            m, w = [x.copy() for x in v], [0.0] * h
+        else:
+            for i in range(h):
+                if fresh[i]:
+                    v[i] = v[i] + gain * (meas[i] - v[i])
+                if max_turn > 0 and t > last_t:
+                    moving = math.hypot(*m[i]) > 0.2 and math.hypot(*meas[i]) > 0.2
+                    rate = math.atan2(m[i][0] * meas[i][1] - m[i][1] * meas[i][0], m[i] @ meas[i]) / (t - last_t)
+                    rate = float(np.clip(rate if moving else 0.0, -max_turn, max_turn))
+                    if fresh[i]:
+                        w[i] = w[i] + gain * (rate - w[i])
+                if fresh[i]:
+                    m[i] = meas[i]
+        last_t = t
+        rows = []
+        for i in range(h):
+            speed = math.hypot(*v[i])
+            off = kp[i, :, :2] - kp[i, 0, :2]
+            u = v[i] / max(speed, 1e-9)
+            spread = max(abs(o[0] * u[1] - o[1] * u[0]) if speed > moving_speed else math.hypot(*o) for o in off)
+            oldest = age[i].max()
+            lag = w[i] * tau if max_turn > 0 else 0.0
+            turned = np.array([math.cos(lag) * v[i][0] - math.sin(lag) * v[i][1],
+                               math.sin(lag) * v[i][0] + math.cos(lag) * v[i][1]])
+            rows.append((kp[i, 0, :2] + oldest * turned, turned, spread + swing + lost_speed * oldest,
+                         kp[i, :, 2].max(), oldest, w[i]))
+        out.append(rows)
+    return out
+
+
+@pytest.mark.parametrize("moving_speed, max_turn", [(math.inf, 0.0), (math.inf, 1.0), (0.3, 1.5)])
+def test_predictor_matches_its_definition(moving_speed, max_turn):
+    """HumanPredictor (the compiled predictor_step) against the formulas evaluated in plain Python: three humans
+    walking and turning, one of them lost for a while (its pelvis keeps its estimate, its cylinder grows)."""
+    rng = np.random.default_rng(3)
+    pred = HumanPredictor(DT, velocity_tau=0.3, limb_swing=0.1, envelope_growth=0.1, lost_track_speed=2.0,
+                          lost_track_timeout=0.5, moving_speed=moving_speed, max_turn_rate=max_turn)
+    stream = []
+    for k in range(40):
+        t = k * DT
+        heading = np.array([0.3 * t, -0.5 * t + 1.0, 2.0])
+        vel = np.stack([np.broadcast_to(np.r_[1.2 * np.cos(a), 1.2 * np.sin(a), 0.0], (K, 3)) for a in heading])
+        vel = vel + rng.normal(0, 0.1, vel.shape)
+        kp = np.stack([skeleton((t * np.cos(a), 1.0 + t * np.sin(a)))[0] for a in heading])
+        kp = kp + rng.normal(0, 0.02, kp.shape)
+        age = np.zeros((3, K))
+        if 15 <= k < 20:
+            age[1] = (k - 14) * DT
+        stream.append((t, kp, vel, age))
+    want = _predictor_oracle(stream, DT, 0.3, 0.1, 0.1, 2.0, moving_speed, max_turn)
+    for (t, kp, vel, age), rows in zip(stream, want):
+        got = pred.update(t, kp, vel, age)
+        for i, (centre, velocity, radius, top, oldest, turn) in enumerate(rows):
+            np.testing.assert_allclose(got.centre[i], centre, rtol=0, atol=1e-12)
+            np.testing.assert_allclose(got.velocity[i], velocity, rtol=0, atol=1e-12)
+            assert got.radius[i] == pytest.approx(radius, abs=1e-12) and got.top[i] == top
+            assert got.age[i] == oldest
+            assert (got.turn_rate is None) == (max_turn == 0) and (got.turn_rate is None
+                                                                   or got.turn_rate[i] == pytest.approx(turn, abs=1e-12))
+    with pytest.raises(ValueError, match="age"):
+        pred.update(5.0, kp, vel, np.zeros((3, K - 1)))
 
 
 def test_predictor_rejects_nan_keypoints():

@@ -129,6 +129,68 @@ def test_search_does_not_keep_a_reference_into_a_human():
     assert vx < 0.6  # it no longer drives on at full speed into the standing person
 
 
+def test_predicted_axes_follow_the_integrated_turning_velocity():
+    """HumanPrediction.at (the compiled predict_axes): each axis against a fine Euler integration of its velocity
+    turning at its rate, straight for a zero rate."""
+    prediction = HumanPrediction(np.array([[1.0, -2.0], [0.0, 0.5], [3.0, 3.0]]),
+                                 np.array([[1.2, 0.3], [-0.4, 1.0], [0.8, -0.8]]), np.array([0.3, 0.4, 0.5]),
+                                 np.full(3, 1.7), np.zeros(3), 0.1, 0.5, turn_rate=np.array([0.9, 0.0, -1e-8]))
+    times = np.array([0.0, 0.1, 0.7, 2.0])
+    axes, radii = prediction.at(times)
+    fine = 20000
+    dt = times[-1] / fine
+    for h in range(3):
+        v, point, w = prediction.velocity[h].copy(), prediction.centre[h].copy(), prediction.turn_rate[h]
+        track = [point.copy()]
+        for _ in range(fine):
+            point = point + dt * v
+            c, s = math.cos(w * dt), math.sin(w * dt)
+            v = np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
+            track.append(point.copy())
+        for j, t in enumerate(times):
+            np.testing.assert_allclose(axes[j, h], track[int(round(t / dt))], atol=2e-4)
+    np.testing.assert_allclose(radii, prediction.radius[None] + 0.1 * times[:, None])
+
+
+def test_search_takes_the_clearest_end_nearest_to_the_reference_and_a_path_that_keeps_it():
+    """The compiled search's choices against their definitions, from the layers of maximin_layers: two humans
+    closing in; the end is within the tolerance of the best of the last layer and, among those, nearest to
+    where the reference was going; the path starts at the centre, moves by a lattice step or stays, and keeps
+    the end's clearance in every layer."""
+    rng = np.random.default_rng(5)
+    steps, separation, tolerance = 20, 0.25, 0.02
+    cell = ROBOT.wheel_speed_limit * ROBOT.wheel_radius * WORLD.dt
+    half = (0.5 * ROBOT.platform_length, 0.5 * ROBOT.platform_width)
+    searched = 0
+    for trial in range(6):
+        centre = rng.uniform(-2.5, 2.5, (2, 2)) + np.array([[2.0, 0.0], [-2.0, 0.5]])
+        prediction = HumanPrediction(centre, -0.8 * centre + rng.normal(0, 0.2, (2, 2)), np.array([0.3, 0.35]),
+                                     np.full(2, 1.7), np.zeros(2), 0.1, 0.5)
+        theta = rng.uniform(-1, 1)
+        nu = _forward(rng.uniform(0.0, 1.0))
+        out, result = search_reference(_state(theta=theta), prediction, nu, ROBOT, steps, WORLD.dt, separation)
+        if not result.active:
+            continue
+        searched += 1
+        axes, radii = prediction.at(WORLD.dt * np.arange(1, steps + 1))
+        c, s = math.cos(theta), math.sin(theta)
+        d = axes - _state(theta=theta).keypoints[:4, :2].mean(axis=0)
+        values = maximin_layers(c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], radii, cell, steps,
+                                half, separation)
+        last = values[-1]
+        ends = np.argwhere(last >= last.max() - tolerance)
+        vx, vy, _ = mecanum_jacobian(ROBOT) @ nu[:4]
+        goal = np.array([vx, vy]) * steps * WORLD.dt / cell + steps
+        cost = ((ends - goal) ** 2).sum(axis=1)
+        end = tuple(result.cells[-1])
+        assert list(end) in ends.tolist() and cost[ends.tolist().index(list(end))] == cost.min()
+        assert result.clearance == last[end]
+        assert tuple(result.cells[0]) == (steps, steps)
+        assert np.all(np.abs(np.diff(result.cells, axis=0)).sum(axis=1) <= 1)
+        assert all(values[j][tuple(result.cells[j])] >= result.clearance for j in range(steps + 1))
+    assert searched >= 4  # the cases search (clearances from -0.13 to 0.25 m)
+
+
 @pytest.mark.parametrize("field, value", [("search_lookahead", 0), ("search_separation", -0.1),
                                           ("formulation", "cone")])
 def test_invalid_search_config_is_a_value_error(field, value):
