@@ -315,6 +315,9 @@ class WorldConfig:
     # every scripted human walks at its scenario speed times this (1: the scenario's; the paper scenario's
     # humans walk at 1.0 m/s, the paper's "about 1 m/s"; a knob of the robustness study, docs/reproduction.md)
     human_speed_scale: float = 1.0
+    # the humans' feet (a toe keypoint and an ankle-to-toe segment each) in what the controllers see, beyond
+    # the spec's 13 segments; off: the spec's skeleton (measured both ways: docs/design.md, "The humans' feet")
+    human_feet: bool = False
     reward: RewardConfig = field(default_factory=RewardConfig)
 
     def __post_init__(self) -> None:
@@ -322,5 +325,6 @@ class WorldConfig:
         _require(self.max_steps > 0, "max_steps", self.max_steps, "must be > 0")
         _require(self.d_min >= 0, "d_min", self.d_min, "must be >= 0")
         _require(self.goal_tolerance > 0, "goal_tolerance", self.goal_tolerance, "must be > 0")
+        _require(isinstance(self.human_feet, bool), "human_feet", self.human_feet, "must be True or False")
         _require(math.isfinite(self.human_speed_scale) and self.human_speed_scale > 0, "human_speed_scale",
                  self.human_speed_scale, "must be a positive finite number")

@@ -44,7 +44,7 @@ import numpy as np
 from cbf_gym._kernels import pair_geometry
 from cbf_gym.config import ShieldConfig
 from cbf_gym.kinematics import SEGMENT_OBJECT
-from envs.humans import SKELETON_SEGMENTS
+from envs.humans import skeleton_segments
 
 __all__ = ["OBSERVATIONS", "SLOTS", "FEATURES", "THREAT_CAP", "human_features", "egocentric_observation",
            "observation_size"]
@@ -59,8 +59,6 @@ FEATURES = 14
 THREAT_CAP = 10.0
 
 _N_OBJECTS = int(SEGMENT_OBJECT.max()) + 1
-_H_A = np.asarray(SKELETON_SEGMENTS)[:, 0]
-_H_B = np.asarray(SKELETON_SEGMENTS)[:, 1]
 
 
 def human_features(snapshot, robot_index: int, distance_cap: float | None = None) -> np.ndarray:
@@ -80,15 +78,16 @@ def human_features(snapshot, robot_index: int, distance_cap: float | None = None
     state = snapshot.robots[robot_index]
     kv = state.keypoint_jacobians @ snapshot.robot_velocity[robot_index]  # (8, 3) m/s
     kp, vel = kp[humans], vel[humans]
-    c = np.ascontiguousarray(kp[:, _H_A].reshape(-1, 3))
-    d = np.ascontiguousarray(kp[:, _H_B].reshape(-1, 3))
-    vc = np.ascontiguousarray(vel[:, _H_A].reshape(-1, 3))
-    vd = np.ascontiguousarray(vel[:, _H_B].reshape(-1, 3))
+    seg_a, seg_b = skeleton_segments(kp.shape[1]).T  # the spec's 13, or 15 with the feet
+    c = np.ascontiguousarray(kp[:, seg_a].reshape(-1, 3))
+    d = np.ascontiguousarray(kp[:, seg_b].reshape(-1, 3))
+    vc = np.ascontiguousarray(vel[:, seg_a].reshape(-1, 3))
+    vd = np.ascontiguousarray(vel[:, seg_b].reshape(-1, 3))
     config = snapshot.config
     distance, _, _, _, p, q, normal, v_robot, v_human, k = pair_geometry(
         np.ascontiguousarray(state.keypoints, dtype=float), np.ascontiguousarray(kv, dtype=float), c, d, vc, vd,
         float(config.d_min), float(config.dt), ShieldConfig.k_max)  # the index as the shield computes it
-    h, n_seg = humans.size, _H_A.size
+    h, n_seg = humans.size, seg_a.size
     flat = distance.reshape(_N_OBJECTS, h, n_seg).transpose(1, 0, 2).reshape(h, -1)  # (h, objects x segments)
     best = np.argmin(flat, axis=1)
     obj, seg = np.divmod(best, n_seg)

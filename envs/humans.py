@@ -16,8 +16,10 @@ right shoulder (4), right elbow (1), left hip (4), left knee (1), left ankle
 
 The human skeleton the controllers see (:data:`KEYPOINT_NAMES`,
 :data:`SKELETON_SEGMENTS`) joins link origins of the humanoid, plus the top of
-its head sphere and the toe of each foot box (the spec's 13 segments and two
-feet: a foot reaches 13 cm ahead of its ankle, ``docs/design.md``).
+its head sphere: the spec's 16 keypoints and 13 segments. With ``feet=True``
+(``WorldConfig.human_feet``) a toe keypoint on each foot box and the two
+ankle-to-toe segments follow them (a foot reaches 13 cm ahead of its ankle;
+``docs/design.md``, "The humans' feet").
 """
 
 from __future__ import annotations
@@ -44,7 +46,9 @@ __all__ = [
     "TURN_DISTANCE",
     "KEYPOINT_NAMES",
     "SPEC_KEYPOINTS",
+    "SPEC_SEGMENTS",
     "SKELETON_SEGMENTS",
+    "skeleton_segments",
     "ClipPose",
     "MocapClip",
     "MocapHuman",
@@ -67,7 +71,8 @@ _CLIP_JOINTS = (
 _SPHERICAL = tuple(name for name, n in _CLIP_JOINTS if n == 4)
 _REVOLUTE = tuple(name for name, n in _CLIP_JOINTS if n == 1)
 
-#: Keypoints of a human, in the order of :meth:`MocapHuman.keypoints` (K = 18): the spec's 16, then the toes.
+#: Keypoints of a human with its feet, in the order of :meth:`MocapHuman.keypoints` (K = 18): the spec's 16,
+#: then the toes (:data:`SPEC_KEYPOINTS`: without the feet, the first 16).
 KEYPOINT_NAMES = (
     "pelvis", "chest", "neck", "head_top",
     "left_shoulder", "left_elbow", "left_wrist",
@@ -76,7 +81,8 @@ KEYPOINT_NAMES = (
     "right_hip", "right_knee", "right_ankle",
     "left_toe", "right_toe",
 )
-#: The spec's keypoints (the first 16 of :data:`KEYPOINT_NAMES`): what the env's observation carries.
+#: The spec's keypoints (the first 16 of :data:`KEYPOINT_NAMES`): a human without feet, and what the env's
+#: observation carries either way.
 SPEC_KEYPOINTS = 16
 # Link whose frame origin is each keypoint ("head_top" is offset from the neck link, a toe from its ankle link).
 _KEYPOINT_LINKS = (
@@ -95,7 +101,8 @@ def _k(name: str) -> int:
     return KEYPOINT_NAMES.index(name)
 
 
-#: The skeleton segments (keypoint index pairs): the 13 of spec section 2, then the two feet (ankle to toe).
+#: The skeleton segments (keypoint index pairs): the 13 of spec section 2 (:data:`SPEC_SEGMENTS`), then the two
+#: feet (ankle to toe).
 SKELETON_SEGMENTS: tuple[tuple[int, int], ...] = (
     (_k("pelvis"), _k("chest")),
     (_k("chest"), _k("neck")),
@@ -113,6 +120,20 @@ SKELETON_SEGMENTS: tuple[tuple[int, int], ...] = (
     (_k("left_ankle"), _k("left_toe")),
     (_k("right_ankle"), _k("right_toe")),
 )
+#: The spec's segments: the first 13 of :data:`SKELETON_SEGMENTS`.
+SPEC_SEGMENTS = 13
+
+
+def skeleton_segments(n_keypoints: int) -> np.ndarray:
+    """The segments (S, 2) of a human with ``n_keypoints`` keypoints: the spec's 13 for 16, all 15 for 18."""
+    if n_keypoints == SPEC_KEYPOINTS:
+        return np.asarray(SKELETON_SEGMENTS[:SPEC_SEGMENTS])
+    if n_keypoints == len(KEYPOINT_NAMES):
+        return np.asarray(SKELETON_SEGMENTS)
+    raise ValueError(f"a human has {SPEC_KEYPOINTS} keypoints (the spec's) or {len(KEYPOINT_NAMES)} (with its "
+                     f"feet), got {n_keypoints}")
+
+
 _SEG_A = np.array([a for a, _ in SKELETON_SEGMENTS])
 _SEG_B = np.array([b for _, b in SKELETON_SEGMENTS])
 
@@ -372,7 +393,8 @@ class MocapHuman:
     """
 
     def __init__(self, client_id: int, spec: HumanSpec, scale: float = 0.25, clip: MocapClip | None = None,
-                 turn_distance: float = TURN_DISTANCE, rgba: tuple[float, float, float, float] | None = None) -> None:
+                 turn_distance: float = TURN_DISTANCE, rgba: tuple[float, float, float, float] | None = None,
+                 feet: bool = False) -> None:
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"scale={scale!r}: must be a positive finite number")
         if not (math.isfinite(turn_distance) and turn_distance >= 0):
@@ -395,9 +417,11 @@ class MocapHuman:
         links = {p.getJointInfo(self._body, j, physicsClientId=self.client)[12].decode(): j
                  for j in range(p.getNumJoints(self._body, physicsClientId=self.client))}
         self._joint_indices = [links[n] for n in self.clip.spherical_joints + self.clip.revolute_joints]
-        self._keypoint_links = [links[n] for n in _KEYPOINT_LINKS]
+        #: Whether :meth:`keypoints` includes the toes (and :meth:`segments` the feet).
+        self.feet = bool(feet)
+        self._keypoint_links = [links[n] for n in _KEYPOINT_LINKS[:None if self.feet else SPEC_KEYPOINTS]]
         self._head_offset = self._head_top_offset(links["neck"])
-        self._toe_offset = [self._toe_point(links[name]) for name in ("left_ankle", "right_ankle")]
+        self._toe_offset = [self._toe_point(links[name]) for name in ("left_ankle", "right_ankle")] if feet else []
         #: Links that carry a collision shape (for per-link ground-truth queries).
         self.collision_links = tuple(link for link in range(-1, len(links))
                                      if p.getCollisionShapeData(self._body, link, physicsClientId=self.client))
@@ -490,7 +514,7 @@ class MocapHuman:
         self._posed = True
 
     def keypoints(self) -> np.ndarray:
-        """World positions (K = 18, 3) m of :data:`KEYPOINT_NAMES` at the current pose.
+        """World positions (K, 3) m of :data:`KEYPOINT_NAMES` at the current pose (K = 16; 18 with the feet).
 
         One ``getLinkStates`` call the first time a pose is read (see
         :meth:`update`); the array is kept and read-only (copy it to modify it).
@@ -565,9 +589,11 @@ class MocapHuman:
         return pose.aabbs
 
     def segments(self) -> tuple[np.ndarray, np.ndarray]:
-        """Endpoints ``(C, D)``, each (15, 3) m, of :data:`SKELETON_SEGMENTS` at the current pose."""
+        """Endpoints ``(C, D)``, each (S, 3) m, of :data:`SKELETON_SEGMENTS` at the current pose (S = 13; 15 with
+        the feet)."""
         points = self.keypoints()
-        return points[_SEG_A], points[_SEG_B]
+        n = len(_SEG_A) if self.feet else SPEC_SEGMENTS
+        return points[_SEG_A[:n]], points[_SEG_B[:n]]
 
     def true_velocity(self, t: float | None = None, h: float = 1e-3) -> np.ndarray:
         """Keypoint velocities (K, 3) m/s at time ``t`` (default: the last update), central difference over ±h s.

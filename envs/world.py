@@ -30,7 +30,7 @@ from cbf_gym.kinematics import (SEGMENT_ENDPOINTS, MobileManipulator, RobotState
 from cbf_gym.nominal import target_pose
 from cbf_gym.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.scenarios import Scenario
-from envs.humans import SKELETON_SEGMENTS, MocapHuman, link_aabbs
+from envs.humans import KEYPOINT_NAMES, SPEC_KEYPOINTS, MocapHuman, link_aabbs, skeleton_segments
 from envs.shape_bounds import LinkFeatures, link_features, link_pair_bounds, tighten_with_boxes
 
 __all__ = ["World", "WorldSnapshot", "HumanContact", "GROUND_TRUTH_RANGE"]
@@ -45,9 +45,6 @@ _AABB_SLACK = 0.01
 #: Gate features of the robot body per (URDF, links) (:meth:`World._shape_features_of_robot`).
 _ROBOT_FEATURES: dict = {}
 
-_H_A = np.asarray(SKELETON_SEGMENTS)[:, 0]
-_H_B = np.asarray(SKELETON_SEGMENTS)[:, 1]
-_N_KEYPOINTS = int(np.asarray(SKELETON_SEGMENTS).max()) + 1
 _R_A = SEGMENT_ENDPOINTS[:, 0]
 _R_B = SEGMENT_ENDPOINTS[:, 1]
 
@@ -143,18 +140,20 @@ class WorldSnapshot:
             raise ValueError(f"human_obstacles: humans {bad} have NaN or inf keypoints or velocities (a lost "
                              "track); hold them with cbf_gym.tracking.HumanTracker (the shields do) instead of "
                              "reading them as free space")
-        n_seg = _H_A.size
+        segments = skeleton_segments(kp.shape[1])  # the spec's 13, or 15 with the feet
+        seg_a, seg_b = segments[:, 0], segments[:, 1]
+        n_seg = seg_a.size
         margin = rate = None
         if lost_track_speed > 0:
-            age = np.maximum(self.age[:, _H_A], self.age[:, _H_B]).reshape(-1)
+            age = np.maximum(self.age[:, seg_a], self.age[:, seg_b]).reshape(-1)
             margin = lost_track_speed * age
             rate = np.where(age > 0, float(lost_track_speed), 0.0)
             if not (np.all(np.isfinite(margin)) and np.all(margin >= 0)):  # ages come from outside: check them
-                return ObstacleSet(kp[:, _H_A].reshape(-1, 3), kp[:, _H_B].reshape(-1, 3),
-                                   vel[:, _H_A].reshape(-1, 3), vel[:, _H_B].reshape(-1, 3),
+                return ObstacleSet(kp[:, seg_a].reshape(-1, 3), kp[:, seg_b].reshape(-1, 3),
+                                   vel[:, seg_a].reshape(-1, 3), vel[:, seg_b].reshape(-1, 3),
                                    np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN), margin, rate)
-        return ObstacleSet.trusted(kp[:, _H_A].reshape(-1, 3), kp[:, _H_B].reshape(-1, 3),
-                                   vel[:, _H_A].reshape(-1, 3), vel[:, _H_B].reshape(-1, 3),
+        return ObstacleSet.trusted(kp[:, seg_a].reshape(-1, 3), kp[:, seg_b].reshape(-1, 3),
+                                   vel[:, seg_a].reshape(-1, 3), vel[:, seg_b].reshape(-1, 3),
                                    np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN), margin, rate)
 
     def _robot_segments(self, j: int) -> ObstacleSet:
@@ -260,7 +259,8 @@ class World:
         self._robot_boxes: list[np.ndarray | None] = [None] * self.n_robots
         speed = self.config.human_speed_scale  # WorldConfig: every scripted human's speed times this
         self.humans = [MocapHuman(self.client, spec if speed == 1.0 else replace(spec, speed=spec.speed * speed),
-                                  scale=self.config.human_scale) for spec in scenario.humans]
+                                  scale=self.config.human_scale, feet=self.config.human_feet)
+                       for spec in scenario.humans]
         # The ground-truth gate's features (envs/shape_bounds.py), computed once per process and body type.
         self._robot_features = self._shape_features_of_robot() if self._robot_ids else None
         self._human_features = self.humans[0].shape_features() if self.humans else None
@@ -357,7 +357,7 @@ class World:
 
     def _observe_humans(self, t: float) -> np.ndarray:
         if not self.humans:
-            return np.zeros((0, _N_KEYPOINTS, 3))
+            return np.zeros((0, len(KEYPOINT_NAMES) if self.config.human_feet else SPEC_KEYPOINTS, 3))
         for human in self.humans:
             human.update(t)
         return np.stack([human.keypoints() for human in self.humans])

@@ -100,9 +100,7 @@ def test_a_faster_human_causes_the_violation_and_the_shield_escapes_at_full_spee
     assert causes, "the runner never came within D_min"
     for c, shield in causes:
         assert c.cause in ("human", "beyond_evasion"), c  # the robot never closed the gap
-        assert c.human > 0.0  # the human did (the closest part may be a stance foot, nearly still)
-        if c.cause == "beyond_evasion":
-            assert shield["status"] == "relaxed" and shield["slack"] > 0  # no action could keep the row
-        if shield["status"] == "relaxed":
-            assert -c.robot >= 0.9 * c.evasion  # the robot moved away along the normal at >= 90 % of its best
+        assert c.human > 0.5  # the human did, fast
+        assert shield["status"] == "relaxed" and shield["slack"] > 0  # no action could keep the row
+        assert -c.robot >= 0.9 * c.evasion  # the robot moved away along the normal at >= 90 % of its best
     assert any(c.cause == "beyond_evasion" for c, _ in causes)

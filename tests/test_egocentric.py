@@ -11,7 +11,7 @@ from cbf_gym.geometry import segment_distance
 from cbf_gym.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT
 from cbf_gym.threat import threat_index
 from envs.egocentric import FEATURES, SLOTS, THREAT_CAP, egocentric_observation, human_features
-from envs.humans import SKELETON_SEGMENTS
+from envs.humans import skeleton_segments
 from envs.mobile_cbf_v0 import DISTANCE_CAP, parallel_env
 from tests.oracles import exact_distance_sq
 
@@ -47,7 +47,7 @@ def _pair_by_pair(snap, i: int) -> np.ndarray:
     for h in range(snap.n_humans):
         best = None
         for j, (a, b) in enumerate(SEGMENT_ENDPOINTS):
-            for c, d in SKELETON_SEGMENTS:
+            for c, d in skeleton_segments(snap.human_keypoints.shape[1]):
                 A, B = state.keypoints[a], state.keypoints[b]
                 C, D = snap.human_keypoints[h, c], snap.human_keypoints[h, d]
                 exact = float(exact_distance_sq(A, B, C, D)) ** 0.5

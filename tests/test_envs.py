@@ -230,3 +230,26 @@ def test_hidden_humans_look_like_a_world_without_them(seed):
         without.close()
     with pytest.raises(ValueError, match="layout of 3 robots"):
         hide_humans(obs["robot_0"], 3)
+
+
+def test_human_feet_option_shows_the_shields_the_feet_and_leaves_the_observation():
+    """WorldConfig.human_feet: 18 keypoints and 15 segments per human for the controllers, the same observation
+    layout, and the default shield runs on it; an invalid value is a ValueError."""
+    from shields import ParallelSafetyShield
+
+    envs = {feet: ParallelSafetyShield(parallel_env(scenario="paper", world_config=WorldConfig(max_steps=3,
+                                                                                               human_feet=feet)))
+            for feet in (False, True)}
+    seen = {}
+    for feet, env in envs.items():
+        obs, infos = env.reset(seed=0)
+        obs, _, _, _, infos = env.step({a: np.zeros(11) for a in env.agents})
+        world = infos["robot_0"]["world"]
+        seen[feet] = (obs["robot_0"].shape, world.human_keypoints.shape[1], world.human_obstacles().c.shape[0],
+                      world.n_humans)
+        assert infos["robot_0"]["shield"]["status"] in ("ok", "relaxed")
+        env.close()
+    assert seen[False][0] == seen[True][0]
+    assert seen[False][1:3] == (16, 13 * seen[False][3]) and seen[True][1:3] == (18, 15 * seen[True][3])
+    with pytest.raises(ValueError, match="human_feet"):
+        WorldConfig(human_feet=1)

@@ -15,7 +15,7 @@ from cbf_gym.qp import register_backend
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 from cbf_gym.tracking import HumanTracker
 from envs.faults import SensorFaults
-from envs.humans import KEYPOINT_NAMES
+from envs.humans import SPEC_KEYPOINTS
 from envs.mobile_cbf_v0 import parallel_env
 from shields import ParallelSafetyShield, SafetyShield
 
@@ -135,7 +135,7 @@ def test_raw_nan_snapshot_is_not_an_obstacle_set():
     _, infos = env.reset(seed=0)
     world = infos["robot_0"]["world"]
     assert np.isnan(world.human_keypoints[0]).all() and not world.valid[0].any()
-    assert infos["robot_0"]["sensor_faults"] == {"lost_humans": [0], "hidden_keypoints": len(KEYPOINT_NAMES)}
+    assert infos["robot_0"]["sensor_faults"] == {"lost_humans": [0], "hidden_keypoints": SPEC_KEYPOINTS}
     with pytest.raises(ValueError, match="HumanTracker"):
         world.human_obstacles()  # a lost track must be held, never silently dropped
     assert np.isfinite(infos["robot_0"]["min_distance"])  # what the env measures stays ground truth

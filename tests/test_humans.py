@@ -12,7 +12,8 @@ import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
 from cbf_gym.scenarios import HumanPath, HumanSpec, orbit_waypoints
-from envs.humans import KEYPOINT_NAMES, SKELETON_SEGMENTS, MocapClip, MocapHuman
+from envs.humans import (KEYPOINT_NAMES, SKELETON_SEGMENTS, SPEC_KEYPOINTS, SPEC_SEGMENTS, MocapClip, MocapHuman,
+                         skeleton_segments)
 
 K = {name: i for i, name in enumerate(KEYPOINT_NAMES)}
 HEADING = math.radians(30.0)
@@ -217,7 +218,9 @@ def test_turnarounds_are_gradual(client: int) -> None:
     assert peak[0.5][1] < peak[0.0][1]  # so do the finite-difference keypoint speeds
 
 
-def test_skeleton_segments_are_rigid_bones(human: MocapHuman) -> None:
+def test_skeleton_segments_are_rigid_bones(client: int) -> None:
+    """With its feet (WorldConfig.human_feet): 18 keypoints, 15 segments, each a rigid bone of the URDF."""
+    human = MocapHuman(client, straight(), feet=True)
     assert len(SKELETON_SEGMENTS) == 15  # the spec's 13 and two feet
     used = {i for pair in SKELETON_SEGMENTS for i in pair}
     assert used == set(range(len(KEYPOINT_NAMES)))
@@ -243,6 +246,17 @@ def test_skeleton_segments_are_rigid_bones(human: MocapHuman) -> None:
         for toe in ("left_toe", "right_toe"):  # inside its foot's collision box, as PyBullet has it
             low, high = (np.asarray(v) for v in p.getAABB(human.body, links[toe], physicsClientId=human.client))
             assert np.all(kp[K[toe]] > low) and np.all(kp[K[toe]] < high)
+    # without feet (the default, the spec's skeleton): the same first 16 keypoints and 13 segments
+    plain = MocapHuman(client, straight())
+    plain.update(1.3)
+    human.update(1.3)
+    np.testing.assert_array_equal(plain.keypoints(), human.keypoints()[:SPEC_KEYPOINTS])
+    assert plain.segments()[0].shape == (SPEC_SEGMENTS, 3)
+    np.testing.assert_array_equal(skeleton_segments(SPEC_KEYPOINTS), np.asarray(SKELETON_SEGMENTS[:SPEC_SEGMENTS]))
+    with pytest.raises(ValueError, match="keypoints"):
+        skeleton_segments(17)
+    plain.remove()
+    human.remove()
 
 
 def test_keypoints_are_deterministic(client: int) -> None:
@@ -276,7 +290,7 @@ def test_true_velocity(human: MocapHuman) -> None:
     before = human.keypoints().copy()
     velocity = human.true_velocity()
     np.testing.assert_array_equal(human.keypoints(), before)  # the pose is restored
-    assert velocity.shape == (len(KEYPOINT_NAMES), 3)
+    assert velocity.shape == (SPEC_KEYPOINTS, 3)
     frames = raw_frames("walk")
     period = frames[-1, 1] - frames[0, 1]
     mean = np.mean([human.true_velocity(t)[K["pelvis"], :2] for t in np.linspace(0, period, 40, endpoint=False)],

@@ -43,7 +43,7 @@ def _fresh_keypoints(human) -> np.ndarray:
     points = np.array([s[4] for s in states])
     neck = states[3]
     points[3] = p.multiplyTransforms(neck[4], neck[5], human._head_offset, (0.0, 0.0, 0.0, 1.0))[0]
-    for toe, offset in zip((16, 17), human._toe_offset):
+    for toe, offset in zip((16, 17), human._toe_offset):  # with feet=True
         points[toe] = p.multiplyTransforms(states[toe][4], states[toe][5], offset, (0.0, 0.0, 0.0, 1.0))[0]
     return points
 
@@ -135,7 +135,10 @@ def test_snapshot_obstacles_equal_the_checked_construction(env):
         assert not got.c.flags.writeable
         # The direct construction: every human segment, then the other robot's, checked by ObstacleSet.
         kp, vel = snap.human_keypoints, snap.human_velocity
-        from envs.world import _H_A, _H_B, _R_A, _R_B
+        from envs.humans import skeleton_segments
+        from envs.world import _R_A, _R_B
+
+        _H_A, _H_B = skeleton_segments(kp.shape[1]).T
         h = snap.n_humans
         parts = [ObstacleSet(kp[:, _H_A].reshape(-1, 3), kp[:, _H_B].reshape(-1, 3), vel[:, _H_A].reshape(-1, 3),
                              vel[:, _H_B].reshape(-1, 3), np.repeat(np.arange(h), _H_A.size), np.zeros(_H_A.size * h, dtype=int))]
