@@ -75,14 +75,18 @@ class HumanPrediction:
         return int(self.centre.shape[0])
 
     @property
+    def turn(self) -> np.ndarray:
+        """:attr:`turn_rate`, zeros when the prediction follows straight lines (H,)."""
+        return self.turn_rate if self.turn_rate is not None else np.zeros(self.size)
+
+    @property
     def timed_out(self) -> bool:
         """Whether some human has been lost for longer than the timeout (the caller stops)."""
         return bool(self.size and self.age.max() > self.timeout)
 
     def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r"""Axes :math:`c(t)` (T, H, 2) and radii :math:`r(t)` (T, H) at look-ahead times ``times`` (T,) (s)."""
-        turn = self.turn_rate if self.turn_rate is not None else np.zeros(self.size)
-        return predict_axes(self.centre, self.velocity, turn, self.radius, float(self.growth),
+        return predict_axes(self.centre, self.velocity, self.turn, self.radius, float(self.growth),
                             np.asarray(times, dtype=float).reshape(-1))
 
     @staticmethod

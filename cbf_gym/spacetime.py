@@ -110,8 +110,7 @@ def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.
         return nu_ref, none
     half = (0.5 * robot.platform_length, 0.5 * robot.platform_width)
     twist = _mecanum_jacobian(robot) @ nu_ref[:4]  # body (vx, vy, w); J_c cached per config
-    turn = prediction.turn_rate if prediction.turn_rate is not None else np.zeros(prediction.size)
-    active, clearance, path = _search(prediction.centre, prediction.velocity, turn, prediction.radius,
+    active, clearance, path = _search(prediction.centre, prediction.velocity, prediction.turn, prediction.radius,
                                       float(prediction.growth), frame[0], frame[1], theta, float(twist[0]),
                                       float(twist[1]), float(dt), cell, int(steps), half[0], half[1],
                                       float(separation), float(tolerance))

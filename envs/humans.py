@@ -124,18 +124,20 @@ SKELETON_SEGMENTS: tuple[tuple[int, int], ...] = (
 SPEC_SEGMENTS = 13
 
 
+# The segments (S, 2) of a human by its keypoint count: the spec's 13 for 16, all 15 for 18 (read-only).
+_SEGMENTS = {SPEC_KEYPOINTS: np.asarray(SKELETON_SEGMENTS[:SPEC_SEGMENTS]),
+             len(KEYPOINT_NAMES): np.asarray(SKELETON_SEGMENTS)}
+for _segments in _SEGMENTS.values():
+    _segments.setflags(write=False)
+
+
 def skeleton_segments(n_keypoints: int) -> np.ndarray:
     """The segments (S, 2) of a human with ``n_keypoints`` keypoints: the spec's 13 for 16, all 15 for 18."""
-    if n_keypoints == SPEC_KEYPOINTS:
-        return np.asarray(SKELETON_SEGMENTS[:SPEC_SEGMENTS])
-    if n_keypoints == len(KEYPOINT_NAMES):
-        return np.asarray(SKELETON_SEGMENTS)
-    raise ValueError(f"a human has {SPEC_KEYPOINTS} keypoints (the spec's) or {len(KEYPOINT_NAMES)} (with its "
-                     f"feet), got {n_keypoints}")
-
-
-_SEG_A = np.array([a for a, _ in SKELETON_SEGMENTS])
-_SEG_B = np.array([b for _, b in SKELETON_SEGMENTS])
+    try:
+        return _SEGMENTS[n_keypoints]
+    except KeyError:
+        raise ValueError(f"a human has {SPEC_KEYPOINTS} keypoints (the spec's) or {len(KEYPOINT_NAMES)} (with its "
+                         f"feet), got {n_keypoints}") from None
 
 
 #: A ``<joint ... type="spherical" ...>`` opening tag of humanoid.urdf (none of them has an ``<axis>``).
@@ -592,8 +594,8 @@ class MocapHuman:
         """Endpoints ``(C, D)``, each (S, 3) m, of :data:`SKELETON_SEGMENTS` at the current pose (S = 13; 15 with
         the feet)."""
         points = self.keypoints()
-        n = len(_SEG_A) if self.feet else SPEC_SEGMENTS
-        return points[_SEG_A[:n]], points[_SEG_B[:n]]
+        segments = skeleton_segments(points.shape[0])
+        return points[segments[:, 0]], points[segments[:, 1]]
 
     def true_velocity(self, t: float | None = None, h: float = 1e-3) -> np.ndarray:
         """Keypoint velocities (K, 3) m/s at time ``t`` (default: the last update), central difference over ±h s.
