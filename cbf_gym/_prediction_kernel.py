@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit, types
 
-__all__ = ["predictor_step"]
+__all__ = ["predictor_step", "replay"]
 
 _F1 = types.Array(types.float64, 1, "A", readonly=True)
 _F2 = types.Array(types.float64, 2, "A", readonly=True)
@@ -104,3 +104,80 @@ def predictor_step(kp, vel, ages, velocity, measured, turn, first, gain, elapsed
         v_out[h, 0], v_out[h, 1] = vx, vy
         centre[h, 0], centre[h, 1] = ax + age * vx, ay + age * vy
     return v_new, m_new, t_new, centre, v_out, radius, top, oldest
+
+
+@njit(types.int64(_F3, _F3, types.int64, _F2, _F2, types.float64[:, :, ::1], types.int64, _f, _f, _f, _f, _f),
+      cache=True)
+def replay(past_c, past_v, n, centre, velocity, axes, lag, dt, match, away, cos_min, min_speed):
+    r"""Replace in ``axes`` (T, H, 2) the look-ahead of each human that walked here before by its own past.
+
+    ``past_c``, ``past_v``: the axis positions and filtered velocities recorded at the last ``n`` updates,
+    one per control period ``dt``, the last being now (first ``n`` rows of (N, H, 2)). A past update
+    :math:`i \le n - 1 - \text{lag}` matches when its axis is within ``match`` (m) of ``centre``, the axis
+    went farther than ``away`` (m) from ``centre`` at some update after :math:`i`, and its velocity makes
+    :math:`\cos > \text{cos\_min}` with ``velocity`` (forward) or :math:`< -\text{cos\_min}` (backward).
+    Matches come in passes (runs of consecutive updates); in the latest forward pass the update nearest to
+    ``centre`` is replayed, :math:`c + p_{i+j} - p_i` at step :math:`j`; failing that the nearest of the
+    latest backward pass is retraced, :math:`c + p_{i-j} - p_i`, and beyond the recorded past goes straight
+    on at the reverse of the first velocity. Humans slower than ``min_speed`` keep ``axes``. Returns how
+    many humans were replayed.
+    """
+    n_t, n_h = axes.shape[0], axes.shape[1]
+    replayed = 0
+    last = n - 1 - lag
+    if last < 0:
+        return 0
+    for h in range(n_h):
+        cx, cy = centre[h, 0], centre[h, 1]
+        vx, vy = velocity[h, 0], velocity[h, 1]
+        speed = math.sqrt(vx * vx + vy * vy)
+        if speed < min_speed:
+            continue
+        forward, backward = -1, -1
+        best_f, best_b = np.inf, np.inf
+        run = 0  # the kind of the run of matches being walked: 1 forward, -1 backward, 0 none
+        gone = False  # the axis was farther than `away` at some update after i (scanning i downwards)
+        for i in range(n - 1, -1, -1):
+            px, py = past_c[i, h, 0], past_c[i, h, 1]
+            dx, dy = px - cx, py - cy
+            d2 = dx * dx + dy * dy
+            kind = 0
+            if i <= last and gone and d2 < match * match:
+                ux, uy = past_v[i, h, 0], past_v[i, h, 1]
+                norm = math.sqrt(ux * ux + uy * uy) * speed
+                if norm > 1e-9:
+                    cos = (ux * vx + uy * vy) / norm
+                    kind = 1 if cos > cos_min else -1 if cos < -cos_min else 0
+            if run == 1 and kind != 1:
+                break  # the latest forward pass is walked: its nearest update wins
+            if run == -1 and kind != -1:
+                run = 2  # the latest backward pass is walked; forward ones may still come
+            if kind == 1:
+                run = 1
+                if d2 < best_f:
+                    forward, best_f = i, d2
+            elif kind == -1 and run in (0, -1):
+                run = -1
+                if d2 < best_b:
+                    backward, best_b = i, d2
+            if d2 > away * away:
+                gone = True
+        if forward >= 0:
+            i = forward
+            for j in range(n_t):
+                k = min(i + j + 1, n - 1)
+                axes[j, h, 0] = cx + past_c[k, h, 0] - past_c[i, h, 0]
+                axes[j, h, 1] = cy + past_c[k, h, 1] - past_c[i, h, 1]
+            replayed += 1
+        elif backward >= 0:
+            i = backward
+            for j in range(n_t):
+                k = i - j - 1
+                extra = 0.0
+                if k < 0:
+                    extra = -k * dt
+                    k = 0
+                axes[j, h, 0] = cx + past_c[k, h, 0] - past_c[i, h, 0] - extra * past_v[0, h, 0]
+                axes[j, h, 1] = cy + past_c[k, h, 1] - past_c[i, h, 1] - extra * past_v[0, h, 1]
+            replayed += 1
+    return replayed

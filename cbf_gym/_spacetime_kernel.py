@@ -13,7 +13,7 @@ import math
 import numpy as np
 from numba import njit, types
 
-__all__ = ["predict_axes", "maximin", "backtrack", "search"]
+__all__ = ["predict_axes", "maximin", "backtrack", "search_axes", "search"]
 
 _F1 = types.Array(types.float64, 1, "A", readonly=True)
 _F2 = types.Array(types.float64, 2, "A", readonly=True)
@@ -130,32 +130,29 @@ def backtrack(values, end_i, end_k, level):
 
 
 
-@njit(types.Tuple((types.boolean, types.float64, types.int64[:, ::1]))(
-    _F2, _F2, _F1, _F1, _f, _f, _f, _f, _f, _f, _f, _f, types.int64, _f, _f, _f, _f), cache=True)
-def search(centre, velocity, turn, radius, growth, x, y, theta, vx, vy, dt, cell, steps, hx, hy, separation,
-           tolerance):
-    r"""One search of :func:`cbf_gym.spacetime.search_reference`: ``(active, clearance, path)``.
+_F3 = types.Array(types.float64, 3, "A", readonly=True)
 
-    The humans (``centre``, ``velocity``, ``turn``, ``radius``, ``growth`` of a
-    :class:`~cbf_gym.prediction.HumanPrediction`) are predicted at steps 1..T (:func:`predict_axes`) and put
-    in the frame of the platform at ``(x, y, theta)``. When the reference's own path (body velocity
-    ``(vx, vy)`` held, footprint half sizes ``hx``, ``hy``) keeps ``separation`` from every cylinder at
-    every step: ``(False, separation, [[0, 0]])``. Otherwise the layers of :func:`maximin` on the lattice
-    of edge ``cell``, the end of the last layer within ``tolerance`` of the best that is nearest (first in
-    row-major order) to where the reference was going, and its :func:`backtrack`:
+
+@njit(types.Tuple((types.boolean, types.float64, types.int64[:, ::1]))(
+    _F3, _F2, _f, _f, _f, _f, _f, _f, _f, types.int64, _f, _f, _f, _f), cache=True)
+def search_axes(axes, radii, x, y, theta, vx, vy, dt, cell, steps, hx, hy, separation, tolerance):
+    r""":func:`search` given the humans' axes (T, H, 2) and radii (T, H) at steps 1..T in the world frame.
+
+    The humans are put in the frame of the platform at ``(x, y, theta)``. When the reference's own path
+    (body velocity ``(vx, vy)`` held, footprint half sizes ``hx``, ``hy``) keeps ``separation`` from every
+    cylinder at every step: ``(False, separation, [[0, 0]])``. Otherwise the layers of :func:`maximin` on
+    the lattice of edge ``cell``, the end of the last layer within ``tolerance`` of the best that is nearest
+    (first in row-major order) to where the reference was going, and its :func:`backtrack`:
     ``(True, the end's clearance, path)``.
     """
-    times = np.empty(steps)
-    for j in range(steps):
-        times[j] = dt * (j + 1)
-    axes, radii = predict_axes(centre, velocity, turn, radius, growth, times)
-    n_h = centre.shape[0]
+    n_h = axes.shape[1]
     c, s = math.cos(theta), math.sin(theta)
     lx = np.empty((steps, n_h))
     ly = np.empty((steps, n_h))
     clear = True
     for j in range(steps):
-        ax, ay = times[j] * vx, times[j] * vy
+        t = dt * (j + 1)
+        ax, ay = t * vx, t * vy
         for h in range(n_h):
             dx, dy = axes[j, h, 0] - x, axes[j, h, 1] - y
             lx[j, h] = c * dx + s * dy
@@ -177,8 +174,8 @@ def search(centre, velocity, turn, radius, growth, x, y, theta, vx, vy, dt, cell
         for k in range(n):
             if last[i, k] > level:
                 level = last[i, k]
-    goal_i = times[steps - 1] * vx / cell + steps
-    goal_k = times[steps - 1] * vy / cell + steps
+    goal_i = dt * steps * vx / cell + steps
+    goal_k = dt * steps * vy / cell + steps
     end_i, end_k, best = 0, 0, np.inf
     for i in range(n):
         for k in range(n):
@@ -187,3 +184,20 @@ def search(centre, velocity, turn, radius, growth, x, y, theta, vx, vy, dt, cell
                 if cost < best:
                     end_i, end_k, best = i, k, cost
     return True, last[end_i, end_k], backtrack(values, end_i, end_k, last[end_i, end_k])
+
+
+@njit(types.Tuple((types.boolean, types.float64, types.int64[:, ::1]))(
+    _F2, _F2, _F1, _F1, _f, _f, _f, _f, _f, _f, _f, _f, types.int64, _f, _f, _f, _f), cache=True)
+def search(centre, velocity, turn, radius, growth, x, y, theta, vx, vy, dt, cell, steps, hx, hy, separation,
+           tolerance):
+    r"""One search of :func:`cbf_gym.spacetime.search_reference`: ``(active, clearance, path)``.
+
+    The humans (``centre``, ``velocity``, ``turn``, ``radius``, ``growth`` of a
+    :class:`~cbf_gym.prediction.HumanPrediction`) are predicted at steps 1..T (:func:`predict_axes`), then
+    :func:`search_axes`.
+    """
+    times = np.empty(steps)
+    for j in range(steps):
+        times[j] = dt * (j + 1)
+    axes, radii = predict_axes(centre, velocity, turn, radius, growth, times)
+    return search_axes(axes, radii, x, y, theta, vx, vy, dt, cell, steps, hx, hy, separation, tolerance)

@@ -133,6 +133,8 @@ class PredictiveConfig:
     arm_rows: bool = True  # horizon rows for arm links 1-3 (besides the platform)
     hold_arm_when_relaxed: bool = False  # an infeasible horizon: re-solve with the arm held still (issue 14 trace)
     plan_arm: bool = True  # later blocks plan the arm too; False: only the wheels (the arm holds still after step 1)
+    route_memory: bool = True  # "search": walkers who repeat their routes predicted from their own past (prediction.py;
+    # train:90 0.756 / 0.128 -> 0.783 / 0.078, validation 5000-5049 0.84 / 0.09 -> 0.86 / 0.05, docs/design.md)
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, what: str) -> None:
@@ -158,6 +160,7 @@ class PredictiveConfig:
             value = getattr(self, name)
             need(isinstance(value, (int, float)) and math.isfinite(value) and value > 0, name, "a finite number > 0")
         need(0 < self.horizon_relax_scale <= 1, "horizon_relax_scale", "must lie in (0, 1]")
+        need(isinstance(self.route_memory, (bool, np.bool_)), "route_memory", "must be True or False")
 
     @property
     def steps(self) -> int:

@@ -4,7 +4,8 @@
     python evaluate.py --preset paper-fit
 
 A section is one config dataclass of :mod:`cbf_gym.config` (:data:`SECTIONS`):
-``world``, ``robot``, ``shield``, ``nominal``, ``dwa``, ``apf``. A value is
+``world``, ``robot``, ``shield``, ``nominal``, ``dwa``, ``apf``; a config nested in
+one is reached through it (``shield.predictive.route_memory=false``). A value is
 parsed by its field's type (``float``, ``int``, ``bool``, ``str``, a
 comma-separated ``tuple``, ``none`` for an optional field) and then checked by
 the dataclass's own ``__post_init__``. An unknown section or field is a
@@ -65,9 +66,21 @@ PRESETS: dict[str, tuple[str, ...]] = {
 
 
 def _fields(section: str) -> dict[str, Any]:
+    """``{FIELD: type}`` of a section; a field that is itself a config dataclass (``shield.predictive``) gives
+    its own fields as ``FIELD.SUBFIELD``."""
     cls = SECTIONS[section]
     hints = typing.get_type_hints(cls)
-    return {f.name: hints[f.name] for f in dataclasses.fields(cls) if f"{section}.{f.name}" not in EXCLUDED}
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f"{section}.{f.name}" in EXCLUDED:
+            continue
+        kind = hints[f.name]
+        if dataclasses.is_dataclass(kind):
+            sub = typing.get_type_hints(kind)
+            out.update({f"{f.name}.{g.name}": sub[g.name] for g in dataclasses.fields(kind)})
+        else:
+            out[f.name] = kind
+    return out
 
 
 def valid_keys(section: str | None = None) -> list[str]:
@@ -138,8 +151,16 @@ class Overrides:
         fields = self.section(section)
         if not fields:
             return base
+        flat = {k: v for k, v in fields.items() if "." not in k}
+        for key, value in fields.items():  # FIELD.SUBFIELD: the nested config with its own overrides
+            if "." in key:
+                outer, inner = key.split(".", 1)
+                flat.setdefault(outer, {})[inner] = value
         try:
-            return dataclasses.replace(base, **fields)
+            for outer, inner in list(flat.items()):
+                if isinstance(inner, dict):
+                    flat[outer] = dataclasses.replace(getattr(base, outer), **inner)
+            return dataclasses.replace(base, **flat)
         except (ValueError, TypeError) as exc:
             given = ", ".join(f"{section}.{k}={v!r}" for k, v in fields.items())
             raise ValueError(f"--set {given}: {exc}") from None

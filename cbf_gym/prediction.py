@@ -33,11 +33,12 @@ Past ``lost_track_timeout`` the caller ends in a protective stop
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from cbf_gym._prediction_kernel import predictor_step
+from cbf_gym._prediction_kernel import replay as _replay
 from cbf_gym._spacetime_kernel import predict_axes
 
 __all__ = ["HumanPrediction", "HumanPredictor", "PELVIS"]
@@ -59,6 +60,9 @@ class HumanPrediction:
         growth: Radius growth with look-ahead time (m/s).
         timeout: Lost-track timeout (s).
         turn_rate: Filtered turn rate :math:`\\hat\\omega` of each velocity (rad/s), shape (H,), or None.
+        future: The axes (T, H, 2) and radii (T, H) at the search's steps 1..T given outright, or None (the
+            model above). A study's ground truth (``experiments/oracle_prediction.py``) or another
+            predictor; only :func:`cbf_gym.spacetime.search_reference` reads it.
     """
 
     centre: np.ndarray
@@ -69,6 +73,7 @@ class HumanPrediction:
     growth: float
     timeout: float
     turn_rate: np.ndarray | None = None  # (H,) rad/s, filtered turn rate of the velocity (None: straight lines)
+    future: tuple[np.ndarray, np.ndarray] | None = None  # (axes (T, H, 2), radii (T, H)) given outright
 
     @property
     def size(self) -> int:
@@ -109,6 +114,9 @@ class HumanPredictor:
         moving_speed: Above this filtered speed (m/s) the radius is the keypoints' spread across the
             direction of motion (the stride's reach ahead is left to the one-step skeleton rows); below, in
             every direction.
+        route_steps: With a positive count, the route memory: every prediction carries its ``future``, the
+            axes at the next ``route_steps`` control periods, each human's replayed from its own recorded
+            past where it walked here before (:meth:`route_future`), the model's elsewhere. 0: off.
 
     :meth:`update` is called once per snapshot (the robots of one step share
     it: a repeated call with the same time returns the same prediction).
@@ -116,7 +124,7 @@ class HumanPredictor:
 
     def __init__(self, dt: float, velocity_tau: float = 0.3, limb_swing: float = 0.1, envelope_growth: float = 0.1,
                  lost_track_speed: float = 2.0, lost_track_timeout: float = 0.5, moving_speed: float = math.inf,
-                 max_turn_rate: float = 0.0) -> None:
+                 max_turn_rate: float = 0.0, route_steps: int = 0) -> None:
         for name, value in (("dt", dt), ("lost_track_timeout", lost_track_timeout)):
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}={value!r}: must be a positive finite number (s)")
@@ -137,10 +145,23 @@ class HumanPredictor:
         if not (np.isfinite(max_turn_rate) and max_turn_rate >= 0):
             raise ValueError(f"max_turn_rate={max_turn_rate!r}: must be a finite number >= 0 (rad/s)")
         self.max_turn_rate = float(max_turn_rate)
+        if isinstance(route_steps, bool) or not isinstance(route_steps, (int, np.integer)) or route_steps < 0:
+            raise ValueError(f"route_steps={route_steps!r}: must be an integer >= 0 (control periods)")
+        self.route_steps = int(route_steps)
         self.reset()
 
     #: Speeds (m/s) below which a heading is not measured (a human at rest has none).
     moving_floor = 0.2
+    #: Route memory (:meth:`route_future`): a past axis within this (m) of the axis now matches,
+    route_match = 0.3
+    #: if the axis went farther than this (m) from here in between,
+    route_away = 1.0
+    #: at least this long ago (s; and at least the look-ahead),
+    route_lag = 2.0
+    #: heading then along (cos above this) or against (below minus this) the heading now,
+    route_cos = 0.9
+    #: for a human walking faster than this (m/s).
+    route_speed = 0.3
 
     def reset(self) -> None:
         """Forget every estimate (a new episode)."""
@@ -149,6 +170,9 @@ class HumanPredictor:
         self._turn: np.ndarray | None = None
         self._time: float | None = None
         self._last: HumanPrediction | None = None
+        self._route_c = np.zeros((0, 0, 2))  # route memory: the axis and velocity of every update, (N, H, 2)
+        self._route_v = np.zeros((0, 0, 2))
+        self._route_n = 0
 
     def update(self, time: float, keypoints: np.ndarray, velocity: np.ndarray, age: np.ndarray | None = None
                ) -> HumanPrediction:
@@ -176,7 +200,45 @@ class HumanPredictor:
         (self._velocity, self._measured, self._turn, centre, velocity, radius, top, oldest) = predictor_step(
             kp, vel, ages, *state, first, self.gain, float(elapsed), self.max_turn_rate, self.moving_floor,
             self.moving_speed, self.limb_swing, self.lost_track_speed, self.tau, PELVIS)
+        regular = not first and abs(elapsed - self.dt) <= 1e-6 * self.dt  # the memory's clock: one update per dt
         self._time = time
         self._last = HumanPrediction(centre, velocity, radius, top, oldest, self.envelope_growth,
                                      self.lost_track_timeout, self._turn.copy() if self.max_turn_rate > 0 else None)
+        if self.route_steps:
+            self._last = self.route_future(self._last, regular)
         return self._last
+
+    def route_future(self, prediction: HumanPrediction, regular: bool = True) -> HumanPrediction:
+        r"""``prediction`` with its ``future``: the model's axes, replayed where a human walked here before.
+
+        The route memory: the axis and the measured pelvis velocity of every update are recorded (``regular``: one
+        control period after the last; otherwise, a new human count or a gap, the record starts afresh). A
+        human faster than :attr:`route_speed` whose axis was within :attr:`route_match` of where it is now
+        at least :attr:`route_lag` ago (and at least the look-ahead), went farther than :attr:`route_away`
+        in between, and was heading along (cos > :attr:`route_cos`) its heading now (both as measured, not filtered: the
+        filter's lag would blur a turnaround), is predicted to walk
+        on as it did from there; one heading against it, to retrace that walk (a shuttle walker coming
+        back). The latest forward match wins, then the latest backward one; the rest keep the model
+        (:meth:`HumanPrediction.at`). Walkers who repeat their routes (the scenarios' scripted paths;
+        people shuttling between stations) are predicted through their turns and turnarounds; one who
+        never repeats is the model's. The radii are the model's, growing with look-ahead.
+        """
+        h = prediction.size
+        if not regular or self._route_c.shape[1] != h:
+            self._route_n = 0
+            if self._route_c.shape[1] != h:
+                self._route_c = np.zeros((0, h, 2))
+                self._route_v = np.zeros((0, h, 2))
+        if self._route_n == self._route_c.shape[0]:  # grow the record (doubling)
+            size = max(2 * self._route_n, 64)
+            self._route_c = np.concatenate([self._route_c, np.zeros((size - self._route_n, h, 2))])
+            self._route_v = np.concatenate([self._route_v, np.zeros((size - self._route_n, h, 2))])
+        self._route_c[self._route_n] = prediction.centre
+        self._route_v[self._route_n] = self._measured  # the heading as measured: the filter lags a turnaround
+        self._route_n += 1
+        times = self.dt * np.arange(1, self.route_steps + 1)
+        axes, radii = prediction.at(times)
+        lag = max(int(round(self.route_lag / self.dt)), self.route_steps)
+        _replay(self._route_c, self._route_v, self._route_n, prediction.centre, self._measured, axes, lag,
+                self.dt, self.route_match, self.route_away, self.route_cos, self.route_speed)
+        return replace(prediction, future=(axes, radii))

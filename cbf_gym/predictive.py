@@ -380,7 +380,8 @@ class PredictiveFilter:
         self.predictor = HumanPredictor(self.dt, p.velocity_tau, p.limb_swing, p.envelope_growth,
                                         base.lost_track_speed, p.lost_track_timeout,
                                         moving_speed=0.3 if p.lateral_envelope else math.inf,
-                                        max_turn_rate=p.max_turn_rate)
+                                        max_turn_rate=p.max_turn_rate,
+                                        route_steps=p.steps if p.route_memory and p.formulation == "search" else 0)
         self.limits = self.one_step.limits
         self.weights = self.one_step.weights
         self.speed_bound = self.one_step.speed_bound
@@ -601,7 +602,10 @@ class PredictiveFilter:
         """The humans' predicted axes and the platform centre along ``plan`` (blocks of actions), for drawing."""
         steps = np.repeat(np.arange(plan.shape[0]), self.predictive.blocks[:plan.shape[0]])  # block of each step
         times = self.dt * np.arange(steps.size + 1)
-        axes, _ = prediction.at(times)  # (T + 1, H, 2)
+        if prediction.future is not None and prediction.future[0].shape[0] == times.size - 1:  # what the search saw
+            axes = np.concatenate([prediction.centre[None], prediction.future[0]])
+        else:
+            axes, _ = prediction.at(times)  # (T + 1, H, 2)
         height = np.broadcast_to(0.5 * prediction.top, (times.size, prediction.size))[..., None]
         human_paths = np.concatenate([axes, height], axis=-1).transpose(1, 0, 2)
         centre_jac = state.keypoint_jacobians[:4].mean(axis=0)  # the platform centre's velocity map (3, 11)

@@ -38,6 +38,7 @@ import numpy as np
 
 from cbf_gym._spacetime_kernel import maximin as _maximin
 from cbf_gym._spacetime_kernel import search as _search
+from cbf_gym._spacetime_kernel import search_axes as _search_axes
 from cbf_gym.config import RobotConfig
 from cbf_gym.kinematics import RobotState, _mecanum_jacobian, mecanum_pinv
 from cbf_gym.prediction import HumanPrediction
@@ -110,10 +111,17 @@ def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.
         return nu_ref, none
     half = (0.5 * robot.platform_length, 0.5 * robot.platform_width)
     twist = _mecanum_jacobian(robot) @ nu_ref[:4]  # body (vx, vy, w); J_c cached per config
-    active, clearance, path = _search(prediction.centre, prediction.velocity, prediction.turn, prediction.radius,
-                                      float(prediction.growth), frame[0], frame[1], theta, float(twist[0]),
-                                      float(twist[1]), float(dt), cell, int(steps), half[0], half[1],
-                                      float(separation), float(tolerance))
+    robot_args = (frame[0], frame[1], theta, float(twist[0]), float(twist[1]), float(dt), cell, int(steps), half[0],
+                  half[1], float(separation), float(tolerance))
+    if prediction.future is None:
+        active, clearance, path = _search(prediction.centre, prediction.velocity, prediction.turn, prediction.radius,
+                                          float(prediction.growth), *robot_args)
+    else:
+        axes, radii = (np.ascontiguousarray(a, dtype=float) for a in prediction.future)
+        if axes.shape != (steps, prediction.size, 2) or radii.shape != (steps, prediction.size):
+            raise ValueError(f"HumanPrediction.future: expected axes ({steps}, {prediction.size}, 2) and radii "
+                             f"({steps}, {prediction.size}), got {axes.shape} and {radii.shape}")
+        active, clearance, path = _search_axes(axes, radii, *robot_args)
     if not active:  # the reference's own path keeps the separation
         return nu_ref, none
     m = min(lookahead, steps)

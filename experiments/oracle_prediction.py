@@ -1,0 +1,196 @@
+"""How much of the default shield's contacts is the prediction's fault? The search given the humans' true future.
+
+    python -m experiments.oracle_prediction --seeds train:90 --workers 2
+    python -m experiments.oracle_prediction --seeds test:50 --workers 2 --variants model,path
+
+The scripted humans ignore the robots, so where each of them will be is a
+function of the scenario's seed (:class:`cbf_gym.scenarios.HumanPath`). This
+study runs ``ours`` (the default shield: the space-time search, then the
+one-step rows) with the search's prediction replaced, every step, by the
+humans' true future, and nothing else changed: the tracker, the one-step
+rows, the passive rows and the nominal controller are the default's. Variants
+(``--variants``):
+
+- ``model``: the filtered velocity and turn rate, the envelope growing with
+  look-ahead (the prediction without the route memory), for the same seeds in
+  the same run;
+- ``memory``: the model with the route memory
+  (``PredictiveConfig.route_memory``, :meth:`HumanPredictor.route_future`):
+  a walker who walked here before is predicted to do as it did then, from
+  what the tracker saw this episode only;
+- ``velocity``: each human's axis goes straight on at its path's true
+  velocity now (no filter lag, no turn), the radii as the model's;
+- ``velocity_tight``: the same, the radii held at the model's radius now;
+- ``path``: each human's axis moves by its path's true displacement over the
+  look-ahead, the radii as the model's (growing with look-ahead);
+- ``path_tight``: the same axes, the radii held at the model's radius now (the
+  look-ahead's growth was for the prediction's error, which is gone);
+- ``path_keypoints``: the axis through the human's true future keypoints
+  (their horizontal centroid, the world posed at each look-ahead time), the
+  radius their true spread plus the model's limb swing: the future body,
+  not only its path.
+
+The oracles (``velocity``, ``path``...) replace the model's prediction (without
+the route memory). The gap between ``model`` and ``path`` bounds what any
+better prediction of the walkers' paths could buy this shield; what ``path``
+still leaves is the search's and the one-step rows' own. Results in
+``experiments/results/oracle_prediction_<seeds>.json``; ``docs/safety.md``
+and the design log read them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+
+from cbf_gym.backends import PoolBackend
+from cbf_gym.rollout import parse_seeds, quiet_worker
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "experiments" / "results"
+VARIANTS = ("model", "memory", "velocity", "velocity_tight", "path", "path_tight", "path_keypoints")
+
+_ORACLE: dict = {}  # this worker's episode: the humans' paths, the variant, the search's steps
+
+
+def _future(prediction, time: float):
+    """``prediction`` with ``future`` set from the humans' true paths (the variant in :data:`_ORACLE`)."""
+    paths, variant, steps, dt = _ORACLE["paths"], _ORACLE["variant"], _ORACLE["steps"], _ORACLE["dt"]
+    if prediction.size != len(paths):
+        raise RuntimeError(f"the prediction has {prediction.size} humans, the scenario {len(paths)}")
+    times = time + dt * np.arange(1, steps + 1)
+    now = np.array([path.state(time)[0] for path in paths])  # (H, 2)
+    ahead = np.stack([path.state(times)[0] for path in paths], axis=1)  # (T, H, 2)
+    if np.abs(now - prediction.centre).max() > 0.6:
+        raise RuntimeError("the scenario's humans are not the tracked humans in the same order")
+    if variant == "path_keypoints":
+        axes, radii = _keypoint_future(prediction, times)
+    elif variant.startswith("velocity"):  # straight on at the path's true velocity now
+        eps = 1e-3
+        velocity = np.array([(path.state(time + eps)[0] - path.state(time - eps)[0]) / (2 * eps) for path in paths])
+        axes = prediction.centre[None] + (times - time)[:, None, None] * velocity[None]
+        growth = prediction.growth if variant == "velocity" else 0.0
+        radii = prediction.radius[None] + growth * (times - time)[:, None]
+    else:
+        axes = prediction.centre[None] + (ahead - now[None])
+        growth = prediction.growth if variant == "path" else 0.0
+        radii = prediction.radius[None] + growth * (times - time)[:, None]
+    return dataclasses.replace(prediction, future=(axes, radii))
+
+
+def _keypoint_future(prediction, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Axes and radii from the humans' true future keypoints: their horizontal centroid and spread."""
+    humans, swing = _ORACLE["humans"], _ORACLE["limb_swing"]
+    axes = np.empty((len(times), len(humans), 2))
+    radii = np.empty((len(times), len(humans)))
+    for h, human in enumerate(humans):
+        now = human.time
+        for j, t in enumerate(times):
+            human.update(float(t))
+            xy = human.keypoints()[:, :2]
+            axes[j, h] = xy.mean(axis=0)
+            radii[j, h] = np.linalg.norm(xy - axes[j, h], axis=1).max() + swing
+        human.update(now)
+    return axes, radii
+
+
+def _install() -> None:
+    """Wrap :meth:`HumanPredictor.update` in this worker so every prediction carries the oracle's future."""
+    from cbf_gym.prediction import HumanPredictor
+
+    if getattr(HumanPredictor.update, "_oracle", False):
+        return
+    update = HumanPredictor.update
+
+    def oracle_update(self, time, keypoints, velocity, age=None):
+        prediction = update(self, time, keypoints, velocity, age)
+        if _ORACLE.get("variant", "model") in ("model", "memory") or prediction.size == 0:
+            return prediction
+        return _future(prediction, float(time))
+
+    oracle_update._oracle = True
+    HumanPredictor.update = oracle_update
+
+
+def run(job: tuple[int, str]) -> list[dict]:
+    """One episode of ``ours`` on random scenario ``seed`` with the search's prediction of ``variant``."""
+    from agents import make_agent
+    from cbf_gym.config import PredictiveConfig, WorldConfig
+    from cbf_gym.overrides import parse_overrides
+    from cbf_gym.rollout import make_episode_env, run_episode
+    from cbf_gym.scenarios import HumanPath, get_scenario
+
+    seed, variant = job
+    _install()
+    world = WorldConfig()
+    scenario = get_scenario("random", seed=seed, n_robots=2, d_min=world.d_min)
+    _ORACLE.clear()
+    _ORACLE.update(paths=[HumanPath(spec) for spec in scenario.humans], variant=variant,
+                   steps=PredictiveConfig().steps, dt=world.dt, limb_swing=PredictiveConfig().limb_swing)
+    env_kwargs = {}
+    if variant == "path_keypoints":  # the humans posed at future times: a world of their own beside the episode's
+        env, _ = make_episode_env("random", seed, world)
+        env.reset(seed=seed, options={"scenario_seed": seed})
+        _ORACLE["humans"] = env.world.humans
+        _ORACLE["env"] = env
+    memory = "true" if variant == "memory" else "false"  # the oracles replace the model's prediction
+    overrides = parse_overrides([f"shield.predictive.route_memory={memory}"])
+    agents = {}
+    for i, name in enumerate(("robot_0", "robot_1")):
+        agents[name] = make_agent("ours", robot_index=i, overrides=overrides)
+        agents[name].reset(seed=seed * 100 + i)
+    try:
+        out = run_episode("ours", "random", seed, agents=agents, env_kwargs=env_kwargs, overrides=overrides)
+    finally:
+        if "env" in _ORACLE:
+            _ORACLE["env"].close()
+    rows = out["rows"]
+    for row in rows:
+        row["variant"] = variant
+    return rows
+
+
+def summarise(rows: list[dict]) -> dict[str, dict]:
+    out = {}
+    for variant in dict.fromkeys(r["variant"] for r in rows):
+        sel = [r for r in rows if r["variant"] == variant]
+        out[variant] = {"robot_episodes": len(sel),
+                        "success": float(np.mean([r["reached"] for r in sel])),
+                        "human_contact": float(np.mean([r["collision_human"] for r in sel])),
+                        "robot_caused": int(sum(bool(r["contact_robot_caused"]) for r in sel))}
+    return out
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seeds", default="train:90")
+    parser.add_argument("--variants", default="model,path,path_tight")
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", type=Path, default=None)
+    args = parser.parse_args(argv)
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    unknown = sorted(set(variants) - set(VARIANTS))
+    if unknown:
+        parser.error(f"unknown variant(s) {unknown}; choose from {list(VARIANTS)}")
+    seeds = parse_seeds(args.seeds)
+    jobs = [(s, v) for v in variants for s in seeds]
+    with PoolBackend(args.workers, initializer=quiet_worker) as pool:
+        rows = [row for result in pool.imap(run, jobs) for row in result]
+    summary = summarise(rows)
+    for variant, s in summary.items():
+        print(f"{variant:16s} success {s['success']:.3f}  human contact {s['human_contact']:.3f}  "
+              f"robot-caused {s['robot_caused']}  ({s['robot_episodes']} robot-episodes)")
+    out = args.out or RESULTS / f"oracle_prediction_{args.seeds.replace(':', '')}.json"
+    keep = ("variant", "seed", "robot", "reached", "collision_human", "contact_robot_caused", "contact_robot_speed",
+            "min_distance_truth", "time_to_goal")
+    out.write_text(json.dumps({"seeds": args.seeds, "summary": summary,
+                               "rows": [{k: r.get(k) for k in keep} for r in rows]}, indent=1) + "\n")
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()
