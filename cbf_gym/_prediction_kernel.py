@@ -106,8 +106,8 @@ def predictor_step(kp, vel, ages, velocity, measured, turn, first, gain, elapsed
     return v_new, m_new, t_new, centre, v_out, radius, top, oldest
 
 
-@njit(types.int64(_F3, _F3, types.int64, _F2, _F2, types.float64[:, :, ::1], types.int64, _f, _f, _f, _f, _f),
-      cache=True)
+@njit(types.boolean[::1](_F3, _F3, types.int64, _F2, _F2, types.float64[:, :, ::1], types.int64, _f, _f, _f, _f,
+                         _f), cache=True)
 def replay(past_c, past_v, n, centre, velocity, axes, lag, dt, match, away, cos_min, min_speed):
     r"""Replace in ``axes`` (T, H, 2) the look-ahead of each human that walked here before by its own past.
 
@@ -119,14 +119,14 @@ def replay(past_c, past_v, n, centre, velocity, axes, lag, dt, match, away, cos_
     Matches come in passes (runs of consecutive updates); in the latest forward pass the update nearest to
     ``centre`` is replayed, :math:`c + p_{i+j} - p_i` at step :math:`j`; failing that the nearest of the
     latest backward pass is retraced, :math:`c + p_{i-j} - p_i`, and beyond the recorded past goes straight
-    on at the reverse of the first velocity. Humans slower than ``min_speed`` keep ``axes``. Returns how
-    many humans were replayed.
+    on at the reverse of the first velocity. Humans slower than ``min_speed`` keep ``axes``. Returns which
+    humans were replayed (H,).
     """
     n_t, n_h = axes.shape[0], axes.shape[1]
-    replayed = 0
+    replayed = np.zeros(n_h, dtype=np.bool_)
     last = n - 1 - lag
     if last < 0:
-        return 0
+        return replayed
     for h in range(n_h):
         cx, cy = centre[h, 0], centre[h, 1]
         vx, vy = velocity[h, 0], velocity[h, 1]
@@ -168,7 +168,7 @@ def replay(past_c, past_v, n, centre, velocity, axes, lag, dt, match, away, cos_
                 k = min(i + j + 1, n - 1)
                 axes[j, h, 0] = cx + past_c[k, h, 0] - past_c[i, h, 0]
                 axes[j, h, 1] = cy + past_c[k, h, 1] - past_c[i, h, 1]
-            replayed += 1
+            replayed[h] = True
         elif backward >= 0:
             i = backward
             for j in range(n_t):
@@ -179,5 +179,5 @@ def replay(past_c, past_v, n, centre, velocity, axes, lag, dt, match, away, cos_
                     k = 0
                 axes[j, h, 0] = cx + past_c[k, h, 0] - past_c[i, h, 0] - extra * past_v[0, h, 0]
                 axes[j, h, 1] = cy + past_c[k, h, 1] - past_c[i, h, 1] - extra * past_v[0, h, 1]
-            replayed += 1
+            replayed[h] = True
     return replayed

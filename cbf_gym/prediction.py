@@ -239,6 +239,6 @@ class HumanPredictor:
         times = self.dt * np.arange(1, self.route_steps + 1)
         axes, radii = prediction.at(times)
         lag = max(int(round(self.route_lag / self.dt)), self.route_steps)
-        _replay(self._route_c, self._route_v, self._route_n, prediction.centre, self._measured, axes, lag,
-                self.dt, self.route_match, self.route_away, self.route_cos, self.route_speed)
+        _replay(self._route_c, self._route_v, self._route_n, prediction.centre, self._measured, axes, lag, self.dt,
+                self.route_match, self.route_away, self.route_cos, self.route_speed)
         return replace(prediction, future=(axes, radii))

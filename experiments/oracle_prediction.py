@@ -168,7 +168,7 @@ def summarise(rows: list[dict]) -> dict[str, dict]:
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", default="train:90")
-    parser.add_argument("--variants", default="model,path,path_tight")
+    parser.add_argument("--variants", default="model,memory,velocity,path,path_tight")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)

@@ -126,6 +126,7 @@ def test_without_the_memory_a_prediction_carries_no_future_and_bad_settings_are_
 def _replay_by_definition(past_c, past_v, n, centre, velocity, axes, lag, dt, match, away, cos_min, min_speed):
     """The matching rule of :func:`replay`'s docstring, evaluated update by update in plain Python."""
     out = axes.copy()
+    mask = np.zeros(centre.shape[0], dtype=bool)
     for h in range(centre.shape[0]):
         c, v = centre[h], velocity[h]
         speed = float(np.hypot(*v))
@@ -156,6 +157,7 @@ def _replay_by_definition(past_c, past_v, n, centre, velocity, axes, lag, dt, ma
 
         forward, backward = nearest_of_latest_pass(1), nearest_of_latest_pass(-1)
         forward, backward = ([forward] if forward is not None else []), ([backward] if backward is not None else [])
+        mask[h] = bool(forward or backward)
         for j in range(axes.shape[0]):
             if forward:
                 i = forward[-1]
@@ -164,11 +166,12 @@ def _replay_by_definition(past_c, past_v, n, centre, velocity, axes, lag, dt, ma
                 i = backward[-1]
                 k = i - j - 1
                 out[j, h] = c + past_c[max(k, 0), h] - past_c[i, h] - max(-k, 0) * dt * past_v[0, h]
-    return out
+    return out, mask
 
 
 def test_the_compiled_replay_matches_its_definition_on_random_revisiting_walks():
     rng = np.random.default_rng(3)
+    replayed = 0
     for trial in range(40):
         n, h, t = int(rng.integers(5, 90)), int(rng.integers(1, 4)), int(rng.integers(1, 12))
         # random walks on a small grid of places, so that some revisit where they are now, both ways
@@ -178,10 +181,13 @@ def test_the_compiled_replay_matches_its_definition_on_random_revisiting_walks()
         centre, velocity = places[-1].copy(), past_v[-1].copy()
         axes = rng.normal(0, 1.0, (t, h, 2))
         args = (int(rng.integers(0, 10)), DT, 0.3, float(rng.choice([0.2, 0.5])), 0.9, 0.3)
-        want = _replay_by_definition(places, past_v, n, centre, velocity, axes, *args)
+        want, want_mask = _replay_by_definition(places, past_v, n, centre, velocity, axes, *args)
         got = axes.copy()
-        replay(places, past_v, n, centre, velocity, got, *args)
+        mask = replay(places, past_v, n, centre, velocity, got, *args)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12, err_msg=f"trial {trial}")
+        np.testing.assert_array_equal(mask, want_mask)
+        replayed += int(mask.sum())
+    assert replayed > 10  # the walks do revisit
 
 
 def test_the_search_follows_the_future_a_prediction_carries():
