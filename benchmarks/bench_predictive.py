@@ -14,7 +14,8 @@ predictors reset at its first step):
   with each ``PredictiveConfig.formulation`` (the horizon QP, the evasive
   reference, the space-time search of :mod:`cbf_gym.spacetime`);
 - ``search_passive``: the search with passive rows (agent ``ours``, the
-  product's default).
+  product's default, with the route memory);
+- ``search_passive_no_memory``: the same without the route memory.
 
 Prints median and p99 per call (us) and the ratios to ``one_step``; writes
 ``benchmarks/results/bench_predictive.json``.
@@ -92,6 +93,9 @@ def main() -> None:
     # the search with passive rows: the agent ours, SafetyShield and train.py's default (shield_config)
     filters["search_passive"] = PredictiveFilter(replace(horizon, passive=True,
                                                          predictive=PredictiveConfig(formulation="search")))
+    # the same without the route memory (the search predicting from the filtered velocity only)
+    filters["search_passive_no_memory"] = PredictiveFilter(replace(
+        horizon, passive=True, predictive=PredictiveConfig(formulation="search", route_memory=False)))
 
     def predictive_call(filt: PredictiveFilter):
         def call(s: Step):
@@ -109,7 +113,7 @@ def main() -> None:
     base = stats["one_step"]["median_us"]
     print(f"{len(items)} robot steps x {passes} passes")
     for name, s in stats.items():
-        print(f"{name:12s} median {s['median_us']:8.1f} us  p99 {s['p99_us']:8.1f} us  "
+        print(f"{name:24s} median {s['median_us']:8.1f} us  p99 {s['p99_us']:8.1f} us  "
               f"median / one_step {s['median_us'] / base:5.2f}")
     write_json("bench_predictive", {"machine": machine(), "steps": len(items), "passes": passes, "stats": stats,
                                     "ratio_to_one_step": {n: s["median_us"] / base for n, s in stats.items()}})
