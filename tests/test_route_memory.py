@@ -214,3 +214,18 @@ def test_the_shield_predicts_with_the_memory_when_configured():
     assert PredictiveFilter(cfg, ROBOT, WorldConfig()).predictor.route_steps == STEPS
     off = replace(ShieldConfig(mode="predictive"), predictive=PredictiveConfig(route_memory=False))
     assert PredictiveFilter(off, ROBOT, WorldConfig()).predictor.route_steps == 0
+
+
+def test_the_overlays_draw_the_future_the_search_saw():
+    filt = PredictiveFilter(ShieldConfig(mode="predictive"), ROBOT, WorldConfig())
+    state = MobileManipulator(ROBOT).forward(np.zeros(10))
+    times = DT * np.arange(1, STEPS + 1)
+    model = HumanPrediction(np.array([[3.0, 0.0]]), np.array([[1.0, 0.0]]), np.array([0.3]), np.array([1.7]),
+                            np.zeros(1), 0.1, 0.5)
+    axes = np.stack([3.0 - 1.5 * times, 0.2 * times], axis=1)[:, None]
+    plan = np.zeros((len(PredictiveConfig().blocks), 11))
+    humans, _ = filt._paths(state, replace(model, future=(axes, 0.3 + 0.1 * times[:, None])), plan)
+    np.testing.assert_allclose(humans[0, 1:, :2], axes[:, 0])
+    np.testing.assert_allclose(humans[0, 0, :2], model.centre[0])
+    humans, _ = filt._paths(state, model, plan)  # no future: the model's line
+    np.testing.assert_allclose(humans[0, 1:, :2], model.at(times)[0][:, 0])
