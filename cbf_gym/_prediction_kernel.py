@@ -111,7 +111,7 @@ def predictor_step(kp, vel, ages, velocity, measured, turn, first, gain, elapsed
 def replay(past_c, past_v, n, centre, velocity, axes, lag, dt, match, away, cos_min, min_speed):
     r"""Replace in ``axes`` (T, H, 2) the look-ahead of each human that walked here before by its own past.
 
-    ``past_c``, ``past_v``: the axis positions and filtered velocities recorded at the last ``n`` updates,
+    ``past_c``, ``past_v``: the axis positions and velocities (as measured) recorded at the last ``n`` updates,
     one per control period ``dt``, the last being now (first ``n`` rows of (N, H, 2)). A past update
     :math:`i \le n - 1 - \text{lag}` matches when its axis is within ``match`` (m) of ``centre``, the axis
     went farther than ``away`` (m) from ``centre`` at some update after :math:`i`, and its velocity makes

@@ -148,6 +148,8 @@ class HumanPredictor:
         if isinstance(route_steps, bool) or not isinstance(route_steps, (int, np.integer)) or route_steps < 0:
             raise ValueError(f"route_steps={route_steps!r}: must be an integer >= 0 (control periods)")
         self.route_steps = int(route_steps)
+        self._route_times = self.dt * np.arange(1, self.route_steps + 1)  # the future's look-ahead times (s)
+        self._route_lag = max(int(round(self.route_lag / self.dt)), self.route_steps)  # in updates
         self.reset()
 
     #: Speeds (m/s) below which a heading is not measured (a human at rest has none).
@@ -170,7 +172,7 @@ class HumanPredictor:
         self._turn: np.ndarray | None = None
         self._time: float | None = None
         self._last: HumanPrediction | None = None
-        self._route_c = np.zeros((0, 0, 2))  # route memory: the axis and velocity of every update, (N, H, 2)
+        self._route_c = np.zeros((0, 0, 2))  # route memory: the axis and measured velocity of every update, (N, H, 2)
         self._route_v = np.zeros((0, 0, 2))
         self._route_n = 0
 
@@ -218,7 +220,8 @@ class HumanPredictor:
         in between, and was heading along (cos > :attr:`route_cos`) its heading now (both as measured, not filtered: the
         filter's lag would blur a turnaround), is predicted to walk
         on as it did from there; one heading against it, to retrace that walk (a shuttle walker coming
-        back). The latest forward match wins, then the latest backward one; the rest keep the model
+        back). The nearest update of the latest forward pass wins, then that of the latest backward one
+        (:func:`cbf_gym._prediction_kernel.replay`); the rest keep the model
         (:meth:`HumanPrediction.at`). Walkers who repeat their routes (the scenarios' scripted paths;
         people shuttling between stations) are predicted through their turns and turnarounds; one who
         never repeats is the model's. The radii are the model's, growing with look-ahead.
@@ -236,9 +239,7 @@ class HumanPredictor:
         self._route_c[self._route_n] = prediction.centre
         self._route_v[self._route_n] = self._measured  # the heading as measured: the filter lags a turnaround
         self._route_n += 1
-        times = self.dt * np.arange(1, self.route_steps + 1)
-        axes, radii = prediction.at(times)
-        lag = max(int(round(self.route_lag / self.dt)), self.route_steps)
-        _replay(self._route_c, self._route_v, self._route_n, prediction.centre, self._measured, axes, lag, self.dt,
-                self.route_match, self.route_away, self.route_cos, self.route_speed)
+        axes, radii = prediction.at(self._route_times)
+        _replay(self._route_c, self._route_v, self._route_n, prediction.centre, self._measured, axes,
+                self._route_lag, self.dt, self.route_match, self.route_away, self.route_cos, self.route_speed)
         return replace(prediction, future=(axes, radii))

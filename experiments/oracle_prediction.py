@@ -24,11 +24,7 @@ rows, the passive rows and the nominal controller are the default's. Variants
 - ``path``: each human's axis moves by its path's true displacement over the
   look-ahead, the radii as the model's (growing with look-ahead);
 - ``path_tight``: the same axes, the radii held at the model's radius now (the
-  look-ahead's growth was for the prediction's error, which is gone);
-- ``path_keypoints``: the axis through the human's true future keypoints
-  (their horizontal centroid, the world posed at each look-ahead time), the
-  radius their true spread plus the model's limb swing: the future body,
-  not only its path.
+  look-ahead's growth was for the prediction's error, which is gone).
 
 The oracles (``velocity``, ``path``...) replace the model's prediction (without
 the route memory). The gap between ``model`` and ``path`` bounds what any
@@ -52,7 +48,7 @@ from cbf_gym.rollout import parse_seeds, quiet_worker
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
-VARIANTS = ("model", "memory", "velocity", "velocity_tight", "path", "path_tight", "path_keypoints")
+VARIANTS = ("model", "memory", "velocity", "velocity_tight", "path", "path_tight")
 
 _ORACLE: dict = {}  # this worker's episode: the humans' paths, the variant, the search's steps
 
@@ -67,35 +63,15 @@ def _future(prediction, time: float):
     ahead = np.stack([path.state(times)[0] for path in paths], axis=1)  # (T, H, 2)
     if np.abs(now - prediction.centre).max() > 0.6:
         raise RuntimeError("the scenario's humans are not the tracked humans in the same order")
-    if variant == "path_keypoints":
-        axes, radii = _keypoint_future(prediction, times)
-    elif variant.startswith("velocity"):  # straight on at the path's true velocity now
+    if variant.startswith("velocity"):  # straight on at the path's true velocity now
         eps = 1e-3
         velocity = np.array([(path.state(time + eps)[0] - path.state(time - eps)[0]) / (2 * eps) for path in paths])
         axes = prediction.centre[None] + (times - time)[:, None, None] * velocity[None]
-        growth = prediction.growth if variant == "velocity" else 0.0
-        radii = prediction.radius[None] + growth * (times - time)[:, None]
     else:
         axes = prediction.centre[None] + (ahead - now[None])
-        growth = prediction.growth if variant == "path" else 0.0
-        radii = prediction.radius[None] + growth * (times - time)[:, None]
+    growth = 0.0 if variant.endswith("_tight") else prediction.growth
+    radii = prediction.radius[None] + growth * (times - time)[:, None]
     return dataclasses.replace(prediction, future=(axes, radii))
-
-
-def _keypoint_future(prediction, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Axes and radii from the humans' true future keypoints: their horizontal centroid and spread."""
-    humans, swing = _ORACLE["humans"], _ORACLE["limb_swing"]
-    axes = np.empty((len(times), len(humans), 2))
-    radii = np.empty((len(times), len(humans)))
-    for h, human in enumerate(humans):
-        now = human.time
-        for j, t in enumerate(times):
-            human.update(float(t))
-            xy = human.keypoints()[:, :2]
-            axes[j, h] = xy.mean(axis=0)
-            radii[j, h] = np.linalg.norm(xy - axes[j, h], axis=1).max() + swing
-        human.update(now)
-    return axes, radii
 
 
 def _install() -> None:
@@ -121,7 +97,7 @@ def run(job: tuple[int, str]) -> list[dict]:
     from agents import make_agent
     from cbf_gym.config import PredictiveConfig, WorldConfig
     from cbf_gym.overrides import parse_overrides
-    from cbf_gym.rollout import make_episode_env, run_episode
+    from cbf_gym.rollout import run_episode
     from cbf_gym.scenarios import HumanPath, get_scenario
 
     seed, variant = job
@@ -130,25 +106,14 @@ def run(job: tuple[int, str]) -> list[dict]:
     scenario = get_scenario("random", seed=seed, n_robots=2, d_min=world.d_min)
     _ORACLE.clear()
     _ORACLE.update(paths=[HumanPath(spec) for spec in scenario.humans], variant=variant,
-                   steps=PredictiveConfig().steps, dt=world.dt, limb_swing=PredictiveConfig().limb_swing)
-    env_kwargs = {}
-    if variant == "path_keypoints":  # the humans posed at future times: a world of their own beside the episode's
-        env, _ = make_episode_env("random", seed, world)
-        env.reset(seed=seed, options={"scenario_seed": seed})
-        _ORACLE["humans"] = env.world.humans
-        _ORACLE["env"] = env
+                   steps=PredictiveConfig().steps, dt=world.dt)
     memory = "true" if variant == "memory" else "false"  # the oracles replace the model's prediction
     overrides = parse_overrides([f"shield.predictive.route_memory={memory}"])
     agents = {}
     for i, name in enumerate(("robot_0", "robot_1")):
         agents[name] = make_agent("ours", robot_index=i, overrides=overrides)
         agents[name].reset(seed=seed * 100 + i)
-    try:
-        out = run_episode("ours", "random", seed, agents=agents, env_kwargs=env_kwargs, overrides=overrides)
-    finally:
-        if "env" in _ORACLE:
-            _ORACLE["env"].close()
-    rows = out["rows"]
+    rows = run_episode("ours", "random", seed, agents=agents, overrides=overrides)["rows"]
     for row in rows:
         row["variant"] = variant
     return rows
@@ -186,7 +151,7 @@ def main(argv: list[str] | None = None) -> None:
               f"robot-caused {s['robot_caused']}  ({s['robot_episodes']} robot-episodes)")
     out = args.out or RESULTS / f"oracle_prediction_{args.seeds.replace(':', '')}.json"
     keep = ("variant", "seed", "robot", "reached", "collision_human", "contact_robot_caused", "contact_robot_speed",
-            "min_distance_truth", "time_to_goal")
+            "min_distance_truth")
     out.write_text(json.dumps({"seeds": args.seeds, "summary": summary,
                                "rows": [{k: r.get(k) for k in keep} for r in rows]}, indent=1) + "\n")
     print(f"wrote {out}")
