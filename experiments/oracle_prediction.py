@@ -2,6 +2,7 @@
 
     python -m experiments.oracle_prediction --seeds train:90 --workers 2
     python -m experiments.oracle_prediction --seeds test:50 --workers 2 --variants model,path
+    python -m experiments.oracle_prediction --seeds test:200 --workers 2 --variants path,path@default
 
 The scripted humans ignore the robots, so where each of them will be is a
 function of the scenario's seed (:class:`cbf_gym.scenarios.HumanPath`). This
@@ -26,6 +27,12 @@ rows, the passive rows and the nominal controller are the default's. Variants
 - ``path_tight``: the same axes, the radii held at the model's radius now (the
   look-ahead's growth was for the prediction's error, which is gone).
 
+``<variant>@default`` (e.g. ``path@default``) asks what a learned policy could buy
+with that knowledge (issue 18): the oracle's action projected through the
+default shield, with its own prediction (the model and the route memory). A policy
+that imitated the oracle perfectly, run the way every policy is evaluated, does
+exactly that.
+
 The oracles (``velocity``, ``path``...) replace the model's prediction (without
 the route memory). The gap between ``model`` and ``path`` bounds what any
 better prediction of the walkers' paths could buy this shield; what ``path``
@@ -49,8 +56,10 @@ from cbf_gym.rollout import parse_seeds, quiet_worker
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
 VARIANTS = ("model", "memory", "velocity", "velocity_tight", "path", "path_tight")
+THROUGH = "@default"  # suffix: the variant's action through the default shield
 
-_ORACLE: dict = {}  # this worker's episode: the humans' paths, the variant, the search's steps
+_ORACLE: dict = {}  # this worker's episode: the humans' paths, the variant, the search's steps; "off" while
+# the default shield of a ``@default`` variant predicts for itself
 
 
 def _future(prediction, time: float):
@@ -84,12 +93,36 @@ def _install() -> None:
 
     def oracle_update(self, time, keypoints, velocity, age=None):
         prediction = update(self, time, keypoints, velocity, age)
-        if _ORACLE.get("variant", "model") in ("model", "memory") or prediction.size == 0:
+        if _ORACLE.get("variant", "model") in ("model", "memory") or _ORACLE.get("off") or prediction.size == 0:
             return prediction
         return _future(prediction, float(time))
 
     oracle_update._oracle = True
     HumanPredictor.update = oracle_update
+
+
+class ThroughDefault:
+    """``agent``'s action projected through the default shield, which predicts with its own model."""
+
+    def __init__(self, agent, robot_index: int) -> None:
+        from cbf_gym.shield import Shield
+
+        self.agent, self.robot_index, self.shield, self.last = agent, robot_index, Shield(), None
+
+    def reset(self, seed: int | None = None) -> None:
+        self.agent.reset(seed=seed)
+        self.shield.reset()
+
+    def act(self, observation, info: dict):
+        action = self.agent.act(observation, info)
+        _ORACLE["off"] = True
+        try:
+            step = self.shield.step(info["world"], info.get("robot_index", self.robot_index), action,
+                                    who="oracle@default")
+        finally:
+            _ORACLE["off"] = False
+        self.last = step.result
+        return step.action
 
 
 def run(job: tuple[int, str]) -> list[dict]:
@@ -100,7 +133,8 @@ def run(job: tuple[int, str]) -> list[dict]:
     from cbf_gym.rollout import run_episode
     from cbf_gym.scenarios import HumanPath, get_scenario
 
-    seed, variant = job
+    seed, name = job
+    variant, through = (name[:-len(THROUGH)], True) if name.endswith(THROUGH) else (name, False)
     _install()
     world = WorldConfig()
     scenario = get_scenario("random", seed=seed, n_robots=2, d_min=world.d_min)
@@ -110,12 +144,13 @@ def run(job: tuple[int, str]) -> list[dict]:
     memory = "true" if variant == "memory" else "false"  # the oracles replace the model's prediction
     overrides = parse_overrides([f"shield.predictive.route_memory={memory}"])
     agents = {}
-    for i, name in enumerate(("robot_0", "robot_1")):
-        agents[name] = make_agent("ours", robot_index=i, overrides=overrides)
-        agents[name].reset(seed=seed * 100 + i)
+    for i, robot in enumerate(("robot_0", "robot_1")):
+        agent = make_agent("ours", robot_index=i, overrides=overrides)
+        agents[robot] = ThroughDefault(agent, i) if through else agent
+        agents[robot].reset(seed=seed * 100 + i)
     rows = run_episode("ours", "random", seed, agents=agents, overrides=overrides)["rows"]
     for row in rows:
-        row["variant"] = variant
+        row["variant"] = name
     return rows
 
 
@@ -138,9 +173,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args(argv)
     variants = [v.strip() for v in args.variants.split(",") if v.strip()]
-    unknown = sorted(set(variants) - set(VARIANTS))
+    unknown = sorted(v for v in variants if v.removesuffix(THROUGH) not in VARIANTS)
     if unknown:
-        parser.error(f"unknown variant(s) {unknown}; choose from {list(VARIANTS)}")
+        parser.error(f"unknown variant(s) {unknown}; choose from {list(VARIANTS)}, each also with {THROUGH}")
     seeds = parse_seeds(args.seeds)
     jobs = [(s, v) for v in variants for s in seeds]
     with PoolBackend(args.workers, initializer=quiet_worker) as pool:
