@@ -50,8 +50,10 @@ from pathlib import Path
 
 import numpy as np
 
+from agents.base import Agent
 from cbf_gym.backends import PoolBackend
 from cbf_gym.rollout import parse_seeds, quiet_worker
+from cbf_gym.shield import Shield
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
@@ -101,13 +103,12 @@ def _install() -> None:
     HumanPredictor.update = oracle_update
 
 
-class ThroughDefault:
+class ThroughDefault(Agent):
     """``agent``'s action projected through the default shield, which predicts with its own model."""
 
-    def __init__(self, agent, robot_index: int) -> None:
-        from cbf_gym.shield import Shield
-
-        self.agent, self.robot_index, self.shield, self.last = agent, robot_index, Shield(), None
+    def __init__(self, agent: Agent, robot_index: int) -> None:
+        super().__init__(robot_index)
+        self.agent, self.shield = agent, Shield()
 
     def reset(self, seed: int | None = None) -> None:
         self.agent.reset(seed=seed)
@@ -134,7 +135,7 @@ def run(job: tuple[int, str]) -> list[dict]:
     from cbf_gym.scenarios import HumanPath, get_scenario
 
     seed, name = job
-    variant, through = (name[:-len(THROUGH)], True) if name.endswith(THROUGH) else (name, False)
+    variant = name.removesuffix(THROUGH)
     _install()
     world = WorldConfig()
     scenario = get_scenario("random", seed=seed, n_robots=2, d_min=world.d_min)
@@ -146,7 +147,7 @@ def run(job: tuple[int, str]) -> list[dict]:
     agents = {}
     for i, robot in enumerate(("robot_0", "robot_1")):
         agent = make_agent("ours", robot_index=i, overrides=overrides)
-        agents[robot] = ThroughDefault(agent, i) if through else agent
+        agents[robot] = ThroughDefault(agent, i) if variant != name else agent
         agents[robot].reset(seed=seed * 100 + i)
     rows = run_episode("ours", "random", seed, agents=agents, overrides=overrides)["rows"]
     for row in rows:
