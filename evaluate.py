@@ -24,9 +24,9 @@ robot), on the same scenario and seeds. Writes to ``--out``:
   ``top`` or ``follow:<robot>``) at ``--video-size`` (default 480x360).
   Each frame shows a state and the shield decision taken on it.
 
-Episodes run on ``--backend pool`` (``--workers`` processes here) or ``ray``
+Episodes run on ``--executor pool`` (``--workers`` processes here) or ``ray``
 (a local Ray of ``--workers`` CPUs, or the cluster at ``--address``), with the
-same rows (:mod:`cbf_gym.backends`, ``docs/scale.md``).
+same rows (:mod:`cbf_gym.rollout.executors`, ``docs/scale.md``).
 
 Seeds: ``0``, ``0,3,7``, ``0-49`` (inclusive) or ``test:50`` / ``train:50``
 (the first 50 seeds of the ``random`` scenario's test or train range).
@@ -145,8 +145,8 @@ def plot_traces(traces: dict[str, dict], out: Path, d_min: float, dt: float) -> 
 
 def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, workers: int = 1,
              max_steps: int | None = None, video: bool | VideoOptions = False, progress: bool = True,
-             overrides: Overrides | None = None, backend: str = "pool", address: str | None = None) -> list[dict]:
-    """Run every agent x seed (with the configs of ``overrides``) on ``backend`` (:func:`run_jobs`), write the
+             overrides: Overrides | None = None, executor: str = "pool", address: str | None = None) -> list[dict]:
+    """Run every agent x seed (with the configs of ``overrides``) on ``executor`` (:func:`run_jobs`), write the
     outputs, return the rows (``video``: of the first seed)."""
     from agents import make_agent
 
@@ -157,7 +157,7 @@ def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, work
     out.mkdir(parents=True, exist_ok=True)
     video = VideoOptions() if video is True else (video or None)
     jobs = [(a, scenario, s, max_steps, video if s == seeds[0] else None, overrides) for a in agents for s in seeds]
-    results = run_jobs(jobs, workers, progress, backend, address)
+    results = run_jobs(jobs, workers, progress, executor, address)
     rows = [row for res in results for row in res["rows"]]
     (out / "summary.json").write_text(json.dumps(rows, indent=1))
     (out / "summary.md").write_text(f"# {scenario}: {len(seeds)} seed(s)\n\n" + summary_table(rows))
@@ -180,10 +180,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--seeds", default="0", help="seeds: 0 | 0,3 | 0-49 | test:50 | train:50 (default: 0)")
     parser.add_argument("--out", default="results/paper", help="output folder (default: results/paper)")
     parser.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (default: 1)")
-    parser.add_argument("--backend", default="pool", choices=("pool", "ray"),
+    parser.add_argument("--executor", default="pool", choices=("pool", "ray"),
                         help="where episodes run: pool (processes here) | ray (docs/scale.md) (default: pool)")
     parser.add_argument("--address", default=None,
-                        help="--backend ray: join this cluster (auto | HOST:PORT) instead of a local Ray of --workers")
+                        help="--executor ray: join this cluster (auto | HOST:PORT) instead of a local Ray of --workers")
     parser.add_argument("--max-steps", type=int, default=None, help="episode limit (default: WorldConfig.max_steps)")
     parser.add_argument("--video", action="store_true", help="write a video per agent of the first seed")
     parser.add_argument("--camera", default="fixed", help="video camera: fixed | top | follow:<robot> (default: fixed)")
@@ -202,8 +202,8 @@ def main(argv: list[str] | None = None) -> None:
         overrides = parse_overrides(args.overrides, args.preset)
     except ValueError as exc:
         parser.error(str(exc))
-    if args.address and args.backend != "ray":
-        parser.error("--address joins a Ray cluster: use it with --backend ray")
+    if args.address and args.executor != "ray":
+        parser.error("--address joins a Ray cluster: use it with --executor ray")
     out = Path(args.out)
     try:
         video = VideoOptions(args.camera, args.video_size, not args.no_overlays, args.video_format) \
@@ -212,7 +212,7 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(str(error))
     rows = evaluate([a.strip() for a in args.agents.split(",") if a.strip()], args.scenario, parse_seeds(args.seeds),
                     out, workers=args.workers, max_steps=args.max_steps, video=video,
-                    progress=not args.no_progress, overrides=overrides, backend=args.backend, address=args.address)
+                    progress=not args.no_progress, overrides=overrides, executor=args.executor, address=args.address)
     print((out / "summary.md").read_text())
     print(f"{len(rows)} rows; table, summary.json and plots in {out}{os.sep}")
 

@@ -76,7 +76,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     g.add_argument("--residual-base", default="nominal", help="with --residual: the controller corrected, eq. 7 "
                    "('nominal') or an agent's name (e.g. ours: a = 0 is that agent)")
     g.add_argument("--threat-features", action="store_true", help="with --residual: the observation also carries, "
-                   "per robot object, the closest obstacle as the shield sees it (cbf_gym.residual)")
+                   "per robot object, the closest obstacle as the shield sees it (cbf_gym.rl.residual)")
     g.add_argument("--residual-fade", type=float, default=0.5, help="with --residual: the correction fades to 0 "
                    "within this distance (m) of the target (0: no fade)")
     g = p.add_argument_group("humans in training")
@@ -206,7 +206,7 @@ def make_vec_env(args: argparse.Namespace, n: int, seeds: list[int], monitor_dir
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     if args.multi_agent:
-        from cbf_gym.residual import ResidualController
+        from cbf_gym.rl.residual import ResidualController
 
         residual = (functools.partial(ResidualController, args.residual, fade=args.residual_fade,
                                       features=args.threat_features, base=residual_base(args))

@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.address:
-        from cbf_gym.backends import check_address
+        from cbf_gym.rollout.executors import check_address
 
         if args.address != "auto":
             check_address(args.address)

@@ -18,7 +18,7 @@ import numpy as np
 
 from agents.base import Agent
 from cbf_gym.config import RobotConfig
-from cbf_gym.kinematics import mecanum_jacobian
+from cbf_gym.core.kinematics import mecanum_jacobian
 
 __all__ = ["ChaseAgent", "BangBangAgent", "PELVIS"]
 

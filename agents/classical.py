@@ -21,7 +21,7 @@ import numpy as np
 
 from agents.base import Agent
 from cbf_gym.config import NominalConfig, RobotConfig, ShieldConfig, world_parameter
-from cbf_gym.nominal import nominal_action
+from cbf_gym.core.nominal import nominal_action
 from cbf_gym.shield import Shield
 
 __all__ = ["NominalAgent", "DCBFAgent", "RandomAgent"]

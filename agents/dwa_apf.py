@@ -27,8 +27,8 @@ import numpy as np
 
 from agents.base import Agent
 from cbf_gym.config import APFConfig, DWAConfig, RobotConfig, world_parameter
-from cbf_gym.kinematics import mecanum_jacobian
-from cbf_gym.tracking import TrackedWorld
+from cbf_gym.core.kinematics import mecanum_jacobian
+from cbf_gym.shield.tracking import TrackedWorld
 
 __all__ = ["DWAAPFAgent"]
 

@@ -9,7 +9,7 @@ normalised action in [-1, 1] back to joint velocities and, when the model was
 trained with a shield, evaluates it through the same shield, so a policy is
 always judged as it was trained. A residual model (``train.py --residual``)
 sees the nominal action in its observation and corrects it
-(:mod:`cbf_gym.residual`).
+(:mod:`cbf_gym.rl.residual`).
 
 Models committed under ``models/<name>/`` are known by name (``ppo``,
 ``ppo_reach_shielded``, ...): see :data:`MODEL_NAMES`.
@@ -80,7 +80,7 @@ class SB3Agent(Agent):
         self.shield = Shield(shield_config(mode), robot) if mode and mode != "none" else None
         self.residual = None
         if spec.residual:
-            from cbf_gym.residual import ResidualController
+            from cbf_gym.rl.residual import ResidualController
 
             base = None
             if spec.residual_base != "nominal":  # the controller it corrects: built as in training

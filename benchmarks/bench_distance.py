@@ -4,7 +4,7 @@ The paper's pair count: 7 robot segments (4 platform edges, links 1-3) against
 45 human segments (3 humans x 15 skeleton segments), i.e. 315 pairs a step.
 Three ways to get them, timed side by side in one run:
 
-- ``kernel``: :func:`cbf_gym.geometry.segment_distance`, all pairs in one call
+- ``kernel``: :func:`cbf_gym.core.geometry.segment_distance`, all pairs in one call
   (with and without input validation);
 - ``scipy``: program (16) solved pair by pair with ``scipy.optimize.minimize``
   (bounded L-BFGS-B and SLSQP, analytic gradient), the general-solver route the
@@ -34,7 +34,7 @@ from scipy.optimize import minimize
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 from cbf_gym.config import RobotConfig  # noqa: E402
-from cbf_gym.geometry import segment_distance  # noqa: E402
+from cbf_gym.core.geometry import segment_distance  # noqa: E402
 
 # 15 skeleton segments between 16 joints (indices into HUMAN_JOINTS).
 HUMAN_JOINTS = np.array([

@@ -174,7 +174,7 @@ def vectorised(counts: list[int], rounds: int, steps: int) -> dict[str, dict[str
 # -- where the time goes ---------------------------------------------------------------------------------------
 def breakdown(steps: int) -> dict[str, float]:
     """Inclusive times (us per env step) of the parts of one shielded two-robot step (wrapped timers)."""
-    from cbf_gym.safety_filter import SafetyFilter
+    from cbf_gym.shield.filter import SafetyFilter
 
     runner = ParallelRunner(True)
     base = runner.env.unwrapped

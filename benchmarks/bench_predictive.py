@@ -6,13 +6,13 @@ humans (keypoints, velocities, ages). On those steps, in interleaved passes
 (``common.interleaved``; every pass replays the episode in order, the
 predictors reset at its first step):
 
-- ``one_step``: :class:`~cbf_gym.safety_filter.SafetyFilter` in
+- ``one_step``: :class:`~cbf_gym.shield.filter.SafetyFilter` in
   ``per_body_margin`` mode with the DCLF row, without passive rows;
 - ``one_step_passive``: the same with passive rows (``ShieldConfig.passive``:
   the ``ours`` agent's filter and the product's default);
-- ``horizon``, ``evasive``, ``search``: :class:`~cbf_gym.predictive.PredictiveFilter`
+- ``horizon``, ``evasive``, ``search``: :class:`~cbf_gym.shield.predictive.PredictiveFilter`
   with each ``PredictiveConfig.formulation`` (the horizon QP, the evasive
-  reference, the space-time search of :mod:`cbf_gym.spacetime`);
+  reference, the space-time search of :mod:`cbf_gym.lookahead.search`);
 - ``search_passive``: the search with passive rows (agent ``ours``, the
   product's default, with the route memory);
 - ``search_passive_no_memory``: the same without the route memory.
@@ -36,8 +36,8 @@ from benchmarks.common import interleaved, machine, native_output_silenced, summ
 from dataclasses import replace
 
 from cbf_gym.config import PredictiveConfig, ShieldConfig
-from cbf_gym.predictive import PredictiveFilter
-from cbf_gym.safety_filter import SafetyFilter
+from cbf_gym.shield.predictive import PredictiveFilter
+from cbf_gym.shield.filter import SafetyFilter
 
 
 @dataclass

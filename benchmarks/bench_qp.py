@@ -7,7 +7,7 @@ wheel scale (0.03 m/s per rad/s) and arm scale (0.4 m/s per rad/s), humans at
 row (so the fast path does not apply). A second set has 9 rows plus the DCLF
 row (10 rows, with the slack delta).
 
-Backends compared (all through :func:`cbf_gym.qp.solve_safety_qp` unless noted):
+Backends compared (all through :func:`cbf_gym.core.qp.solve_safety_qp` unless noted):
 
 - ``piqp`` (qpsolvers + piqp, the default), ``daqp``, ``quadprog``, ``osqp``;
 - ``piqp-dense``: our backend keeping a ``piqp.DenseSolver`` alive (``update``);
@@ -37,10 +37,10 @@ from dataclasses import dataclass
 import numpy as np
 
 
-from cbf_gym.barriers import DistanceBarrier, GoalLyapunov, LinearConstraint  # noqa: E402
+from cbf_gym.core.barriers import DistanceBarrier, GoalLyapunov, LinearConstraint  # noqa: E402
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig  # noqa: E402
-from cbf_gym.limits import action_bounds, action_weights  # noqa: E402
-from cbf_gym.qp import SOLVER_OPTIONS, _Problem, solve_safety_qp  # noqa: E402
+from cbf_gym.core.limits import action_bounds, action_weights  # noqa: E402
+from cbf_gym.core.qp import SOLVER_OPTIONS, _Problem, solve_safety_qp  # noqa: E402
 
 RESULTS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "results", "bench_qp.json")
 

@@ -2,7 +2,7 @@
 
 1. Evaluation: the same ``--episodes`` episodes (agent ``ours``, ``random``
    scenario, ``TEST_SEEDS``, ``--max-steps`` steps) through
-   :func:`cbf_gym.rollout.run_jobs` with ``--backend pool`` and ``ray`` at 1 and 2
+   :func:`cbf_gym.rollout.run_jobs` with ``--executor pool`` and ``ray`` at 1 and 2
    workers. Starting the workers (spawned processes, or a local Ray, each
    loading the imports and compiled kernels: one 1-step episode per worker)
    is timed apart from the episodes; episodes/s are given without and with
@@ -32,7 +32,7 @@ from benchmarks.common import machine, write_json
 
 
 def evaluation(episodes: int, max_steps: int, passes: int) -> dict[str, Any]:
-    from cbf_gym.backends import make_backend
+    from cbf_gym.rollout.executors import make_executor
     from cbf_gym.scenarios import TEST_SEEDS
     from cbf_gym.rollout import run_job, run_jobs
 
@@ -42,10 +42,10 @@ def evaluation(episodes: int, max_steps: int, passes: int) -> dict[str, Any]:
     walls: dict[str, list[float]] = {f"{b}/{w}": [] for b, w in configs}
     run_jobs(jobs[:1], 1, False)  # compile and cache the kernels once, outside the timings
     for p in range(passes):
-        for backend, workers in configs[p % len(configs):] + configs[: p % len(configs)]:
-            key = f"{backend}/{workers}"
+        for executor, workers in configs[p % len(configs):] + configs[: p % len(configs)]:
+            key = f"{executor}/{workers}"
             start = time.perf_counter()
-            with make_backend(backend, workers) as runner:
+            with make_executor(executor, workers) as runner:
                 # Start every worker and load its imports and kernels: one 1-step episode each.
                 list(runner.imap(run_job, [("ours", "random", int(TEST_SEEDS[0]), 1, None, None)] * workers))
                 started = time.perf_counter()

@@ -33,7 +33,7 @@ import numpy as np
 from benchmarks.common import RESULTS, RobotStep, machine, native_output_silenced, summary, write_json
 
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.safety_filter import SafetyFilter
+from cbf_gym.shield.filter import SafetyFilter
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 
 HUMAN_COUNTS = (1, 3, 8, 16, 32, 64)

@@ -6,7 +6,7 @@ Each measurement runs in a fresh process in the tree's directory,
 alternating before/after ``--rounds`` times, so a slow spell of a shared
 machine hits both alike:
 
-- ``compile``: import of ``cbf_gym._kernels`` and ``cbf_gym._robot_kernels``,
+- ``compile``: import of ``cbf_gym.kernels.rows`` and ``cbf_gym.kernels.robot``,
   then building and resetting the paper env (its ground truth's first
   ``envs.shape_bounds.link_pair_bounds`` call compiles that kernel; the
   env's other kernels and PyBullet loading are the same in both trees),
@@ -38,8 +38,8 @@ import json, os, sys, time, timeit
 t0 = time.perf_counter()
 import numba
 t1 = time.perf_counter()
-import cbf_gym._kernels as K
-import cbf_gym._robot_kernels as rk
+import cbf_gym.kernels.rows as K
+import cbf_gym.kernels.robot as rk
 t2 = time.perf_counter()
 import numpy as np
 from envs.shape_bounds import link_pair_bounds

@@ -1,15 +1,15 @@
 """The shield's step per robot on states recorded from the paper scenario, by stage, against the alternatives.
 
 One episode of the ``paper`` scenario is run with the ``paper`` agent on both
-robots; every robot step is recorded (its :class:`~cbf_gym.kinematics.RobotState`,
-the :class:`~cbf_gym.obstacles.ObstacleSet` of ``info["world"].obstacles(i)``,
+robots; every robot step is recorded (its :class:`~cbf_gym.core.kinematics.RobotState`,
+the :class:`~cbf_gym.core.obstacles.ObstacleSet` of ``info["world"].obstacles(i)``,
 the nominal action ``DCBFAgent.reference`` and the target). On those steps,
 side by side in one run:
 
-1. **Stages** of :class:`~cbf_gym.safety_filter.SafetyFilter` (the ``threat``
+1. **Stages** of :class:`~cbf_gym.shield.filter.SafetyFilter` (the ``threat``
    shield of ``shields.ParallelSafetyShield``, and the paper agent's filter with
    the DCLF row), for the numpy reference (``compiled=False``) and the
-   compiled path (:mod:`cbf_gym._kernels`, the default) interleaved in one
+   compiled path (:mod:`cbf_gym.kernels.rows`, the default) interleaved in one
    run: segment distances (numpy's batched kernel), pair geometry (distances
    + reduction to the 4 robot objects + threat index), threat index (numpy),
    row selection, rows (DCBF/DCLF rows and bounds), QP, and the whole step;
@@ -47,13 +47,13 @@ import numpy as np
 from benchmarks.common import ROOT, RobotStep, interleaved, machine, record_paper_episode, summary, write_json
 
 from cbf_gym.config import ShieldConfig, WorldConfig
-from cbf_gym.geometry import segment_distance
-from cbf_gym.kinematics import SEGMENT_ENDPOINTS
-from cbf_gym.limits import action_bounds
-from cbf_gym.qp import solve_safety_qp
-from cbf_gym.safety_filter import SafetyFilter, pair_geometry
-from cbf_gym.selection import select_rows
-from cbf_gym.threat import threat_index
+from cbf_gym.core.geometry import segment_distance
+from cbf_gym.core.kinematics import SEGMENT_ENDPOINTS
+from cbf_gym.core.limits import action_bounds
+from cbf_gym.core.qp import solve_safety_qp
+from cbf_gym.shield.filter import SafetyFilter, pair_geometry
+from cbf_gym.shield.selection import select_rows
+from cbf_gym.core.threat import threat_index
 
 BACKENDS = ("piqp", "piqp-dense", "daqp", "daqp-direct", "quadprog", "osqp")
 _A, _B = SEGMENT_ENDPOINTS[:, 0], SEGMENT_ENDPOINTS[:, 1]
@@ -248,13 +248,13 @@ def qp_backends(filt: SafetyFilter, qps: list[tuple], passes: int) -> dict[str, 
 
 
 def kernel_load_times() -> dict[str, float]:
-    """Seconds to import :mod:`cbf_gym._kernels` in a fresh process: compiling (empty cache) and from the cache."""
+    """Seconds to import :mod:`cbf_gym.kernels.rows` in a fresh process: compiling (empty cache) and from the cache."""
     import subprocess
     import sys
     import tempfile
 
     code = ("import time; t = time.perf_counter(); import numba; t1 = time.perf_counter(); "
-            "import cbf_gym._kernels; print(t1 - t, time.perf_counter() - t1)")
+            "import cbf_gym.kernels.rows; print(t1 - t, time.perf_counter() - t1)")
     out = {}
     with tempfile.TemporaryDirectory() as cache:
         for label in ("compile (empty cache)", "load (cached)"):  # the second run finds the first one's cache

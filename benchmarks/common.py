@@ -105,8 +105,8 @@ def interleaved(methods: dict[str, Callable[[Any], Any]], items: Sequence[Any], 
 class RobotStep:
     """What the shield of one robot sees at one step of a recorded episode."""
 
-    state: Any  # cbf_gym.kinematics.RobotState
-    obstacles: Any  # cbf_gym.obstacles.ObstacleSet
+    state: Any  # cbf_gym.core.kinematics.RobotState
+    obstacles: Any  # cbf_gym.core.obstacles.ObstacleSet
     nu_ref: np.ndarray  # the paper controller's nominal action (agents.classical.DCBFAgent.reference)
     target: np.ndarray  # (4, 4)
     robot_index: int

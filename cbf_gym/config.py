@@ -96,20 +96,20 @@ class RobotConfig:
         return np.concatenate([np.full(4, self.wheel_speed_limit), self.arm_speed_limits])
 
 
-#: Formulations of the predictive shield and the plans its rows are linearised along (cbf_gym.predictive).
+#: Formulations of the predictive shield and the plans its rows are linearised along (cbf_gym.shield.predictive).
 FORMULATIONS = ("horizon", "evasive", "search")
 GUESSES = ("evasive", "reference", "plan", "plan_evasive")
 
 
 @dataclass(frozen=True)
 class PredictiveConfig:
-    """The predictive shield's horizon (``cbf_gym.predictive``, issue 14; ``ShieldConfig.predictive``).
+    """The predictive shield's horizon (``cbf_gym.shield.predictive``, issue 14; ``ShieldConfig.predictive``).
 
     D_min, gamma, the limits and dt come from the world, ShieldConfig and RobotConfig, never from here.
     """
 
-    formulation: str = "search"  # (c) the space-time search (cbf_gym.spacetime); (a) "horizon" QP; (b) "evasive"
-    guess: str = "plan_evasive"  # plan the rows are linearised along (cbf_gym.predictive; docs/design.md)
+    formulation: str = "search"  # (c) the space-time search (cbf_gym.lookahead.search); (a) "horizon" QP; (b) "evasive"
+    guess: str = "plan_evasive"  # plan the rows are linearised along (cbf_gym.shield.predictive; docs/design.md)
     blocks: tuple[int, ...] = (1, 2, 3, 6, 8)  # control steps per move block: 20 steps = 2 s at dt 0.1 (issue: >= 1.5 s)
     min_horizon: float = 1.5  # s, shortest horizon accepted (issue 14)
     dense_steps: int = 4  # rows at every step up to this one, then every `row_stride`-th (and the last)

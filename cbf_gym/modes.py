@@ -3,7 +3,7 @@ r"""The shield modes, one entry each: which pairs get a row, which barrier, whic
 A mode of the DCBF QP (spec section 3, "Shield modes") is three choices:
 
 - **pairs**: which (robot object, obstacle segment) pairs get a DCBF row
-  (:mod:`cbf_gym.selection`):
+  (:mod:`cbf_gym.shield.selection`):
 
   - ``closest``: per robot object the closest pair (eq. 36);
   - ``closest_threatened``: per object the closest pair and the most
@@ -11,21 +11,21 @@ A mode of the DCBF QP (spec section 3, "Shield modes") is three choices:
   - ``near``: every pair closer than ``ShieldConfig.detection_distance``;
   - ``per_body``: eqs. 36-37 per obstacle body within the detection distance;
 
-- **barrier**: ``distance`` (one row per pair, :class:`~cbf_gym.barriers.DistanceBarrier`)
+- **barrier**: ``distance`` (one row per pair, :class:`~cbf_gym.core.barriers.DistanceBarrier`)
   or ``blended`` (per object the closest pair's row and the threatened pair's,
   weighted by :math:`\lambda_D = 1/(\bar k + 1)`, eqs. 32, 35,
-  :class:`~cbf_gym.barriers.BlendedBarrier`);
+  :class:`~cbf_gym.core.barriers.BlendedBarrier`);
 - **margin**: ``none``, ``threat_decay`` (the row's decay rate divided by
   :math:`1 + g_\gamma k`) or ``threat_margin`` (the row's safe distance widened
-  by :math:`\min(g_m k d, m_{max})`), :func:`cbf_gym.selection.row_tightening`;
+  by :math:`\min(g_m k d, m_{max})`), :func:`cbf_gym.shield.selection.row_tightening`;
 - **human_velocity**: whether a human's measured velocity :math:`V_h` enters
   the row's drift :math:`\Delta t\, n^T V_h` (``True``, spec section 3) or the
   humans are static at the current moment (``False``: the paper's "DCBF (D)",
   Sec. 5; a lost track's margin growth still counts, other robots keep their
   velocities).
 
-:data:`MODES` is the one table: :class:`~cbf_gym.safety_filter.SafetyFilter`,
-the numpy reference and the compiled kernels (:mod:`cbf_gym._kernels`, through
+:data:`MODES` is the one table: :class:`~cbf_gym.shield.filter.SafetyFilter`,
+the numpy reference and the compiled kernels (:mod:`cbf_gym.kernels.rows`, through
 the integer codes below) all read a mode's entry, and nothing dispatches on a
 mode's name. Adding a mode is one entry here plus its tests.
 
@@ -57,7 +57,7 @@ class ShieldMode:
     human_velocity: bool = True
     summary: str = ""
     #: The rows above hold the applied step, and a horizon of predicted steps is solved with them
-    #: (:class:`cbf_gym.predictive.PredictiveFilter`, ``ShieldConfig.predictive``).
+    #: (:class:`cbf_gym.shield.predictive.PredictiveFilter`, ``ShieldConfig.predictive``).
     horizon: bool = False
 
     def __post_init__(self) -> None:

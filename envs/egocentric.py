@@ -29,7 +29,7 @@ index  content
 The robot's velocity is its last applied action (``snapshot.robot_velocity``)
 through its keypoint Jacobians; a human's, the tracker's (past observations
 only). A human whose track is lost (non-finite keypoints) is left out: the
-shield, not the observation, holds lost tracks (:mod:`cbf_gym.tracking`).
+shield, not the observation, holds lost tracks (:mod:`cbf_gym.shield.tracking`).
 Empty slots are zeros with distance :data:`~envs.mobile_cbf_v0.DISTANCE_CAP`.
 
 The env (``parallel_env(observation="egocentric")``), the training vector env
@@ -41,9 +41,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from cbf_gym._kernels import pair_geometry
+from cbf_gym.kernels.rows import pair_geometry
 from cbf_gym.config import ShieldConfig
-from cbf_gym.kinematics import SEGMENT_OBJECT
+from cbf_gym.core.kinematics import SEGMENT_OBJECT
 from envs.humans import skeleton_segments
 
 __all__ = ["OBSERVATIONS", "SLOTS", "FEATURES", "THREAT_CAP", "human_features", "egocentric_observation",

@@ -19,7 +19,7 @@ and ``hidden_keypoints`` (count).
 
 A raw NaN snapshot is not an obstacle set
 (:meth:`~envs.world.WorldSnapshot.human_obstacles` raises): consumers hold the
-lost tracks with :class:`cbf_gym.tracking.HumanTracker`, as the shields do.
+lost tracks with :class:`cbf_gym.shield.tracking.HumanTracker`, as the shields do.
 """
 
 from __future__ import annotations

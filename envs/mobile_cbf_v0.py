@@ -53,7 +53,7 @@ An agent terminates on reaching its target or on a collision; every agent is
 truncated at ``WorldConfig.max_steps``.
 
 The segment-model distances and the observations of all robots are each one
-compiled call per step (``cbf_gym._robot_kernels.object_distances``,
+compiled call per step (``cbf_gym.kernels.robot.object_distances``,
 ``_observations``); ``parallel_env(compiled=False)`` runs the numpy reference
 instead (``tests/test_env_kernels.py`` checks that they agree: bit for bit here).
 
@@ -85,12 +85,12 @@ from numba import njit, types
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
-from cbf_gym._robot_kernels import object_distances
+from cbf_gym.kernels.robot import object_distances
 from cbf_gym.config import RobotConfig, WorldConfig
-from cbf_gym.geometry import segment_distance
-from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJECT
+from cbf_gym.core.geometry import segment_distance
+from cbf_gym.core.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJECT
 from cbf_gym.scenarios import TRAIN_SEEDS, Scenario, get_scenario
-from cbf_gym.se3 import matrix_to_rotvec
+from cbf_gym.core.se3 import matrix_to_rotvec
 from envs.egocentric import egocentric_observation, observation_size
 from envs.humans import SPEC_KEYPOINTS
 from envs.rendering import parse_camera, parse_size
@@ -133,7 +133,7 @@ def _observations(q, ee, targets, rot_err, goal_distance, robot_velocity, platfo
 
     The arithmetic of :meth:`MobileCBFParallelEnv._observe_numpy` (the reference, tested against) in
     float64, summed in its own order (agreement to rounding before the cast to float32). ``rot_err`` is
-    :func:`cbf_gym.se3.matrix_to_rotvec` of each robot's rotation error, ``platform_jacobians`` the
+    :func:`cbf_gym.core.se3.matrix_to_rotvec` of each robot's rotation error, ``platform_jacobians`` the
     keypoint Jacobians of the 4 platform corners (R, 4, 3, 11), ``human_velocity`` the pelvis velocities.
     """
     n_robots, n_nu = robot_velocity.shape
@@ -374,7 +374,7 @@ class MobileCBFParallelEnv(ParallelEnv):
 
     # -- overlays -------------------------------------------------------------------
     def show_shield(self, agent: str, result: Any) -> None:
-        """Draw ``agent``'s shield step ``result`` (a :class:`~cbf_gym.safety_filter.FilterResult`) on frames.
+        """Draw ``agent``'s shield step ``result`` (a :class:`~cbf_gym.shield.filter.FilterResult`) on frames.
 
         Shown at this step and the next (a wrapper reports the step it just
         applied, 0.1 s before the frame; a runner that renders before stepping
@@ -523,7 +523,7 @@ class MobileCBFParallelEnv(ParallelEnv):
 
 
 def _object_distances_numpy(keypoints: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """The numpy reference of :func:`cbf_gym._robot_kernels.object_distances`, shape (R, 4)."""
+    """The numpy reference of :func:`cbf_gym.kernels.robot.object_distances`, shape (R, 4)."""
     if not c.shape[0]:
         return np.full((keypoints.shape[0], _N_OBJECTS), np.inf)
     a = keypoints[:, SEGMENT_ENDPOINTS[:, 0]].reshape(-1, 1, 3)

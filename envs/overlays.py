@@ -13,7 +13,7 @@ It knows no camera. The same overlay is drawn
 Builders:
 
 - :func:`shield_overlay`: one robot's shield step (a
-  :class:`cbf_gym.safety_filter.FilterResult`): every DCBF row as a line from
+  :class:`cbf_gym.shield.filter.FilterResult`): every DCBF row as a line from
   the robot point ``p`` to the obstacle point ``q`` coloured by the pair's
   threat index (green 0, yellow, red at :attr:`OverlayConfig.threat_red`),
   thick where the row is active (at its bound); a ring of radius D_min around
@@ -169,7 +169,7 @@ def _ring(centre: np.ndarray, radius: float, n: int) -> np.ndarray:
 
 
 def shield_overlay(result: Any, name: str, d_min: float, config: OverlayConfig = OverlayConfig()) -> Overlay:
-    """One robot's shield step drawn (module docstring); ``result`` is a :class:`~cbf_gym.safety_filter.FilterResult`.
+    """One robot's shield step drawn (module docstring); ``result`` is a :class:`~cbf_gym.shield.filter.FilterResult`.
 
     A result without pair points (``result.pairs is None``: no obstacles)
     gets its status line only.

@@ -54,9 +54,9 @@ import pybullet as p
 from numba import njit
 from scipy.spatial import ConvexHull, QhullError
 
-from cbf_gym import _segment_kernel
-from cbf_gym._numba_cache import njit_cached
-from cbf_gym._segment_kernel import segment_distance
+from cbf_gym.kernels import segment as _segment_kernel
+from cbf_gym.kernels.cache import njit_cached
+from cbf_gym.kernels.segment import segment_distance
 
 __all__ = ["LinkFeatures", "link_features", "link_pair_bounds", "tighten_with_boxes", "GRID_STEP",
            "RIGID_TOLERANCE"]
@@ -68,7 +68,7 @@ GRID_STEP = 0.01
 #: moves it by 0.1 m or more in these bodies. The largest spread of a rigid keypoint is added to the
 #: deviation.
 RIGID_TOLERANCE = 1e-5
-#: Subtracted from every bound (m): the segment distance's error (:mod:`cbf_gym._segment_kernel`: rounding,
+#: Subtracted from every bound (m): the segment distance's error (:mod:`cbf_gym.kernels.segment`: rounding,
 #: and for (near-)parallel features at most sqrt(PARALLEL_SIN_SQ) = 3.2e-7 m per metre of feature; features
 #: here are at most about 1 m long), far below the 0.01 m slack of the search, which covers GJK's tolerance.
 _ROUNDING = 1e-6

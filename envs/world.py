@@ -25,10 +25,10 @@ import pybullet as p
 import pybullet_data
 
 from cbf_gym.config import RobotConfig, WorldConfig
-from cbf_gym.kinematics import (SEGMENT_ENDPOINTS, MobileManipulator, RobotState, integrate, load_robot,
+from cbf_gym.core.kinematics import (SEGMENT_ENDPOINTS, MobileManipulator, RobotState, integrate, load_robot,
                                 set_robot_state)
-from cbf_gym.nominal import target_pose
-from cbf_gym.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
+from cbf_gym.core.nominal import target_pose
+from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.scenarios import Scenario
 from envs.humans import KEYPOINT_NAMES, SPEC_KEYPOINTS, MocapHuman, link_aabbs, skeleton_segments
 from envs.shape_bounds import LinkFeatures, link_features, link_pair_bounds, tighten_with_boxes
@@ -61,7 +61,7 @@ class WorldSnapshot:
     (H, K) is the time since each keypoint was last observed (s; 0 when
     observed now). The world always observes everything (all valid, age 0);
     sensor faults (``envs/faults.py``) and the shields' tracker
-    (:mod:`cbf_gym.tracking`) produce the other cases. A snapshot with NaN
+    (:mod:`cbf_gym.shield.tracking`) produce the other cases. A snapshot with NaN
     keypoints (a raw dropout) has no obstacle set: :meth:`human_obstacles`
     raises until a tracker has filled them in.
     """
@@ -120,9 +120,9 @@ class WorldSnapshot:
         A segment with a stale endpoint (age ``a`` > 0, the older endpoint's)
         gets the margin ``lost_track_speed * a`` (m) growing at
         ``lost_track_speed`` (m/s): the human may have moved that far since it
-        was seen (:class:`~cbf_gym.obstacles.ObstacleSet`). Raises
+        was seen (:class:`~cbf_gym.core.obstacles.ObstacleSet`). Raises
         ``ValueError`` on NaN or inf keypoints: a lost track must be held by a
-        tracker (:class:`cbf_gym.tracking.HumanTracker`), never dropped.
+        tracker (:class:`cbf_gym.shield.tracking.HumanTracker`), never dropped.
 
         Built once per snapshot and speed (the arrays are read-only and shared).
         """
@@ -138,7 +138,7 @@ class WorldSnapshot:
         if not (np.isfinite(kp).all() and np.isfinite(vel).all()):
             bad = np.flatnonzero(~(np.isfinite(kp).all(axis=(1, 2)) & np.isfinite(vel).all(axis=(1, 2)))).tolist()
             raise ValueError(f"human_obstacles: humans {bad} have NaN or inf keypoints or velocities (a lost "
-                             "track); hold them with cbf_gym.tracking.HumanTracker (the shields do) instead of "
+                             "track); hold them with cbf_gym.shield.tracking.HumanTracker (the shields do) instead of "
                              "reading them as free space")
         segments = skeleton_segments(kp.shape[1])  # the spec's 13, or 15 with the feet
         seg_a, seg_b = segments[:, 0], segments[:, 1]
@@ -201,7 +201,7 @@ class HumanContact:
         robot_point_velocity: Velocity of the robot's material point at ``robot_point`` over the last
             step (m/s), shape (3,): its displacement from the previous step's pose of ``robot_link`` to
             this step's, divided by ``dt``. What the robot actually did (the applied action integrated by
-            :func:`~cbf_gym.kinematics.integrate`, joint-position clipping included); zeros at reset.
+            :func:`~cbf_gym.core.kinematics.integrate`, joint-position clipping included); zeros at reset.
     """
 
     distance: float

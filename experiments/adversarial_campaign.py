@@ -2,7 +2,7 @@
 
     python -m experiments.adversarial_campaign --workers 2            # run (resumable), then report
     python -m experiments.adversarial_campaign --report-only          # tables and figures from the log
-    python -m experiments.adversarial_campaign --backend ray --address auto   # on a Ray cluster (docs/scale.md)
+    python -m experiments.adversarial_campaign --executor ray --address auto   # on a Ray cluster (docs/scale.md)
 
 Every robot of the scenario is driven by the same hostile policy
 (``agents/adversarial.py``, ``agents/classical.py``):
@@ -20,7 +20,7 @@ in each mode of ``--modes`` (``none`` = no shield), on ``paper``, ``crossing``,
 Per robot and episode: steps below D_min (segment model, ``info["cost"]``),
 ground-truth contacts with a human (``info["min_distance_truth"] <= 0``) and
 with the other robot, the shield's statuses and slack. Every step below D_min
-is classified by :func:`cbf_gym.violations.closing_speeds`: along the normal
+is classified by :func:`cbf_gym.metrics.violations.closing_speeds`: along the normal
 ``n`` (human to robot) of the closest robot-human pair, the human's closing
 speed ``h = n.V_h``, the robot's ``r = -n.V_r(P)`` and the robot point's
 fastest escape within the limits ``e``; cause ``robot`` (r > 0.05 m/s: the
@@ -47,7 +47,7 @@ import numpy as np
 
 from cbf_gym.rollout import quiet_worker
 from cbf_gym.scenarios import TEST_SEEDS
-from cbf_gym.violations import CLOSING_TOL, closing_speeds
+from cbf_gym.metrics.violations import CLOSING_TOL, closing_speeds
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -60,7 +60,7 @@ SAMPLES_PER_EPISODE = 40  # violation steps kept per robot and episode for the s
 # --------------------------------------------------------------------------- one episode
 
 def classify_step(world: Any, robot_index: int, d_min: float):
-    """Who closed the gap of robot ``robot_index`` in a snapshot (:func:`cbf_gym.violations.closing_speeds`)."""
+    """Who closed the gap of robot ``robot_index`` in a snapshot (:func:`cbf_gym.metrics.violations.closing_speeds`)."""
     return closing_speeds(world.robots[robot_index], world.human_obstacles(), world.robot_velocity[robot_index],
                           d_min, world.dt)
 
@@ -181,9 +181,9 @@ def load_log(path: Path) -> dict[str, dict]:
     return done
 
 
-def run_campaign(jobs: list[tuple], log: Path, workers: int, backend: str = "pool", address: str | None = None) -> None:
-    """Run the episodes not yet in ``log`` on ``backend`` (:mod:`cbf_gym.backends`), appending each as it finishes."""
-    from cbf_gym.backends import make_backend
+def run_campaign(jobs: list[tuple], log: Path, workers: int, executor: str = "pool", address: str | None = None) -> None:
+    """Run the episodes not yet in ``log`` on ``executor`` (:mod:`cbf_gym.rollout.executors`), appending each as it finishes."""
+    from cbf_gym.rollout.executors import make_executor
 
     if not log.exists() and _gz(log).exists():  # resume from the committed copy
         log.write_bytes(gzip.decompress(_gz(log).read_bytes()))
@@ -192,7 +192,7 @@ def run_campaign(jobs: list[tuple], log: Path, workers: int, backend: str = "poo
     print(f"{len(jobs)} episodes, {len(jobs) - len(todo)} already in {log}, {len(todo)} to run", flush=True)
     log.parent.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
-    with open(log, "a") as out, make_backend(backend, workers, address, initializer=quiet_worker) as runner:
+    with open(log, "a") as out, make_executor(executor, workers, address, initializer=quiet_worker) as runner:
         if log.stat().st_size and not log.read_bytes().endswith(b"\n"):
             out.write("\n")  # end a line cut short by an interrupted run
         for k, rec in enumerate(runner.imap(_job, todo, ordered=False), 1):
@@ -393,9 +393,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--random-max-steps", type=int, default=150,
                         help="episode limit, random scenarios (default: 150)")
     parser.add_argument("--workers", type=int, default=2, help="worker processes (default: 2)")
-    parser.add_argument("--backend", default="pool", choices=("pool", "ray"),
+    parser.add_argument("--executor", default="pool", choices=("pool", "ray"),
                         help="where episodes run: pool | ray (docs/scale.md) (default: pool)")
-    parser.add_argument("--address", default=None, help="--backend ray: join this cluster (auto | HOST:PORT)")
+    parser.add_argument("--address", default=None, help="--executor ray: join this cluster (auto | HOST:PORT)")
     parser.add_argument("--log", default=str(ROOT / "experiments/results/adversarial_episodes.jsonl"))
     parser.add_argument("--summary", default=str(ROOT / "experiments/results/adversarial_campaign.json"))
     parser.add_argument("--figures", default=str(ROOT / "docs/figures"))
@@ -406,7 +406,7 @@ def main(argv: list[str] | None = None) -> None:
         jobs = make_jobs([p for p in args.policies.split(",") if p], [m for m in args.modes.split(",") if m],
                          args.named_seeds, args.random_seeds, args.max_steps, args.random_max_steps,
                          args.random_seeds_other)
-        run_campaign(jobs, log, args.workers, args.backend, args.address)
+        run_campaign(jobs, log, args.workers, args.executor, args.address)
         # The complete log is kept gzipped (about 5x smaller); a later run resumes from it.
         _gz(log).write_bytes(gzip.compress(log.read_bytes(), 9))
         log.unlink()

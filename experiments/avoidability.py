@@ -50,9 +50,9 @@ from pathlib import Path
 import numpy as np
 from scipy import ndimage
 
-from cbf_gym.backends import PoolBackend
+from cbf_gym.rollout.executors import PoolExecutor
 from cbf_gym.config import RobotConfig, WorldConfig
-from cbf_gym.kinematics import MobileManipulator
+from cbf_gym.core.kinematics import MobileManipulator
 from cbf_gym.rollout import parse_seeds, quiet_worker
 from cbf_gym.scenarios import ARENA_HALF_SIZE, HUMAN_REACH, make_random_scenario
 
@@ -304,8 +304,8 @@ def main() -> None:
     parser.add_argument("--out", default=None)
     args = parser.parse_args()
     seeds = parse_seeds(args.seeds)
-    with PoolBackend(args.workers, initializer=quiet_worker) as backend:
-        rows = [row for part in backend.imap(run_seed, seeds) for row in part]
+    with PoolExecutor(args.workers, initializer=quiet_worker) as executor:
+        rows = [row for part in executor.imap(run_seed, seeds) for row in part]
     n = len(rows)
     certain = sum(r["certain_contact_step"] is not None for r in rows)
     avoidable = sum(r["avoidable"] for r in rows)

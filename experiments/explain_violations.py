@@ -4,7 +4,7 @@
 
 Reads the campaign log (``experiments/adversarial_campaign.py``), picks the
 shielded episodes in which a robot closed the gap below D_min (cause
-``robot`` of :mod:`cbf_gym.violations`), and reruns them step by step with
+``robot`` of :mod:`cbf_gym.metrics.violations`), and reruns them step by step with
 the shield's own filter (the same calls ``shields.ParallelSafetyShield``
 makes). For every step ``k`` at which robot part ``i`` is below D_min from
 human segment ``n`` and the robot closed (r > 0.05 m/s), it looks at the
@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from cbf_gym.config import WorldConfig
-from cbf_gym.violations import CLOSING_TOL, closing_speeds
+from cbf_gym.metrics.violations import CLOSING_TOL, closing_speeds
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -46,7 +46,7 @@ SHIELD_MODES = ("threat", "proximity", "blend", "all", "per_body_margin")
 
 
 def _pair(state, obstacles, nu, i: int, n: int, cfg, dt: float) -> dict[str, Any]:
-    from cbf_gym.safety_filter import pair_geometry
+    from cbf_gym.shield.filter import pair_geometry
 
     pairs = pair_geometry(state, obstacles, nu, WorldConfig().d_min, dt, cfg.k_max)
     return {"d": float(pairs.distance[i, n]), "normal": pairs.normal[i, n], "v_h": pairs.v_obstacle[i, n],
@@ -57,7 +57,7 @@ def explain_episode(policy: str, scenario: str, seed: int, mode: str, max_steps:
     from cbf_gym.config import WorldConfig
     from cbf_gym.rollout import make_episode_agents, make_episode_env
     from shields import shield_config
-    from cbf_gym.safety_filter import SafetyFilter
+    from cbf_gym.shield.filter import SafetyFilter
 
     config = WorldConfig(max_steps=max_steps)
     env, options = make_episode_env(scenario, seed, config)

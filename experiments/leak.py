@@ -62,10 +62,10 @@ from agents.adversarial import ChaseAgent
 from agents.base import Agent
 from agents.classical import DCBFAgent
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.geometry import segment_distance
-from cbf_gym.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT, RobotState
-from cbf_gym.obstacles import BODY_HUMAN, ObstacleSet
-from cbf_gym.safety_filter import SafetyFilter, pair_geometry
+from cbf_gym.core.geometry import segment_distance
+from cbf_gym.core.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT, RobotState
+from cbf_gym.core.obstacles import BODY_HUMAN, ObstacleSet
+from cbf_gym.shield.filter import SafetyFilter, pair_geometry
 from cbf_gym.scenarios import TEST_SEEDS
 
 ROOT = Path(__file__).resolve().parents[1]

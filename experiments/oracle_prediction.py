@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from agents.base import Agent
-from cbf_gym.backends import PoolBackend
+from cbf_gym.rollout.executors import PoolExecutor
 from cbf_gym.rollout import parse_seeds, quiet_worker
 from cbf_gym.shield import Shield
 
@@ -87,7 +87,7 @@ def _future(prediction, time: float):
 
 def _install() -> None:
     """Wrap :meth:`HumanPredictor.update` in this worker so every prediction carries the oracle's future."""
-    from cbf_gym.prediction import HumanPredictor
+    from cbf_gym.lookahead.prediction import HumanPredictor
 
     if getattr(HumanPredictor.update, "_oracle", False):
         return
@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"unknown variant(s) {unknown}; choose from {list(VARIANTS)}, each also with {THROUGH}")
     seeds = parse_seeds(args.seeds)
     jobs = [(s, v) for v in variants for s in seeds]
-    with PoolBackend(args.workers, initializer=quiet_worker) as pool:
+    with PoolExecutor(args.workers, initializer=quiet_worker) as pool:
         rows = [row for result in pool.imap(run, jobs) for row in result]
     summary = summarise(rows)
     for variant, s in summary.items():

@@ -23,7 +23,7 @@ factorials around ``paper-fit`` (gamma x dt, wheel radius x human speed);
 ``fit`` and ``fit-local``, the second and third passes of the preset's search
 (``paper`` and ``paper_d`` only; :data:`FIT_GRID`, :data:`FIT_LOCAL_GRID`).
 Episodes run through ``evaluate.py``'s job map (:func:`cbf_gym.rollout.run_jobs`),
-``--workers 1`` by default (the machine is shared); ``--backend ray`` (with
+``--workers 1`` by default (the machine is shared); ``--executor ray`` (with
 ``--address`` for a cluster) runs them on Ray (``docs/scale.md``). Writes ``--out`` (JSON:
 every point's rows and claims, the fractions) and, for ``study``, heat maps
 in ``--figures``.
@@ -162,12 +162,12 @@ def _summary(row: dict) -> dict[str, Any]:
 
 
 def run(points: list[dict[str, Any]], agents: tuple[str, ...], workers: int, same_steps: int,
-        progress: bool = True, backend: str = "pool", address: str | None = None) -> dict[str, Any]:
+        progress: bool = True, executor: str = "pool", address: str | None = None) -> dict[str, Any]:
     """Every unique point x agent once; the claims at every point of the design; the fractions."""
     owners = [(key, a) for key in _unique(points) for a in agents]
     jobs = [(a, "paper", 0, None, False, overrides_of(dict(key))) for key, a in owners]
     start = time.time()
-    results = run_jobs(jobs, workers, progress, backend, address)
+    results = run_jobs(jobs, workers, progress, executor, address)
     wall = time.time() - start
     by_key: dict[tuple, dict[str, list[dict]]] = {}
     for (key, a), res in zip(owners, results):
@@ -269,8 +269,8 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--design", default="study", choices=("study", "fit", "fit-local"))
     p.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (default 1: shared machine)")
-    p.add_argument("--backend", default="pool", choices=("pool", "ray"), help="pool | ray (docs/scale.md)")
-    p.add_argument("--address", default=None, help="--backend ray: join this cluster (auto | HOST:PORT)")
+    p.add_argument("--executor", default="pool", choices=("pool", "ray"), help="pool | ray (docs/scale.md)")
+    p.add_argument("--address", default=None, help="--executor ray: join this cluster (auto | HOST:PORT)")
     p.add_argument("--same-steps", type=int, default=2, help="robot 1 'same step' tolerance (steps)")
     p.add_argument("--out", type=Path, default=None,
                    help="JSON (default: experiments/results/sensitivity.json, or paper_fit_search.json for fit)")
@@ -289,7 +289,7 @@ def main(argv: list[str] | None = None) -> None:
         heat_maps(json.loads(out.read_text()), args.figures)
         return
     result = run(points, agents, args.workers, args.same_steps, progress=not args.no_progress,
-                 backend=args.backend, address=args.address)
+                 executor=args.executor, address=args.address)
     result.update(design=args.design, params=PARAMS, spec=SPEC, presets={k: list(v) for k, v in PRESETS.items()})
     if args.design.startswith("fit"):
         scored = [(fit_score(p), p) for p in result["points"]]

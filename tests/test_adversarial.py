@@ -17,7 +17,7 @@ import pytest
 from agents import make_agent
 from cbf_gym.config import ShieldConfig, WorldConfig
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
-from cbf_gym.violations import closing_speeds
+from cbf_gym.metrics.violations import closing_speeds
 from envs.mobile_cbf_v0 import parallel_env
 from shields import ParallelSafetyShield
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cbf_gym.barriers import Barrier, BlendedBarrier, DistanceBarrier, GoalLyapunov, LinearConstraint
+from cbf_gym.core.barriers import Barrier, BlendedBarrier, DistanceBarrier, GoalLyapunov, LinearConstraint
 
 DT, GAMMA, D_MIN = 0.1, 0.3, 0.5
 

@@ -7,9 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cbf_gym.geometry import segment_distance
-from cbf_gym.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT
-from cbf_gym.threat import threat_index
+from cbf_gym.core.geometry import segment_distance
+from cbf_gym.core.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT
+from cbf_gym.core.threat import threat_index
 from envs.egocentric import FEATURES, SLOTS, THREAT_CAP, egocentric_observation, human_features
 from envs.humans import skeleton_segments
 from envs.mobile_cbf_v0 import DISTANCE_CAP, parallel_env

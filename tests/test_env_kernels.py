@@ -1,7 +1,7 @@
 """The env's compiled measurement and observation (``object_distances``, ``_observations``) against numpy.
 
 ``mobile_cbf_v0.parallel_env(compiled=False)`` measures with
-:func:`cbf_gym.geometry.segment_distance` and observes with
+:func:`cbf_gym.core.geometry.segment_distance` and observes with
 ``_observe_numpy``, the readable reference. The distance kernel does the
 reference's operations in its order, so where numpy's 3-vector dot fuses
 multiply-adds (``tests/test_kernels.py``) the two agree bit for bit; the
@@ -15,10 +15,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cbf_gym import _robot_kernels as rk
-from cbf_gym import kinematics
+from cbf_gym.kernels import robot as rk
+from cbf_gym.core import kinematics
 from cbf_gym.config import RobotConfig
-from cbf_gym.kinematics import MobileManipulator
+from cbf_gym.core.kinematics import MobileManipulator
 from envs.mobile_cbf_v0 import _object_distances_numpy, parallel_env
 from shields import ParallelSafetyShield
 
@@ -64,7 +64,7 @@ def _degenerate_segments(rng: np.random.Generator, keypoints: np.ndarray) -> tup
 def test_constants_match_the_kinematics_module() -> None:
     np.testing.assert_array_equal(rk.SEGMENT_ENDPOINTS, kinematics.SEGMENT_ENDPOINTS)
     np.testing.assert_array_equal(rk.OBJECT_SEGMENTS, kinematics.OBJECT_SEGMENTS)
-    from cbf_gym import geometry
+    from cbf_gym.core import geometry
     assert (rk.ZERO_LENGTH_SQ, rk.PARALLEL_SIN_SQ) == (geometry.ZERO_LENGTH_SQ, geometry.PARALLEL_SIN_SQ)
 
 
@@ -103,7 +103,7 @@ def test_object_distances_match_an_exact_brute_force() -> None:
 
 
 def kinematics_distance(keypoints: np.ndarray, segment: int, c: np.ndarray, d: np.ndarray) -> float:
-    from cbf_gym.geometry import segment_distance
+    from cbf_gym.core.geometry import segment_distance
     a, b = keypoints[kinematics.SEGMENT_ENDPOINTS[segment]]
     return min(float(segment_distance(a, b, cc, dd).distance) for cc, dd in zip(c, d))
 

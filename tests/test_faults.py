@@ -10,10 +10,10 @@ import pytest
 import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
 from agents import make_agent
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.limits import action_bounds
-from cbf_gym.qp import register_backend
+from cbf_gym.core.limits import action_bounds
+from cbf_gym.core.qp import register_backend
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
-from cbf_gym.tracking import HumanTracker
+from cbf_gym.shield.tracking import HumanTracker
 from envs.faults import SensorFaults
 from envs.humans import SPEC_KEYPOINTS
 from envs.mobile_cbf_v0 import parallel_env

@@ -1,4 +1,4 @@
-"""Tests of :mod:`cbf_gym.geometry` (paper eqs. 14-24).
+"""Tests of :mod:`cbf_gym.core.geometry` (paper eqs. 14-24).
 
 Every expected number comes from somewhere other than the code under test:
 the KKT conditions (19)-(23) themselves, a general bounded solver on program
@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from cbf_gym.geometry import PARALLEL_SIN_SQ, SegmentDistance, segment_distance
+from cbf_gym.core.geometry import PARALLEL_SIN_SQ, SegmentDistance, segment_distance
 from oracles import scipy_distance_sq
 
 KINDS = ("generic", "a_point", "c_point", "both_points", "parallel", "antiparallel", "collinear",

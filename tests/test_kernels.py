@@ -1,4 +1,4 @@
-"""The compiled shield kernels (cbf_gym/_kernels.py) against the numpy reference they replace.
+"""The compiled shield kernels (cbf_gym/kernels/rows.py) against the numpy reference they replace.
 
 Every kernel does the reference's floating-point operations in the
 reference's order, so on a machine whose BLAS ``ddot`` fuses multiply-adds
@@ -25,14 +25,16 @@ import warnings
 import numpy as np
 import pytest
 
-from cbf_gym import _kernels as K
-from cbf_gym import geometry, kinematics, threat
+from cbf_gym.kernels import rows as K
+from cbf_gym.core import geometry
+from cbf_gym.core import kinematics
+from cbf_gym.core import threat
 from cbf_gym.config import SHIELD_MODES, RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.kinematics import MobileManipulator
+from cbf_gym.core.kinematics import MobileManipulator
 from cbf_gym.modes import MODES
-from cbf_gym.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
-from cbf_gym.safety_filter import PairGeometry, SafetyFilter, pair_geometry, with_margin
-from cbf_gym.selection import select_rows
+from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
+from cbf_gym.shield.filter import PairGeometry, SafetyFilter, pair_geometry, with_margin
+from cbf_gym.shield.selection import select_rows
 
 ROBOT = RobotConfig()
 MODEL = MobileManipulator(ROBOT)

@@ -18,10 +18,10 @@ import pybullet as p
 import pytest
 
 from cbf_gym.config import RobotConfig
-from cbf_gym.kinematics import (JOINT_NAMES, OBJECT_NAMES, SEGMENT_ENDPOINTS, SEGMENT_OBJECT, MobileManipulator,
+from cbf_gym.core.kinematics import (JOINT_NAMES, OBJECT_NAMES, SEGMENT_ENDPOINTS, SEGMENT_OBJECT, MobileManipulator,
                                 integrate, load_robot, mecanum_jacobian, mobile_manipulator_urdf,
                                 platform_velocity_map, robot_links, segment_point_jacobian, set_robot_state)
-from cbf_gym.se3 import se3_inverse, se3_log
+from cbf_gym.core.se3 import se3_inverse, se3_log
 
 CFG = RobotConfig()
 RNG = np.random.default_rng(2025)
@@ -231,8 +231,8 @@ def test_shield_point_jacobians_match_pybullet(model: MobileManipulator, bullet)
     numpy path's, and the compiled ``_kernels.dcbf_rows``) against ``calculateJacobian`` at P. Every robot segment is rigid in the link
     of its start keypoint (the platform; arm links 2, 4, 6: joints 3, 5, 7 turn about the segment itself), so
     PyBullet's Jacobian of that link at P is the velocity map of the point."""
-    from cbf_gym import _kernels as K
-    from cbf_gym.kinematics import segment_point_jacobian as _point_jacobians  # the numpy path's
+    from cbf_gym.kernels import rows as K
+    from cbf_gym.core.kinematics import segment_point_jacobian as _point_jacobians  # the numpy path's
     from cbf_gym.modes import MODES
 
     client, body, joints, links = bullet

@@ -1,4 +1,4 @@
-"""Episode metrics: the step count convention and who caused a human contact (cbf_gym/metrics.py, evaluate.py)."""
+"""Episode metrics: the step count convention and who caused a human contact (cbf_gym/metrics/episode.py, evaluate.py)."""
 
 from __future__ import annotations
 
@@ -139,7 +139,7 @@ def test_human_contact_points_follow_pybullet():
     (checked against PyBullet's own Jacobian of that point times the applied joint rates)."""
     import pybullet as p
 
-    from cbf_gym.kinematics import platform_velocity_map
+    from cbf_gym.core.kinematics import platform_velocity_map
 
     walker = HumanSpec(waypoints=((2.5, 0.5), (-3.0, 0.5)), speed=1.0)
     env = parallel_env(scenario=_one_robot(walker))

@@ -7,10 +7,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from cbf_gym.config import NominalConfig, RobotConfig
-from cbf_gym.kinematics import MobileManipulator, integrate
-from cbf_gym.limits import action_bounds
-from cbf_gym.nominal import goal_distance, nominal_action, pose_error, target_pose
-from cbf_gym.se3 import se3_exp
+from cbf_gym.core.kinematics import MobileManipulator, integrate
+from cbf_gym.core.limits import action_bounds
+from cbf_gym.core.nominal import goal_distance, nominal_action, pose_error, target_pose
+from cbf_gym.core.se3 import se3_exp
 
 ROBOT = RobotConfig()
 LIMITS = ROBOT.action_limits

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from cbf_gym.config import PredictiveConfig, WorldConfig
-from cbf_gym.prediction import HumanPredictor
+from cbf_gym.lookahead.prediction import HumanPredictor
 from cbf_gym.rollout import episode_world, make_episode_env
 from cbf_gym.scenarios import HumanPath, get_scenario
 

@@ -16,10 +16,10 @@ import pytest
 
 from agents import make_agent
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.kinematics import MobileManipulator
+from cbf_gym.core.kinematics import MobileManipulator
 from cbf_gym.modes import MODES
-from cbf_gym.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
-from cbf_gym.safety_filter import SafetyFilter, pair_geometry, with_margin
+from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
+from cbf_gym.shield.filter import SafetyFilter, pair_geometry, with_margin
 
 WORLD = WorldConfig()
 SHIELD = ShieldConfig()

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.geometry import segment_distance
-from cbf_gym.kinematics import SEGMENT_ENDPOINTS, MobileManipulator, segment_point_jacobian
-from cbf_gym.obstacles import BODY_HUMAN, ObstacleSet
-from cbf_gym.safety_filter import SafetyFilter
+from cbf_gym.core.geometry import segment_distance
+from cbf_gym.core.kinematics import SEGMENT_ENDPOINTS, MobileManipulator, segment_point_jacobian
+from cbf_gym.core.obstacles import BODY_HUMAN, ObstacleSet
+from cbf_gym.shield.filter import SafetyFilter
 
 ROBOT = RobotConfig()
 WORLD = WorldConfig()

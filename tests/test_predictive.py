@@ -8,15 +8,15 @@ import numpy as np
 import pytest
 
 from cbf_gym.config import PredictiveConfig, RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.kinematics import MobileManipulator
-from cbf_gym.limits import action_bounds
-from cbf_gym.obstacles import BODY_HUMAN, ObstacleSet
-from cbf_gym.prediction import HumanPredictor
-from cbf_gym.predictive import PredictiveFilter, _box_distance, horizon_rows
-from cbf_gym.qp import register_backend
-from cbf_gym.safety_filter import SafetyFilter
+from cbf_gym.core.kinematics import MobileManipulator
+from cbf_gym.core.limits import action_bounds
+from cbf_gym.core.obstacles import BODY_HUMAN, ObstacleSet
+from cbf_gym.lookahead.prediction import HumanPredictor
+from cbf_gym.shield.predictive import PredictiveFilter, _box_distance, horizon_rows
+from cbf_gym.core.qp import register_backend
+from cbf_gym.shield.filter import SafetyFilter
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
-from cbf_gym.tracking import TrackedWorld
+from cbf_gym.shield.tracking import TrackedWorld
 from envs.humans import KEYPOINT_NAMES, SKELETON_SEGMENTS
 
 ROBOT = RobotConfig()
@@ -249,7 +249,7 @@ def _state(q=None):
 
 def test_horizon_rows_are_the_linearised_clearance_of_the_moved_robot():
     """G x predicts the change of each row's clearance when the robot moves by D_j(x) (finite differences)."""
-    from cbf_gym.predictive import _layout, _platform_frame
+    from cbf_gym.shield.predictive import _layout, _platform_frame
 
     rng = np.random.default_rng(2)
     q = np.r_[0.2, -0.1, 0.3, rng.uniform(-0.8, 0.8, 7)]
@@ -345,8 +345,8 @@ def test_actions_are_finite_within_bounds_and_ok_means_todays_rows_hold(formulat
 
 
 def _rows_of(filt, state, obstacles, nu_ref):
-    from cbf_gym.safety_filter import pair_geometry
-    from cbf_gym.selection import select_rows
+    from cbf_gym.shield.filter import pair_geometry
+    from cbf_gym.shield.selection import select_rows
 
     cfg = filt.config
     pairs = pair_geometry(state, obstacles, np.asarray(nu_ref), D_MIN, DT, cfg.k_max)

@@ -11,11 +11,11 @@ for *any* input, degenerate ones included, not numbers of chosen cases.
   ``k_I d cos(theta) = |v| dt`` when approaching, invariance of ``k_A`` (and
   ``k``) under scaling space (with D_min) and time, under rigid motions, under
   a common velocity (Galilean) and under swapping robot and human;
-- safety filter (:class:`cbf_gym.safety_filter.SafetyFilter`) on random robot
+- safety filter (:class:`cbf_gym.shield.filter.SafetyFilter`) on random robot
   states and random obstacle sets (touching, zero-length, lost-track margins)
   in every shield mode: the action is always within the bounds; status
   ``"ok"`` means every linearised row and bound holds
-  (:func:`cbf_gym.qp.check_solution`); any other status says by how much
+  (:func:`cbf_gym.core.qp.check_solution`); any other status says by how much
   (``row_slack``) and the rows relaxed are exactly the violated ones.
 """
 
@@ -30,14 +30,14 @@ from hypothesis import HealthCheck, assume, event, given, settings
 from hypothesis import strategies as st
 
 from cbf_gym.config import SHIELD_MODES, RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.geometry import segment_distance
-from cbf_gym.kinematics import MobileManipulator
-from cbf_gym.limits import action_bounds
-from cbf_gym.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
-from cbf_gym.qp import check_solution
-from cbf_gym.safety_filter import SafetyFilter, pair_geometry, with_margin
-from cbf_gym.selection import select_rows
-from cbf_gym.threat import TOUCH_DISTANCE, threat_index
+from cbf_gym.core.geometry import segment_distance
+from cbf_gym.core.kinematics import MobileManipulator
+from cbf_gym.core.limits import action_bounds
+from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
+from cbf_gym.core.qp import check_solution
+from cbf_gym.shield.filter import SafetyFilter, pair_geometry, with_margin
+from cbf_gym.shield.selection import select_rows
+from cbf_gym.core.threat import TOUCH_DISTANCE, threat_index
 
 SETTINGS = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

@@ -11,10 +11,10 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import minimize, nnls
 
-from cbf_gym.barriers import DistanceBarrier, GoalLyapunov, LinearConstraint
+from cbf_gym.core.barriers import DistanceBarrier, GoalLyapunov, LinearConstraint
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.limits import ActionBounds, action_bounds, action_weights
-from cbf_gym.qp import DaqpBackend, PiqpDenseBackend, QPResult, check_solution, solve_safety_qp
+from cbf_gym.core.limits import ActionBounds, action_bounds, action_weights
+from cbf_gym.core.qp import DaqpBackend, PiqpDenseBackend, QPResult, check_solution, solve_safety_qp
 
 CFG = ShieldConfig()
 ROBOT = RobotConfig()
@@ -57,7 +57,7 @@ def objective(nu: np.ndarray, nu_ref: np.ndarray) -> float:
     return float(np.sum((W * (nu - nu_ref)) ** 2))
 
 
-# --- bounds (cbf_gym.limits) ---------------------------------------------------------------------
+# --- bounds (cbf_gym.core.limits) ---------------------------------------------------------------------
 
 
 def test_action_bounds_match_the_paper_limits_and_contain_zero() -> None:

@@ -1,4 +1,4 @@
-"""Ray: the evaluation backend against the process pool, the RLlib adapter's episode ends, RLlib through the shield.
+"""Ray: the evaluation executor against the process pool, the RLlib adapter's episode ends, RLlib through the shield.
 
 Skipped without the ``ray`` extra. Every Ray here is local with at most 2 CPUs.
 """
@@ -17,7 +17,7 @@ pytest.importorskip("ray.rllib")
 
 from gymnasium import spaces  # noqa: E402
 
-from cbf_gym.backends import make_backend  # noqa: E402
+from cbf_gym.rollout.executors import make_executor  # noqa: E402
 from evaluate import run_jobs  # noqa: E402
 
 TIMING = ("step_time_ms_median", "step_time_ms_p99")
@@ -31,8 +31,8 @@ def _same(a, b) -> bool:
 
 def test_ray_rows_equal_pool_rows():
     jobs = [("paper", "paper", 0, 8, None, None), ("ours", "random", 3, 8, None, None)]
-    pool = run_jobs(jobs, workers=1, progress=False, backend="pool")
-    ray = run_jobs(jobs, workers=2, progress=False, backend="ray")
+    pool = run_jobs(jobs, workers=1, progress=False, executor="pool")
+    ray = run_jobs(jobs, workers=2, progress=False, executor="ray")
     rows_pool = [r for res in pool for r in res["rows"]]
     rows_ray = [r for res in ray for r in res["rows"]]
     assert len(rows_pool) == len(rows_ray) == 4
@@ -54,12 +54,12 @@ def test_bad_address_is_a_clear_error_not_a_hang():
     address = f"127.0.0.1:{_free_port()}"  # nothing listens there
     start = time.perf_counter()
     with pytest.raises(ConnectionError, match="no Ray cluster answers at 127.0.0.1"):
-        make_backend("ray", workers=1, address=address, connect_timeout=1.0)
+        make_executor("ray", workers=1, address=address, connect_timeout=1.0)
     assert time.perf_counter() - start < 30
     with pytest.raises(ValueError, match="HOST:PORT"):
-        make_backend("ray", address="no-port-here", connect_timeout=1.0)
-    with pytest.raises(ValueError, match="use it with --backend ray"):
-        make_backend("pool", address=address)
+        make_executor("ray", address="no-port-here", connect_timeout=1.0)
+    with pytest.raises(ValueError, match="use it with --executor ray"):
+        make_executor("pool", address=address)
 
 
 class _MixedEnd:

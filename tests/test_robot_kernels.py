@@ -1,4 +1,4 @@
-"""The compiled forward kinematics (:mod:`cbf_gym._robot_kernels`) against the numpy reference.
+"""The compiled forward kinematics (:mod:`cbf_gym.kernels.robot`) against the numpy reference.
 
 ``MobileManipulator(compiled=False)`` is the reference; the kernel sums in
 its own order, so the two agree to rounding (1e-12, scaled by the platform's
@@ -13,10 +13,10 @@ import hashlib
 import numpy as np
 import pytest
 
-from cbf_gym import _robot_kernels as rk
-from cbf_gym import kinematics as kin
+from cbf_gym.kernels import robot as rk
+from cbf_gym.core import kinematics as kin
 from cbf_gym.config import RobotConfig
-from cbf_gym.kinematics import MobileManipulator
+from cbf_gym.core.kinematics import MobileManipulator
 
 CFG = RobotConfig()
 LIMITS = CFG.arm_position_limits
@@ -119,7 +119,9 @@ def test_bad_input_raises_the_same_errors(compiled: bool) -> None:
 def test_kernels_share_one_segment_distance_and_its_helpers():
     """The shield kernels, the robot kernels and the shape bounds call one compiled segment distance (and one
     ``_dot3``), and each caller's disk cache is keyed on its file too (``tests/test_segment_kernel.py``)."""
-    from cbf_gym import _kernels, _robot_kernels, _segment_kernel
+    from cbf_gym.kernels import rows as _kernels
+    from cbf_gym.kernels import robot as _robot_kernels
+    from cbf_gym.kernels import segment as _segment_kernel
     from envs import shape_bounds
 
     assert _kernels.segment_closest is _robot_kernels.segment_closest is _segment_kernel.segment_closest

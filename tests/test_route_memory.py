@@ -2,7 +2,7 @@
 own past, through turnarounds and corners the constant-turn model cannot see.
 
 The truth is :class:`cbf_gym.scenarios.HumanPath`, the humans' scripted paths; the compiled matching rule
-(:func:`cbf_gym._prediction_kernel.replay`) is checked against a plain-Python reading of its docstring.
+(:func:`cbf_gym.kernels.prediction.replay`) is checked against a plain-Python reading of its docstring.
 """
 
 from __future__ import annotations
@@ -12,13 +12,13 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cbf_gym._prediction_kernel import replay
+from cbf_gym.kernels.prediction import replay
 from cbf_gym.config import PredictiveConfig, RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.kinematics import MobileManipulator, mecanum_pinv
-from cbf_gym.prediction import HumanPrediction, HumanPredictor
-from cbf_gym.predictive import PredictiveFilter
+from cbf_gym.core.kinematics import MobileManipulator, mecanum_pinv
+from cbf_gym.lookahead.prediction import HumanPrediction, HumanPredictor
+from cbf_gym.shield.predictive import PredictiveFilter
 from cbf_gym.scenarios import HumanPath, HumanSpec
-from cbf_gym.spacetime import search_reference
+from cbf_gym.lookahead.search import search_reference
 
 DT = WorldConfig().dt
 STEPS = PredictiveConfig().steps

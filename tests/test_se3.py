@@ -7,7 +7,7 @@ import pytest
 from scipy.linalg import expm, logm
 from scipy.spatial.transform import Rotation
 
-from cbf_gym.se3 import (adjoint, hat, matrix_to_rotvec, pose_from_rotvec_position, rotvec_to_matrix, se3_exp,
+from cbf_gym.core.se3 import (adjoint, hat, matrix_to_rotvec, pose_from_rotvec_position, rotvec_to_matrix, se3_exp,
                          se3_hat, se3_inverse, se3_log, se3_vee, vee)
 
 RNG = np.random.default_rng(7)

@@ -1,4 +1,4 @@
-"""The one compiled segment distance (:mod:`cbf_gym._segment_kernel`) against independent oracles.
+"""The one compiled segment distance (:mod:`cbf_gym.kernels.segment`) against independent oracles.
 
 The kernel is what the shield (``pair_geometry``), the env's measurement
 (``object_distances``) and the ground-truth gate (``link_pair_bounds``) run.
@@ -20,8 +20,8 @@ import textwrap
 import numpy as np
 import pytest
 
-from cbf_gym import _segment_kernel as sk
-from cbf_gym import geometry
+from cbf_gym.kernels import segment as sk
+from cbf_gym.core import geometry
 from oracles import exact_distances, grid_distance_sq, scipy_distance_sq
 from test_geometry import KINDS, problem_scale, random_pairs
 
@@ -138,7 +138,7 @@ def test_cache_follows_edits_of_a_callee_in_another_file(tmp_path):
     helper.write_text("from numba import njit\n\n@njit(inline='always')\ndef value():\n    return 1.0\n")
     (pkg / "caller.py").write_text(textwrap.dedent("""
         from numba import types
-        from cbf_gym._numba_cache import njit_cached
+        from cbf_gym.kernels.cache import njit_cached
         from pkg import helper
 
         @njit_cached(types.float64(), depends=(helper,))

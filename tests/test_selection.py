@@ -1,4 +1,4 @@
-"""Row selection per shield mode (cbf_gym/selection.py) and the two-human pincer that the paper's selection leaks.
+"""Row selection per shield mode (cbf_gym/shield/selection.py) and the two-human pincer that the paper's selection leaks.
 
 Reference values come from brute-force loops over pairs, or from the
 geometry of the constructed scene (worked out in the comments).
@@ -11,13 +11,13 @@ import numpy as np
 import pytest
 
 import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
-from cbf_gym.barriers import DistanceBarrier, TightenedBarrier
+from cbf_gym.core.barriers import DistanceBarrier, TightenedBarrier
 from cbf_gym.config import SHIELD_MODES, RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.geometry import segment_distance
-from cbf_gym.kinematics import MobileManipulator, integrate
-from cbf_gym.obstacles import BODY_HUMAN, ObstacleSet
-from cbf_gym.safety_filter import SafetyFilter
-from cbf_gym.selection import SELECTORS, body_pairs, row_tightening, select_rows
+from cbf_gym.core.geometry import segment_distance
+from cbf_gym.core.kinematics import MobileManipulator, integrate
+from cbf_gym.core.obstacles import BODY_HUMAN, ObstacleSet
+from cbf_gym.shield.filter import SafetyFilter
+from cbf_gym.shield.selection import SELECTORS, body_pairs, row_tightening, select_rows
 from shields import DEFAULT_MODE, SafetyShield
 
 ROBOT = RobotConfig()

@@ -8,10 +8,10 @@ import pytest
 
 import cbf_gym  # noqa: F401
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.geometry import segment_distance
-from cbf_gym.kinematics import SEGMENT_ENDPOINTS, MobileManipulator
-from cbf_gym.obstacles import BODY_HUMAN, ObstacleSet
-from cbf_gym.safety_filter import SafetyFilter
+from cbf_gym.core.geometry import segment_distance
+from cbf_gym.core.kinematics import SEGMENT_ENDPOINTS, MobileManipulator
+from cbf_gym.core.obstacles import BODY_HUMAN, ObstacleSet
+from cbf_gym.shield.filter import SafetyFilter
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 from envs.mobile_cbf_v0 import parallel_env
 from shields import DEFAULT_MODE, ParallelSafetyShield, SafetyShield
@@ -155,7 +155,7 @@ def test_segment_distance_of_the_safe_step_matches_the_rows():
     nu_ref = np.zeros(11)
     nu_ref[:4] = 10.0
     res = SafetyFilter(cfg)(state, obstacles, nu_ref)
-    from cbf_gym.kinematics import integrate
+    from cbf_gym.core.kinematics import integrate
 
     q1 = integrate(q, res.action, 0.1, RobotConfig())
     kp = model.forward(q1).keypoints

@@ -1,4 +1,4 @@
-"""The space-time search (cbf_gym.spacetime, issue 14) against brute force, and the avoidability study's bounds."""
+"""The space-time search (cbf_gym.lookahead.search, issue 14) against brute force, and the avoidability study's bounds."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from cbf_gym.config import PredictiveConfig, RobotConfig, WorldConfig
-from cbf_gym.kinematics import MobileManipulator, mecanum_jacobian, mecanum_pinv
-from cbf_gym.prediction import HumanPrediction
-from cbf_gym.spacetime import maximin_layers, search_reference
+from cbf_gym.core.kinematics import MobileManipulator, mecanum_jacobian, mecanum_pinv
+from cbf_gym.lookahead.prediction import HumanPrediction
+from cbf_gym.lookahead.search import maximin_layers, search_reference
 
 ROBOT = RobotConfig()
 WORLD = WorldConfig()

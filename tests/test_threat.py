@@ -1,4 +1,4 @@
-"""Tests of :mod:`cbf_gym.threat` (paper eqs. 24-31, 35).
+"""Tests of :mod:`cbf_gym.core.threat` (paper eqs. 24-31, 35).
 
 Expected numbers are derived by hand in the comments (D_min = 0.5 m,
 dt = 0.1 s unless stated), or computed by an independent trigonometric
@@ -14,8 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cbf_gym.geometry import segment_distance
-from cbf_gym.threat import (TOUCH_DISTANCE, PairSelection, ThreatIndex, lambda_d, reduce_to_objects,
+from cbf_gym.core.geometry import segment_distance
+from cbf_gym.core.threat import (TOUCH_DISTANCE, PairSelection, ThreatIndex, lambda_d, reduce_to_objects,
                             select_pairs, threat_index)
 
 D_MIN, DT = 0.5, 0.1
@@ -378,7 +378,7 @@ def test_select_pairs_without_a_mask_equals_the_all_valid_mask():
 
 
 def test_object_segments_pick_the_segment_of_reduce_to_objects():
-    from cbf_gym.kinematics import OBJECT_SEGMENTS, SEGMENT_OBJECT
+    from cbf_gym.core.kinematics import OBJECT_SEGMENTS, SEGMENT_OBJECT
 
     rng = np.random.default_rng(4)
     for _ in range(100):

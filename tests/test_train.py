@@ -18,8 +18,8 @@ from cbf_gym.rl.callbacks import HumanCurriculum  # noqa: E402
 from cbf_gym.rl.vec_env import SharedPolicyVecEnv  # noqa: E402
 from cbf_gym.rollout import run_episode  # noqa: E402
 from cbf_gym.config import WorldConfig  # noqa: E402
-from cbf_gym.qp import QP_STATUSES, check_solution  # noqa: E402
-from cbf_gym.safety_filter import SafetyFilter  # noqa: E402
+from cbf_gym.core.qp import QP_STATUSES, check_solution  # noqa: E402
+from cbf_gym.shield.filter import SafetyFilter  # noqa: E402
 from cbf_gym.scenarios import RobotSpec, Scenario, paper_scenario  # noqa: E402
 
 TINY = ["--timesteps", "64", "--n-steps", "32", "--batch-size", "32", "--learning-starts", "16", "--net", "16",
@@ -80,10 +80,10 @@ class RecordingFilter(SafetyFilter):
 
 @pytest.mark.parametrize("algo", ["ppo", "sac"])
 def test_shielded_training_applies_only_safe_actions(tmp_path, monkeypatch, algo):
-    import cbf_gym.shield
+    import cbf_gym.shield.step
 
     RecordingFilter.log = []
-    monkeypatch.setattr(cbf_gym.shield, "SafetyFilter", RecordingFilter)
+    monkeypatch.setattr(cbf_gym.shield.step, "SafetyFilter", RecordingFilter)
     recorder = InfoRecorder()
     # the dense scenario (8 humans) and a random early policy: the shield has work to do
     config, out = _train(tmp_path, "--algo", algo, "--shield", "threat", "--scenario", "dense", "--co-agent", "none",
@@ -234,7 +234,7 @@ def test_bad_model_files_name_the_path(tmp_path):
 
 # ---------------------------------------------------------------------------------------------- residual policies
 def test_residual_controller_adds_a_bounded_correction_to_the_nominal_action():
-    from cbf_gym.residual import ResidualController
+    from cbf_gym.rl.residual import ResidualController
 
     ctrl = ResidualController(0.5)
     lim = ctrl.limits
@@ -316,9 +316,9 @@ def test_checkpoints_load_like_a_finished_model(tmp_path):
 
 def test_threat_features_match_a_pair_by_pair_computation():
     """Closest pair per object by brute force over every (robot segment, obstacle segment) pair."""
-    from cbf_gym.geometry import segment_distance
-    from cbf_gym.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT
-    from cbf_gym.residual import threat_features
+    from cbf_gym.core.geometry import segment_distance
+    from cbf_gym.core.kinematics import SEGMENT_ENDPOINTS, SEGMENT_OBJECT
+    from cbf_gym.rl.residual import threat_features
     from envs.mobile_cbf_v0 import parallel_env
 
     env = parallel_env(scenario="dense")

@@ -15,9 +15,9 @@ import pybullet as p
 import pytest
 
 from cbf_gym.config import WorldConfig
-from cbf_gym.obstacles import ObstacleSet
+from cbf_gym.core.obstacles import ObstacleSet
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
-from cbf_gym.tracking import HumanTracker, TrackedWorld
+from cbf_gym.shield.tracking import HumanTracker, TrackedWorld
 from envs.humans import KEYPOINT_NAMES, link_aabbs
 from envs.mobile_cbf_v0 import parallel_env
 from envs.world import WorldSnapshot

@@ -14,7 +14,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
-from cbf_gym.residual import ResidualController
+from cbf_gym.rl.residual import ResidualController
 from cbf_gym.rl.wrappers import INFO_KEYWORDS, intervention_penalty, light_info
 
 __all__ = ["SharedPolicyVecEnv"]

@@ -12,7 +12,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from cbf_gym.residual import ResidualController
+from cbf_gym.rl.residual import ResidualController
 
 __all__ = ["INFO_KEYWORDS", "light_info", "InterventionPenalty", "ResidualNominal", "HideHumans", "EpisodeStats",
            "CycleScenarios"]
@@ -51,7 +51,7 @@ class InterventionPenalty(gym.Wrapper):
 
 
 class ResidualNominal(gym.Wrapper):
-    """The policy corrects the nominal controller (:mod:`cbf_gym.residual`): action in [-1, 1], obs + nu_nom.
+    """The policy corrects the nominal controller (:mod:`cbf_gym.rl.residual`): action in [-1, 1], obs + nu_nom.
 
     Sits between the shield (or the env) and the policy, where ``info["world"]`` is still there.
     """

@@ -1,0 +1,247 @@
+r"""Compiled forward kinematics of the mobile manipulator (numba): the per-step path of
+:meth:`cbf_gym.core.kinematics.MobileManipulator.forward`.
+
+:meth:`~cbf_gym.core.kinematics.MobileManipulator.forward` with ``compiled=False``
+is the readable numpy reference (about 30 numpy calls on 4 x 4 matrices, ~85
+us a robot); :func:`forward_kinematics` does the same arithmetic in one
+compiled call (a few us):
+
+- joint frames :math:`F_j = F_{j-1} O_j M_j(q_j)` with
+  :math:`O_j M_j(q_j) = O_j + \sin q_j\, O_j K_j + (1 - \cos q_j)\, O_j K_j^2 + q_j\, O_j P_j`
+  (Rodrigues for revolute joints, a translation along the axis for prismatic
+  ones), then the flange :math:`F_{10} = F_9 T_{tip}`;
+- keypoints: the platform corners (in the yaw joint's frame), the origins of
+  arm joints 2, 4, 6 and the flange;
+- keypoint Jacobians in :math:`q`: column :math:`j` of keypoint :math:`k` is
+  :math:`a_j \times (p_k - o_j)` (revolute), :math:`a_j` (prismatic), or 0 when
+  joint :math:`j` comes after the keypoint in the chain; then in :math:`\nu`
+  through :math:`\dot q = G(\theta)\nu`, :math:`G = \mathrm{diag}(M(\theta), I_7)`;
+- the flange body Jacobian :math:`J_e = \mathrm{diag}(R^T, R^T) J^{world}` (eq. 6).
+
+The bottom row of every frame is exactly (0, 0, 0, 1) (it is in every
+:math:`O_j`, and :math:`K_j`, :math:`P_j` have zero bottom rows), so only the
+top three rows are multiplied; the structure of :math:`G` (its arm block is the
+identity, its rows 0-2 the only ones in the wheel columns) is used instead of a
+dense product. The terms dropped are exact zeros, so the sums are those of a
+dense product evaluated left to right; the reference's BLAS products may sum
+in another order, so the two agree to rounding (``tests/test_robot_kernels.py``
+checks 1e-12), not bit for bit.
+
+:func:`object_distances` is the env's segment-model measurement (each robot
+object's distance to the nearest human segment, ``envs.mobile_cbf_v0``): the
+operations of :func:`cbf_gym.core.geometry.segment_distance` in its order
+(:func:`cbf_gym.kernels.segment.segment_closest`), so it agrees with it bit
+for bit where numpy's 3-vector dot fuses multiply-adds
+(``tests/test_env_kernels.py``), to rounding elsewhere.
+
+Each kernel is compiled for one signature (float64 arrays of any layout,
+read-only accepted) and cached on disk (``cache=True``), like
+:mod:`cbf_gym.kernels.rows`; :func:`object_distances` calls the shared segment
+distance (:mod:`cbf_gym.kernels.segment`) and its cache is keyed on that file
+too (:mod:`cbf_gym.kernels.cache`). The constants repeat those of the
+reference modules (numba freezes globals into its cache; the tests check
+that they agree).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, types
+
+from cbf_gym.kernels import segment as _segment_kernel
+from cbf_gym.kernels.cache import njit_cached
+from cbf_gym.kernels.segment import _dot3, segment_closest
+
+__all__ = ["forward_kinematics", "object_distances", "N_Q", "N_NU", "N_KEYPOINTS", "KEYPOINT_DEPENDS_ON",
+           "KEYPOINT_FRAMES"]
+
+# Constants of cbf_gym.core.kinematics (checked equal in tests/test_robot_kernels.py).
+N_Q = 10
+N_NU = 11
+N_KEYPOINTS = 8
+#: Last q index that moves each keypoint (corners: the yaw; joint k origin: q index k + 2; flange: q7).
+KEYPOINT_DEPENDS_ON = np.array([2, 2, 2, 2, 4, 6, 8, 9], dtype=np.int64)
+#: Frame whose origin is each of keypoints 4-7 (arm joints 2, 4, 6, flange).
+KEYPOINT_FRAMES = np.array([4, 6, 8, 10], dtype=np.int64)
+_YAW = 2  # q index of the platform heading; the corners live in its frame
+
+
+def _array(ndim: int) -> types.Array:
+    return types.Array(types.float64, ndim, "A", readonly=True)
+
+
+_F1, _F2, _F3 = _array(1), _array(2), _array(3)
+_OUT = types.Tuple((types.float64[:, ::1], types.float64[:, :, ::1], types.float64[:, ::1], types.float64[:, ::1]))
+
+
+@njit(inline="always")
+def _compose_into(out, parent, child):
+    """``out = parent @ child`` on the top three rows of homogeneous transforms (their row 3 is (0, 0, 0, 1))."""
+    for r in range(3):
+        for k in range(4):
+            acc = parent[r, 0] * child[0, k] + parent[r, 1] * child[1, k] + parent[r, 2] * child[2, k]
+            if k == 3:
+                acc += parent[r, 3]
+            out[r, k] = acc
+
+
+@njit(_OUT(_F1, _F3, _F3, _F3, _F3, _F2, _F2, _F1, _F2, _F2), cache=True)
+def forward_kinematics(q, origins, ok, ok2, op, tip, axes, revolute, corners, jc):
+    r"""Keypoints, keypoint Jacobians, flange pose and flange body Jacobian at ``q``.
+
+    Args:
+        q: Generalised coordinates, shape (10,).
+        origins, ok, ok2, op: :math:`O_j`, :math:`O_j K_j`, :math:`O_j K_j^2`,
+            :math:`O_j P_j` of every joint, each (10, 4, 4).
+        tip: Last joint frame -> flange, (4, 4).
+        axes: Joint axes in their joint frames, (10, 3) (unit).
+        revolute: 1.0 for a revolute joint, 0.0 for a prismatic one, (10,).
+        corners: Platform corners FL, FR, RR, RL, homogeneous columns in the platform frame, (4, 4).
+        jc: Mecanum Jacobian :math:`J_c` (eq. 2), (3, 4).
+
+    Returns:
+        ``(keypoints (8, 3), keypoint_jacobians (8, 3, 11), ee_pose (4, 4), ee_jacobian (6, 11))``.
+    """
+    # Frames, top three rows (row 3 is (0, 0, 0, 1)): frames[10] is the flange.
+    frames = np.empty((N_Q + 1, 3, 4))
+    local = np.empty((3, 4))
+    for j in range(N_Q):
+        s, c, t = math.sin(q[j]), math.cos(q[j]), q[j]
+        for r in range(3):
+            for k in range(4):
+                local[r, k] = origins[j, r, k] + s * ok[j, r, k] + (1.0 - c) * ok2[j, r, k] + t * op[j, r, k]
+        if j == 0:
+            frames[0] = local
+            continue
+        _compose_into(frames[j], frames[j - 1], local)
+    _compose_into(frames[N_Q], frames[N_Q - 1], tip)
+
+    keypoints = np.empty((N_KEYPOINTS, 3))
+    for i in range(4):
+        for r in range(3):
+            keypoints[i, r] = frames[_YAW, r, 0] * corners[0, i] + frames[_YAW, r, 1] * corners[1, i] \
+                + frames[_YAW, r, 2] * corners[2, i] + frames[_YAW, r, 3] * corners[3, i]
+    for i in range(4):
+        for r in range(3):
+            keypoints[4 + i, r] = frames[KEYPOINT_FRAMES[i], r, 3]
+
+    # World axes a_j = R_j axis_j, and the Jacobians in q, (8, 3, 10).
+    world_axes = np.empty((N_Q, 3))
+    for j in range(N_Q):
+        for r in range(3):
+            world_axes[j, r] = frames[j, r, 0] * axes[j, 0] + frames[j, r, 1] * axes[j, 1] \
+                + frames[j, r, 2] * axes[j, 2]
+    jq = np.zeros((N_KEYPOINTS, 3, N_Q))
+    for i in range(N_KEYPOINTS):
+        for j in range(KEYPOINT_DEPENDS_ON[i] + 1):
+            ax, ay, az = world_axes[j, 0], world_axes[j, 1], world_axes[j, 2]
+            if revolute[j] != 0.0:
+                vx = keypoints[i, 0] - frames[j, 0, 3]
+                vy = keypoints[i, 1] - frames[j, 1, 3]
+                vz = keypoints[i, 2] - frames[j, 2, 3]
+                jq[i, 0, j] = ay * vz - az * vy
+                jq[i, 1, j] = az * vx - ax * vz
+                jq[i, 2, j] = ax * vy - ay * vx
+            else:
+                jq[i, 0, j] = ax
+                jq[i, 1, j] = ay
+                jq[i, 2, j] = az
+
+    # G(theta): rows 0-2 of the wheel columns (M(theta) of eqs. 1-2), identity on the arm.
+    ct, st = math.cos(q[_YAW]), math.sin(q[_YAW])
+    g = np.empty((3, 4))
+    for k in range(4):
+        g[0, k] = ct * jc[0, k] - st * jc[1, k]
+        g[1, k] = st * jc[0, k] + ct * jc[1, k]
+        g[2, k] = jc[2, k]
+    kp_jac = np.empty((N_KEYPOINTS, 3, N_NU))
+    for i in range(N_KEYPOINTS):
+        for r in range(3):
+            for k in range(4):
+                kp_jac[i, r, k] = jq[i, r, 0] * g[0, k] + jq[i, r, 1] * g[1, k] + jq[i, r, 2] * g[2, k]
+            for k in range(N_NU - 4):
+                kp_jac[i, r, 4 + k] = jq[i, r, 3 + k]
+
+    ee = np.zeros((4, 4))
+    for r in range(3):
+        for k in range(4):
+            ee[r, k] = frames[N_Q, r, k]
+    ee[3, 3] = 1.0
+
+    # Flange body Jacobian: R^T (linear rows of the flange keypoint), R^T (angular world rows in nu).
+    w_nu = np.zeros((3, N_NU))  # angular world Jacobian: sum_j rev_j a_j G[j, :]
+    for r in range(3):
+        for k in range(4):
+            acc = 0.0
+            for j in range(3):
+                acc += revolute[j] * world_axes[j, r] * g[j, k]
+            w_nu[r, k] = acc
+        for k in range(N_NU - 4):
+            w_nu[r, 4 + k] = revolute[3 + k] * world_axes[3 + k, r]
+    ee_jac = np.empty((6, N_NU))
+    for r in range(3):
+        for k in range(N_NU):
+            ee_jac[r, k] = ee[0, r] * kp_jac[7, 0, k] + ee[1, r] * kp_jac[7, 1, k] + ee[2, r] * kp_jac[7, 2, k]
+            ee_jac[3 + r, k] = ee[0, r] * w_nu[0, k] + ee[1, r] * w_nu[1, k] + ee[2, r] * w_nu[2, k]
+    return keypoints, kp_jac, ee, ee_jac
+
+
+# -- segment model distances (the env's measurement) ---------------------------------------------------
+ZERO_LENGTH_SQ = _segment_kernel.ZERO_LENGTH_SQ  # the segment distance's (eqs. 14-24), for the tests
+PARALLEL_SIN_SQ = _segment_kernel.PARALLEL_SIN_SQ
+#: cbf_gym.core.kinematics.SEGMENT_ENDPOINTS and OBJECT_SEGMENTS (checked equal in the tests).
+SEGMENT_ENDPOINTS = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7]], dtype=np.int64)
+OBJECT_SEGMENTS = np.array([[0, 1, 2, 3], [4, 4, 4, 4], [5, 5, 5, 5], [6, 6, 6, 6]], dtype=np.int64)
+
+
+@njit_cached(types.float64[:, ::1](_F3, _F2, _F2), depends=(_segment_kernel,))
+def object_distances(keypoints, c, d):
+    r"""Segment-model distance of every robot object to the nearest obstacle segment, shape (R, 4) (m).
+
+    For each robot's 7 segments (:data:`SEGMENT_ENDPOINTS` of its keypoints)
+    and the M obstacle segments ``c[n] -> d[n]``, the closest-point distance of
+    eqs. 14-24 (:func:`cbf_gym.kernels.segment.segment_closest`), then the
+    minimum over the obstacle segments and the object's members
+    (:data:`OBJECT_SEGMENTS`). No obstacle: ``inf``; a NaN distance propagates
+    (as ``np.min``).
+
+    Args:
+        keypoints: Keypoints of R robots, (R, 8, 3) (m).
+        c, d: Obstacle segments' endpoints, (M, 3) each (m).
+    """
+    n_robots, m = keypoints.shape[0], c.shape[0]
+    n_seg = SEGMENT_ENDPOINTS.shape[0]
+    n_obj, width = OBJECT_SEGMENTS.shape
+    out = np.empty((n_robots, n_obj))
+    seg_min = np.empty(n_seg)
+    for r in range(n_robots):
+        for j in range(n_seg):
+            seg_min[j] = np.inf
+        for j in range(n_seg):
+            a, b = SEGMENT_ENDPOINTS[j, 0], SEGMENT_ENDPOINTS[j, 1]
+            ax, ay, az = keypoints[r, a, 0], keypoints[r, a, 1], keypoints[r, a, 2]
+            ux, uy, uz = keypoints[r, b, 0] - ax, keypoints[r, b, 1] - ay, keypoints[r, b, 2] - az
+            al = _dot3(ux, uy, uz, ux, uy, uz)
+            best = seg_min[j]
+            for n in range(m):
+                cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
+                vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz
+                _, _, dist = segment_closest(ax, ay, az, ux, uy, uz, al, cx, cy, cz, vx, vy, vz,
+                                             _dot3(vx, vy, vz, vx, vy, vz))
+                if dist < best or math.isnan(dist):
+                    best = dist
+                    if math.isnan(dist):
+                        break
+            seg_min[j] = best
+        for i in range(n_obj):
+            best = seg_min[OBJECT_SEGMENTS[i, 0]]
+            for w in range(1, width):
+                v = seg_min[OBJECT_SEGMENTS[i, w]]
+                if v < best or math.isnan(v):
+                    best = v
+                    if math.isnan(v):
+                        break
+            out[r, i] = best  # NaN wins every minimum, as in np.min
+    return out
