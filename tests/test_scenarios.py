@@ -1,4 +1,4 @@
-"""Scenarios (cbf_gym/scenarios.py): validation, the named scenarios, random ones, the path model."""
+"""Scenarios (cbf_gym/scenarios/): validation, the named scenarios, random ones, the path model."""
 
 from __future__ import annotations
 

@@ -7,6 +7,6 @@
 - :mod:`~cbf_gym.shield.tracking`: lost human tracks held and aged.
 """
 
-from cbf_gym.shield.step import DEFAULT_MODE, Shield, ShieldStep, shield_config, shield_report
+from cbf_gym.shield.step import DEFAULT_MODE, SHIELD_NAMES, Shield, ShieldStep, shield_config, shield_report
 
-__all__ = ["Shield", "ShieldStep", "shield_config", "shield_report", "DEFAULT_MODE"]
+__all__ = ["Shield", "ShieldStep", "shield_config", "shield_report", "DEFAULT_MODE", "SHIELD_NAMES"]

@@ -47,7 +47,11 @@ from cbf_gym.modes import DEFAULT_MODE, SHIELD_MODES, shield_mode
 from cbf_gym.shield.filter import FilterResult, SafetyFilter
 from cbf_gym.shield.tracking import TrackedWorld
 
-__all__ = ["Shield", "ShieldStep", "shield_config", "shield_report", "DEFAULT_MODE"]
+__all__ = ["Shield", "ShieldStep", "shield_config", "shield_report", "DEFAULT_MODE", "SHIELD_NAMES"]
+
+#: The names a shield is chosen by (``train.py --shield``, ``<agent>@<shield>``, a model's ``config.json``):
+#: ``none`` (no shield), ``default`` (the product's shield) or a mode of :data:`cbf_gym.modes.MODES`.
+SHIELD_NAMES = ("none", "default", *SHIELD_MODES)
 
 
 def shield_config(mode: str | None = None, **config: Any) -> ShieldConfig:
@@ -61,7 +65,7 @@ def shield_config(mode: str | None = None, **config: Any) -> ShieldConfig:
     are ``ValueError``\\ s that list the known ones.
     """
     config.setdefault("passive", True)
-    mode = DEFAULT_MODE if mode is None else mode
+    mode = DEFAULT_MODE if mode in (None, "default") else mode
     if mode not in SHIELD_MODES:
         raise ValueError(f"unknown shield mode {mode!r}; known modes: {', '.join(SHIELD_MODES)}")
     known = {f.name for f in fields(ShieldConfig)}

@@ -1,4 +1,4 @@
-"""Scenarios: where the robots start, where they must reach, how the humans walk.
+"""The scripted scenarios: where the robots start, where they must reach, how the humans walk.
 
 A :class:`Scenario` is plain, frozen data (no PyBullet): robot starts and
 end-effector targets (:class:`RobotSpec`) and preset human paths
@@ -47,14 +47,12 @@ __all__ = [
     "ARENA_HALF_SIZE",
     "TRAIN_SEEDS",
     "TEST_SEEDS",
-    "SCENARIO_NAMES",
     "paper_scenario",
     "crossing_scenario",
     "dense_scenario",
     "make_random_scenario",
     "footprint_distance",
     "orbit_waypoints",
-    "get_scenario",
 ]
 
 #: How a human walks its waypoints: back and forth, or round a closed loop.
@@ -599,34 +597,3 @@ def make_random_scenario(seed: int, n_robots: int = 2, n_humans: int | None = No
     if human_cap is not None and human_cap < count:
         return Scenario(f"random-{int(seed)}-cap{int(human_cap)}", robots, humans[:human_cap])
     return Scenario(f"random-{int(seed)}", robots, humans)
-
-
-_FIXED: dict[str, Callable[[], Scenario]] = {
-    "paper": paper_scenario,
-    "crossing": crossing_scenario,
-    "dense": dense_scenario,
-}
-#: Names :func:`get_scenario` knows.
-SCENARIO_NAMES = (*_FIXED, "random")
-
-
-def get_scenario(name_or_scenario: str | Scenario, seed: int | None = None, **options: Any) -> Scenario:
-    """The scenario named ``name_or_scenario`` (a :class:`Scenario` is returned as is).
-
-    ``"random"`` needs ``seed`` and passes ``options`` (``n_robots``,
-    ``n_humans``, ``human_cap``, ``d_min``, ``start_margin``) to
-    :func:`make_random_scenario`; the fixed scenarios ignore ``seed`` and take
-    no options. Unknown names raise ValueError listing the
-    known ones.
-    """
-    if isinstance(name_or_scenario, Scenario):
-        return name_or_scenario
-    if name_or_scenario == "random":
-        if seed is None:
-            raise ValueError("scenario 'random' needs a seed (e.g. one of TRAIN_SEEDS or TEST_SEEDS)")
-        return make_random_scenario(seed, **options)
-    if name_or_scenario in _FIXED:
-        if options:
-            raise ValueError(f"scenario {name_or_scenario!r} takes no options, got {sorted(options)}")
-        return _FIXED[name_or_scenario]()
-    raise ValueError(f"unknown scenario {name_or_scenario!r}; known scenarios: {', '.join(SCENARIO_NAMES)}")
