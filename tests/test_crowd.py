@@ -1,0 +1,302 @@
+"""Reactive humans (envs/crowd.py, issue 30 items 1-3): navground pedestrians who see the robots or not, and
+HuNavSim's behaviours towards them, on hand-built scenes. Headless, no PyBullet.
+
+Every scene has one robot standing at the origin, heading +x (its front point 1.1 m ahead is (1.1, 0)), and
+humans at a fixed desired speed. Distances are centre to centre in the floor plane; a human sees the robot as
+the platform's circumscribed disc, 0.5 m (half the 0.8 x 0.6 m diagonal), and is a disc of 0.3 m itself, so
+a human who avoids the robot keeps their centres at least 0.8 m apart.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("navground")
+
+from navground import core  # noqa: E402
+
+from cbf_gym.config import WorldConfig  # noqa: E402
+from cbf_gym.overrides import parse_overrides  # noqa: E402
+from envs.crowd import PeopleConfig, ReactiveCrowd, desired_speeds, visible_humans  # noqa: E402
+
+ROBOT = np.array([[0.0, 0.0, 0.0]])  # standing at the origin, heading +x
+STILL = np.zeros((1, 2))
+RADII = 0.3 + 0.5  # human disc + the platform's circumscribed disc (m)
+PEOPLE = PeopleConfig()
+
+
+def reactive(**fields) -> WorldConfig:
+    return WorldConfig(human_motion="reactive", **fields)
+
+
+def walk(world: WorldConfig, starts, goals, steps: int, robots=ROBOT, robot_velocities=STILL, seed: int = 0,
+         arm_points=None):
+    """(positions, velocities, headings, reacting) over ``steps``, each (steps + 1, N, ...), index 0 the start;
+    reacting[t] is what the step that led to t decided."""
+    crowd = ReactiveCrowd(world, starts, seed, targets=goals)
+    states = [crowd.state()]
+    for _ in range(steps):
+        states.append(crowd.step(robots, robot_velocities, arm_points=arm_points))
+    return tuple(np.array([getattr(s, name) for s in states]) for name in ("position", "velocity", "heading",
+                                                                             "reacting"))
+
+
+def norms(xy: np.ndarray) -> np.ndarray:
+    return np.hypot(xy[..., 0], xy[..., 1])
+
+
+# --------------------------------------------------------------------------- seeing the robot or not
+
+def test_an_hl_human_walking_head_on_passes_a_standing_robot_only_when_it_sees_it():
+    # The issue's experiment: HL at 1.3 m/s straight at the robot's centre; it found 0.07 m hidden, 0.80 m shown.
+    for visibility, check in ((0.0, lambda d: d < 0.1), (1.0, lambda d: d >= RADII - 0.01)):
+        positions, *_ = walk(reactive(robot_visibility=visibility, human_speed=1.3), [[-6.0, 0.0]], [[6.0, 0.0]], 120)
+        closest = norms(positions[:, 0]).min()
+        assert check(closest), (visibility, closest)
+        assert positions[:, 0, 0].max() > 4.0  # it got past either way
+
+
+@pytest.mark.parametrize("model", WorldConfig.HUMAN_MODELS)
+def test_every_model_walks_through_a_hidden_robot_and_round_a_shown_one(model):
+    # 5 cm off the line (ORCA and the social force stall when exactly head-on at a standing obstacle).
+    hidden, *_ = walk(reactive(human_model=model, robot_visibility=0.0, human_speed=1.3), [[-6.0, 0.05]],
+                      [[6.0, 0.05]], 120)
+    shown, *_ = walk(reactive(human_model=model, robot_visibility=1.0, human_speed=1.3), [[-6.0, 0.05]],
+                     [[6.0, 0.05]], 120)
+    assert norms(hidden[:, 0]).min() < 0.1
+    if model == "social_force":  # soft forces: it gives way, but its disc enters the robot's
+        assert norms(shown[:, 0]).min() > 0.3
+    else:
+        assert norms(shown[:, 0]).min() >= RADII - 0.01
+    assert shown[:, 0, 0].max() > 4.0
+
+
+def test_the_visibility_share_picks_a_nested_seeded_subset():
+    for n in (1, 3, 8, 16):
+        previous = np.zeros(n, dtype=bool)
+        for share in np.linspace(0.0, 1.0, 11):
+            sees = visible_humans(share, n, seed=4)
+            assert sees.sum() == math.floor(share * n + 0.5)
+            assert np.all(sees[previous])  # a larger share only adds seers
+            previous = sees
+    assert np.array_equal(visible_humans(0.5, 8, 4), visible_humans(0.5, 8, 4))
+    assert len({tuple(visible_humans(0.5, 8, seed)) for seed in range(20)}) > 1
+
+
+def test_every_behaviour_but_regular_sees_the_robot_whatever_the_share():
+    world = reactive(robot_visibility=0.0, human_behaviour="impassive:1,surprised:1,scared:1,curious:1,"
+                                                          "threatening:1,regular")
+    crowd = ReactiveCrowd(world, np.arange(14.0).reshape(7, 2), seed=0)
+    assert crowd.behaviours == ("impassive", "surprised", "scared", "curious", "threatening", "regular", "regular")
+    assert crowd.sees_robots.tolist() == [True] * 5 + [False] * 2
+
+
+def test_an_impassive_human_sees_the_robot_as_a_static_obstacle():
+    # Its command is navground's with the robot as a static disc where it stands, ignoring the robot's velocity.
+    world = reactive(human_behaviour="impassive", robot_visibility=0.0, human_speed=1.3)
+    crowd = ReactiveCrowd(world, [[-2.0, 0.1]], seed=0, targets=[[6.0, 0.1]], headings=[0.0])
+    moving = np.array([[-1.0, 0.0]])
+    got = crowd.step(ROBOT, moving).velocity[0]
+    oracle = core.Behavior.make_type("HL")
+    oracle.kinematics = core.Kinematics.make_type("Omni")
+    oracle.kinematics.max_speed = PEOPLE.threatening_speed
+    oracle.radius, oracle.optimal_speed = 0.3, 1.3
+    oracle.position, oracle.velocity, oracle.orientation = (-2.0, 0.1), (0.0, 0.0), 0.0
+    oracle.target = core.Target.Point((6.0, 0.1), PEOPLE.target_tolerance)
+    oracle.environment_state.static_obstacles = [core.Disc((0.0, 0.0), 0.5)]
+    assert np.allclose(got, oracle.compute_cmd(0.1, core.Frame.absolute).velocity, atol=1e-6)
+    positions, *_ = walk(world, [[-6.0, 0.05]], [[6.0, 0.05]], 120)
+    assert norms(positions[:, 0]).min() >= RADII - 0.01
+
+
+def test_the_arm_is_seen_as_discs_moving_with_the_platform():
+    # Walking along y = 1: 1 m from the platform's centre, clear of its disc, but through an arm point at (0, 1).
+    world = reactive(robot_visibility=1.0, human_speed=1.3)
+    without, *_ = walk(world, [[-6.0, 1.0]], [[6.0, 1.0]], 120)
+    with_arm, *_ = walk(world, [[-6.0, 1.0]], [[6.0, 1.0]], 120, arm_points=[[[0.0, 1.0]]])
+    arm = np.array([0.0, 1.0])
+    assert norms(without[:, 0] - arm).min() < 0.1
+    assert norms(with_arm[:, 0] - arm).min() >= 0.3 + 0.07 - 0.01  # human disc + RobotConfig.arm_link_radius
+
+
+# --------------------------------------------------------------------------- HuNavSim's behaviours
+
+def test_a_surprised_human_stops_within_4_m_and_faces_the_robot():
+    for start, goal in (((-6.0, 0.5), (6.0, 0.5)), ((-3.0, -5.0), (-3.0, 5.0))):  # towards it; across its front
+        positions, velocities, headings, reacting = walk(reactive(human_behaviour="surprised", human_speed=1.3),
+                                                         [start], [goal], 60)
+        distance, speed = norms(positions[:, 0]), norms(velocities[:, 0])
+        first = int(np.argmax(reacting[:, 0]))
+        assert first > 0 and distance[first - 1] <= PEOPLE.surprised_distance < distance[first - 2]
+        assert np.all(speed[first - 2::-1][:5] > 1.2)  # walked at its speed up to there
+        assert np.all(speed[first:] == 0.0) and np.all(positions[first:, 0] == positions[first, 0])
+        bearing = math.atan2(-positions[-1, 0, 1], -positions[-1, 0, 0])
+        assert abs(math.remainder(headings[-1, 0] - bearing, 2 * math.pi)) < 1e-6
+        turns = np.abs(np.remainder(np.diff(headings[first - 1:, 0]) + math.pi, 2 * math.pi) - math.pi)
+        assert np.all(turns <= PEOPLE.look_rate * 0.1 + 1e-9)  # turning at up to pi rad/s
+
+
+def test_a_scared_human_within_3_m_walks_at_most_06_m_s_and_never_nearer():
+    # Its target lies straight behind the robot: it slides round it instead.
+    positions, velocities, _, reacting = walk(reactive(human_behaviour="scared", human_speed=1.3), [[-5.0, 0.3]],
+                                              [[5.0, 0.3]], 400)
+    distance, speed = norms(positions[:, 0]), norms(velocities[:, 0])
+    scared = reacting[1:, 0]
+    assert scared.sum() > 50
+    assert np.all(distance[:-1][scared] <= PEOPLE.scared_distance)  # it reacts within 3 m only
+    assert np.all(speed[1:][scared] <= PEOPLE.scared_speed + 1e-9)
+    assert np.all(np.diff(distance)[scared] >= -1e-9)
+    assert distance.min() > PEOPLE.scared_distance - 1.3 * 0.1 - 1e-9  # one step at its speed from 3 m, no nearer
+    assert positions[-1, 0, 0] > 1.0  # and it got round
+
+
+def test_a_curious_human_approaches_and_stops_15_m_from_a_standing_robot():
+    positions, velocities, headings, reacting = walk(reactive(human_behaviour="curious", human_speed=1.3),
+                                                     [[-6.0, 2.0]], [[6.0, 2.0]], 300)
+    distance, speed = norms(positions[:, 0]), norms(velocities[:, 0])
+    assert reacting[1:, 0].all()  # within 10 m from the start
+    assert distance[-1] == pytest.approx(PEOPLE.curious_stop_distance, abs=0.05) and speed[-1] == 0.0
+    peak = int(np.argmax(speed))
+    assert speed[peak] <= 1.3 * distance[0] / PEOPLE.curious_distance + 0.01  # its speed times d / 10 m
+    assert np.all(np.diff(speed[peak:]) <= 1e-9)  # slower as it nears
+    assert abs(math.remainder(headings[-1, 0] - math.atan2(-positions[-1, 0, 1], -positions[-1, 0, 0]),
+                              2 * math.pi)) < 1e-6
+
+
+def test_a_threatening_human_within_4_m_runs_at_2_m_s_to_the_point_1_1_m_in_front_of_the_robot():
+    front = np.array([PEOPLE.threatening_front, 0.0])
+    for start in ((3.0, 2.0), (-3.0, 1.0)):  # ahead of the robot; behind it (round it)
+        positions, velocities, headings, reacting = walk(reactive(human_behaviour="threatening", human_speed=1.0),
+                                                         [start], [[6.0, 6.0]], 80)
+        speed = norms(velocities[:, 0])
+        assert reacting[1:, 0].all()
+        assert speed.max() == pytest.approx(PEOPLE.threatening_speed, abs=0.01)  # not its own 1.0 m/s
+        assert norms(positions[-1, 0] - front) < 0.06 and speed[-1] < PEOPLE.standing_speed
+        assert headings[-1, 0] == pytest.approx(math.pi, abs=1e-3)  # facing the robot
+        assert norms(positions[:, 0]).min() >= RADII - 0.01  # round the robot, not through it
+    # Ahead of it the way is clear: straight for the point at 2 m/s once up to speed.
+    positions, velocities, *_ = walk(reactive(human_behaviour="threatening"), [[3.0, 2.0]], [[6.0, 6.0]], 10)
+    way = front - positions[3:-1, 0]
+    v = velocities[4:, 0]
+    assert np.all(np.sum(v * way, axis=1) >= 0.99 * norms(v) * norms(way))
+    assert np.all(norms(v) >= 1.9)
+
+
+def test_behaviours_act_only_within_their_distance():
+    # 8.5-9.6 m from the robot: only the curious one (10 m) reacts.
+    world = reactive(human_behaviour="surprised:1,scared:1,curious:1,threatening:1", human_speed=1.3)
+    crowd = ReactiveCrowd(world, [[-6.0, 6.0], [-6.0, 7.0], [-6.0, 6.5], [-6.0, 7.5]], seed=0,
+                          targets=[[8.0, 6.0], [8.0, 7.0], [8.0, 6.5], [8.0, 7.5]])
+    state = crowd.step(ROBOT, STILL)
+    assert state.reacting.tolist() == [False, False, True, False]
+
+
+# --------------------------------------------------------------------------- seeds, speeds, targets
+
+def test_the_same_seed_gives_the_same_crowd_and_another_seed_another():
+    def run(seed):
+        world = reactive(robot_visibility=0.5, human_behaviour="scared:2,regular")
+        crowd = ReactiveCrowd(world, np.random.default_rng(1).uniform(-4, 4, (8, 2)), seed)
+        poses, out = np.array([[2.0, -1.0, 0.5], [-2.0, 2.0, -1.0]]), []
+        for t in range(150):
+            poses[:, :2] += 0.05 * np.array([[1.0, 0.3], [-0.2, -1.0]])
+            out.append(crowd.step(poses, np.array([[0.5, 0.15], [-0.1, -0.5]])).position)
+        return np.array(out), crowd.speeds
+
+    (a, speeds_a), (b, speeds_b), (c, speeds_c) = run(7), run(7), run(8)
+    assert np.array_equal(a, b) and np.array_equal(speeds_a, speeds_b)
+    assert not np.array_equal(a, c) and not np.array_equal(speeds_a, speeds_c)
+
+
+def test_desired_speeds_are_drawn_from_n_1_34_0_26_clipped_or_fixed():
+    speeds = desired_speeds(reactive(), 4000, seed=0)
+    assert speeds.min() >= 0.5 and speeds.max() <= 2.0 and speeds.max() > 1.9
+    assert speeds.mean() == pytest.approx(1.34, abs=0.02) and speeds.std() == pytest.approx(0.26, abs=0.02)
+    assert np.all(desired_speeds(reactive(human_speed=0.9), 5, seed=0) == 0.9)
+    assert np.array_equal(desired_speeds(reactive(), 3, seed=2), desired_speeds(reactive(), 8, seed=2)[:3])
+
+
+def test_a_human_at_its_target_walks_to_a_new_one_in_the_scene():
+    world = reactive(human_speed=1.5)
+    crowd = ReactiveCrowd(world, [[0.0, 0.0]], seed=3, targets=[[2.0, 0.0]], bounds=((-3.0, -3.0), (3.0, 3.0)))
+    seen = [crowd.targets[0]]
+    for _ in range(200):
+        before = crowd.targets[0]
+        position = crowd.step(np.zeros((0, 3)), np.zeros((0, 2))).position[0]
+        if not np.array_equal(crowd.targets[0], before):
+            assert norms(position - before) <= PEOPLE.target_tolerance
+            assert norms(crowd.targets[0] - position) >= PEOPLE.min_target_distance
+            seen.append(crowd.targets[0])
+    assert len(seen) >= 4
+    assert np.all(np.abs(np.array(seen[1:])) <= 3.0 - PEOPLE.target_margin)
+
+
+def test_the_heading_follows_the_velocity_and_the_distance_walked_integrates_the_speed():
+    world = reactive(human_speed=1.2, robot_visibility=1.0)
+    crowd = ReactiveCrowd(world, [[-4.0, 0.2], [3.0, 3.0]], seed=5)
+    walked = np.zeros(2)
+    for _ in range(50):
+        s = crowd.step(ROBOT, STILL)
+        walked += norms(s.velocity) * world.dt
+        moving = norms(s.velocity) >= PEOPLE.standing_speed
+        assert np.allclose(s.heading[moving], np.arctan2(s.velocity[moving, 1], s.velocity[moving, 0]))
+    assert np.allclose(s.distance, walked)
+    assert ReactiveCrowd(world, np.zeros((0, 2)), seed=0).step(ROBOT, STILL).position.shape == (0, 2)
+
+
+# --------------------------------------------------------------------------- options
+
+@pytest.mark.parametrize("fields, field", [
+    (dict(human_behaviour="polite"), "human_behaviour"),
+    (dict(human_behaviour="regular,threatening:1"), "human_behaviour"),
+    (dict(human_behaviour="threatening:0,regular"), "human_behaviour"),
+    (dict(human_behaviour=""), "human_behaviour"),
+    (dict(human_model="boids"), "human_model"),
+    (dict(human_motion="replayed"), "human_motion"),
+    (dict(robot_visibility=1.2), "robot_visibility"),
+    (dict(robot_visibility=-0.1), "robot_visibility"),
+    (dict(human_speed=-1.0), "human_speed"),
+    (dict(human_speed_mean=-1.34), "human_speed_mean"),
+    (dict(human_speed_std=-0.1), "human_speed_std"),
+    (dict(human_speed_range=(-0.5, 2.0)), "human_speed_range"),
+    (dict(human_speed_range=(2.0, 0.5)), "human_speed_range"),
+    (dict(human_radius=0.0), "human_radius"),
+])
+def test_invalid_options_raise_value_errors_naming_the_field(fields, field):
+    with pytest.raises(ValueError, match=f"^{field}="):
+        WorldConfig(**fields)
+
+
+def test_unknown_names_are_listed():
+    with pytest.raises(ValueError, match="known behaviours: regular, impassive, surprised, scared, curious, "
+                                         "threatening"):
+        WorldConfig(human_behaviour="polite")
+    with pytest.raises(ValueError, match="known models: hl, orca, hrvo, social_force"):
+        WorldConfig(human_model="boids")
+
+
+def test_a_mix_names_the_first_humans_and_the_rest():
+    assert WorldConfig(human_behaviour="threatening:1,regular").human_behaviours(3) == (
+        "threatening", "regular", "regular")
+    assert WorldConfig(human_behaviour="scared").human_behaviours(2) == ("scared", "scared")
+    assert WorldConfig(human_behaviour="curious:2,surprised:1").human_behaviours(5) == (
+        "curious", "curious", "surprised", "regular", "regular")
+    assert WorldConfig(human_behaviour="threatening:3,impassive").human_behaviours(2) == (
+        "threatening", "threatening")  # cut at the scenario's humans
+    assert WorldConfig().human_behaviours(0) == ()
+
+
+def test_the_options_are_set_through_set_and_default_to_todays_scripted_humans():
+    world = parse_overrides(["world.human_motion=reactive", "world.human_model=orca",
+                             "world.human_behaviour=threatening:1,regular", "world.robot_visibility=0.5",
+                             "world.human_speed_range=0.6,1.8", "world.human_speed=none"]).apply("world")
+    assert (world.human_motion, world.human_model, world.human_behaviour, world.robot_visibility) == (
+        "reactive", "orca", "threatening:1,regular", 0.5)
+    assert world.human_speed_range == (0.6, 1.8) and world.human_speed is None
+    with pytest.raises(ValueError, match="robot_visibility"):
+        parse_overrides(["world.robot_visibility=2"])
+    default = WorldConfig()
+    assert (default.human_motion, default.human_behaviour, default.robot_visibility) == ("scripted", "regular", 0.0)
