@@ -1,26 +1,23 @@
-"""The predictive shield's step per robot against the one-step shield, side by side (issue 14).
+"""The default shield's step per robot against the one-step shield, side by side.
 
 One episode each of the ``paper`` scenario and of random train scenarios is
 run with the ``paper`` agent; every robot step is recorded with the tracked
 humans (keypoints, velocities, ages). On those steps, in interleaved passes
-(``common.interleaved``; every pass replays the episode in order, the
-predictors reset at its first step):
+(``common.interleaved``; every pass replays each robot's steps in order, its
+predictor reset at its first step):
 
 - ``one_step``: :class:`~cbf_gym.shield.filter.SafetyFilter` in
   ``per_body_margin`` mode with the DCLF row, without passive rows;
-- ``one_step_passive``: the same with passive rows (``ShieldConfig.passive``:
-  the ``ours`` agent's filter and the product's default);
-- ``horizon``, ``evasive``, ``search``: :class:`~cbf_gym.shield.predictive.PredictiveFilter`
-  with each ``PredictiveConfig.formulation`` (the horizon QP, the evasive
-  reference, the space-time search of :mod:`cbf_gym.lookahead.search`);
-- ``search_passive``: the search with passive rows (agent ``ours``, the
-  product's default, with the route memory);
-- ``search_passive_no_memory``: the same without the route memory.
+- ``one_step_passive``: the same with passive rows (agent ``reactive``);
+- ``default``: the default shield with the DCLF row (agent ``ours``): the
+  humans' predictor (:class:`~cbf_gym.lookahead.prediction.HumanPredictor`,
+  with the route memory), the search, then the one-step rows with passive rows;
+- ``default_no_memory``: the same without the route memory.
 
 Prints median and p99 per call (us) and the ratios to ``one_step``; writes
-``benchmarks/results/bench_predictive.json``.
+``benchmarks/results/bench_lookahead.json``.
 
-Run: ``python -m benchmarks.bench_predictive`` (about 1 min; ``--quick``: shorter episodes, fewer passes).
+Run: ``python -m benchmarks.bench_lookahead`` (about 1 min; ``--quick``: shorter episodes, fewer passes).
 """
 
 from __future__ import annotations
@@ -31,12 +28,11 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import interleaved, machine, native_output_silenced, summary, write_json
-
 from dataclasses import replace
 
-from cbf_gym.config import PredictiveConfig, ShieldConfig
-from cbf_gym.shield.predictive import PredictiveFilter
+from benchmarks.common import interleaved, machine, native_output_silenced, summary, write_json
+from cbf_gym.config import LookaheadConfig, ShieldConfig
+from cbf_gym.lookahead.prediction import HumanPredictor
 from cbf_gym.shield.filter import SafetyFilter
 
 
@@ -85,29 +81,24 @@ def main() -> None:
     items: list[Step] = record("paper", 0, max_steps)
     for seed in (1, 3) if not args.quick else (3,):
         items += record("random", seed, max_steps)
-    shield = ShieldConfig(mode="per_body_margin", use_dclf=True)
-    one = SafetyFilter(shield)
-    horizon = replace(shield, mode="predictive")
-    filters = {name: PredictiveFilter(replace(horizon, predictive=PredictiveConfig(formulation=name)))
-               for name in ("horizon", "evasive", "search")}
-    # the search with passive rows: the agent ours, SafetyShield and train.py's default (shield_config)
-    filters["search_passive"] = PredictiveFilter(replace(horizon, passive=True,
-                                                         predictive=PredictiveConfig(formulation="search")))
-    # the same without the route memory (the search predicting from the filtered velocity only)
-    filters["search_passive_no_memory"] = PredictiveFilter(replace(
-        horizon, passive=True, predictive=PredictiveConfig(formulation="search", route_memory=False)))
+    shield = ShieldConfig(mode="per_body_margin", passive=False, use_dclf=True)
+    one, passive = SafetyFilter(shield), SafetyFilter(replace(shield, passive=True))
+    default = replace(ShieldConfig(), use_dclf=True)  # agent ours
+    no_memory = replace(default, lookahead=LookaheadConfig(route_memory=False))
 
-    def predictive_call(filt: PredictiveFilter):
+    def lookahead_call(config: ShieldConfig):
+        filt = SafetyFilter(config)
+        predictor = HumanPredictor(filt.dt, config.lookahead, config.lost_track_speed)
+
         def call(s: Step):
             if s.first:
-                filt.reset()
-            return filt(s.state, s.obstacles, s.nu_ref, s.target, s.humans, s.robot_index)
+                predictor.reset()
+            return filt(s.state, s.obstacles, s.nu_ref, s.target, predictor.update(*s.humans))
         return call
 
-    passive = SafetyFilter(replace(shield, passive=True))  # the product's default (shield_config)
     methods = {"one_step": lambda s: one(s.state, s.obstacles, s.nu_ref, s.target),
-               "one_step_passive": lambda s: passive(s.state, s.obstacles, s.nu_ref, s.target)}
-    methods.update({name: predictive_call(f) for name, f in filters.items()})
+               "one_step_passive": lambda s: passive(s.state, s.obstacles, s.nu_ref, s.target),
+               "default": lookahead_call(default), "default_no_memory": lookahead_call(no_memory)}
     times = interleaved(methods, items, passes)
     stats = {name: summary(t) for name, t in times.items()}
     base = stats["one_step"]["median_us"]
@@ -115,7 +106,7 @@ def main() -> None:
     for name, s in stats.items():
         print(f"{name:24s} median {s['median_us']:8.1f} us  p99 {s['p99_us']:8.1f} us  "
               f"median / one_step {s['median_us'] / base:5.2f}")
-    write_json("bench_predictive", {"machine": machine(), "steps": len(items), "passes": passes, "stats": stats,
+    write_json("bench_lookahead", {"machine": machine(), "steps": len(items), "passes": passes, "stats": stats,
                                     "ratio_to_one_step": {n: s["median_us"] / base for n, s in stats.items()}})
 
 

@@ -86,7 +86,7 @@ def run_config(n_robots: int, n_humans: int, steps: int, passes: int) -> dict:
             env_times.append(time.perf_counter() - start)
     finally:
         env.close()
-    filt = SafetyFilter(ShieldConfig())
+    filt = SafetyFilter(ShieldConfig(mode="threat", passive=False))  # the paper's one-step rows
     shield_times = []
     for _ in range(passes):
         for st in recorded:

@@ -51,7 +51,9 @@ from cbf_gym.core.geometry import segment_distance
 from cbf_gym.core.kinematics import SEGMENT_ENDPOINTS
 from cbf_gym.core.limits import action_bounds
 from cbf_gym.core.qp import solve_safety_qp
-from cbf_gym.shield.filter import SafetyFilter, pair_geometry
+from cbf_gym.core.pairs import pair_geometry
+from cbf_gym.shield.filter import SafetyFilter
+from cbf_gym.shield.rows import StepRows, dclf_row, dcbf_rows
 from cbf_gym.shield.selection import select_rows
 from cbf_gym.core.threat import threat_index
 
@@ -133,6 +135,14 @@ def live_distance_timings(repeats: int):
 PATHS = ("numpy", "compiled")
 
 
+def _rows(filt: SafetyFilter, st: RobotStep, pairs, rows) -> tuple:
+    """The rows stage of one recorded step: the mode's DCBF rows, the bounds and the DCLF row (the filter's
+    row families, :mod:`cbf_gym.shield.rows`)."""
+    step = StepRows(st.state, st.obstacles, pairs, rows, st.nu_ref, st.target, filt.config, filt.mode, filt.d_min,
+                    filt.dt, filt.compiled)
+    return dcbf_rows(step), action_bounds(st.state.q[3:], filt.dt, filt.robot), dclf_row(step)
+
+
 def stage_methods(cfg: ShieldConfig, steps: list[RobotStep]):
     """The stages of the numpy reference and of the compiled path, keyed ``"<path>: <stage>"``, and their items.
 
@@ -149,8 +159,7 @@ def stage_methods(cfg: ShieldConfig, steps: list[RobotStep]):
             pairs = pair_geometry(st.state, st.obstacles, st.nu_ref, WorldConfig().d_min, dt, cfg.k_max,
                                   compiled=filt.compiled)
             rows = select_rows(pairs.distance, pairs.k, st.obstacles.body, cfg, compiled=filt.compiled)
-            item[path] = (pairs, rows, filt._barrier(pairs, rows, st.state, st.obstacles),
-                          action_bounds(st.state.q[3:], dt, filt.robot), filt._dclf(st.state, st.target))
+            item[path] = (pairs, rows, *_rows(filt, st, pairs, rows))
         items.append(item)
 
     def stages(path: str) -> dict:
@@ -167,10 +176,7 @@ def stage_methods(cfg: ShieldConfig, steps: list[RobotStep]):
                                                         compiled=filt.compiled),
             "selection": lambda item: select_rows(item[path][0].distance, item[path][0].k,
                                                   item["step"].obstacles.body, cfg, compiled=filt.compiled),
-            "rows": lambda item: (filt._barrier(item[path][0], item[path][1], item["step"].state,
-                                                item["step"].obstacles),
-                                  action_bounds(item["step"].state.q[3:], dt, filt.robot),
-                                  filt._dclf(item["step"].state, item["step"].target)),
+            "rows": lambda item: _rows(filt, item["step"], item[path][0], item[path][1]),
             "qp": qp,
             "step (total)": lambda item: filt(item["step"].state, item["step"].obstacles, item["step"].nu_ref,
                                               item["step"].target),
@@ -210,9 +216,7 @@ def recorded_qps(filt: SafetyFilter, steps: list[RobotStep]) -> list[tuple]:
     for st in steps:
         pairs = pair_geometry(st.state, st.obstacles, st.nu_ref, WorldConfig().d_min, dt, cfg.k_max)
         rows = select_rows(pairs.distance, pairs.k, st.obstacles.body, cfg)
-        barrier = filt._barrier(pairs, rows, st.state, st.obstacles)
-        lo, hi = action_bounds(st.state.q[3:], dt, filt.robot)
-        dclf = filt._dclf(st.state, st.target)
+        barrier, (lo, hi), dclf = _rows(filt, st, pairs, rows)
         if solve_safety_qp(st.nu_ref, filt.weights, lo, hi, barrier, dclf, cfg.beta, cfg.relax_weight,
                            "quadprog").solver != "none":
             qps.append((st.nu_ref, lo, hi, barrier, dclf))
@@ -306,8 +310,8 @@ def main() -> None:
 
     # 1. Stages, for the shield and for the paper agent's filter (with the DCLF row).
     report["stages"] = {}
-    configs = {"threat shield (ShieldConfig())": ShieldConfig(mode="threat"),
-               "paper agent (threat + DCLF)": ShieldConfig(mode="threat", use_dclf=True)}
+    configs = {"threat shield": ShieldConfig(mode="threat", passive=False),
+               "paper agent (threat + DCLF)": ShieldConfig(mode="threat", passive=False, use_dclf=True)}
     for label, cfg in configs.items():
         methods, items, filters = stage_methods(cfg, steps)
         cpu: dict[str, list[float]] = {}
@@ -341,7 +345,7 @@ def main() -> None:
     dist_rows = {name: summary(t) for name, t in times.items()}
     kernel_us = dist_rows["segment kernel"]["median_us"]
     scipy_us = dist_rows["scipy L-BFGS-B pair by pair"]["median_us"]
-    shield_rows = report["stages"]["threat shield (ShieldConfig())"]["stages"]
+    shield_rows = report["stages"]["threat shield"]["stages"]
     step_us = shield_rows["compiled: step (total)"]["median_us"]
     numpy_step_us = shield_rows["numpy: step (total)"]["median_us"]
     # The paper-style step: program (16) pair by pair with scipy, and the rest of the numpy reference step.

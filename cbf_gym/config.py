@@ -14,12 +14,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from cbf_gym.modes import SHIELD_MODES  # the names of the one table of modes (re-exported)
+from cbf_gym.modes import DEFAULT_MODE, SHIELD_MODES  # the one table of modes (names re-exported)
 
 __all__ = [
     "RobotConfig",
     "ShieldConfig",
-    "PredictiveConfig",
+    "LookaheadConfig",
     "NominalConfig",
     "DWAConfig",
     "APFConfig",
@@ -96,90 +96,67 @@ class RobotConfig:
         return np.concatenate([np.full(4, self.wheel_speed_limit), self.arm_speed_limits])
 
 
-#: Formulations of the predictive shield and the plans its rows are linearised along (cbf_gym.shield.predictive).
-FORMULATIONS = ("horizon", "evasive", "search")
-GUESSES = ("evasive", "reference", "plan", "plan_evasive")
-
-
 @dataclass(frozen=True)
-class PredictiveConfig:
-    """The predictive shield's horizon (``cbf_gym.shield.predictive``, issue 14; ``ShieldConfig.predictive``).
+class LookaheadConfig:
+    """The look-ahead of mode ``lookahead`` (:mod:`cbf_gym.lookahead`; ``ShieldConfig.lookahead``): the humans'
+    predictor and the search over the platform's ways.
 
-    D_min, gamma, the limits and dt come from the world, ShieldConfig and RobotConfig, never from here.
+    D_min, the limits and dt come from the world, ShieldConfig and RobotConfig, never from here. The values
+    were chosen on TRAIN_SEEDS and validation seeds (``docs/design.md``; the record in ``docs/logs/``).
     """
 
-    formulation: str = "search"  # (c) the space-time search (cbf_gym.lookahead.search); (a) "horizon" QP; (b) "evasive"
-    guess: str = "plan_evasive"  # plan the rows are linearised along (cbf_gym.shield.predictive; docs/design.md)
-    blocks: tuple[int, ...] = (1, 2, 3, 6, 8)  # control steps per move block: 20 steps = 2 s at dt 0.1 (issue: >= 1.5 s)
-    min_horizon: float = 1.5  # s, shortest horizon accepted (issue 14)
-    dense_steps: int = 4  # rows at every step up to this one, then every `row_stride`-th (and the last)
-    row_stride: int = 2
-    later_weight: float = 0.2  # lambda: weight per step of a later block's reference tracking (block 0 weighs 1)
-    velocity_tau: float = 0.3  # s, human velocity filter (prediction.py); about 3 steps
+    steps: int = 20  # control steps looked ahead: 2 s at dt 0.1 (the humans predicted, the ways searched)
+    # -- the predictor (cbf_gym.lookahead.prediction)
+    velocity_tau: float = 0.3  # s, time constant of the humans' velocity filter; about 3 steps
     limb_swing: float = 0.1  # m, limbs' reach beyond the keypoints' spread now (measured, docs/design.md)
-    lateral_envelope: bool = False  # radius from the spread across the motion only (a moving human; train seeds: worse)
     envelope_growth: float = 0.1  # m/s, radius growth with look-ahead (turns, speed changes; assumed)
     max_turn_rate: float = 1.0  # rad/s, the prediction follows a turning velocity up to this rate (0: straight);
     # an orbit of radius 2 m at 1.8 m/s turns at 0.9 rad/s (cbf_gym.scenarios)
-    lost_track_timeout: float = 0.5  # s, a track lost longer ends in a protective stop (issue 14)
-    separation_scale: float = 0.5  # the horizon's rows keep this x D_min from the cylinders (train seeds: 0.5 beat 1)
-    reaction_time: float = 0.0  # s, T_r of the speed-and-separation distance D_min + T_r v_close (0: off)
-    row_distance: float = 1.5  # m, a (step, object, human) row is kept when its guess clearance is below this
-    horizon_relax_scale: float = 0.1  # later rows scaled by this: their slack costs scale^2 of an applied row's
-    evasive_margin: float = 0.15  # m, extra clearance of the evasive reference
-    search_lookahead: int = 6  # "search": the reference heads for the chosen way's cell this many steps ahead
-    search_separation: float = 0.5  # "search": wanted footprint-to-cylinder clearance, x D_min
-    skeleton_rows: bool = True  # also apply today's one-step per_body_margin rows to the applied step
-    arm_rows: bool = True  # horizon rows for arm links 1-3 (besides the platform)
-    hold_arm_when_relaxed: bool = False  # an infeasible horizon: re-solve with the arm held still (issue 14 trace)
-    plan_arm: bool = True  # later blocks plan the arm too; False: only the wheels (the arm holds still after step 1)
-    route_memory: bool = True  # "search": walkers who repeat their routes predicted from their own past (prediction.py;
-    # train:90 0.756 / 0.128 -> 0.783 / 0.078, validation 5000-5049 0.84 / 0.09 -> 0.86 / 0.05, docs/design.md)
+    heading_speed: float = 0.2  # m/s, below this a human's heading (and so its turn rate) is not measured
+    lost_track_timeout: float = 0.5  # s, a track lost longer ends in a protective stop (the safe stop)
+    # -- the route memory: a walker who walked here before is predicted to do as it did then
+    # (train:90 0.756 / 0.128 -> 0.783 / 0.078, validation 5000-5049 0.84 / 0.09 -> 0.86 / 0.05, docs/design.md)
+    route_memory: bool = True
+    route_match: float = 0.3  # m, a past axis this close to the axis now matches,
+    route_away: float = 1.0  # m, if the axis went farther than this from here in between,
+    route_lag: float = 2.0  # s, at least this long ago (and at least the look-ahead),
+    route_cos: float = 0.9  # heading then along (cos above this) or against (below minus this) the heading now,
+    route_speed: float = 0.3  # m/s, for a human walking faster than this
+    # -- the search (cbf_gym.lookahead.search)
+    search_separation: float = 0.5  # wanted footprint-to-cylinder clearance, x D_min
+    search_lookahead: int = 6  # the reference heads for the chosen way's cell this many steps ahead
+    search_tolerance: float = 0.02  # m, ends this close to the best worst clearance count as equally safe
 
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, what: str) -> None:
             if not ok:
-                raise ValueError(f"PredictiveConfig.{name}={getattr(self, name)!r}: {what}")
+                raise ValueError(f"LookaheadConfig.{name}={getattr(self, name)!r}: {what}")
 
-        need(self.formulation in FORMULATIONS, "formulation", f"known: {', '.join(FORMULATIONS)}")
-        need(self.guess in GUESSES, "guess", f"known: {', '.join(GUESSES)}")
-        blocks = tuple(self.blocks)
-        need(len(blocks) >= 1 and all(isinstance(b, (int, np.integer)) and b >= 1 for b in blocks)
-             and blocks[0] == 1, "blocks", "positive integers, the first 1 (the applied step)")
-        object.__setattr__(self, "blocks", tuple(int(b) for b in blocks))
-        need(math.isfinite(self.min_horizon) and self.min_horizon > 0, "min_horizon", "must be > 0 (s)")
-        need(isinstance(self.dense_steps, int) and self.dense_steps >= 1, "dense_steps", "an integer >= 1")
-        need(isinstance(self.row_stride, int) and self.row_stride >= 1, "row_stride", "an integer >= 1")
-        need(isinstance(self.search_lookahead, int) and self.search_lookahead >= 1, "search_lookahead",
-             "an integer >= 1")
-        for name in ("later_weight", "velocity_tau", "limb_swing", "envelope_growth", "reaction_time",
-                     "evasive_margin", "max_turn_rate", "separation_scale", "search_separation"):
+        for name in ("steps", "search_lookahead"):
             value = getattr(self, name)
-            need(isinstance(value, (int, float)) and math.isfinite(value) and value >= 0, name, "a finite number >= 0")
-        for name in ("lost_track_timeout", "row_distance"):
+            need(isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= 1, name,
+                 "an integer >= 1")
+        for name in ("velocity_tau", "limb_swing", "envelope_growth", "max_turn_rate", "heading_speed",
+                     "route_match", "route_away", "route_lag", "route_speed", "search_separation",
+                     "search_tolerance"):
             value = getattr(self, name)
-            need(isinstance(value, (int, float)) and math.isfinite(value) and value > 0, name, "a finite number > 0")
-        need(0 < self.horizon_relax_scale <= 1, "horizon_relax_scale", "must lie in (0, 1]")
+            need(isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+                 and value >= 0, name, "a finite number >= 0")
+        need(isinstance(self.lost_track_timeout, (int, float)) and math.isfinite(self.lost_track_timeout)
+             and self.lost_track_timeout > 0, "lost_track_timeout", "a finite number > 0 (s)")
+        need(isinstance(self.route_cos, (int, float)) and 0 <= self.route_cos <= 1, "route_cos", "must lie in [0, 1]")
         need(isinstance(self.route_memory, (bool, np.bool_)), "route_memory", "must be True or False")
-
-    @property
-    def steps(self) -> int:
-        """Horizon length N in control steps."""
-        return int(sum(self.blocks))
-
-    def checkpoints(self) -> np.ndarray:
-        """Steps j (1..N) that get rows: every step up to ``dense_steps``, then every ``row_stride``-th and N."""
-        n = self.steps
-        steps = set(range(1, min(self.dense_steps, n) + 1)) | set(range(self.dense_steps, n + 1, self.row_stride))
-        steps.add(n)
-        return np.array(sorted(steps))
 
 
 @dataclass(frozen=True)
 class ShieldConfig:
-    """DCBF/DCLF QP (paper eqs. 11-13, 32-40; spec section 3)."""
+    """The shield: DCBF/DCLF QP (paper eqs. 11-13, 32-40; spec section 3). ``ShieldConfig()`` is the product's
+    default shield (``docs/design.md``, "The default shield"); the paper's controller names its settings
+    (``mode="threat", passive=False``, agent ``paper``)."""
 
-    mode: str = "threat"  # paper's "DCBF (D&V)"
+    # the look-ahead search, then per_body_margin's rows with passive rows (cbf_gym.modes.DEFAULT_MODE; the
+    # paper's "DCBF (D&V)" is mode "threat"; evidence: docs/design.md, "The default shield")
+    mode: str = DEFAULT_MODE
     # m, D_min; None (default): the world's WorldConfig.d_min, its one source. A value that differs from the
     # world's is refused when the shield meets the world (cbf_gym.shield.Shield).
     d_min: float | None = None
@@ -189,14 +166,14 @@ class ShieldConfig:
     dclf_radius: float = 1.0  # m, DCLF active when d_g below this (spec: "near the target")
     use_dclf: bool = False  # a shield over a learned policy has no target model by default
     detection_distance: float = 2.0  # m, modes "all" and "per_body*" keep pairs/bodies closer than this (spec)
-    threat_gamma_gain: float = 2.0  # "per_body_gamma": row decay gamma / (1 + gain k) (issue #8, docs/safety.md)
-    threat_margin_gain: float = 0.5  # "per_body_margin": row margin min(gain k d, cap) (issue #8, docs/safety.md)
-    threat_margin_cap: float = 0.15  # m, largest threat margin of "per_body_margin" (issue #8)
+    threat_gamma_gain: float = 2.0  # "per_body_gamma": row decay gamma / (1 + gain k) (docs/safety.md)
+    threat_margin_gain: float = 0.5  # "per_body_margin", "lookahead": row margin min(gain k d, cap) (docs/safety.md)
+    threat_margin_cap: float = 0.15  # m, largest threat margin of "per_body_margin" and "lookahead"
     include_other_robots: bool = True  # other robots' segments are moving obstacles (spec)
-    # Passive safety (issue 14): every robot point closer than D_min to a human gets a row that is never
-    # relaxed, n^T J_P nu >= 0: the robot may stop or retreat, never move towards that human, even when the QP
-    # must be relaxed. A contact a faster human then forces is not robot-caused (docs/safety.md).
-    passive: bool = False
+    # Passive safety: every robot point closer than D_min to a human gets a row that is never relaxed,
+    # n^T J_P nu >= 0: the robot may stop or retreat, never move towards that human, even when the QP must be
+    # relaxed. A contact a faster human then forces is not robot-caused (docs/safety.md).
+    passive: bool = True
     lost_track_speed: float = 2.0  # m/s, a lost human track's margin grows at this speed, straight at the robot
     # (ISO 13855's 1.6 m/s walking speed rounded up, above the 1.8 m/s of the fastest random human; docs/safety.md)
     lost_track_reach: float = 1.0  # m, a never-seen keypoint lies this close to its human's seen ones (docs/safety.md)
@@ -204,7 +181,7 @@ class ShieldConfig:
     relax_weight: float = 1e6  # weight of the per-row slack of the relaxed QP (spec)
     solver: str = "daqp-direct"  # QP backend; spec: "piqp" (docs/design.md, "Changes to the spec's defaults")
     active_tol: float = 1e-6  # a row is active when its residual is below this
-    predictive: PredictiveConfig = field(default_factory=lambda: PredictiveConfig())  # mode "predictive"'s horizon
+    lookahead: LookaheadConfig = field(default_factory=lambda: LookaheadConfig())  # mode "lookahead"'s predictor, search
 
     def __post_init__(self) -> None:
         _require(self.mode in SHIELD_MODES, "mode", self.mode, f"known modes: {', '.join(SHIELD_MODES)}")
@@ -219,8 +196,8 @@ class ShieldConfig:
             value = getattr(self, name)
             _require(math.isfinite(value) and value >= 0, name, value, "must be a finite number >= 0")
         _require(self.relax_weight > 0, "relax_weight", self.relax_weight, "must be > 0")
-        _require(isinstance(self.predictive, PredictiveConfig), "predictive", self.predictive,
-                 "must be a PredictiveConfig")
+        _require(isinstance(self.lookahead, LookaheadConfig), "lookahead", self.lookahead,
+                 "must be a LookaheadConfig")
         for name in ("lost_track_speed", "lost_track_reach"):
             value = getattr(self, name)
             _require(math.isfinite(value) and value >= 0, name, value, "must be a finite number >= 0")
@@ -321,7 +298,27 @@ class WorldConfig:
     # the humans' feet (a toe keypoint and an ankle-to-toe segment each) in what the controllers see, beyond
     # the spec's 13 segments; off: the spec's skeleton (measured both ways: docs/design.md, "The humans' feet")
     human_feet: bool = False
+    # Reactive humans (issue 30; envs/crowd.py). Read only when human_motion is "reactive": the defaults keep
+    # today's scripted humans, who ignore the robots (spec section 2).
+    human_motion: str = "scripted"  # "scripted": the scenario's preset paths; "reactive": navground pedestrians
+    human_model: str = "hl"  # navground behaviour: HL (Guzzi et al. 2013), "orca", "hrvo", "social_force"
+    # share of reactive humans who see the robots (0: CrowdNav's invisible robot, as the scripted humans; 1: all),
+    # who they are drawn from the seed; every human_behaviour but "regular" sees them whatever this is
+    robot_visibility: float = 0.0
+    # people's behaviours towards the robots, after HuNavSim (envs/crowd.py): one name for every human, or a mix in
+    # the scenario's order, e.g. "threatening:1,regular" (the first human threatening, the others regular)
+    human_behaviour: str = "regular"
+    human_speed: float | None = None  # m/s, every reactive human's desired speed; None: drawn as below
+    human_speed_mean: float = 1.34  # m/s, desired speeds ~ N(mean, std) clipped to the range (pedsim, Arena-Rosnav)
+    human_speed_std: float = 0.26  # m/s
+    human_speed_range: tuple[float, float] = (0.5, 2.0)  # m/s
+    human_radius: float = 0.3  # m, a reactive human's disc (CrowdNav's human radius)
     reward: RewardConfig = field(default_factory=RewardConfig)
+
+    # The names of human_motion, human_model and human_behaviour (class constants, not fields).
+    HUMAN_MOTIONS = ("scripted", "reactive")
+    HUMAN_MODELS = ("hl", "orca", "hrvo", "social_force")
+    HUMAN_BEHAVIOURS = ("regular", "impassive", "surprised", "scared", "curious", "threatening")
 
     def __post_init__(self) -> None:
         _require(math.isfinite(self.dt) and self.dt > 0, "dt", self.dt, "must be > 0")
@@ -331,3 +328,68 @@ class WorldConfig:
         _require(isinstance(self.human_feet, bool), "human_feet", self.human_feet, "must be True or False")
         _require(math.isfinite(self.human_speed_scale) and self.human_speed_scale > 0, "human_speed_scale",
                  self.human_speed_scale, "must be a positive finite number")
+        _require(self.human_motion in self.HUMAN_MOTIONS, "human_motion", self.human_motion,
+                 f"known motions: {', '.join(self.HUMAN_MOTIONS)}")
+        _require(self.human_model in self.HUMAN_MODELS, "human_model", self.human_model,
+                 f"known models: {', '.join(self.HUMAN_MODELS)}")
+        _require(isinstance(self.robot_visibility, (int, float)) and not isinstance(self.robot_visibility, bool)
+                 and 0.0 <= self.robot_visibility <= 1.0,
+                 "robot_visibility", self.robot_visibility, "a share in [0, 1]")
+        self._behaviour_mix(self.human_behaviour)
+        _require(self.human_speed is None or (isinstance(self.human_speed, (int, float))
+                                              and math.isfinite(self.human_speed) and self.human_speed > 0),
+                 "human_speed", self.human_speed, "must be None (drawn) or a positive finite number (m/s)")
+        _require(isinstance(self.human_speed_mean, (int, float)) and math.isfinite(self.human_speed_mean)
+                 and self.human_speed_mean > 0, "human_speed_mean", self.human_speed_mean,
+                 "must be a positive finite number (m/s)")
+        _require(isinstance(self.human_speed_std, (int, float)) and math.isfinite(self.human_speed_std)
+                 and self.human_speed_std >= 0, "human_speed_std", self.human_speed_std,
+                 "must be a finite number >= 0 (m/s)")
+        try:
+            low, high = (float(v) for v in self.human_speed_range)
+        except (TypeError, ValueError):
+            low = high = math.nan
+        _require(math.isfinite(low) and math.isfinite(high) and 0 < low <= high, "human_speed_range",
+                 self.human_speed_range, "needs two finite speeds 0 < low <= high (m/s)")
+        object.__setattr__(self, "human_speed_range", (low, high))
+        _require(isinstance(self.human_radius, (int, float)) and math.isfinite(self.human_radius)
+                 and self.human_radius > 0, "human_radius", self.human_radius, "must be a positive finite number (m)")
+
+    @classmethod
+    def _behaviour_mix(cls, text: str) -> tuple[tuple[str, int | None], ...]:
+        """``human_behaviour`` as ((name, count or None), ...); a ValueError naming the field otherwise.
+
+        Items are comma-separated, ``name:count`` (the next ``count`` humans) or a bare ``name`` (every human
+        left), at most one bare name and only last.
+        """
+        def fail(what: str) -> None:
+            raise ValueError(f"human_behaviour={text!r}: {what}; known behaviours: {', '.join(cls.HUMAN_BEHAVIOURS)}")
+
+        if not isinstance(text, str) or not text.strip():
+            fail("needs a behaviour or a mix such as 'threatening:1,regular'")
+        items: list[tuple[str, int | None]] = []
+        parts = [part.strip() for part in text.split(",")]
+        for i, part in enumerate(parts):
+            name, colon, count = (s.strip() for s in part.partition(":"))
+            if name not in cls.HUMAN_BEHAVIOURS:
+                fail(f"unknown behaviour {name!r}")
+            if not colon:
+                if i != len(parts) - 1:
+                    fail(f"the bare {name!r} (every human left) must come last")
+                items.append((name, None))
+                continue
+            if not (count.isdigit() and int(count) > 0):
+                fail(f"{part!r}: the count must be a positive integer")
+            items.append((name, int(count)))
+        return tuple(items)
+
+    def human_behaviours(self, n_humans: int) -> tuple[str, ...]:
+        """Each of ``n_humans``' behaviour, in the scenario's order: :attr:`human_behaviour` expanded.
+
+        A ``name:count`` item takes the next ``count`` humans (cut at ``n_humans``: scenarios differ in size),
+        a bare name every human left; humans past the mix are ``regular``.
+        """
+        out: list[str] = []
+        for name, count in self._behaviour_mix(self.human_behaviour):
+            out += [name] * (n_humans - len(out) if count is None else min(count, n_humans - len(out)))
+        return tuple(out + ["regular"] * (n_humans - len(out)))

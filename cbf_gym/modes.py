@@ -56,9 +56,9 @@ class ShieldMode:
     margin: str = "none"
     human_velocity: bool = True
     summary: str = ""
-    #: The rows above hold the applied step, and a horizon of predicted steps is solved with them
-    #: (:class:`cbf_gym.shield.predictive.PredictiveFilter`, ``ShieldConfig.predictive``).
-    horizon: bool = False
+    #: A look-ahead search over the humans predicted ahead sets the platform's reference before the rows above
+    #: project it (:func:`cbf_gym.lookahead.search.search_reference`, ``ShieldConfig.lookahead``).
+    lookahead: bool = False
 
     def __post_init__(self) -> None:
         for field, table in (("pairs", PAIR_CODES), ("barrier", BARRIER_CODES), ("margin", MARGIN_CODES)):
@@ -100,21 +100,21 @@ MODES: dict[str, ShieldMode] = {m.name: m for m in (
                summary="per_body, each row's decay slowed by its threat index"),
     ShieldMode("per_body_margin", "per_body", margin="threat_margin",
                summary="per_body, each row's safe distance widened by its threat index"),
-    ShieldMode("predictive", "per_body", margin="threat_margin", horizon=True,
-               summary="per_body_margin's rows on the applied step, its reference steered along the safest way "
-                       "over a >= 1.5 s horizon with the humans predicted forward (issue 14)"),
+    ShieldMode("lookahead", "per_body", margin="threat_margin", lookahead=True,
+               summary="the product's default: a search over the humans predicted 2 s ahead steers the reference "
+                       "along the clearest way, then per_body_margin's rows project it"),
 )}
 
 #: Names of the shield modes, in table order.
 SHIELD_MODES = tuple(MODES)
 
-#: The mode ``SafetyShield(env)``, ``ParallelSafetyShield`` and ``train.py`` use, and agent ``ours``: on the
-#: applied step, the paper's closest and most threatening pair per robot object *and per nearby body*, each row's
-#: safe distance widened by its threat index (``per_body_margin``'s rows); its reference steered by the
-#: space-time search over the humans' predicted 2 s (``PredictiveConfig.formulation = "search"``, issue 14).
-#: Not the paper's ``threat`` (kept for the ``paper`` agent): it leaves a converging second human without a row.
-#: Evidence: ``docs/design.md``, "Default shield mode: why it differs from the paper".
-DEFAULT_MODE = "predictive"
+#: The mode of the product's shield (``ShieldConfig()``: ``SafetyShield(env)``, ``ParallelSafetyShield``,
+#: ``train.py --shield default``, agent ``ours``): the space-time search over the humans' predicted 2 s steers
+#: the reference, then per robot object *and per nearby body* the paper's closest and most threatening pair
+#: get a row, each row's safe distance widened by its threat index (``per_body_margin``'s rows). Not the
+#: paper's ``threat`` (the ``paper`` agent's): it leaves a converging second human without a row. Evidence:
+#: ``docs/design.md``, "The default shield".
+DEFAULT_MODE = "lookahead"
 
 
 def shield_mode(name: str) -> ShieldMode:

@@ -5,7 +5,7 @@
 
 A section is one config dataclass of :mod:`cbf_gym.config` (:data:`SECTIONS`):
 ``world``, ``robot``, ``shield``, ``nominal``, ``dwa``, ``apf``; a config nested in
-one is reached through it (``shield.predictive.route_memory=false``). A value is
+one is reached through it (``shield.lookahead.route_memory=false``). A value is
 parsed by its field's type (``float``, ``int``, ``bool``, ``str``, a
 comma-separated ``tuple``, ``none`` for an optional field) and then checked by
 the dataclass's own ``__post_init__``. An unknown section or field is a
@@ -66,7 +66,7 @@ PRESETS: dict[str, tuple[str, ...]] = {
 
 
 def _fields(section: str) -> dict[str, Any]:
-    """``{FIELD: type}`` of a section; a field that is itself a config dataclass (``shield.predictive``) gives
+    """``{FIELD: type}`` of a section; a field that is itself a config dataclass (``shield.lookahead``) gives
     its own fields as ``FIELD.SUBFIELD``."""
     cls = SECTIONS[section]
     hints = typing.get_type_hints(cls)

@@ -16,7 +16,7 @@ rows, the passive rows and the nominal controller are the default's. Variants
   look-ahead (the prediction without the route memory), for the same seeds in
   the same run;
 - ``memory``: the model with the route memory
-  (``PredictiveConfig.route_memory``, :meth:`HumanPredictor.route_future`):
+  (``LookaheadConfig.route_memory``, :mod:`cbf_gym.lookahead.route_memory`):
   a walker who walked here before is predicted to do as it did then, from
   what the tracker saw this episode only;
 - ``velocity``: each human's axis goes straight on at its path's true
@@ -34,7 +34,8 @@ that imitated the oracle perfectly, run the way every policy is evaluated, does
 exactly that.
 
 The oracles (``velocity``, ``path``...) replace the model's prediction (without
-the route memory). The gap between ``model`` and ``path`` bounds what any
+the route memory): each robot's shield is handed an :class:`OraclePredictor` (the product's predictor,
+subclassed here; nothing of the product is patched). The gap between ``model`` and ``path`` bounds what any
 better prediction of the walkers' paths could buy this shield; what ``path``
 still leaves is the search's and the one-step rows' own. Results in
 ``experiments/results/oracle_prediction_<seeds>.json``; ``docs/safety.md``
@@ -51,8 +52,10 @@ from pathlib import Path
 import numpy as np
 
 from agents.base import Agent
-from cbf_gym.rollout.executors import PoolExecutor
+from cbf_gym.config import LookaheadConfig
+from cbf_gym.lookahead.prediction import HumanPredictor
 from cbf_gym.rollout import parse_seeds, quiet_worker
+from cbf_gym.rollout.executors import PoolExecutor
 from cbf_gym.shield import Shield
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -60,13 +63,26 @@ RESULTS = ROOT / "experiments" / "results"
 VARIANTS = ("model", "memory", "velocity", "velocity_tight", "path", "path_tight")
 THROUGH = "@default"  # suffix: the variant's action through the default shield
 
-_ORACLE: dict = {}  # this worker's episode: the humans' paths, the variant, the search's steps; "off" while
-# the default shield of a ``@default`` variant predicts for itself
+class OraclePredictor(HumanPredictor):
+    """The shield's predictor, its every prediction's ``future`` replaced by the humans' true one (``variant``).
+
+    Handed to the shield of agent ``ours`` (``make_agent("ours", predictor=...)``): the product is not patched.
+    ``model`` and ``memory`` keep the predictor's own future.
+    """
+
+    def __init__(self, dt: float, config: LookaheadConfig, lost_track_speed: float, paths: list, variant: str) -> None:
+        super().__init__(dt, config, lost_track_speed)
+        self.paths, self.variant = paths, variant
+
+    def update(self, time, keypoints, velocity, age=None):
+        prediction = super().update(time, keypoints, velocity, age)
+        if self.variant in ("model", "memory") or prediction.size == 0:
+            return prediction
+        return _future(prediction, float(time), self.paths, self.variant, self.config.steps, self.dt)
 
 
-def _future(prediction, time: float):
-    """``prediction`` with ``future`` set from the humans' true paths (the variant in :data:`_ORACLE`)."""
-    paths, variant, steps, dt = _ORACLE["paths"], _ORACLE["variant"], _ORACLE["steps"], _ORACLE["dt"]
+def _future(prediction, time: float, paths: list, variant: str, steps: int, dt: float):
+    """``prediction`` with ``future`` set from the humans' true paths (``variant``)."""
     if prediction.size != len(paths):
         raise RuntimeError(f"the prediction has {prediction.size} humans, the scenario {len(paths)}")
     times = time + dt * np.arange(1, steps + 1)
@@ -85,30 +101,13 @@ def _future(prediction, time: float):
     return dataclasses.replace(prediction, future=(axes, radii))
 
 
-def _install() -> None:
-    """Wrap :meth:`HumanPredictor.update` in this worker so every prediction carries the oracle's future."""
-    from cbf_gym.lookahead.prediction import HumanPredictor
-
-    if getattr(HumanPredictor.update, "_oracle", False):
-        return
-    update = HumanPredictor.update
-
-    def oracle_update(self, time, keypoints, velocity, age=None):
-        prediction = update(self, time, keypoints, velocity, age)
-        if _ORACLE.get("variant", "model") in ("model", "memory") or _ORACLE.get("off") or prediction.size == 0:
-            return prediction
-        return _future(prediction, float(time))
-
-    oracle_update._oracle = True
-    HumanPredictor.update = oracle_update
-
-
 class ThroughDefault(Agent):
-    """``agent``'s action projected through the default shield, which predicts with its own model."""
+    """``agent``'s action projected through the default shield, which predicts with its own model (or with
+    ``predictor``, a test's recording one)."""
 
-    def __init__(self, agent: Agent, robot_index: int) -> None:
+    def __init__(self, agent: Agent, robot_index: int, predictor=None) -> None:
         super().__init__(robot_index)
-        self.agent, self.shield = agent, Shield()
+        self.agent, self.shield = agent, Shield(predictor=predictor)
 
     def reset(self, seed: int | None = None) -> None:
         self.agent.reset(seed=seed)
@@ -116,12 +115,7 @@ class ThroughDefault(Agent):
 
     def act(self, observation, info: dict):
         action = self.agent.act(observation, info)
-        _ORACLE["off"] = True
-        try:
-            step = self.shield.step(info["world"], info.get("robot_index", self.robot_index), action,
-                                    who="oracle@default")
-        finally:
-            _ORACLE["off"] = False
+        step = self.shield.step(info["world"], info.get("robot_index", self.robot_index), action, who="oracle@default")
         self.last = step.result
         return step.action
 
@@ -129,24 +123,23 @@ class ThroughDefault(Agent):
 def run(job: tuple[int, str]) -> list[dict]:
     """One episode of ``ours`` on random scenario ``seed`` with the search's prediction of ``variant``."""
     from agents import make_agent
-    from cbf_gym.config import PredictiveConfig, WorldConfig
+    from cbf_gym.config import WorldConfig
     from cbf_gym.overrides import parse_overrides
     from cbf_gym.rollout import run_episode
     from cbf_gym.scenarios import HumanPath, get_scenario
 
     seed, name = job
     variant = name.removesuffix(THROUGH)
-    _install()
     world = WorldConfig()
     scenario = get_scenario("random", seed=seed, n_robots=2, d_min=world.d_min)
-    _ORACLE.clear()
-    _ORACLE.update(paths=[HumanPath(spec) for spec in scenario.humans], variant=variant,
-                   steps=PredictiveConfig().steps, dt=world.dt)
+    paths = [HumanPath(spec) for spec in scenario.humans]
     memory = "true" if variant == "memory" else "false"  # the oracles replace the model's prediction
-    overrides = parse_overrides([f"shield.predictive.route_memory={memory}"])
+    overrides = parse_overrides([f"shield.lookahead.route_memory={memory}"])
+    shield = overrides.apply("shield")
     agents = {}
     for i, robot in enumerate(("robot_0", "robot_1")):
-        agent = make_agent("ours", robot_index=i, overrides=overrides)
+        oracle = OraclePredictor(world.dt, shield.lookahead, shield.lost_track_speed, paths, variant)
+        agent = make_agent("ours", robot_index=i, overrides=overrides, predictor=oracle)
         agents[robot] = ThroughDefault(agent, i) if variant != name else agent
         agents[robot].reset(seed=seed * 100 + i)
     rows = run_episode("ours", "random", seed, agents=agents, overrides=overrides)["rows"]

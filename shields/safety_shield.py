@@ -8,8 +8,9 @@ unchanged, so any agent or SB3 policy runs through it as it is. ``dt``,
 ``D_min`` and the limits are the wrapped env's.
 
 ``info["shield"]`` (per agent in the parallel case) is the step's report (the
-keys are listed in :mod:`cbf_gym.shield`); ``info["safe_action"]`` the
-action applied. A policy action with NaN or inf is never forwarded: the safe
+keys are listed in :mod:`cbf_gym.shield.step`; no wall-clock times unless
+``report_timing=True``, so that the same seed gives the same ``info``);
+``info["safe_action"]`` the action applied. A policy action with NaN or inf is never forwarded: the safe
 stop becomes the QP's reference and the report flags it. A wrong shape raises
 ``ValueError``.
 The env's rendered frames show each step when it draws overlays
@@ -31,16 +32,17 @@ __all__ = ["SafetyShield", "ParallelSafetyShield", "DEFAULT_MODE", "shield_confi
 class SafetyShield(gym.Wrapper):
     """Project the learner's action of ``MobileCBF-v0`` through the DCBF QP.
 
-    ``mode`` is one of :data:`cbf_gym.modes.SHIELD_MODES` (default
-    :data:`DEFAULT_MODE`); other keywords override :class:`~cbf_gym.config.ShieldConfig`.
+    ``mode`` is a shield of :data:`cbf_gym.shield.SHIELD_NAMES` but ``none`` (default: the product's,
+    ``ShieldConfig()``); other keywords override :class:`~cbf_gym.config.ShieldConfig`'s fields;
+    ``report_timing`` adds the step's wall time to the report (``solve_time``).
     """
 
-    def __init__(self, env: gym.Env, mode: str | None = None, **config: Any) -> None:
+    def __init__(self, env: gym.Env, mode: str | None = None, *, report_timing: bool = False, **config: Any) -> None:
         super().__init__(env)
         self.config = shield_config(mode, **config)
         self.mode = self.config.mode
         base = env.unwrapped.parallel
-        self.shield = Shield(self.config, base.robot_config, base.world_config)
+        self.shield = Shield(self.config, base.robot_config, base.world_config, report_timing=report_timing)
         self.filter = self.shield.filter
         self._info: dict | None = None
 
@@ -62,14 +64,15 @@ class SafetyShield(gym.Wrapper):
 
 
 class ParallelSafetyShield(BaseParallelWrapper):
-    """Project every live agent's action of the PettingZoo env through its robot's DCBF QP."""
+    """Project every live agent's action of the PettingZoo env through its robot's DCBF QP (arguments as
+    :class:`SafetyShield`'s)."""
 
-    def __init__(self, env, mode: str | None = None, **config: Any) -> None:
+    def __init__(self, env, mode: str | None = None, *, report_timing: bool = False, **config: Any) -> None:
         super().__init__(env)
         self.config = shield_config(mode, **config)
         self.mode = self.config.mode
         base = env.unwrapped
-        self.shield = Shield(self.config, base.robot_config, base.world_config)
+        self.shield = Shield(self.config, base.robot_config, base.world_config, report_timing=report_timing)
         self.filter = self.shield.filter
         self._infos: dict[str, dict] = {}
 

@@ -33,7 +33,10 @@ from cbf_gym.config import SHIELD_MODES, RobotConfig, ShieldConfig, WorldConfig
 from cbf_gym.core.kinematics import MobileManipulator
 from cbf_gym.modes import MODES
 from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
-from cbf_gym.shield.filter import PairGeometry, SafetyFilter, pair_geometry, with_margin
+from cbf_gym.core.pairs import PairGeometry, pair_geometry, with_margin
+from cbf_gym.lookahead.prediction import HumanPrediction
+from cbf_gym.shield.filter import SafetyFilter
+from cbf_gym.shield.rows import StepRows, dcbf_rows
 from cbf_gym.shield.selection import select_rows
 
 ROBOT = RobotConfig()
@@ -247,6 +250,18 @@ def test_pair_geometry_against_exact_distances_and_the_spec_threat_index():
 # -- selection and rows -------------------------------------------------------------------------------
 
 
+def _prediction(cfg: ShieldConfig) -> HumanPrediction | None:
+    """What a filter of ``cfg`` is handed: no humans predicted in a look-ahead mode (the scenes' segments are not
+    humans), nothing in the others."""
+    return HumanPrediction.empty() if MODES[cfg.mode].lookahead else None
+
+
+def _rows(filt: SafetyFilter, state, obstacles, pairs, rows, nu_ref):
+    """The mode's DCBF rows of ``filt`` (compiled or the reference) for the given pairs."""
+    return dcbf_rows(StepRows(state, obstacles, pairs, rows, nu_ref, None, filt.config, filt.mode, filt.d_min, filt.dt,
+                              filt.compiled))
+
+
 def _tied_pairs(rng: np.random.Generator, m: int):
     """Pair arrays with many exact ties: quantised distances, k mostly 0 or a few levels."""
     distance = rng.integers(0, 12, (4, m)) * 0.25
@@ -279,7 +294,7 @@ def test_dcbf_rows_match_the_reference(mode):
     for state, obstacles, nu_ref in _scenes(60, seed=4, margins=True):
         pairs = with_margin(pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX), obstacles, D_MIN, DT, K_MAX)
         rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
-        want, got = reference._barrier(pairs, rows, state, obstacles), compiled._barrier(pairs, rows, state, obstacles)
+        want, got = _rows(reference, state, obstacles, pairs, rows, nu_ref), _rows(compiled, state, obstacles, pairs, rows, nu_ref)
         if want is None:
             assert got is None and rows.size == 0
             continue
@@ -298,7 +313,7 @@ def test_static_human_rows_match_the_reference_to_rounding(mode):
     for state, obstacles, nu_ref in _scenes(60, seed=4, margins=True):
         pairs = with_margin(pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX), obstacles, D_MIN, DT, K_MAX)
         rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
-        want, got = reference._barrier(pairs, rows, state, obstacles), compiled._barrier(pairs, rows, state, obstacles)
+        want, got = _rows(reference, state, obstacles, pairs, rows, nu_ref), _rows(compiled, state, obstacles, pairs, rows, nu_ref)
         if want is None:
             assert got is None
             continue
@@ -334,8 +349,8 @@ def test_filter_matches_the_reference_in_every_mode(mode, margins):
         for state, obstacles, nu_ref in _scenes(30, seed=6 + margins, margins=margins, spread=(0.4, 1.5, 3.0, 5.0)):
             target = state.ee_pose.copy()
             target[:3, 3] += rng.normal(scale=0.4, size=3)  # within the DCLF radius, mostly
-            want = reference(state, obstacles, nu_ref, target)
-            got = compiled(state, obstacles, nu_ref, target)
+            want = reference(state, obstacles, nu_ref, target, _prediction(cfg))
+            got = compiled(state, obstacles, nu_ref, target, _prediction(cfg))
             _assert_results_equal(got, want)
             statuses.add(got.status)
             solved += got.qp.solver != "none"
@@ -375,7 +390,8 @@ def test_filter_agrees_with_the_reference_to_rounding_in_every_mode(mode):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         for state, obstacles, nu_ref in _generic_scenes(40, seed=11):
-            want, got = reference(state, obstacles, nu_ref), compiled(state, obstacles, nu_ref)
+            want = reference(state, obstacles, nu_ref, None, _prediction(cfg))
+            got = compiled(state, obstacles, nu_ref, None, _prediction(cfg))
             scenes += 1
             np.testing.assert_allclose(got.object_distance, want.object_distance, rtol=1e-12, atol=1e-12)
             if np.array_equal(got.rows, want.rows):
@@ -390,7 +406,8 @@ def test_filter_agrees_with_the_reference_to_rounding_in_every_mode(mode):
 def test_filter_without_obstacles():
     state = MODEL.forward(np.zeros(10))
     for compiled in (False, True):
-        res = SafetyFilter(ShieldConfig(), ROBOT, WorldConfig(dt=DT), compiled=compiled)(state, ObstacleSet.empty(), np.ones(11))
+        res = SafetyFilter(ShieldConfig(mode="threat"), ROBOT, WorldConfig(dt=DT), compiled=compiled)(state, ObstacleSet.empty(),
+                                                                                                   np.ones(11))
         assert res.rows.shape == (0, 2) and np.isinf(res.object_distance).all() and not res.k_bar.any()
         np.testing.assert_array_equal(res.action, np.ones(11))
 
@@ -424,7 +441,8 @@ def test_non_finite_obstacle_raises_the_same_error(bad, compiled):
     c[0, 1] = bad
     broken = ObstacleSet(c, obstacles.d, obstacles.vc, obstacles.vd, obstacles.body, obstacles.kind)
     with pytest.raises(ValueError, match="pair_geometry: an obstacle segment contains NaN or inf"):
-        SafetyFilter(ShieldConfig(), ROBOT, WorldConfig(dt=DT), compiled=compiled)(state, broken, nu_ref)
+        SafetyFilter(ShieldConfig(), ROBOT, WorldConfig(dt=DT), compiled=compiled)(state, broken, nu_ref, None,
+                                                                                   HumanPrediction.empty())
 
 
 @pytest.mark.parametrize("mode", SHIELD_MODES)
@@ -436,4 +454,6 @@ def test_non_finite_obstacle_velocity_raises_the_same_error(mode, compiled):
     v = np.array([[np.nan, 0.0, 0.0]])
     obstacles = ObstacleSet(p[None], p[None], v, v, np.zeros(1, dtype=int), np.zeros(1, dtype=int))
     with pytest.raises(ValueError, match="obstacle_velocity contains NaN or inf"):
-        SafetyFilter(ShieldConfig(mode=mode), ROBOT, WorldConfig(dt=DT), compiled=compiled)(state, obstacles, np.zeros(11))
+        cfg = ShieldConfig(mode=mode)
+        SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT), compiled=compiled)(state, obstacles, np.zeros(11), None,
+                                                                        _prediction(cfg))

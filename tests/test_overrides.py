@@ -72,7 +72,7 @@ def test_every_valid_key_is_a_field_of_its_section():
 
     keys = valid_keys()
     assert "world.d_min" in keys and "shield.gamma" in keys and "shield.d_min" not in keys
-    assert "shield.predictive.route_memory" in keys and "shield.predictive" not in keys  # a nested config's fields
+    assert "shield.lookahead.route_memory" in keys and "shield.lookahead" not in keys  # a nested config's fields
     for key in keys:
         section, name, *sub = key.split(".")
         fields = {f.name: f for f in dataclasses.fields(SECTIONS[section])}
@@ -82,15 +82,15 @@ def test_every_valid_key_is_a_field_of_its_section():
 
 
 def test_a_nested_config_is_set_through_its_parent_and_checked_by_its_own_dataclass():
-    o = parse_overrides(["shield.predictive.route_memory=false", "shield.predictive.search_lookahead=8",
+    o = parse_overrides(["shield.lookahead.route_memory=false", "shield.lookahead.search_lookahead=8",
                          "shield.gamma=0.4"])
     shield = o.apply("shield")
-    assert shield.gamma == 0.4 and not shield.predictive.route_memory and shield.predictive.search_lookahead == 8
-    assert shield.predictive.steps == type(shield.predictive)().steps  # the rest stays the default
+    assert shield.gamma == 0.4 and not shield.lookahead.route_memory and shield.lookahead.search_lookahead == 8
+    assert shield.lookahead.steps == type(shield.lookahead)().steps  # the rest stays the default
     with pytest.raises(ValueError, match="search_lookahead"):
-        parse_overrides(["shield.predictive.search_lookahead=0"])
-    with pytest.raises(ValueError, match="unknown field 'predictive.nope'"):
-        parse_overrides(["shield.predictive.nope=1"])
+        parse_overrides(["shield.lookahead.search_lookahead=0"])
+    with pytest.raises(ValueError, match="unknown field 'lookahead.nope'"):
+        parse_overrides(["shield.lookahead.nope=1"])
 
 
 def test_presets_load_and_are_recorded():

@@ -22,7 +22,7 @@ from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.shield.filter import SafetyFilter, pair_geometry, with_margin
 
 WORLD = WorldConfig()
-SHIELD = ShieldConfig()
+SHIELD = ShieldConfig(mode="proximity_static", passive=False)  # the paper's DCBF (D)
 STATE = MobileManipulator(RobotConfig()).forward(np.zeros(10))
 FLANGE = STATE.keypoints[-1]
 GAP = 0.8  # m, human to flange
@@ -37,9 +37,9 @@ def _human(speed: float, kind: int = BODY_HUMAN) -> ObstacleSet:
 def _link3_rows(agent: str, obstacles: ObstacleSet, compiled: bool) -> tuple[np.ndarray, np.ndarray]:
     mode = make_agent(agent).shield.config.mode
     filt = SafetyFilter(ShieldConfig(mode=mode), RobotConfig(), WORLD, compiled=compiled)
-    res = filt(STATE, obstacles, np.zeros(11))
-    barrier = filt._barrier(_pairs(filt, obstacles), res.rows, STATE, obstacles)
-    link3 = res.rows[:, 0] == 3
+    rows = filt.constraints(STATE, obstacles, np.zeros(11))
+    barrier = rows.barrier
+    link3 = rows.rows[:, 0] == 3
     return barrier.G[link3], barrier.h[link3]
 
 
@@ -89,13 +89,6 @@ def test_paper_d_keeps_a_lost_tracks_margin_growth(compiled):
     lost = ObstacleSet(base.c, base.d, base.vc, base.vd, base.body, base.kind, np.array([margin]), np.array([rate]))
     _, h = _link3_rows("paper_d", lost, compiled)
     np.testing.assert_allclose(h, SHIELD.gamma * (GAP - margin - WORLD.d_min) - WORLD.dt * rate, atol=1e-9)
-
-
-def test_static_rows_need_the_obstacles():
-    filt = SafetyFilter(ShieldConfig(mode="proximity_static"), RobotConfig(), WORLD, compiled=False)
-    res = filt(STATE, _human(1.0), np.zeros(11))
-    with pytest.raises(ValueError, match="static"):
-        filt._barrier(_pairs(filt, _human(1.0)), res.rows, STATE)
 
 
 def test_a_mode_entry_refuses_a_non_bool_human_velocity():

@@ -48,7 +48,7 @@ def _approach_speeds(state, obstacles, action):
 def test_a_relaxed_pincer_never_drives_into_a_human_with_passive_rows(mode):
     state, obstacles = _pincer()
     nu_ref = np.zeros(11)
-    plain = SafetyFilter(ShieldConfig(mode=mode), ROBOT, WORLD)(state, obstacles, nu_ref)
+    plain = SafetyFilter(ShieldConfig(mode=mode, passive=False), ROBOT, WORLD)(state, obstacles, nu_ref)
     passive = SafetyFilter(ShieldConfig(mode=mode, passive=True), ROBOT, WORLD)(state, obstacles, nu_ref)
     assert plain.status == passive.status == "relaxed"
     assert _approach_speeds(state, obstacles, plain.action).max() > 0.05  # backs into the slow human
@@ -63,6 +63,6 @@ def test_passive_rows_leave_a_feasible_step_alone():
     obstacles = ObstacleSet(c, c + [0.0, 0.0, 1.6], np.array([[-1.0, 0, 0]]), np.array([[-1.0, 0, 0]]),
                             np.array([0]), np.array([BODY_HUMAN]))
     nu_ref = np.linspace(-1, 1, 11) * ROBOT.action_limits
-    a = SafetyFilter(ShieldConfig(), ROBOT, WORLD)(state, obstacles, nu_ref)
-    b = SafetyFilter(ShieldConfig(passive=True), ROBOT, WORLD)(state, obstacles, nu_ref)
+    a = SafetyFilter(ShieldConfig(mode="threat", passive=False), ROBOT, WORLD)(state, obstacles, nu_ref)
+    b = SafetyFilter(ShieldConfig(mode="threat", passive=True), ROBOT, WORLD)(state, obstacles, nu_ref)
     np.testing.assert_array_equal(a.action, b.action)

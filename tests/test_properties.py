@@ -12,11 +12,13 @@ for *any* input, degenerate ones included, not numbers of chosen cases.
   ``k``) under scaling space (with D_min) and time, under rigid motions, under
   a common velocity (Galilean) and under swapping robot and human;
 - safety filter (:class:`cbf_gym.shield.filter.SafetyFilter`) on random robot
-  states and random obstacle sets (touching, zero-length, lost-track margins)
-  in every shield mode: the action is always within the bounds; status
-  ``"ok"`` means every linearised row and bound holds
-  (:func:`cbf_gym.core.qp.check_solution`); any other status says by how much
-  (``row_slack``) and the rows relaxed are exactly the violated ones.
+  states, random obstacle sets (touching, zero-length, lost-track margins) and
+  their humans predicted ahead, with the default shield's settings in every
+  mode (the default's look-ahead and passive rows included): the action is
+  always within the bounds; status ``"ok"`` means every linearised row and
+  bound holds (:func:`cbf_gym.core.qp.check_solution`); any other status says by
+  how much (``row_slack``), the rows relaxed are exactly the violated ones, and
+  the passive rows hold unless the solve failed (the safe stop).
 """
 
 from __future__ import annotations
@@ -35,7 +37,11 @@ from cbf_gym.core.kinematics import MobileManipulator
 from cbf_gym.core.limits import action_bounds
 from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.core.qp import check_solution
-from cbf_gym.shield.filter import SafetyFilter, pair_geometry, with_margin
+from cbf_gym.core.pairs import pair_geometry, with_margin
+from cbf_gym.lookahead.prediction import HumanPrediction
+from cbf_gym.modes import MODES
+from cbf_gym.shield.filter import SafetyFilter
+from cbf_gym.shield.rows import StepRows, dcbf_rows
 from cbf_gym.shield.selection import select_rows
 from cbf_gym.core.threat import TOUCH_DISTANCE, threat_index
 
@@ -286,6 +292,20 @@ def obstacle_sets(draw, state):
     return ObstacleSet(c, d, vc, vd, body, kind, margin, rate)
 
 
+def _prediction(obstacles: ObstacleSet, rng: np.random.Generator) -> HumanPrediction:
+    """The human bodies of ``obstacles`` as the look-ahead's cylinders: on each body's centre, at its mean
+    velocity (turning at a random rate), the radius its segments' spread."""
+    humans = [b for b in np.unique(obstacles.body) if (obstacles.kind[obstacles.body == b] == BODY_HUMAN).all()]
+    centre, velocity, radius = np.zeros((len(humans), 2)), np.zeros((len(humans), 2)), np.zeros(len(humans))
+    for j, b in enumerate(humans):
+        ends = np.concatenate([obstacles.c[obstacles.body == b], obstacles.d[obstacles.body == b]])
+        centre[j] = ends[:, :2].mean(axis=0)
+        velocity[j] = obstacles.vc[obstacles.body == b][:, :2].mean(axis=0)
+        radius[j] = np.linalg.norm(ends[:, :2] - centre[j], axis=1).max() + 0.1
+    return HumanPrediction(centre, velocity, radius, np.full(len(humans), 1.7), np.zeros(len(humans)), 0.1, 0.5,
+                           rng.uniform(-1.0, 1.0, len(humans)))
+
+
 @st.composite
 def filter_cases(draw):
     state = draw(robot_states())
@@ -293,43 +313,48 @@ def filter_cases(draw):
     scale = draw(st.sampled_from([0.1, 1.0, 1.5]))  # 1.5: the reference exceeds the limits
     nu_ref = np.asarray(draw(st.lists(st.floats(-1, 1), min_size=11, max_size=11))) * LIMITS * scale
     mode = draw(st.sampled_from(SHIELD_MODES))
-    return state, obstacles, nu_ref, mode
+    prediction = _prediction(obstacles, np.random.default_rng(draw(st.integers(0, 2**32 - 1))))
+    return state, obstacles, nu_ref, mode, prediction
 
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(filter_cases())
-def test_safety_filter_ok_means_every_row_holds(case):
-    state, obstacles, nu_ref, mode = case
+def test_the_shield_in_every_mode_ok_means_every_row_holds(case):
+    """The compiled filter with the default shield's settings in each mode (passive rows included; in the
+    default mode, the look-ahead's reference): within the bounds; ``ok`` means every row of the numpy
+    reference's rebuild holds; otherwise the slack says exactly which DCBF rows give and by how much, and the
+    passive rows hold all the same unless the solve failed."""
+    state, obstacles, nu_ref, mode, prediction = case
     cfg = ShieldConfig(mode=mode)
     filt = SafetyFilter(cfg, ROBOT)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        res = filt(state, obstacles, nu_ref)
+        res = filt(state, obstacles, np.clip(nu_ref, -LIMITS, LIMITS), None,
+                   prediction if MODES[mode].lookahead else None)
     lower, upper = action_bounds(state.q[3:], 0.1, ROBOT)
     # Always within the bounds, whatever the status.
     assert res.action.shape == (11,) and np.all(np.isfinite(res.action))
     assert np.all(res.action >= lower - 1e-12) and np.all(res.action <= upper + 1e-12)
     assert res.status in ("ok", "relaxed", "failed")
-    event(f"status {res.status}, {'with' if obstacles.has_margin else 'no'} margin")
-    # The rows the filter solved against, rebuilt from the same steps.
-    barrier = None
-    if obstacles.size:
-        pairs = pair_geometry(state, obstacles, nu_ref, WorldConfig().d_min, 0.1, cfg.k_max)
-        if obstacles.has_margin:
-            pairs = with_margin(pairs, obstacles, WorldConfig().d_min, 0.1, cfg.k_max)
-        rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
-        np.testing.assert_array_equal(rows, res.rows)
-        barrier = filt._barrier(pairs, rows, state, obstacles)
+    event(f"status {res.status}, {'with' if obstacles.has_margin else 'no'} margin, steered {res.steered}")
+    # The rows the filter solved against, rebuilt by the numpy reference for the reference it projected.
+    rebuilt = SafetyFilter(cfg, ROBOT, compiled=False).constraints(state, obstacles, res.reference)
+    np.testing.assert_array_equal(rebuilt.rows, res.rows)
+    barrier = rebuilt.barrier
     if barrier is not None:
         np.testing.assert_allclose(res.qp.residual, barrier.h - barrier.G @ res.action, atol=1e-9)
+    if res.status != "failed" and rebuilt.hard is not None:  # never relaxed
+        assert np.all(rebuilt.hard.G @ res.action <= rebuilt.hard.h + TOL)
     if res.status == "ok":
         assert check_solution(res.qp, barrier, TOL, lower, upper) == 0.0
         assert not res.qp.row_slack.any()
-    else:  # flagged, and the slack says exactly which rows give and by how much
+    elif res.status == "relaxed":  # flagged, and the slack says exactly which rows give and by how much
         assert barrier is not None and barrier.n_rows
         np.testing.assert_allclose(res.qp.row_slack, np.maximum(barrier.G @ res.action - barrier.h, 0.0),
                                    atol=1e-12)
         assert check_solution(res.qp, barrier, TOL + res.qp.row_slack.max(), lower, upper) == 0.0
+    else:  # failed: the safe stop
+        np.testing.assert_array_equal(res.action, np.clip(np.zeros(11), lower, upper))
     # The reported distances are the segment model's, never shrunk by a lost-track margin.
     if obstacles.size:
         a, b = state.segments()
@@ -351,7 +376,8 @@ def test_a_lost_track_margin_tightens_every_row_by_its_worst_case(state, distanc
     pairs = pair_geometry(state, base, np.zeros(11), WorldConfig().d_min, 0.1, cfg.k_max)
     worst = with_margin(pairs, lost, WorldConfig().d_min, 0.1, cfg.k_max)
     rows = select_rows(pairs.distance, pairs.k, base.body, cfg)
-    fresh, stale = filt._barrier(pairs, rows, state), filt._barrier(worst, rows, state)
+    fresh, stale = (dcbf_rows(StepRows(state, base, p, rows, np.zeros(11), None, cfg, filt.mode, filt.d_min, filt.dt,
+                                       filt.compiled)) for p in (pairs, worst))
     np.testing.assert_array_equal(fresh.G, stale.G)
     d = pairs.distance[rows[:, 0], rows[:, 1]]
     np.testing.assert_allclose(fresh.h - stale.h, cfg.gamma * np.minimum(margin, d) + 0.1 * 2.0, atol=1e-12)

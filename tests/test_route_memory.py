@@ -13,15 +13,14 @@ import numpy as np
 import pytest
 
 from cbf_gym.kernels.prediction import replay
-from cbf_gym.config import PredictiveConfig, RobotConfig, ShieldConfig, WorldConfig
+from cbf_gym.config import LookaheadConfig, RobotConfig, ShieldConfig, WorldConfig
 from cbf_gym.core.kinematics import MobileManipulator, mecanum_pinv
 from cbf_gym.lookahead.prediction import HumanPrediction, HumanPredictor
-from cbf_gym.shield.predictive import PredictiveFilter
 from cbf_gym.scenarios import HumanPath, HumanSpec
 from cbf_gym.lookahead.search import search_reference
 
 DT = WorldConfig().dt
-STEPS = PredictiveConfig().steps
+STEPS = LookaheadConfig().steps
 ROBOT = RobotConfig()
 # A rigid stick figure around its pelvis (16 keypoints, within 0.2 m horizontally).
 _OFFSETS = np.column_stack([0.2 * np.cos(np.arange(16)), 0.15 * np.sin(np.arange(16)), np.linspace(-0.9, 0.7, 16)])
@@ -37,8 +36,8 @@ def _observe(path: HumanPath, t: float) -> tuple[np.ndarray, np.ndarray]:
     return kp[None], np.array(vel)[None]
 
 
-def _walk(path: HumanPath, duration: float, route_steps: int = STEPS) -> list[tuple[float, HumanPrediction]]:
-    predictor = HumanPredictor(DT, max_turn_rate=1.0, route_steps=route_steps)
+def _walk(path: HumanPath, duration: float, memory: bool = True) -> list[tuple[float, HumanPrediction]]:
+    predictor = HumanPredictor(DT, LookaheadConfig(max_turn_rate=1.0, route_memory=memory))
     out = []
     for i in range(int(round(duration / DT)) + 1):
         t = i * DT
@@ -81,7 +80,7 @@ def test_a_shuttle_walker_is_predicted_through_its_turnaround_once_it_has_walked
         assert memory[i] < 0.1
     # after the first full period every prediction is within 10 cm of the truth (a retrace or a replay), but at
     # the instants of a turnaround, where the measured velocity is 0 and the model holds the human still
-    walking = np.array([np.hypot(*_observe(path, t)[1][0, 0, :2]) > HumanPredictor.route_speed for t in times])
+    walking = np.array([np.hypot(*_observe(path, t)[1][0, 0, :2]) > LookaheadConfig().route_speed for t in times])
     assert memory[(times > 6.67 + 2.0) & walking].max() < 0.1
     assert model[times > 6.67 + 2.0].max() > 1.0
 
@@ -100,7 +99,7 @@ def test_a_walker_round_a_square_is_predicted_round_its_corners_after_one_lap():
 
 def test_the_memory_starts_afresh_on_a_gap_a_new_crowd_or_a_reset():
     path = HumanPath(HumanSpec(waypoints=((0.0, 0.0), (4.0, 0.0)), speed=1.2, loop="pingpong"))
-    predictor = HumanPredictor(DT, max_turn_rate=1.0, route_steps=STEPS)
+    predictor = HumanPredictor(DT, LookaheadConfig(max_turn_rate=1.0))
     for i in range(120):
         prediction = predictor.update(i * DT, *_observe(path, i * DT))
     model = prediction.at(DT * np.arange(1, STEPS + 1))[0]
@@ -115,12 +114,10 @@ def test_the_memory_starts_afresh_on_a_gap_a_new_crowd_or_a_reset():
 
 def test_without_the_memory_a_prediction_carries_no_future_and_bad_settings_are_value_errors():
     path = HumanPath(HumanSpec(waypoints=((0.0, 0.0), (4.0, 0.0)), speed=1.2, loop="pingpong"))
-    assert _walk(path, 1.0, route_steps=0)[-1][1].future is None
-    for bad in (-1, 1.5, True):
-        with pytest.raises(ValueError, match="route_steps"):
-            HumanPredictor(DT, route_steps=bad)
-    with pytest.raises(ValueError, match="route_memory"):
-        PredictiveConfig(route_memory="yes")
+    assert _walk(path, 1.0, memory=False)[-1][1].future is None
+    for field, bad in (("route_lag", -1.0), ("route_match", np.inf), ("route_cos", 1.5), ("route_memory", "yes")):
+        with pytest.raises(ValueError, match=field):
+            LookaheadConfig(**{field: bad})
 
 
 def _replay_by_definition(past_c, past_v, n, centre, velocity, axes, lag, dt, match, away, cos_min, min_speed):
@@ -210,22 +207,28 @@ def test_the_search_follows_the_future_a_prediction_carries():
 
 
 def test_the_shield_predicts_with_the_memory_when_configured():
-    cfg = replace(ShieldConfig(mode="predictive"), predictive=PredictiveConfig(route_memory=True))
-    assert PredictiveFilter(cfg, ROBOT, WorldConfig()).predictor.route_steps == STEPS
-    off = replace(ShieldConfig(mode="predictive"), predictive=PredictiveConfig(route_memory=False))
-    assert PredictiveFilter(off, ROBOT, WorldConfig()).predictor.route_steps == 0
+    from cbf_gym.shield import Shield
+
+    on = Shield(world=WorldConfig(), robot=ROBOT)
+    assert on.predictor.memory is not None and on.predictor.memory.times.size == STEPS
+    off = Shield(replace(ShieldConfig(), lookahead=LookaheadConfig(route_memory=False)), ROBOT, WorldConfig())
+    assert off.predictor.memory is None
 
 
 def test_the_overlays_draw_the_future_the_search_saw():
-    filt = PredictiveFilter(ShieldConfig(mode="predictive"), ROBOT, WorldConfig())
+    from cbf_gym.shield import SafetyFilter
+
+    filt = SafetyFilter(ShieldConfig(), ROBOT, WorldConfig())
     state = MobileManipulator(ROBOT).forward(np.zeros(10))
     times = DT * np.arange(1, STEPS + 1)
     model = HumanPrediction(np.array([[3.0, 0.0]]), np.array([[1.0, 0.0]]), np.array([0.3]), np.array([1.7]),
                             np.zeros(1), 0.1, 0.5)
     axes = np.stack([3.0 - 1.5 * times, 0.2 * times], axis=1)[:, None]
-    plan = np.zeros((len(PredictiveConfig().blocks), 11))
-    humans, _ = filt._paths(state, replace(model, future=(axes, 0.3 + 0.1 * times[:, None])), plan)
-    np.testing.assert_allclose(humans[0, 1:, :2], axes[:, 0])
-    np.testing.assert_allclose(humans[0, 0, :2], model.centre[0])
-    humans, _ = filt._paths(state, model, plan)  # no future: the model's line
-    np.testing.assert_allclose(humans[0, 1:, :2], model.at(times)[0][:, 0])
+    from cbf_gym.core.obstacles import ObstacleSet
+
+    seen = filt(state, ObstacleSet.empty(), np.zeros(11), None, replace(model, future=(axes, 0.3 + 0.1 * times[:, None])))
+    np.testing.assert_allclose(seen.human_paths[0, 1:, :2], axes[:, 0])
+    np.testing.assert_allclose(seen.human_paths[0, 0, :2], model.centre[0])
+    plain = filt(state, ObstacleSet.empty(), np.zeros(11), None, model)  # no future: the model's line
+    np.testing.assert_allclose(plain.human_paths[0, 1:, :2], model.at(times)[0][:, 0])
+    np.testing.assert_allclose(plain.robot_path, np.repeat(state.keypoints[:4].mean(axis=0)[None], STEPS + 1, 0))

@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from cbf_gym.config import PredictiveConfig, RobotConfig, WorldConfig
+from cbf_gym.config import LookaheadConfig, RobotConfig, WorldConfig
 from cbf_gym.core.kinematics import MobileManipulator, mecanum_jacobian, mecanum_pinv
 from cbf_gym.lookahead.prediction import HumanPrediction
 from cbf_gym.lookahead.search import maximin_layers, search_reference
@@ -192,10 +192,10 @@ def test_search_takes_the_clearest_end_nearest_to_the_reference_and_a_path_that_
 
 
 @pytest.mark.parametrize("field, value", [("search_lookahead", 0), ("search_separation", -0.1),
-                                          ("formulation", "cone")])
+                                          ("search_tolerance", np.nan), ("steps", 1.5)])
 def test_invalid_search_config_is_a_value_error(field, value):
     with pytest.raises(ValueError, match=field):
-        PredictiveConfig(**{field: value})
+        LookaheadConfig(**{field: value})
 
 
 # -- the avoidability study's bounds (experiments/avoidability.py) -------------------------------------------

@@ -24,9 +24,9 @@ _out1 = types.float64[::1]
 
 
 @njit(types.Tuple((_out2, _out2, _out1, _out2, _out2, _out1, _out1, _out1))(
-    _F3, _F3, _F2, _F2, _F2, _F1, types.boolean, _f, _f, _f, _f, _f, _f, _f, _f, types.int64), cache=True)
-def predictor_step(kp, vel, ages, velocity, measured, turn, first, gain, elapsed, max_turn_rate, moving_floor,
-                   moving_speed, limb_swing, lost_track_speed, tau, pelvis):
+    _F3, _F3, _F2, _F2, _F2, _F1, types.boolean, _f, _f, _f, _f, _f, _f, _f, types.int64), cache=True)
+def predictor_step(kp, vel, ages, velocity, measured, turn, first, gain, elapsed, max_turn_rate, heading_speed,
+                   limb_swing, lost_track_speed, tau, pelvis):
     r"""One update: ``(velocity, measured, turn, centre, velocity_out, radius, top, oldest)``.
 
     Args:
@@ -35,8 +35,7 @@ def predictor_step(kp, vel, ages, velocity, measured, turn, first, gain, elapsed
         first: No state yet: the estimate starts at the measured pelvis velocity of fresh humans (0 else).
         gain: :math:`\Delta t / (\tau + \Delta t)`; ``elapsed``: time since the last update (s, 0: none).
         max_turn_rate: Clip of the measured turn rate (rad/s); 0: no turn filtering.
-        moving_floor: Speed (m/s) below which a heading is not measured.
-        moving_speed: Above this filtered speed the spread is measured across the motion only.
+        heading_speed: Speed (m/s) below which a heading is not measured.
         limb_swing, lost_track_speed: Radius terms (m, m/s per s of age).
         tau: Velocity filter time constant (s): the turning estimate is turned forward by
             :math:`\hat\omega \tau`, the filter's lag.
@@ -68,7 +67,7 @@ def predictor_step(kp, vel, ages, velocity, measured, turn, first, gain, elapsed
                 # heading change of the measured velocity over the step, clipped (a reversal is not a turn)
                 px, py = measured[h, 0], measured[h, 1]
                 rate = 0.0
-                if math.hypot(px, py) > moving_floor and math.hypot(mx, my) > moving_floor:
+                if math.hypot(px, py) > heading_speed and math.hypot(mx, my) > heading_speed:
                     rate = math.atan2(px * my - py * mx, px * mx + py * my) / elapsed
                 rate = min(max(rate, -max_turn_rate), max_turn_rate)
                 if fresh:
@@ -85,16 +84,10 @@ def predictor_step(kp, vel, ages, velocity, measured, turn, first, gain, elapsed
             high = max(high, kp[h, k, 2])
         oldest[h], top[h] = age, high
         ax, ay = kp[h, pelvis, 0], kp[h, pelvis, 1]
-        speed = math.sqrt(vx * vx + vy * vy)
-        norm = max(speed, 1e-9)
-        ux, uy = vx / norm, vy / norm
         spread = -np.inf
-        for k in range(n_k):
+        for k in range(n_k):  # the keypoints' horizontal spread about the axis, in every direction
             ox, oy = kp[h, k, 0] - ax, kp[h, k, 1] - ay
-            # a walker's stride reaches ahead and behind, its width is what a sidestep must clear: the lateral
-            # spread for a moving human (the one-step skeleton rows see the limbs as they are), the full one at rest
-            reach = abs(ox * uy - oy * ux) if speed > moving_speed else math.sqrt(ox * ox + oy * oy)
-            spread = max(spread, reach)
+            spread = max(spread, math.sqrt(ox * ox + oy * oy))
         radius[h] = spread + limb_swing + lost_track_speed * age
         if max_turn_rate > 0:
             # the filter lags a turning velocity by about w tau: turn the estimate forward by that angle

@@ -1,4 +1,4 @@
-r"""Which way keeps the platform clearest of the predicted humans over the next seconds? (issue 14)
+r"""Which way keeps the platform clearest of the predicted humans over the next seconds?
 
 A one-step DCBF pushes along the current normal; a horizon QP linearised
 along one guess keeps that guess's side of every human. Both fail in a
@@ -53,6 +53,7 @@ class SearchResult(NamedTuple):
     clearance: float  # the chosen way's worst predicted clearance over the horizon (m), capped at the separation
     cells: np.ndarray  # (steps + 1, 2) lattice cells of the chosen way, platform frame, centre cell (steps, steps)
     frame: tuple[float, float, float, float]  # platform centre x, y (m), yaw (rad) and lattice cell edge (m)
+    separation: float = 0.0  # the wanted footprint-to-cylinder clearance the ways were ranked by (m)
 
     @property
     def path(self) -> np.ndarray:
@@ -106,7 +107,7 @@ def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.
     theta = float(state.q[2])
     cell = robot.wheel_speed_limit * robot.wheel_radius * dt
     frame = (float(centre[0]), float(centre[1]), theta, cell)
-    none = SearchResult(False, separation, np.full((1, 2), 0, dtype=np.int64), frame)
+    none = SearchResult(False, separation, np.full((1, 2), 0, dtype=np.int64), frame, separation)
     if prediction.size == 0:
         return nu_ref, none
     half = (0.5 * robot.platform_length, 0.5 * robot.platform_width)
@@ -136,5 +137,5 @@ def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.
         u = pinv @ np.array([offset[0], offset[1], 0.0])
     out = nu_ref.copy()
     out[:4] = np.clip(u, -robot.wheel_speed_limit, robot.wheel_speed_limit)
-    return out, SearchResult(True, float(clearance), path, frame)
+    return out, SearchResult(True, float(clearance), path, frame, separation)
 

@@ -1,0 +1,75 @@
+r"""The route memory: a walker who walked here before is predicted to walk on as it did then.
+
+Every update of the predictor records each human's axis and its measured pelvis velocity (one record per
+control period; a gap or a new human count starts the record afresh). A human faster than ``route_speed``
+whose axis was within ``route_match`` of where it is now at least ``route_lag`` ago (and at least the
+look-ahead), went farther than ``route_away`` in between, and was heading along (:math:`\cos >`
+``route_cos``) its heading now, is predicted to walk on as it did from there; one heading against it
+(:math:`\cos < -`\ ``route_cos``), to retrace that walk (a shuttle walker coming back). Both headings are
+as measured, not filtered: the filter's lag would blur a turnaround. The nearest update of the latest
+forward pass wins, then that of the latest backward one (:func:`cbf_gym.kernels.prediction.replay`); the
+others keep the model's axes (:meth:`~cbf_gym.lookahead.prediction.HumanPrediction.at`). The radii are
+the model's, growing with look-ahead.
+
+Walkers who repeat their routes (the scripted scenarios' paths; people shuttling between stations) are
+predicted through their turns and turnarounds; one who never repeats is the model's. The settings are
+``LookaheadConfig.route_*``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from cbf_gym.config import LookaheadConfig
+from cbf_gym.kernels.prediction import replay
+
+__all__ = ["RouteMemory"]
+
+
+class RouteMemory:
+    """The recorded axes and headings of one stream's humans, and the future they replay (one per predictor).
+
+    Args:
+        dt: Control period (s): one record per update, ``dt`` apart.
+        config: ``steps`` (the look-ahead of the future) and the ``route_*`` settings.
+    """
+
+    def __init__(self, dt: float, config: LookaheadConfig) -> None:
+        self.dt = float(dt)
+        self.config = config
+        self.times = self.dt * np.arange(1, config.steps + 1)  # the future's look-ahead times (s)
+        self.lag = max(int(round(config.route_lag / self.dt)), config.steps)  # in updates
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the record (a new episode)."""
+        self._centre = np.zeros((0, 0, 2))  # the axis and measured velocity of every update, (N, H, 2)
+        self._velocity = np.zeros((0, 0, 2))
+        self._n = 0
+
+    def future(self, prediction, measured: np.ndarray, regular: bool = True):
+        """``prediction`` with its ``future`` (axes (T, H, 2), radii (T, H)), after recording this update.
+
+        ``measured`` (H, 2) is each human's measured pelvis velocity now; ``regular``: this update is one
+        control period after the last one recorded (otherwise the record starts afresh).
+        """
+        h = prediction.size
+        if not regular or self._centre.shape[1] != h:
+            self._n = 0
+            if self._centre.shape[1] != h:
+                self._centre = np.zeros((0, h, 2))
+                self._velocity = np.zeros((0, h, 2))
+        if self._n == self._centre.shape[0]:  # grow the record (doubling)
+            size = max(2 * self._n, 64)
+            self._centre = np.concatenate([self._centre, np.zeros((size - self._n, h, 2))])
+            self._velocity = np.concatenate([self._velocity, np.zeros((size - self._n, h, 2))])
+        self._centre[self._n] = prediction.centre
+        self._velocity[self._n] = measured
+        self._n += 1
+        axes, radii = prediction.at(self.times)
+        cfg = self.config
+        replay(self._centre, self._velocity, self._n, prediction.centre, measured, axes, self.lag, self.dt,
+               float(cfg.route_match), float(cfg.route_away), float(cfg.route_cos), float(cfg.route_speed))
+        return replace(prediction, future=(axes, radii))
