@@ -63,7 +63,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
@@ -157,29 +156,25 @@ def _shield_config(model: str, overrides: dict | None = None):
     if model not in VARIANTS:
         raise ValueError(f"unknown shield model {model!r}; known: {', '.join(VARIANTS)}")
     config = shield_config("default")
-    return replace(config, predictive=replace(config.predictive, **{**(overrides or {}), **VARIANTS[model]}))
+    return replace(config, lookahead=replace(config.lookahead, **{**(overrides or {}), **VARIANTS[model]}))
 
 
 def make_predictor(model: str, dt: float, overrides: dict | None = None):
     """The :class:`~cbf_gym.lookahead.prediction.HumanPredictor` of ``model`` at control period ``dt`` (s).
 
-    Built from the shield's config as ``cbf_gym.shield.predictive.PredictiveFilter`` builds the default
-    shield's own: the one place to change when that construction changes. ``overrides``: fields of the
-    predictor's config (``--set``), for findings; the benchmark's models are the defaults.
+    Built from the shield's config as :class:`cbf_gym.shield.Shield` builds the default shield's own: the one
+    place to change when that construction changes. ``overrides``: fields of the predictor's config
+    (:class:`~cbf_gym.config.LookaheadConfig`, ``--set``), for findings; the benchmark's models are the defaults.
     """
-    from cbf_gym.lookahead.prediction import HumanPredictor
+    from cbf_gym.lookahead import HumanPredictor
 
     config = _shield_config(model, overrides)
-    p = config.predictive
-    return HumanPredictor(dt, p.velocity_tau, p.limb_swing, p.envelope_growth, config.lost_track_speed,
-                          p.lost_track_timeout, moving_speed=0.3 if p.lateral_envelope else math.inf,
-                          max_turn_rate=p.max_turn_rate,
-                          route_steps=p.steps if p.route_memory and p.formulation == "search" else 0)
+    return HumanPredictor(dt, config.lookahead, config.lost_track_speed)
 
 
 def shield_lookahead(dt: float) -> float:
-    """The default shield's look-ahead (s): its horizon's steps at ``dt``."""
-    return _shield_config("shield").predictive.steps * dt
+    """The default shield's look-ahead (s): its steps at ``dt``."""
+    return _shield_config("shield").lookahead.steps * dt
 
 
 def _body(position: np.ndarray, velocity: np.ndarray, spread: float) -> np.ndarray:
