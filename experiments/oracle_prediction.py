@@ -74,8 +74,8 @@ class OraclePredictor(HumanPredictor):
         super().__init__(dt, config, lost_track_speed)
         self.paths, self.variant = paths, variant
 
-    def update(self, time, keypoints, velocity, age=None):
-        prediction = super().update(time, keypoints, velocity, age)
+    def update(self, time, keypoints, velocity, age=None, ids=None):
+        prediction = super().update(time, keypoints, velocity, age, ids)
         if self.variant in ("model", "memory") or prediction.size == 0:
             return prediction
         return _future(prediction, float(time), self.paths, self.variant, self.config.steps, self.dt)

@@ -159,8 +159,8 @@ def test_a_handed_predictor_is_the_one_the_search_reads():
     """Injection, not patching: a study's predictor (here one that sees the human 1 m further on than it is)
     is what the shield's search reads; the product's class is left alone."""
     class Ahead(HumanPredictor):
-        def update(self, time, keypoints, velocity, age=None):
-            prediction = super().update(time, keypoints, velocity, age)
+        def update(self, time, keypoints, velocity, age=None, ids=None):
+            prediction = super().update(time, keypoints, velocity, age, ids)
             return replace(prediction, centre=prediction.centre + np.array([-1.0, 0.0]), future=None)
 
     kp = skeleton((2.6, 0.0))

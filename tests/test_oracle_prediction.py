@@ -24,8 +24,8 @@ class Recording:
     def reset(self):
         self.predictor.reset()
 
-    def update(self, time, keypoints, velocity, age=None):
-        prediction = self.predictor.update(time, keypoints, velocity, age)
+    def update(self, time, keypoints, velocity, age=None, ids=None):
+        prediction = self.predictor.update(time, keypoints, velocity, age, ids)
         self.seen.append((float(time), prediction))
         return prediction
 

@@ -178,9 +178,16 @@ def test_the_compiled_replay_matches_its_definition_on_random_revisiting_walks()
         centre, velocity = places[-1].copy(), past_v[-1].copy()
         axes = rng.normal(0, 1.0, (t, h, 2))
         args = (int(rng.integers(0, 10)), DT, 0.3, float(rng.choice([0.2, 0.5])), 0.9, 0.3)
-        want, want_mask = _replay_by_definition(places, past_v, n, centre, velocity, axes, *args)
+        # each human's record starts where it entered: the definition on its own rows from there
+        start = np.where(rng.random(h) < 0.5, 0, rng.integers(0, n, h)).astype(np.int64)
+        want, want_mask = axes.copy(), np.zeros(h, dtype=bool)
+        for k in range(h):
+            s = int(start[k])
+            w, m = _replay_by_definition(places[s:, k:k + 1], past_v[s:, k:k + 1], n - s, centre[k:k + 1],
+                                         velocity[k:k + 1], axes[:, k:k + 1], *args)
+            want[:, k], want_mask[k] = w[:, 0], m[0]
         got = axes.copy()
-        mask = replay(places, past_v, n, centre, velocity, got, *args)
+        mask = replay(places, past_v, n, start, centre, velocity, got, *args)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12, err_msg=f"trial {trial}")
         np.testing.assert_array_equal(mask, want_mask)
         replayed += int(mask.sum())

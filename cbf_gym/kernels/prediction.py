@@ -24,15 +24,16 @@ _out1 = types.float64[::1]
 
 
 @njit(types.Tuple((_out2, _out2, _out1, _out2, _out2, _out1, _out1, _out1))(
-    _F3, _F3, _F2, _F2, _F2, _F1, types.boolean, _f, _f, _f, _f, _f, _f, _f, types.int64), cache=True)
-def predictor_step(kp, vel, ages, velocity, measured, turn, first, gain, elapsed, max_turn_rate, heading_speed,
+    _F3, _F3, _F2, _F2, _F2, _F1, types.Array(types.boolean, 1, "A", readonly=True), _f, _f, _f, _f, _f, _f, _f,
+    types.int64), cache=True)
+def predictor_step(kp, vel, ages, velocity, measured, turn, new, gain, elapsed, max_turn_rate, heading_speed,
                    limb_swing, lost_track_speed, tau, pelvis):
     r"""One update: ``(velocity, measured, turn, centre, velocity_out, radius, top, oldest)``.
 
     Args:
         kp, vel: Tracked keypoints and their velocities (H, K, 3); ``ages`` (H, K) s.
-        velocity, measured, turn: The filter's state (H, 2), (H, 2), (H,) (ignored when ``first``).
-        first: No state yet: the estimate starts at the measured pelvis velocity of fresh humans (0 else).
+        velocity, measured, turn: The filter's state (H, 2), (H, 2), (H,) (ignored for a ``new`` human).
+        new: (H,) humans with no state yet: the estimate starts at the measured pelvis velocity if fresh (0 else).
         gain: :math:`\Delta t / (\tau + \Delta t)`; ``elapsed``: time since the last update (s, 0: none).
         max_turn_rate: Clip of the measured turn rate (rad/s); 0: no turn filtering.
         heading_speed: Speed (m/s) below which a heading is not measured.
@@ -53,7 +54,7 @@ def predictor_step(kp, vel, ages, velocity, measured, turn, first, gain, elapsed
     for h in range(n_h):
         fresh = ages[h, pelvis] == 0.0
         mx, my = vel[h, pelvis, 0], vel[h, pelvis, 1]
-        if first:
+        if new[h]:
             vx, vy = (mx, my) if fresh else (0.0, 0.0)
             v_new[h, 0], v_new[h, 1] = vx, vy
             m_new[h, 0], m_new[h, 1] = vx, vy
@@ -99,13 +100,14 @@ def predictor_step(kp, vel, ages, velocity, measured, turn, first, gain, elapsed
     return v_new, m_new, t_new, centre, v_out, radius, top, oldest
 
 
-@njit(types.boolean[::1](_F3, _F3, types.int64, _F2, _F2, types.float64[:, :, ::1], types.int64, _f, _f, _f, _f,
-                         _f), cache=True)
-def replay(past_c, past_v, n, centre, velocity, axes, lag, dt, match, away, cos_min, min_speed):
+@njit(types.boolean[::1](_F3, _F3, types.int64, types.Array(types.int64, 1, "A", readonly=True), _F2, _F2,
+                         types.float64[:, :, ::1], types.int64, _f, _f, _f, _f, _f), cache=True)
+def replay(past_c, past_v, n, start, centre, velocity, axes, lag, dt, match, away, cos_min, min_speed):
     r"""Replace in ``axes`` (T, H, 2) the look-ahead of each human that walked here before by its own past.
 
     ``past_c``, ``past_v``: the axis positions and velocities (as measured) recorded at the last ``n`` updates,
-    one per control period ``dt``, the last being now (first ``n`` rows of (N, H, 2)). A past update
+    one per control period ``dt``, the last being now (first ``n`` rows of (N, H, 2)); human ``h``'s record
+    starts at update ``start[h]`` (it entered then; the rows before are not its). A past update
     :math:`i \le n - 1 - \text{lag}` matches when its axis is within ``match`` (m) of ``centre``, the axis
     went farther than ``away`` (m) from ``centre`` at some update after :math:`i`, and its velocity makes
     :math:`\cos > \text{cos\_min}` with ``velocity`` (forward) or :math:`< -\text{cos\_min}` (backward).
@@ -130,7 +132,8 @@ def replay(past_c, past_v, n, centre, velocity, axes, lag, dt, match, away, cos_
         best_f, best_b = np.inf, np.inf
         run = 0  # the kind of the run of matches being walked: 1 forward, -1 backward, 0 none
         gone = False  # the axis was farther than `away` at some update after i (scanning i downwards)
-        for i in range(n - 1, -1, -1):
+        first = start[h]
+        for i in range(n - 1, first - 1, -1):
             px, py = past_c[i, h, 0], past_c[i, h, 1]
             dx, dy = px - cx, py - cy
             d2 = dx * dx + dy * dy
@@ -167,10 +170,10 @@ def replay(past_c, past_v, n, centre, velocity, axes, lag, dt, match, away, cos_
             for j in range(n_t):
                 k = i - j - 1
                 extra = 0.0
-                if k < 0:
-                    extra = -k * dt
-                    k = 0
-                axes[j, h, 0] = cx + past_c[k, h, 0] - past_c[i, h, 0] - extra * past_v[0, h, 0]
-                axes[j, h, 1] = cy + past_c[k, h, 1] - past_c[i, h, 1] - extra * past_v[0, h, 1]
+                if k < first:
+                    extra = (first - k) * dt
+                    k = first
+                axes[j, h, 0] = cx + past_c[k, h, 0] - past_c[i, h, 0] - extra * past_v[first, h, 0]
+                axes[j, h, 1] = cy + past_c[k, h, 1] - past_c[i, h, 1] - extra * past_v[first, h, 1]
             replayed[h] = True
     return replayed

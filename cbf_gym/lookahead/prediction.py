@@ -136,16 +136,41 @@ class HumanPredictor:
         self._velocity: np.ndarray | None = None
         self._measured: np.ndarray | None = None
         self._turn: np.ndarray | None = None
+        self._ids: np.ndarray | None = None
         self._time: float | None = None
         self._last: HumanPrediction | None = None
         if self.memory is not None:
             self.memory.reset()
 
-    def update(self, time: float, keypoints: np.ndarray, velocity: np.ndarray, age: np.ndarray | None = None
-               ) -> HumanPrediction:
+    def _state(self, h: int, ids: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The filter's state in the rows of this update's humans and which of them are new: (velocity, measured,
+        turn, new). Humans are their ``ids`` (a new identity starts afresh, one who left is forgotten); without
+        ids, their index (a new count starts every estimate afresh)."""
+        fresh = (np.zeros((h, 2)), np.zeros((h, 2)), np.zeros(h), np.ones(h, dtype=bool))
+        if self._velocity is None:
+            return fresh
+        if ids is None or self._ids is None:
+            if self._velocity.shape[0] != h or (ids is None) != (self._ids is None):
+                return fresh
+            return self._velocity, self._measured, self._turn, np.zeros(h, dtype=bool)
+        if np.array_equal(ids, self._ids):
+            return self._velocity, self._measured, self._turn, np.zeros(h, dtype=bool)
+        velocity, measured, turn, new = fresh
+        old = {int(i): row for row, i in enumerate(self._ids)}
+        for row, i in enumerate(ids.tolist()):
+            if i in old:
+                j = old[i]
+                velocity[row], measured[row], turn[row], new[row] = self._velocity[j], self._measured[j], \
+                    self._turn[j], False
+        return velocity, measured, turn, new
+
+    def update(self, time: float, keypoints: np.ndarray, velocity: np.ndarray, age: np.ndarray | None = None,
+               ids: np.ndarray | None = None) -> HumanPrediction:
         """The prediction at ``time`` from the tracked keypoints (H, K, 3), their velocities and ages (H, K).
 
-        Keypoints must be finite (a tracker holds lost ones, :class:`cbf_gym.shield.tracking.TrackedWorld`).
+        ``ids`` (H,) are the humans' stable identities (the world's ``human_ids``): a human who enters is newly
+        observed (its estimate starts from its measured velocity), one who left is forgotten. Keypoints must
+        be finite (a tracker holds lost ones, :class:`cbf_gym.shield.tracking.TrackedWorld`).
         """
         kp = np.asarray(keypoints, dtype=float)
         vel = np.asarray(velocity, dtype=float)
@@ -158,21 +183,26 @@ class HumanPredictor:
         ages = np.zeros(kp.shape[:2]) if age is None else np.asarray(age, dtype=float)
         if ages.shape != kp.shape[:2]:
             raise ValueError(f"age must have the shape (H, K) of the keypoints {kp.shape[:2]}, got {ages.shape}")
-        if self._last is not None and self._time == time and self._last.size == h:
+        if ids is not None:
+            ids = np.asarray(ids, dtype=np.int64)
+            if ids.shape != (h,) or np.unique(ids).size != h:
+                raise ValueError(f"ids must be ({h},) distinct identities, got {ids!r}")
+        if self._last is not None and self._time == time and self._last.size == h and (
+                (ids is None and self._ids is None) or (ids is not None and self._ids is not None
+                                                        and np.array_equal(ids, self._ids))):
             return self._last
         cfg = self.config
-        first = self._velocity is None or self._velocity.shape[0] != h
-        state = (np.zeros((h, 2)), np.zeros((h, 2)), np.zeros(h)) if first else (self._velocity, self._measured,
-                                                                                 self._turn)
+        *state, new = self._state(h, ids)
         elapsed = time - self._time if self._time is not None else 0.0
         (self._velocity, self._measured, self._turn, centre, velocity, radius, top, oldest) = predictor_step(
-            kp, vel, ages, *state, first, self.gain, float(elapsed), float(cfg.max_turn_rate),
+            kp, vel, ages, *state, new, self.gain, float(elapsed), float(cfg.max_turn_rate),
             float(cfg.heading_speed), float(cfg.limb_swing), self.lost_track_speed, float(cfg.velocity_tau), PELVIS)
-        regular = not first and abs(elapsed - self.dt) <= 1e-6 * self.dt  # the memory's clock: one update per dt
+        regular = not new.all() and abs(elapsed - self.dt) <= 1e-6 * self.dt  # the memory's clock: one update per dt
+        self._ids = ids
         self._time = time
         self._last = HumanPrediction(centre, velocity, radius, top, oldest, float(cfg.envelope_growth),
                                      float(cfg.lost_track_timeout),
                                      self._turn.copy() if cfg.max_turn_rate > 0 else None)
         if self.memory is not None:
-            self._last = self.memory.future(self._last, self._measured, regular)
+            self._last = self.memory.future(self._last, self._measured, regular, ids)
         return self._last

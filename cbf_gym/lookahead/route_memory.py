@@ -47,20 +47,45 @@ class RouteMemory:
         """Forget the record (a new episode)."""
         self._centre = np.zeros((0, 0, 2))  # the axis and measured velocity of every update, (N, H, 2)
         self._velocity = np.zeros((0, 0, 2))
+        self._start = np.zeros(0, dtype=np.int64)  # the update each human's record starts at (it entered then)
+        self._ids: np.ndarray | None = None
         self._n = 0
 
-    def future(self, prediction, measured: np.ndarray, regular: bool = True):
+    def _columns(self, h: int, ids: np.ndarray | None) -> None:
+        """The record's columns for this update's humans: by identity (a human who left is forgotten, one who
+        entered starts its record now); without ids, by index (a new count starts the record afresh)."""
+        same = self._centre.shape[1] == h and ((ids is None and self._ids is None) or (
+            ids is not None and self._ids is not None and np.array_equal(ids, self._ids)))
+        if same:
+            return
+        if ids is None or self._ids is None or self._n == 0:
+            self._n = 0
+            self._centre, self._velocity = np.zeros((0, h, 2)), np.zeros((0, h, 2))
+            self._start = np.zeros(h, dtype=np.int64)
+            return
+        size = self._centre.shape[0]
+        centre, velocity = np.full((size, h, 2), np.nan), np.full((size, h, 2), np.nan)
+        start = np.full(h, self._n, dtype=np.int64)
+        old = {int(i): col for col, i in enumerate(self._ids)}
+        for col, i in enumerate(ids.tolist()):
+            if i in old:
+                j = old[i]
+                centre[:, col], velocity[:, col], start[col] = self._centre[:, j], self._velocity[:, j], self._start[j]
+        self._centre, self._velocity, self._start = centre, velocity, start
+
+    def future(self, prediction, measured: np.ndarray, regular: bool = True, ids: np.ndarray | None = None):
         """``prediction`` with its ``future`` (axes (T, H, 2), radii (T, H)), after recording this update.
 
         ``measured`` (H, 2) is each human's measured pelvis velocity now; ``regular``: this update is one
-        control period after the last one recorded (otherwise the record starts afresh).
+        control period after the last one recorded (otherwise the record starts afresh); ``ids`` (H,): the
+        humans' identities (their records follow them when humans come and go).
         """
         h = prediction.size
-        if not regular or self._centre.shape[1] != h:
+        if not regular:
             self._n = 0
-            if self._centre.shape[1] != h:
-                self._centre = np.zeros((0, h, 2))
-                self._velocity = np.zeros((0, h, 2))
+            self._start = np.zeros(self._centre.shape[1], dtype=np.int64)
+        self._columns(h, ids)
+        self._ids = ids
         if self._n == self._centre.shape[0]:  # grow the record (doubling)
             size = max(2 * self._n, 64)
             self._centre = np.concatenate([self._centre, np.zeros((size - self._n, h, 2))])
@@ -70,6 +95,6 @@ class RouteMemory:
         self._n += 1
         axes, radii = prediction.at(self.times)
         cfg = self.config
-        replay(self._centre, self._velocity, self._n, prediction.centre, measured, axes, self.lag, self.dt,
-               float(cfg.route_match), float(cfg.route_away), float(cfg.route_cos), float(cfg.route_speed))
+        replay(self._centre, self._velocity, self._n, self._start, prediction.centre, measured, axes, self.lag,
+               self.dt, float(cfg.route_match), float(cfg.route_away), float(cfg.route_cos), float(cfg.route_speed))
         return replace(prediction, future=(axes, radii))

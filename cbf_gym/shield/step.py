@@ -117,8 +117,8 @@ class Shield:
             what agents use): the world's own, read from the first snapshot
             (:attr:`envs.world.WorldSnapshot.config`). Given (the wrappers pass their env's): every
             snapshot must agree, else ``ValueError`` naming both values.
-        predictor: In a look-ahead mode, the humans' predictor (an object with ``reset()`` and
-            ``update(time, keypoints, velocity, age) -> HumanPrediction``, e.g. a study's subclass of
+        predictor: In a look-ahead mode, the humans' predictor (an object with ``dt``, ``reset()`` and
+            ``update(time, keypoints, velocity, age, ids=None) -> HumanPrediction``, e.g. a study's subclass of
             :class:`~cbf_gym.lookahead.prediction.HumanPredictor`); ``None``: one built from
             ``config.lookahead`` with the world's ``dt``.
         compiled: The compiled kernels (default) or the numpy reference.
@@ -200,7 +200,8 @@ class Shield:
         if not np.shape(view.human_keypoints)[0]:
             look = self.config.lookahead
             return HumanPrediction.empty(look.envelope_growth, look.lost_track_timeout)
-        return self.predictor.update(view.time, view.human_keypoints, view.human_velocity, view.age)
+        return self.predictor.update(view.time, view.human_keypoints, view.human_velocity, view.age,
+                                     ids=getattr(view, "human_ids", None))
 
     # -- the step ----------------------------------------------------------------
     def step(self, world: Any, robot_index: int, action: Any, *, who: str = "the policy") -> ShieldStep:

@@ -80,8 +80,9 @@ class HumanTracker:
             distance of the centroid of its human's known keypoints.
 
     One tracker follows one stream (one env); :meth:`reset` it at every episode.
-    Humans are identified by their index, so the number of humans must not
-    change within an episode (a new count starts the tracks afresh).
+    Humans are identified by ``ids`` (the world's stable identity of each human present; a human who left is
+    no longer in the observation and its track is dropped, one who entered is new: nothing of it is known
+    until it is observed). Without ``ids`` a human is its index, and a new count starts the tracks afresh.
     """
 
     def __init__(self, lost_track_speed: float = 2.0, lost_track_reach: float = 1.0) -> None:
@@ -97,8 +98,25 @@ class HumanTracker:
         """Forget every track (a new episode)."""
         self._keypoints: np.ndarray | None = None
         self._last_seen: np.ndarray | None = None
+        self._ids: np.ndarray | None = None
 
-    def observe_all(self, time: float, keypoints: np.ndarray) -> None:
+    def _held(self, shape: tuple[int, ...], ids: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The held keypoints and last-seen times in the rows of this observation's humans (new ones unknown)."""
+        if self._keypoints is not None and ids is not None and self._ids is not None \
+                and self._keypoints.shape[1:] == shape[1:]:
+            if np.array_equal(ids, self._ids):
+                return self._keypoints, self._last_seen
+            held, last_seen = np.full(shape, np.nan), np.full(shape[:2], -np.inf)
+            old = {int(i): row for row, i in enumerate(self._ids)}
+            for row, i in enumerate(ids.tolist()):
+                if i in old:
+                    held[row], last_seen[row] = self._keypoints[old[i]], self._last_seen[old[i]]
+            return held, last_seen
+        if self._keypoints is None or self._keypoints.shape != shape:
+            return np.full(shape, np.nan), np.full(shape[:2], -np.inf)
+        return self._keypoints, self._last_seen
+
+    def observe_all(self, time: float, keypoints: np.ndarray, ids: np.ndarray | None = None) -> None:
         """Record an observation in which every keypoint (and velocity) was seen, valid and finite.
 
         The fast path of :meth:`update` for the usual step: the held
@@ -109,9 +127,10 @@ class HumanTracker:
         kp = np.array(keypoints, dtype=float)  # a copy: the tracker owns what it holds
         self._keypoints = kp
         self._last_seen = np.full(kp.shape[:2], float(time))
+        self._ids = None if ids is None else np.array(ids, dtype=np.int64)
 
     def update(self, time: float, keypoints: np.ndarray, velocity: np.ndarray,
-               valid: np.ndarray | None = None) -> Tracks:
+               valid: np.ndarray | None = None, ids: np.ndarray | None = None) -> Tracks:
         """Tracks at ``time`` (s) from this step's observation.
 
         Args:
@@ -120,6 +139,7 @@ class HumanTracker:
             velocity: Observed keypoint velocities (m/s), shape (H, K, 3); NaN where unknown.
             valid: Optional (H, K) mask of keypoints the sensor vouches for; a
                 keypoint counts as observed only if valid and finite.
+            ids: Optional (H,) stable identity of each human (the tracks follow it when humans come and go).
         """
         kp = np.asarray(keypoints, dtype=float)
         vel = np.asarray(velocity, dtype=float)
@@ -133,10 +153,11 @@ class HumanTracker:
             if valid.shape != (h, k):
                 raise ValueError(f"valid must have shape ({h}, {k}), got {valid.shape}")
             seen &= valid
-        if self._keypoints is None or self._keypoints.shape != kp.shape:
-            self._keypoints = np.full(kp.shape, np.nan)
-            self._last_seen = np.full((h, k), -np.inf)
-        held, last_seen = self._keypoints, self._last_seen
+        if ids is not None:
+            ids = np.asarray(ids, dtype=np.int64)
+            if ids.shape != (h,) or np.unique(ids).size != h:
+                raise ValueError(f"ids must be ({h},) distinct identities, got {ids!r}")
+        held, last_seen = self._held(kp.shape, ids)
         had = np.isfinite(last_seen)
         # Velocity of an observed keypoint: as observed, or from the held position after a loss.
         vel_ok = seen & np.all(np.isfinite(vel), axis=-1)
@@ -146,7 +167,7 @@ class HumanTracker:
         out_vel = np.where(vel_ok[..., None], vel, np.where(seen[..., None], recovered, 0.0))
         held = np.where(seen[..., None], kp, held)
         last_seen = np.where(seen, float(time), last_seen)
-        self._keypoints, self._last_seen = held, last_seen
+        self._keypoints, self._last_seen, self._ids = held, last_seen, ids
         age = np.where(np.isfinite(last_seen), time - last_seen, np.inf)
         known = np.isfinite(last_seen).any(axis=1)
         out_kp = held.copy()
@@ -184,19 +205,23 @@ class TrackedWorld:
     def __call__(self, world: Any) -> tuple[Any, dict[str, Any]]:
         if world is self._source and self._view is not None:
             return self._view
+        ids = getattr(world, "human_ids", None)
         if (world.valid.all() and np.isfinite(world.human_keypoints).all()
                 and np.isfinite(world.human_velocity).all()):
             # Everything observed (the usual step): the view is the snapshot, nothing is stale or unknown.
-            self.tracker.observe_all(world.time, world.human_keypoints)
+            self.tracker.observe_all(world.time, world.human_keypoints, ids)
             self._source, self._view = world, (world, {"lost_tracks": 0, "unknown_humans": 0, "max_track_age": 0.0})
             return self._view
-        tracks = self.tracker.update(world.time, world.human_keypoints, world.human_velocity, world.valid)
+        tracks = self.tracker.update(world.time, world.human_keypoints, world.human_velocity, world.valid, ids)
         report = {"lost_tracks": tracks.n_stale, "unknown_humans": int(np.count_nonzero(~tracks.known)),
                   "max_track_age": tracks.max_age}
         view = world
         if not (tracks.valid.all() and tracks.known.all() and np.isfinite(world.human_velocity).all()):
             k = tracks.known  # a human never observed has no position to hold: left out (callers stop)
-            view = replace(world, human_keypoints=tracks.keypoints[k], human_velocity=tracks.velocity[k],
+            changes = dict(human_keypoints=tracks.keypoints[k], human_velocity=tracks.velocity[k],
                            valid=tracks.valid[k], age=tracks.age[k])
+            if ids is not None:
+                changes["human_ids"] = np.asarray(ids)[k]
+            view = replace(world, **changes)
         self._source, self._view = world, (view, report)
         return self._view
