@@ -313,6 +313,14 @@ class WorldConfig:
     human_speed_std: float = 0.26  # m/s
     human_speed_range: tuple[float, float] = (0.5, 2.0)  # m/s
     human_radius: float = 0.3  # m, a reactive human's disc (CrowdNav's human radius)
+    # m, a recorded pedestrian whose track begins closer than d_min + this to a robot (ground truth, whole bodies)
+    # is left out of the episode (envs.world.World.suppressed_entries): nobody appears in a robot's face
+    entry_margin: float = 0.5
+    # the most humans a replayed scene holds (the pedestrians nearest the robots' ways; cbf_gym.scenarios.replay);
+    # not the observation's K (max_humans_obs)
+    max_scene_humans: int = 8
+    # humans of scenario "random" (None: 1-8 drawn from the seed, as before)
+    n_humans: int | None = None
     reward: RewardConfig = field(default_factory=RewardConfig)
 
     # The names of human_motion, human_model and human_behaviour (class constants, not fields).
@@ -326,6 +334,15 @@ class WorldConfig:
         _require(self.d_min >= 0, "d_min", self.d_min, "must be >= 0")
         _require(self.goal_tolerance > 0, "goal_tolerance", self.goal_tolerance, "must be > 0")
         _require(isinstance(self.human_feet, bool), "human_feet", self.human_feet, "must be True or False")
+        _require(isinstance(self.entry_margin, (int, float)) and math.isfinite(self.entry_margin)
+                 and self.entry_margin >= 0, "entry_margin", self.entry_margin, "must be a finite number >= 0 (m)")
+        _require(isinstance(self.max_scene_humans, int) and not isinstance(self.max_scene_humans, bool)
+                 and self.max_scene_humans >= 1, "max_scene_humans", self.max_scene_humans, "must be an integer >= 1")
+        _require(self.n_humans is None or (isinstance(self.n_humans, int) and not isinstance(self.n_humans, bool)
+                                           and self.n_humans >= 0), "n_humans", self.n_humans,
+                 "must be None (drawn) or an integer >= 0")
+        _require(isinstance(self.max_humans_obs, int) and self.max_humans_obs >= 0, "max_humans_obs",
+                 self.max_humans_obs, "must be an integer >= 0")
         _require(math.isfinite(self.human_speed_scale) and self.human_speed_scale > 0, "human_speed_scale",
                  self.human_speed_scale, "must be a positive finite number")
         _require(self.human_motion in self.HUMAN_MOTIONS, "human_motion", self.human_motion,

@@ -5,8 +5,10 @@ for its ``humanoid/humanoid.urdf``. :class:`MocapClip` reads one clip and
 turns it into one gait cycle in a z-up "walker frame" (x forward along the
 clip's travel, y left, z up) with the clip's own horizontal travel removed;
 :class:`MocapHuman` poses a kinematic humanoid along a
-:class:`~cbf_gym.scenarios.HumanPath` from it (spec section 2, "Humans from
-real motion capture").
+:class:`~cbf_gym.scenarios.HumanPath` (or a recorded pedestrian's
+:class:`~cbf_gym.scenarios.ReplayPath`) from it (spec section 2, "Humans from
+real motion capture"). A human slower than :data:`STRIDE_SPEED` shortens
+its stride towards standing, so a pedestrian who stands still stands.
 
 Clip frame layout (44 values): frame duration (s), root position (3, y-up, m
 for the humanoid at ``globalScaling=0.25``), root quaternion (w, x, y, z),
@@ -39,7 +41,7 @@ import numpy as np
 import pybullet as p
 import pybullet_data
 
-from cbf_gym.scenarios import HumanPath, HumanSpec
+from cbf_gym.scenarios import HumanSpec, ReplayHuman
 
 __all__ = [
     "CLIP_SCALE",
@@ -61,6 +63,9 @@ CLIP_SCALE = 0.25
 #: Default distance walked (m) over which a human turns at a corner or turnaround of its path
 #: (:meth:`cbf_gym.scenarios.HumanPath.heading`), instead of flipping its body in one step.
 TURN_DISTANCE = 0.5
+#: Below this walking speed (m/s) the stride shrinks linearly towards standing (0 m/s: the humanoid stands,
+#: joints at rest). The scripted humans walk at 0.5 m/s or more, so their poses are the clip's.
+STRIDE_SPEED = 0.3
 
 #: The clip's joints after the root, in frame order: (URDF joint name, number of values).
 _CLIP_JOINTS = (
@@ -217,6 +222,7 @@ def _qaxis(axis: np.ndarray, angle: np.ndarray | float) -> np.ndarray:
 
 _X, _Y, _Z = np.eye(3)
 _IDENTITY = (0.0, 0.0, 0.0, 1.0)
+_HIDDEN = (0.0, 0.0, -100.0)  # where a human who is not in the scene waits (m)
 #: Ground-truth gate features per (scale, joints, links) (:meth:`MocapHuman.shape_features`).
 _SHAPE_FEATURES: dict = {}
 _Y_UP_TO_Z_UP = _qaxis(_X, math.pi / 2)  # maps the clip's (x fwd, y up, z right) to (x fwd, z up, -y right)
@@ -306,6 +312,24 @@ class MocapClip:
                             ("_times_list", self.times.tolist())):
             object.__setattr__(self, name, value)
 
+    @functools.cached_property
+    def standing(self) -> ClipPose:
+        """The humanoid standing upright (joints at rest) in the walker frame, its root at the clip's mean height."""
+        return ClipPose(np.array([0.0, 0.0, float(self.root_offset[:, 2].mean())]), _Y_UP_TO_Z_UP.copy(),
+                        np.tile(np.asarray(_IDENTITY), (self.spherical.shape[1], 1)), np.zeros(self.revolute.shape[1]))
+
+    def stride(self, pose: ClipPose, amount: float) -> ClipPose:
+        """``pose`` with its stride scaled by ``amount`` in [0, 1]: normalised lerp of every rotation from
+        :attr:`standing` (the shorter arc), lerp of the rest (0: standing, 1: ``pose``)."""
+        rest = self.standing
+        quats = np.concatenate([rest.root_rotation[None], rest.spherical])
+        target = np.concatenate([pose.root_rotation[None], pose.spherical])
+        target = np.where((np.sum(quats * target, axis=-1) < 0.0)[:, None], -target, target)
+        mixed = (1.0 - amount) * quats + amount * target
+        mixed /= np.linalg.norm(mixed, axis=-1, keepdims=True)
+        return ClipPose((1.0 - amount) * rest.root_offset + amount * pose.root_offset, mixed[0], mixed[1:],
+                        amount * pose.revolute)
+
     def sample(self, phase: float) -> ClipPose:
         """The pose at gait ``phase`` (cycles; wrapped to [0, 1)): slerp of quaternions, lerp of the rest."""
         times = self._times_list
@@ -394,7 +418,7 @@ class MocapHuman:
     1.58-1.61 m. Positions of the clip scale with ``scale / CLIP_SCALE``.
     """
 
-    def __init__(self, client_id: int, spec: HumanSpec, scale: float = 0.25, clip: MocapClip | None = None,
+    def __init__(self, client_id: int, spec: HumanSpec | ReplayHuman, scale: float = 0.25, clip: MocapClip | None = None,
                  turn_distance: float = TURN_DISTANCE, rgba: tuple[float, float, float, float] | None = None,
                  feet: bool = False) -> None:
         if not (math.isfinite(scale) and scale > 0):
@@ -405,7 +429,7 @@ class MocapHuman:
         self.client = int(client_id)
         self.spec = spec
         self.scale = float(scale)
-        self.path = HumanPath(spec)
+        self.path = spec.path()
         self.clip = clip if clip is not None else MocapClip.load(spec.clip)
         self._length_scale = self.scale / CLIP_SCALE
         #: Horizontal distance of one gait cycle at this scale (m).
@@ -498,6 +522,9 @@ class MocapHuman:
         position, heading, distance = self.path.state(t, self.turn_distance)
         x, y, heading = float(position[0]), float(position[1]), float(heading)
         pose = self.clip.sample(float(distance) / self.distance_per_cycle)
+        stride = self.path.speed(t) / STRIDE_SPEED
+        if stride < 1.0:  # slower than a stride: towards standing
+            pose = self.clip.stride(pose, max(stride, 0.0))
         ox, oy, oz = (pose.root_offset * self._length_scale).tolist()
         c, s = math.cos(heading), math.sin(heading)
         base = [x + c * ox - s * oy, y + s * ox + c * oy, oz]
@@ -612,6 +639,13 @@ class MocapHuman:
         behind = self.keypoints()
         self.update(now)
         return (ahead - behind) / (2.0 * h)
+
+    def hide(self) -> None:
+        """Move the PyBullet body out of the scene (far below the floor): a human who is not there now. Its
+        pose is kept; the next read of :attr:`body` after an :meth:`update` puts it back."""
+        if self._body is not None:
+            p.resetBasePositionAndOrientation(self._body, _HIDDEN, _IDENTITY, physicsClientId=self.client)
+            self._posed = False
 
     def remove(self) -> None:
         """Remove the humanoid from its client (idempotent)."""

@@ -13,6 +13,13 @@ step).
 Each step the world publishes a :class:`WorldSnapshot`: what a controller may
 know (robot states and Jacobians, human keypoints *observed so far* and their
 finite-difference velocities), never a human's future path.
+
+Humans may come and go: a recorded pedestrian (:class:`cbf_gym.scenarios.ReplayHuman`)
+is in the scene from its track's first sample to its last. The snapshot holds
+the humans present, each with its stable identity (``human_ids``); one who left
+is dropped from it. A pedestrian whose track begins during the episode closer
+than ``D_min + WorldConfig.entry_margin`` to a robot (ground truth, whole
+bodies) is left out of that episode (:attr:`World.suppressed_entries`).
 """
 
 from __future__ import annotations
@@ -55,7 +62,8 @@ class WorldSnapshot:
 
     ``human_keypoints`` (H, K, 3) are the latest observed keypoints and
     ``human_velocity`` their finite difference over the last two
-    observations (m/s). ``robot_velocity`` (R, 11) is each robot's last
+    observations (m/s), of the ``H`` humans present, whose stable identities
+    are ``human_ids`` (H,). ``robot_velocity`` (R, 11) is each robot's last
     applied action. ``valid`` (H, K) marks keypoints observed this step
     (a lost track holds its last known position and reads False) and ``age``
     (H, K) is the time since each keypoint was last observed (s; 0 when
@@ -78,6 +86,7 @@ class WorldSnapshot:
     age: np.ndarray = field(default=None)  # type: ignore[assignment]
     config: WorldConfig | None = None  # the world's parameters (dt, d_min, ...): what shields and agents run by
     robot_config: RobotConfig | None = None  # the robots' dimensions and limits
+    human_ids: np.ndarray = field(default=None)  # type: ignore[assignment]  # (H,) stable identities (0..H-1 default)
 
     def __post_init__(self) -> None:
         shape = np.shape(self.human_keypoints)[:2]
@@ -85,11 +94,13 @@ class WorldSnapshot:
             object.__setattr__(self, "valid", np.ones(shape, dtype=bool))
         if self.age is None:
             object.__setattr__(self, "age", np.zeros(shape))
+        if self.human_ids is None:
+            object.__setattr__(self, "human_ids", np.arange(shape[0]))
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, WorldSnapshot):
             return NotImplemented
-        arrays = ("targets", "robot_velocity", "human_keypoints", "human_velocity", "valid", "age")
+        arrays = ("targets", "robot_velocity", "human_keypoints", "human_velocity", "valid", "age", "human_ids")
         return (self.step == other.step and self.time == other.time and self.robots == other.robots
                 and all(np.array_equal(getattr(self, k), getattr(other, k)) for k in arrays))
 
@@ -218,6 +229,14 @@ class HumanContact:
         return float(self.robot_point_velocity @ self.direction)
 
 
+def _scaled(spec, speed: float):
+    """A scripted human's spec walking at ``speed`` x its speed (``WorldConfig.human_speed_scale``); a recorded
+    pedestrian walks as recorded."""
+    if speed == 1.0 or not hasattr(spec, "speed"):
+        return spec
+    return replace(spec, speed=spec.speed * speed)
+
+
 class World:
     """PyBullet world built from a :class:`~cbf_gym.scenarios.Scenario`."""
 
@@ -258,13 +277,20 @@ class World:
         self._robot_posed = [True] * self.n_robots
         self._robot_boxes: list[np.ndarray | None] = [None] * self.n_robots
         speed = self.config.human_speed_scale  # WorldConfig: every scripted human's speed times this
-        self.humans = [MocapHuman(self.client, spec if speed == 1.0 else replace(spec, speed=spec.speed * speed),
-                                  scale=self.config.human_scale, feet=self.config.human_feet)
-                       for spec in scenario.humans]
+        #: Every human of the scenario, present now or not (:attr:`humans`: those present).
+        self.all_humans = [MocapHuman(self.client, _scaled(spec, speed), scale=self.config.human_scale,
+                                      feet=self.config.human_feet) for spec in scenario.humans]
+        #: Each human's stable identity: a recorded pedestrian's id, else its index in the scenario.
+        self.all_human_ids = np.array([getattr(spec, "id", k) for k, spec in enumerate(scenario.humans)], dtype=np.int64)
+        if np.unique(self.all_human_ids).size != self.all_human_ids.size:
+            raise ValueError(f"scenario {scenario.name!r}: two humans share an identity")
+        self._entering = np.array([np.isfinite(h.path.start) for h in self.all_humans], dtype=bool)
+        self._present = np.ones(len(self.all_humans), dtype=bool)
+        self.humans = list(self.all_humans)
         # The ground-truth gate's features (envs/shape_bounds.py), computed once per process and body type.
         self._robot_features = self._shape_features_of_robot() if self._robot_ids else None
-        self._human_features = self.humans[0].shape_features() if self.humans else None
-        if any(h.collision_links != self.humans[0].collision_links for h in self.humans):
+        self._human_features = self.all_humans[0].shape_features() if self.all_humans else None
+        if any(h.collision_links != self.all_humans[0].collision_links for h in self.all_humans):
             raise ValueError("humans of one world must share their collision links")
 
     def _shape_features_of_robot(self) -> LinkFeatures:
@@ -307,7 +333,7 @@ class World:
         all the memory of a removed robot (about 1.5 MB per load and remove of this URDF, measured), which
         over a training run's resets added up to gigabytes. Humanoids are removed and loaded (no such loss).
         """
-        for human in self.humans:
+        for human in self.all_humans:
             human.remove()
         keep = self._robot_ids[:len(scenario.robots)]
         for body in self._robot_ids[len(scenario.robots):]:
@@ -338,8 +364,11 @@ class World:
         """Move every PyBullet body to the current step (before rendering or direct PyBullet queries)."""
         for j in range(self.n_robots):
             self._pose_robot(j)
-        for human in self.humans:
-            human.body  # noqa: B018  (reading the property poses the human)
+        for human, present in zip(self.all_humans, self._present):
+            if present:
+                human.body  # noqa: B018  (reading the property poses the human)
+            else:
+                human.hide()  # out of the scene: out of sight
 
     # -- episode ----------------------------------------------------------
     def reset(self) -> WorldSnapshot:
@@ -348,19 +377,66 @@ class World:
         self.q = np.stack([self._start_q(spec) for spec in self.scenario.robots])
         self.q_previous = self.q.copy()  # the robots' q one step ago (at reset: the start)
         self.nu = np.zeros((self.n_robots, self.robot_config.action_limits.size))
-        # Two past observations of the humans give the first velocity estimate.
-        previous = self._observe_humans(-self.config.dt)
-        current = self._observe_humans(0.0)
-        self._human_prev, self._human_now = previous, current
+        #: Recorded pedestrians left out of this episode: their track began this close to a robot (module docstring).
+        self.suppressed_entries = 0
+        self._suppressed = np.zeros(len(self.all_humans), dtype=bool)
+        self._present = np.zeros(len(self.all_humans), dtype=bool)
         self._sync_robots()
+        self._human_now = self._observe_humans(0.0)
         return self.snapshot()
 
     def _observe_humans(self, t: float) -> np.ndarray:
-        if not self.humans:
-            return np.zeros((0, len(KEYPOINT_NAMES) if self.config.human_feet else SPEC_KEYPOINTS, 3))
-        for human in self.humans:
+        """Pose the humans present at ``t`` and return their keypoints (H, K, 3); keep the previous step's as
+        :attr:`_human_prev` (for a human who just entered, its pose one period earlier on its path)."""
+        k = len(KEYPOINT_NAMES) if self.config.human_feet else SPEC_KEYPOINTS
+        dt = self.config.dt
+        was = self._present
+        now = np.array([h.path.present(t) for h in self.all_humans], dtype=bool) & ~self._suppressed
+        entered = np.flatnonzero(now & ~was & self._entering)
+        if entered.size:
+            now[entered[self._too_close(entered, t)]] = False
+        old_rows = {int(j): row for row, j in enumerate(np.flatnonzero(was))}
+        previous = getattr(self, "_human_now", None)
+        rows = np.flatnonzero(now)
+        prev = np.empty((rows.size, k, 3))
+        for row, j in enumerate(rows.tolist()):
+            if j in old_rows and previous is not None:
+                prev[row] = previous[old_rows[j]]
+            else:  # first seen now (or the episode starts): its pose one period earlier
+                human = self.all_humans[j]
+                human.update(t - dt)
+                prev[row] = human.keypoints()
+        for j in rows.tolist():
+            self.all_humans[j].update(t)
+        for j in np.flatnonzero(was & ~now).tolist():
+            self.all_humans[j].hide()
+        self._present = now
+        self.humans = [self.all_humans[j] for j in rows.tolist()]
+        self.human_ids = self.all_human_ids[rows]
+        self._human_prev = prev
+        if not rows.size:
+            return np.zeros((0, k, 3))
+        return np.stack([self.all_humans[j].keypoints() for j in rows.tolist()])
+
+    def _too_close(self, humans: np.ndarray, t: float) -> np.ndarray:
+        """Which of the entering ``humans`` (indices into :attr:`all_humans`) begin closer than
+        ``D_min + entry_margin`` to a robot (ground truth at ``t``); they are suppressed for the episode."""
+        limit = self.config.d_min + self.config.entry_margin
+        close = np.zeros(humans.size, dtype=bool)
+        for n, j in enumerate(humans.tolist()):
+            human = self.all_humans[j]
             human.update(t)
-        return np.stack([human.keypoints() for human in self.humans])
+            body = human.body
+            for r in range(self.n_robots):
+                if p.getClosestPoints(self._pose_robot(r), body, limit, physicsClientId=self.client):
+                    close[n] = True
+                    break
+        if close.any():
+            self._suppressed[humans[close]] = True
+            self.suppressed_entries += int(close.sum())
+            for j in humans[close].tolist():
+                self.all_humans[j].hide()
+        return close
 
     def _sync_robots(self, previous: np.ndarray | None = None) -> None:
         """Robot states at :attr:`q`; a robot whose q equals ``previous`` (it did not move) keeps its state,
@@ -386,9 +462,8 @@ class World:
         self.q = np.stack([integrate(q, nu, dt, self.robot_config) for q, nu in zip(self.q, self.nu)])
         self.step_count += 1
         self.time = self.step_count * dt
-        self._human_prev = self._human_now
-        self._human_now = self._observe_humans(self.time)
         self._sync_robots(previous)
+        self._human_now = self._observe_humans(self.time)
         return self.snapshot()
 
     def snapshot(self) -> WorldSnapshot:
@@ -396,7 +471,7 @@ class World:
         valid = np.ones(self._human_now.shape[:2], dtype=bool)
         return WorldSnapshot(self.step_count, self.time, self.config.dt, self.states, self.targets,
                              self.nu.copy(), self._human_now.copy(), velocity, valid, config=self.config,
-                             robot_config=self.robot_config)
+                             robot_config=self.robot_config, human_ids=self.human_ids.copy())
 
     # -- ground truth ---------------------------------------------------------
     def ground_truth(self, robot_index: int, max_range: float = GROUND_TRUTH_RANGE) -> tuple[float, float]:

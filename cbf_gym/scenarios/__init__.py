@@ -2,7 +2,9 @@
 
 A :class:`Scenario` is plain, frozen data (no PyBullet). :func:`get_scenario` builds one by name
 (:data:`SCENARIO_NAMES`); :mod:`~cbf_gym.scenarios.scripted` holds the scripted ones (``paper``,
-``crossing``, ``dense``, seeded ``random``) and the humans' preset paths (:class:`HumanPath`).
+``crossing``, ``dense``, seeded ``random``) and the humans' preset paths (:class:`HumanPath`);
+:mod:`~cbf_gym.scenarios.tracks` reads recorded pedestrians (the four-column format) and
+:mod:`~cbf_gym.scenarios.pedestrians` places them in an episode (:class:`ReplayHuman`).
 """
 
 from __future__ import annotations
@@ -14,11 +16,14 @@ from cbf_gym.scenarios.scripted import (ARENA_HALF_SIZE, CLIPS, HUMAN_REACH, HUM
                                         HumanPath, HumanSpec, RobotSpec, Scenario, crossing_scenario,
                                         dense_scenario, footprint_distance, make_random_scenario, orbit_waypoints,
                                         paper_scenario)
+from cbf_gym.scenarios.pedestrians import ReplayHuman, ReplayPath
+from cbf_gym.scenarios.tracks import PedestrianTrack, Recording, read_tracks
 
 __all__ = ["RobotSpec", "HumanSpec", "Scenario", "HumanPath", "LOOP_MODES", "CLIPS", "ROBOT_CLEARANCE_RADIUS",
            "HUMAN_REACH", "HUMAN_START_MARGIN", "ARENA_HALF_SIZE", "TRAIN_SEEDS", "TEST_SEEDS", "MAX_RANDOM_HUMANS",
            "SCENARIO_NAMES", "paper_scenario", "crossing_scenario", "dense_scenario", "make_random_scenario",
-           "footprint_distance", "orbit_waypoints", "get_scenario"]
+           "footprint_distance", "orbit_waypoints", "get_scenario", "ReplayHuman", "ReplayPath", "PedestrianTrack",
+           "Recording", "read_tracks"]
 
 _FIXED: dict[str, Callable[[], Scenario]] = {
     "paper": paper_scenario,

@@ -33,6 +33,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from cbf_gym.config import RobotConfig, WorldConfig
+from cbf_gym.scenarios.pedestrians import ReplayHuman
 
 __all__ = [
     "RobotSpec",
@@ -158,11 +159,17 @@ class HumanSpec:
             raise ValueError(f"HumanSpec.phase={self.phase!r}: must be a finite number (m)")
         object.__setattr__(self, "phase", phase)
 
+    def path(self) -> "HumanPath":
+        """The walk along the path (:class:`HumanPath`), what a mocap human follows."""
+        return HumanPath(self)
+
 
 @dataclass(frozen=True)
 class Scenario:
     """A named set of robots (at least one) and humans (any number, maybe none).
 
+    A human is a scripted :class:`HumanSpec` or a recorded pedestrian
+    (:class:`~cbf_gym.scenarios.pedestrians.ReplayHuman`, present only within its track's span).
     Lists are accepted and stored as tuples. Robot starts closer than
     ``2 * ROBOT_CLEARANCE_RADIUS`` (1.0 m) to each other are rejected: their
     0.8 x 0.6 m platforms could overlap.
@@ -170,7 +177,7 @@ class Scenario:
 
     name: str
     robots: tuple[RobotSpec, ...]
-    humans: tuple[HumanSpec, ...] = ()
+    humans: tuple[HumanSpec | ReplayHuman, ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -182,8 +189,8 @@ class Scenario:
             if not isinstance(robot, RobotSpec):
                 raise ValueError(f"Scenario.robots[{i}]={robot!r}: must be a RobotSpec")
         for i, human in enumerate(humans):
-            if not isinstance(human, HumanSpec):
-                raise ValueError(f"Scenario.humans[{i}]={human!r}: must be a HumanSpec")
+            if not isinstance(human, (HumanSpec, ReplayHuman)):
+                raise ValueError(f"Scenario.humans[{i}]={human!r}: must be a HumanSpec or a ReplayHuman")
         starts = np.array([r.start[:2] for r in robots])
         gap = np.linalg.norm(starts[:, None] - starts[None], axis=-1) + np.diag(np.full(len(robots), np.inf))
         if gap.min() < 2.0 * ROBOT_CLEARANCE_RADIUS:
@@ -240,6 +247,17 @@ class HumanPath:
                             directions=self._directions.tolist(), leg_start=self._leg_start.tolist(),
                             leg_heading=self._leg_heading.tolist(), leg_turn=self._leg_turn.tolist(),
                             leg_half=self._leg_half.tolist())
+
+    #: A scripted human is there from the episode's first step to its last.
+    start, end = -math.inf, math.inf
+
+    def present(self, t: float) -> bool:
+        """Whether the human is in the scene at ``t`` (s): always."""
+        return True
+
+    def speed(self, t: float) -> float:
+        """The walking speed at ``t`` (m/s): the spec's, constant."""
+        return self.spec.speed
 
     def _locate(self, distance: np.ndarray | float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(edge index, arc length along the polyline, direction sign) for each distance."""
