@@ -520,9 +520,14 @@ class MocapHuman:
     def _compute_pose(self, t: float) -> _Pose:
         """Where the path and the clip put the humanoid at ``t``: base pose and joint values (no PyBullet)."""
         position, heading, distance = self.path.state(t, self.turn_distance)
-        x, y, heading = float(position[0]), float(position[1]), float(heading)
-        pose = self.clip.sample(float(distance) / self.distance_per_cycle)
-        stride = self.path.speed(t) / STRIDE_SPEED
+        return self._pose_from(position, float(heading), float(distance), self.path.speed(t))
+
+    def _pose_from(self, position: np.ndarray, heading: float, distance: float, speed: float) -> _Pose:
+        """The pose of a walker at ``position`` facing ``heading`` (rad) that has walked ``distance`` (m, the
+        clip's phase) at ``speed`` (m/s; slower than :data:`STRIDE_SPEED`, its stride shrinks)."""
+        x, y = float(position[0]), float(position[1])
+        pose = self.clip.sample(distance / self.distance_per_cycle)
+        stride = speed / STRIDE_SPEED
         if stride < 1.0:  # slower than a stride: towards standing
             pose = self.clip.stride(pose, max(stride, 0.0))
         ox, oy, oz = (pose.root_offset * self._length_scale).tolist()
@@ -533,7 +538,18 @@ class MocapHuman:
         hs, hc = math.sin(0.5 * heading), math.cos(0.5 * heading)
         orientation = [hc * qx - hs * qy, hc * qy + hs * qx, hc * qz + hs * qw, hc * qw - hs * qz]
         values = pose.spherical.tolist() + [[a] for a in pose.revolute.tolist()]
-        return _Pose(position, heading, float(distance), base, orientation, values)
+        return _Pose(np.asarray(position, dtype=float), heading, distance, base, orientation, values)
+
+    def pose_at(self, t: float, position: np.ndarray, heading: float, distance: float, speed: float) -> None:
+        """Pose the humanoid as a walker driven from outside (a reactive human, :mod:`envs.crowd`): at
+        ``position`` (m) facing ``heading`` (rad), its clip's phase from ``distance`` walked (m), its stride from
+        ``speed`` (m/s); ``t`` (s) is recorded as the time of the pose (not memoised: the pose is not a function
+        of t)."""
+        if self._body is None:
+            raise RuntimeError("this human was removed")
+        pose = self._pose_from(np.asarray(position, dtype=float), float(heading), float(distance), float(speed))
+        self._pose, self._posed = pose, False
+        self.time, self.position, self.heading, self.distance = float(t), pose.position, pose.heading, pose.distance
 
     def _apply_pose(self) -> None:
         """Move the PyBullet body to the pose of the last :meth:`update`."""

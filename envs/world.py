@@ -229,6 +229,22 @@ class HumanContact:
         return float(self.robot_point_velocity @ self.direction)
 
 
+def _episode_seed(seed: int | None, name: str) -> int:
+    """The reactive humans' seed: the episode's, or a stable one of the scenario's name."""
+    if seed is not None:
+        return int(seed) % 2**32
+    import zlib
+
+    return zlib.crc32(name.encode())
+
+
+def _next_waypoint(path) -> np.ndarray:
+    """Where a scripted human's path heads at t = 0: the next vertex along its walk."""
+    edge, _, sign = path._locate(path.spec.phase)
+    edge, sign = int(edge), float(sign)
+    return np.asarray(path._vertices[edge + 1] if sign > 0 else path._vertices[edge], dtype=float)
+
+
 def _scaled(spec, speed: float):
     """A scripted human's spec walking at ``speed`` x its speed (``WorldConfig.human_speed_scale``); a recorded
     pedestrian walks as recorded."""
@@ -285,6 +301,13 @@ class World:
         if np.unique(self.all_human_ids).size != self.all_human_ids.size:
             raise ValueError(f"scenario {scenario.name!r}: two humans share an identity")
         self._entering = np.array([np.isfinite(h.path.start) for h in self.all_humans], dtype=bool)
+        #: Reactive humans (``WorldConfig.human_motion``): a navground crowd drives the scripted humans, who
+        #: start where their paths start and head first for their paths' next waypoints (:mod:`envs.crowd`).
+        self.reactive = self.config.human_motion == "reactive"
+        if self.reactive and self._entering.any():
+            raise ValueError(f"world.human_motion='reactive' drives a scenario's scripted humans; scenario "
+                             f"{scenario.name!r} replays recorded pedestrians (human_motion must stay 'scripted')")
+        self.crowd = None
         self._present = np.ones(len(self.all_humans), dtype=bool)
         self.humans = list(self.all_humans)
         # The ground-truth gate's features (envs/shape_bounds.py), computed once per process and body type.
@@ -371,7 +394,9 @@ class World:
                 human.hide()  # out of the scene: out of sight
 
     # -- episode ----------------------------------------------------------
-    def reset(self) -> WorldSnapshot:
+    def reset(self, seed: int | None = None) -> WorldSnapshot:
+        """Start an episode; ``seed`` seeds the reactive humans (their speeds, targets, who sees the robots;
+        default: from the scenario's name), so the same seed gives the same episode."""
         self.step_count = 0
         self.time = 0.0
         self.q = np.stack([self._start_q(spec) for spec in self.scenario.robots])
@@ -382,8 +407,25 @@ class World:
         self._suppressed = np.zeros(len(self.all_humans), dtype=bool)
         self._present = np.zeros(len(self.all_humans), dtype=bool)
         self._sync_robots()
+        if self.reactive and self.all_humans:
+            from envs.crowd import ReactiveCrowd
+
+            starts = np.array([h.path.state(0.0)[0] for h in self.all_humans])
+            targets = np.array([_next_waypoint(h.path) for h in self.all_humans])
+            self.crowd = ReactiveCrowd(self.config, starts, _episode_seed(seed, self.scenario.name), targets=targets,
+                                       robot=self.robot_config)
+            self._crowd_state = self.crowd.state()
         self._human_now = self._observe_humans(0.0)
         return self.snapshot()
+
+    def _pose_human(self, j: int, t: float) -> None:
+        """Pose human ``j`` at ``t``: along its path, or where the crowd has put it (reactive humans)."""
+        human = self.all_humans[j]
+        if self.crowd is None:
+            human.update(t)
+            return
+        state = self._crowd_state
+        human.pose_at(t, state.position[j], state.heading[j], state.distance[j], float(np.hypot(*state.velocity[j])))
 
     def _observe_humans(self, t: float) -> np.ndarray:
         """Pose the humans present at ``t`` and return their keypoints (H, K, 3); keep the previous step's as
@@ -402,12 +444,15 @@ class World:
         for row, j in enumerate(rows.tolist()):
             if j in old_rows and previous is not None:
                 prev[row] = previous[old_rows[j]]
-            else:  # first seen now (or the episode starts): its pose one period earlier
+            elif self.crowd is None:  # first seen now (or the episode starts): its pose one period earlier
                 human = self.all_humans[j]
                 human.update(t - dt)
                 prev[row] = human.keypoints()
+            else:  # a reactive human starts at rest
+                self._pose_human(j, t)
+                prev[row] = self.all_humans[j].keypoints()
         for j in rows.tolist():
-            self.all_humans[j].update(t)
+            self._pose_human(j, t)
         for j in np.flatnonzero(was & ~now).tolist():
             self.all_humans[j].hide()
         self._present = now
@@ -462,9 +507,20 @@ class World:
         self.q = np.stack([integrate(q, nu, dt, self.robot_config) for q, nu in zip(self.q, self.nu)])
         self.step_count += 1
         self.time = self.step_count * dt
+        if self.crowd is not None:  # the humans react to the robots as they were, while both move
+            self._crowd_state = self.crowd.step(*self._platforms(previous), dt, self._arm_points())
         self._sync_robots(previous)
         self._human_now = self._observe_humans(self.time)
         return self.snapshot()
+
+    def _platforms(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The platforms' poses (R, 3) at ``q`` and their world velocities (R, 2) under the applied actions."""
+        velocity = np.stack([(s.keypoint_jacobians[:4].mean(axis=0) @ nu)[:2] for s, nu in zip(self.states, self.nu)])
+        return q[:, :3].copy(), velocity
+
+    def _arm_points(self) -> np.ndarray:
+        """The arm joints' floor projections (R, 4, 2) as the humans see them (discs, :mod:`envs.crowd`)."""
+        return np.stack([s.keypoints[4:8, :2] for s in self.states])
 
     def snapshot(self) -> WorldSnapshot:
         velocity = (self._human_now - self._human_prev) / self.config.dt
