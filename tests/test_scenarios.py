@@ -445,3 +445,48 @@ def test_the_env_draws_random_scenarios_with_its_own_d_min() -> None:
             assert env.world.scenario == make_random_scenario(seed, d_min=d_min)
         finally:
             env.close()
+
+
+# --------------------------------------------------------------------------- random scenarios, pinned and large
+
+def _fingerprint(scenarios) -> str:
+    """SHA-256 of every number and word of the scenarios' robots and humans (floats as ``float.hex``)."""
+    import hashlib
+
+    digest = hashlib.sha256()
+    for s in scenarios:
+        items: list = [s.name]
+        for r in s.robots:
+            items += [*r.start, *r.target]
+        for h in s.humans:
+            items += [*(v for w in h.waypoints for v in w), h.speed, h.loop, h.clip, h.phase]
+        digest.update(repr([v.hex() if isinstance(v, float) else v for v in items]).encode())
+    return digest.hexdigest()
+
+
+def test_random_scenarios_are_pinned_bit_for_bit() -> None:
+    """Seeds 0-199 and 10000-10099 as drawn, and four option sets on seeds 0-19, as the robot placement drew
+    them before its rules were factored out of ``_random_robots`` (digest recorded at commit 9506e31)."""
+    scenarios = [make_random_scenario(seed) for seed in (*range(200), *range(10_000, 10_100))]
+    scenarios += [make_random_scenario(seed, **options) for seed in range(20)
+                  for options in (dict(n_robots=3), dict(n_humans=16), dict(human_cap=2),
+                                  dict(d_min=0.3, start_margin=0.2))]
+    assert _fingerprint(scenarios) == "63ac9f6bc5792f44f46bd18edb3e1374ce89c4892bb05742c1e1981e907400f5"
+
+
+@pytest.mark.parametrize("n_humans", [16, 32])
+def test_random_scenarios_hold_16_or_32_humans(n_humans: int) -> None:
+    """``get_scenario("random", n_humans=...)`` (``WorldConfig.n_humans``) places that many, every one inside the
+    arena and, whole bodies at t = 0, D_min + HUMAN_START_MARGIN from every robot (footprint and reach)."""
+    from cbf_gym.config import WorldConfig
+    from cbf_gym.scenarios import HUMAN_REACH, HUMAN_START_MARGIN, footprint_distance
+
+    required = WorldConfig().d_min + HUMAN_START_MARGIN
+    for seed in range(40):
+        s = get_scenario("random", seed=seed, n_humans=n_humans)
+        assert len(s.humans) == n_humans and s.robots == make_random_scenario(seed).robots
+        for h in s.humans:
+            assert np.all(np.abs(np.array(h.waypoints)) <= ARENA_HALF_SIZE + 1e-9)
+            position = HumanPath(h).position(h.phase)
+            gap = min(footprint_distance(position, r.start) for r in s.robots) - HUMAN_REACH[h.clip]
+            assert gap >= required - 1e-12

@@ -463,6 +463,29 @@ HUMAN_START_MARGIN = 0.1
 _PATH_KINDS = ("shuttle", "orbit", "crossing", "waypoints")
 
 
+def _way_fits(start: np.ndarray, target: np.ndarray, robots: Sequence[RobotSpec]) -> bool:
+    """Whether a robot driving from ``start`` (x, y) to its target above ``target`` (x, y) fits beside ``robots``:
+    3-8 m from start to target, starts at least 1.5 m apart, targets 2 m, a target 1.5 m from every other
+    start (the rules of :func:`make_random_scenario`; the arena's bounds are the caller's)."""
+    if not _START_TARGET_RANGE[0] <= np.linalg.norm(target - start) <= _START_TARGET_RANGE[1]:
+        return False
+    return not any(np.linalg.norm(start - r.start[:2]) < _START_SPACING
+                   or np.linalg.norm(target - r.target[3:5]) < _TARGET_SPACING
+                   or np.linalg.norm(target - r.start[:2]) < _TARGET_TO_OTHER_START
+                   or np.linalg.norm(start - r.target[3:5]) < _TARGET_TO_OTHER_START for r in robots)
+
+
+def _robot_at(rng: np.random.Generator, start: np.ndarray, target: np.ndarray) -> RobotSpec:
+    """The robot starting at ``start`` (x, y) for the target above ``target`` (x, y), drawn from ``rng`` in
+    this order: heading uniform, the tool's tilt from vertical (up to 1.2 rad) about a uniform horizontal
+    axis, the target's height (0.6-1.3 m)."""
+    theta = rng.uniform(-math.pi, math.pi)
+    tilt, axis = rng.uniform(0.0, _TARGET_TILT_MAX), rng.uniform(-math.pi, math.pi)
+    rotvec = (tilt * math.cos(axis), tilt * math.sin(axis), 0.0)  # tool tilted about a horizontal axis
+    z = rng.uniform(*_TARGET_Z_RANGE)
+    return RobotSpec(start=(start[0], start[1], theta), target=(*rotvec, target[0], target[1], z))
+
+
 def _random_robots(rng: np.random.Generator, n_robots: int) -> tuple[RobotSpec, ...]:
     lo, hi = -ARENA_HALF_SIZE + _ROBOT_MARGIN, ARENA_HALF_SIZE - _ROBOT_MARGIN
     robots: list[RobotSpec] = []
@@ -471,18 +494,8 @@ def _random_robots(rng: np.random.Generator, n_robots: int) -> tuple[RobotSpec, 
             break
         start = rng.uniform(lo, hi, size=2)
         target = rng.uniform(lo, hi, size=2)
-        if not _START_TARGET_RANGE[0] <= np.linalg.norm(target - start) <= _START_TARGET_RANGE[1]:
-            continue
-        if any(np.linalg.norm(start - r.start[:2]) < _START_SPACING
-               or np.linalg.norm(target - r.target[3:5]) < _TARGET_SPACING
-               or np.linalg.norm(target - r.start[:2]) < _TARGET_TO_OTHER_START
-               or np.linalg.norm(start - r.target[3:5]) < _TARGET_TO_OTHER_START for r in robots):
-            continue
-        theta = rng.uniform(-math.pi, math.pi)
-        tilt, axis = rng.uniform(0.0, _TARGET_TILT_MAX), rng.uniform(-math.pi, math.pi)
-        rotvec = (tilt * math.cos(axis), tilt * math.sin(axis), 0.0)  # tool tilted about a horizontal axis
-        z = rng.uniform(*_TARGET_Z_RANGE)
-        robots.append(RobotSpec(start=(start[0], start[1], theta), target=(*rotvec, target[0], target[1], z)))
+        if _way_fits(start, target, robots):
+            robots.append(_robot_at(rng, start, target))
     if len(robots) < n_robots:
         raise ValueError(f"n_robots={n_robots}: cannot place that many robots in the "
                          f"{2 * ARENA_HALF_SIZE:.0f} m arena")
