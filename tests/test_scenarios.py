@@ -88,9 +88,9 @@ def test_scenario_rejects_wrong_types() -> None:
 def test_unknown_name_lists_known_names() -> None:
     with pytest.raises(ValueError) as err:
         get_scenario("nope")
-    for name in ("paper", "crossing", "dense", "random"):
+    for name in ("paper", "crossing", "dense", "random", "replay"):
         assert name in str(err.value)
-    assert set(SCENARIO_NAMES) == {"paper", "crossing", "dense", "random"}
+    assert set(SCENARIO_NAMES) == {"paper", "crossing", "dense", "random", "replay"}
 
 
 def test_get_scenario_forms() -> None:
@@ -103,6 +103,8 @@ def test_get_scenario_forms() -> None:
         get_scenario("paper", n_robots=3)
     assert get_scenario("random", seed=3, n_robots=3) == make_random_scenario(3, n_robots=3)
     for name in SCENARIO_NAMES:
+        if name == "replay":  # needs track files: tests/test_replay_scenario.py
+            continue
         scenario = get_scenario(name, seed=0)
         assert len(scenario.robots) >= 1 and scenario.name.startswith(name)
 

@@ -172,12 +172,15 @@ class Scenario:
     (:class:`~cbf_gym.scenarios.pedestrians.ReplayHuman`, present only within its track's span).
     Lists are accepted and stored as tuples. Robot starts closer than
     ``2 * ROBOT_CLEARANCE_RADIUS`` (1.0 m) to each other are rejected: their
-    0.8 x 0.6 m platforms could overlap.
+    0.8 x 0.6 m platforms could overlap. ``info``: what the scenario was built
+    from, frozen (hashable) data or None (a replayed scene's
+    :class:`~cbf_gym.scenarios.replay.ReplayInfo`; None for the scripted ones).
     """
 
     name: str
     robots: tuple[RobotSpec, ...]
     humans: tuple[HumanSpec | ReplayHuman, ...] = ()
+    info: Any = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
