@@ -18,6 +18,7 @@ from cbf_gym.scenarios.scripted import (ARENA_HALF_SIZE, CLIPS, HUMAN_REACH, HUM
                                         HumanPath, HumanSpec, RobotSpec, Scenario, crossing_scenario,
                                         dense_scenario, footprint_distance, make_random_scenario, orbit_waypoints,
                                         paper_scenario)
+from cbf_gym.scenarios.circle import make_circle_crossing_scenario
 from cbf_gym.scenarios.pedestrians import ReplayHuman, ReplayPath
 from cbf_gym.scenarios.replay import ReplayInfo, cached_recording, make_replay_scenario
 from cbf_gym.scenarios.tracks import PedestrianTrack, Recording, read_tracks
@@ -26,15 +27,18 @@ __all__ = ["RobotSpec", "HumanSpec", "Scenario", "HumanPath", "LOOP_MODES", "CLI
            "HUMAN_REACH", "HUMAN_START_MARGIN", "ARENA_HALF_SIZE", "TRAIN_SEEDS", "TEST_SEEDS", "MAX_RANDOM_HUMANS",
            "SCENARIO_NAMES", "paper_scenario", "crossing_scenario", "dense_scenario", "make_random_scenario",
            "footprint_distance", "orbit_waypoints", "get_scenario", "ReplayHuman", "ReplayPath", "PedestrianTrack",
-           "Recording", "read_tracks", "ReplayInfo", "make_replay_scenario", "cached_recording"]
+           "Recording", "read_tracks", "ReplayInfo", "make_replay_scenario", "cached_recording",
+           "make_circle_crossing_scenario", "SEEDED"]
 
 _FIXED: dict[str, Callable[[], Scenario]] = {
     "paper": paper_scenario,
     "crossing": crossing_scenario,
     "dense": dense_scenario,
 }
+#: The seeded families: a scenario per seed.
+SEEDED = ("random", "circle_crossing", "replay")
 #: Names :func:`get_scenario` knows.
-SCENARIO_NAMES = (*_FIXED, "random", "replay")
+SCENARIO_NAMES = (*_FIXED, *SEEDED)
 
 
 def get_scenario(name_or_scenario: str | Scenario, seed: int | None = None, **options: Any) -> Scenario:
@@ -47,17 +51,21 @@ def get_scenario(name_or_scenario: str | Scenario, seed: int | None = None, **op
     paths, read once per process while unchanged: :func:`cached_recording`),
     and passes the other ``options`` (``n_robots``, ``max_humans``,
     ``d_min``, ``duration``, ``start_margin``, ``dt``, ``max_tries``) to
-    :func:`make_replay_scenario`. The fixed scenarios ignore ``seed`` and take
+    :func:`make_replay_scenario`. ``"circle_crossing"`` needs ``seed`` and passes
+    ``options`` (``n_robots``, ``n_humans``, ``radius``, ``speed``, ``d_min``) to
+    :func:`make_circle_crossing_scenario`. The fixed scenarios ignore ``seed`` and take
     no options. Unknown names raise ValueError listing the known ones.
     """
     if isinstance(name_or_scenario, Scenario):
         return name_or_scenario
-    if name_or_scenario in ("random", "replay") and seed is None:
+    if name_or_scenario in SEEDED and seed is None:
         raise ValueError(f"scenario {name_or_scenario!r} needs a seed (e.g. one of TRAIN_SEEDS or TEST_SEEDS)")
     if name_or_scenario == "random":
         return make_random_scenario(seed, **options)
     if name_or_scenario == "replay":
         return make_replay_scenario(seed, _replay_recordings(options), **options)
+    if name_or_scenario == "circle_crossing":
+        return make_circle_crossing_scenario(seed, **options)
     if name_or_scenario in _FIXED:
         if options:
             raise ValueError(f"scenario {name_or_scenario!r} takes no options, got {sorted(options)}")
