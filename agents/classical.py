@@ -9,7 +9,9 @@
 
 The DCBF agents project the nominal action with the one shield step,
 :meth:`cbf_gym.shield.Shield.step`, exactly as the shield wrappers project a
-policy's action.
+policy's action. Each names its shield settings (:func:`agents.make_agent`);
+:class:`DCBFAgent` alone gives the paper's: the mode's rows without passive
+rows, with the DCLF row.
 """
 
 from __future__ import annotations
@@ -49,14 +51,31 @@ class NominalAgent(Agent):
 
 
 class DCBFAgent(NominalAgent):
-    """Nominal controller projected through the DCBF/DCLF QP (eq. 11) in a given mode."""
+    """Nominal controller projected through the DCBF/DCLF QP (eq. 11) in a given mode.
 
-    def __init__(self, robot_index: int = 0, mode: str = "threat", shield: ShieldConfig | None = None,
-                 robot: RobotConfig | None = None, nominal: NominalConfig | None = None) -> None:
+    Args:
+        robot_index: The robot it drives.
+        mode: The shield mode (:data:`cbf_gym.modes.SHIELD_MODES`); ``None``: ``shield``'s (or ``threat``).
+        shield: The QP's settings; ``None``: the paper's pipeline for ``mode``, named here so that it does
+            not follow :class:`ShieldConfig`'s defaults (the product's shield): the mode's rows without
+            passive rows, with the DCLF row. Given with ``mode``: ``shield`` in that mode.
+        robot, nominal: The robot's limits (``None``: the world's) and the nominal controller's gains.
+        predictor: The humans' predictor the shield uses instead of building its own (passed to
+            :class:`~cbf_gym.shield.Shield` only when given).
+        name: Its name (default ``paper`` for ``threat``, else the mode's).
+    """
+
+    def __init__(self, robot_index: int = 0, mode: str | None = None, shield: ShieldConfig | None = None,
+                 robot: RobotConfig | None = None, nominal: NominalConfig | None = None, *,
+                 predictor: Any = None, name: str | None = None) -> None:
         super().__init__(robot_index, robot, nominal)
-        base = shield or ShieldConfig(use_dclf=True)
-        self.shield = Shield(replace(base, mode=mode), robot)
-        self.name = mode if mode != "threat" else "paper"
+        if shield is None:
+            config = ShieldConfig(mode=mode or "threat", passive=False, use_dclf=True)
+        else:
+            config = replace(shield, mode=mode) if mode is not None else shield
+        extra = {"predictor": predictor} if predictor is not None else {}  # (a Shield without it: its own)
+        self.shield = Shield(config, robot, **extra)
+        self.name = name or (config.mode if config.mode != "threat" else "paper")
         self.report: dict[str, Any] | None = None
 
     def reset(self, seed: int | None = None) -> None:

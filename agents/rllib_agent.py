@@ -22,8 +22,9 @@ from typing import Any
 import numpy as np
 
 from agents.base import Agent
-from cbf_gym.config import RobotConfig, world_parameter
-from cbf_gym.shield import Shield, shield_config
+from cbf_gym.config import RobotConfig
+from cbf_gym.rl.config import PolicySpec
+from cbf_gym.rl.pipeline import PolicyPipeline
 
 __all__ = ["RLlibAgent", "load_module"]
 
@@ -63,24 +64,28 @@ def load_module(checkpoint: Path, module_id: str):
 
 
 class RLlibAgent(Agent):
-    """Deterministic RLlib policy for robot ``robot_index``; shielded at evaluation when it was trained shielded."""
+    """Deterministic RLlib policy for robot ``robot_index``; no shield of its own (see the module docstring)."""
 
-    def __init__(self, path: str | Path, robot_index: int = 0, shield: str | None = "auto",
-                 robot: RobotConfig | None = None) -> None:
+    def __init__(self, path: str | Path, robot_index: int = 0, robot: RobotConfig | None = None) -> None:
         super().__init__(robot_index)
         self.checkpoint, self.config = _paths(path)
         self.name = f"rllib:{path}"
         shared = self.config.get("policies", "shared") == "shared"
         self.module_id = "shared" if shared else f"robot_{robot_index}"
         self.module = load_module(self.checkpoint, self.module_id)
-        self.robot = robot  # None: the world's
-        mode = self.config.get("shield", "none") if shield == "auto" else (shield or "none")
-        self.shield = Shield(shield_config(mode), robot) if mode and mode != "none" else None
-        self.report: dict[str, Any] | None = None
+        try:
+            spec = PolicySpec(shield=self.config.get("shield", "none"))
+        except ValueError as exc:
+            raise ValueError(f"{path}: its config.json: {exc}") from None
+        self.pipeline = PolicyPipeline(spec, robot)
+
+    @property
+    def trained_shield(self) -> str:
+        """The shield it was trained through (a name of :data:`cbf_gym.shield.SHIELD_NAMES`; ``none``: unshielded)."""
+        return self.pipeline.spec.shield
 
     def reset(self, seed: int | None = None) -> None:
-        if self.shield is not None:
-            self.shield.reset()
+        self.pipeline.reset()
 
     def policy_action(self, observation: np.ndarray) -> np.ndarray:
         """The module's deterministic action for one observation, in RLlib's normalised [-1, 1]."""
@@ -94,12 +99,5 @@ class RLlibAgent(Agent):
         return action[0].numpy().astype(float)
 
     def act(self, observation: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        world = info.get("world")
-        i = info.get("robot_index", self.robot_index)
-        robot = world_parameter("robot", self.robot, getattr(world, "robot_config", None)) or RobotConfig()
-        nu = np.clip(self.policy_action(observation), -1.0, 1.0) * robot.action_limits
-        if self.shield is None:
-            return nu
-        step = self.shield.step(world, i, nu, who=self.name)
-        self.last, self.report = step.result, step.report
-        return step.action
+        obs = self.pipeline.observe(observation, info.get("world"), info.get("robot_index", self.robot_index))
+        return self.pipeline.action(self.policy_action(obs))

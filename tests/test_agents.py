@@ -1,4 +1,5 @@
-"""Every agent finishes an episode of every named scenario; names are checked; evaluate.py writes its outputs."""
+"""Every agent finishes an episode of every named scenario; names are checked; each DCBF agent names its shield
+settings; evaluate.py writes its outputs."""
 
 from __future__ import annotations
 
@@ -7,17 +8,24 @@ import json
 import numpy as np
 import pytest
 
+from dataclasses import fields, replace
+
 from agents import AGENT_NAMES, make_agent
+from cbf_gym.config import ShieldConfig
+from cbf_gym.modes import SHIELD_MODES
+from cbf_gym.overrides import parse_overrides
 from cbf_gym.scenarios import SCENARIO_NAMES
+from cbf_gym.shield import shield_config
 from evaluate import main as evaluate_main
 from cbf_gym.rollout import parse_seeds, run_episode
 
-CLASSICAL = [name for name in AGENT_NAMES if ":" not in name]
+#: The agents by name (not a mode's name, a pattern or a model), each on every scenario; the agents named after
+#: a mode and two ``@`` agents on one.
+NAMED = [name for name in AGENT_NAMES if ":" not in name and "<" not in name and name not in SHIELD_MODES]
+ONE_SCENARIO = [m for m in SHIELD_MODES if m not in NAMED] + ["chase@default", "nominal@threat"]
 
 
-@pytest.mark.parametrize("scenario", SCENARIO_NAMES)
-@pytest.mark.parametrize("agent", CLASSICAL)
-def test_every_agent_finishes_every_scenario(agent, scenario):
+def _finishes(agent: str, scenario: str) -> None:
     out = run_episode(agent, scenario, seed=10_000 if scenario == "random" else 0, max_steps=12)
     rows = out["rows"]
     assert len(rows) == 2
@@ -26,19 +34,90 @@ def test_every_agent_finishes_every_scenario(agent, scenario):
         assert np.isfinite(row["min_distance"])
 
 
+@pytest.mark.parametrize("scenario", SCENARIO_NAMES)
+@pytest.mark.parametrize("agent", NAMED)
+def test_every_agent_finishes_every_scenario(agent, scenario):
+    _finishes(agent, scenario)
+
+
+@pytest.mark.parametrize("agent", ONE_SCENARIO)
+def test_every_mode_agent_and_shielded_agent_finishes_an_episode(agent):
+    _finishes(agent, "dense")
+
+
+def test_evaluate_s_default_agents_keep_their_names():
+    for name in ("paper", "paper_d", "ours", "reactive", "proximity", "dwa_apf"):
+        assert name in AGENT_NAMES and make_agent(name).name == name
+
+
+# (mode, passive rows) each DCBF agent names, written out here as the paper and docs/safety.md define them.
+SETTINGS = {"paper": ("threat", False), "paper_d": ("proximity_static", False), "proximity": ("proximity", False),
+            "reactive": ("per_body_margin", True), "blend": ("blend", False), "all": ("all", False)}
+
+
+@pytest.mark.parametrize("name", sorted(SETTINGS))
+def test_each_dcbf_agent_names_its_settings(name):
+    config = make_agent(name).shield.config
+    assert (config.mode, config.passive, config.use_dclf) == (*SETTINGS[name], True)
+
+
+def test_ours_is_the_default_shield_plus_the_dclf_row_and_nothing_else():
+    ours, default = make_agent("ours").shield.config, shield_config("default")
+    differ = {f.name for f in fields(ShieldConfig) if getattr(ours, f.name) != getattr(default, f.name)}
+    assert differ == {"use_dclf"} and ours.use_dclf and not default.use_dclf
+    assert ours.passive and ours.mode == default.mode == shield_config().mode
+
+
+@pytest.mark.parametrize("mode", SHIELD_MODES)
+def test_an_agent_named_after_a_mode_is_the_nominal_controller_through_it(mode):
+    config = make_agent(mode).shield.config
+    assert (config.mode, config.passive, config.use_dclf) == (mode, False, True)
+
+
+def test_overrides_apply_on_top_of_each_agent_s_own_settings():
+    ov = parse_overrides(["shield.gamma=0.7", "shield.passive=true"])
+    for name in ("paper", "ours", "reactive"):
+        own = make_agent(name).shield.config
+        assert make_agent(name, overrides=ov).shield.config == replace(own, gamma=0.7, passive=True)
+    through = make_agent("chase@threat", overrides=ov).shield.config  # the shield of @ too
+    assert through == replace(shield_config("threat"), gamma=0.7, passive=True)
+
+
+def test_dcbf_agents_hand_their_predictor_to_the_shield_only_when_given(monkeypatch):
+    import agents.classical
+    import agents.shielded
+
+    seen = []
+
+    class RecordingShield:
+        def __init__(self, config=None, robot=None, world=None, **kwargs):
+            seen.append(kwargs)
+            self.config = config
+
+    monkeypatch.setattr(agents.classical, "Shield", RecordingShield)
+    monkeypatch.setattr(agents.shielded, "Shield", RecordingShield)
+    predictor = object()
+    make_agent("ours")
+    make_agent("ours", predictor=predictor)
+    make_agent("chase@default", predictor=predictor)
+    assert seen[0] == {} and seen[1]["predictor"] is predictor and seen[2]["predictor"] is predictor
+    with pytest.raises(ValueError, match="chase@default"):  # an unshielded agent has no shield to give it to
+        make_agent("chase", predictor=predictor)
+
+
 def test_unknown_agent_lists_known_names():
     with pytest.raises(ValueError, match="dwa_apf"):
         make_agent("bogus")
 
 
 def test_a_trained_model_runs_through_the_shield_named_after_at():
-    from shields import shield_config
-
     through = make_agent("ppo_reach@threat", robot_index=1)
-    assert through.name == "ppo_reach@threat" and through.robot_index == 1
+    assert through.name == "ppo_reach@threat" and through.robot_index == 1 == through.policy.robot_index
     assert through.shield is not None and through.shield.config == shield_config("threat")
+    assert make_agent("ppo_reach@default").shield.config == shield_config("default")
     assert make_agent("ppo_reach_shielded@none").shield is None
-    assert make_agent("ppo_reach_shielded").shield is not None  # the shield it was trained with
+    trained = make_agent("ppo_reach_shielded")  # the shield it was trained with (its config.json: threat)
+    assert trained.shield.config == shield_config("threat") and not hasattr(trained.policy, "shield")
     for bad, message in (("ppo_reach@nosuch", "unknown shield 'nosuch'"), ("paper@threat", "has its own QP"),
                          ("nosuch@threat", "unknown agent 'nosuch'")):
         with pytest.raises(ValueError, match=message):

@@ -211,7 +211,7 @@ def test_committed_models_act_by_name():
         action = agent.act(obs["robot_1"], infos["robot_1"])
         assert action.shape == (11,) and np.all(np.isfinite(action))
         assert np.all(np.abs(action) <= env.robot_config.action_limits + 1e-9)  # the world's limits
-        assert (agent.shield is None) == (agent.config["shield"] == "none")
+        assert (agent.shield is None) == (agent.policy.config["shield"] == "none")
     env.close()
 
 
@@ -280,7 +280,7 @@ def test_residual_training_runs_and_its_zero_policy_is_the_nominal_controller(tm
     if "--shield" in flags and "threat" in flags:
         assert config["shield_audit"]["unsafe_applied"] == 0
     agent = make_agent(f"sb3:{out}")
-    assert agent.residual is not None and agent.residual.scale == 0.5
+    assert agent.policy.residual is not None and agent.policy.residual.scale == 0.5
     # With the policy's action forced to zero, the residual agent is the nominal controller, step for step
     # (unshielded: compared with the nominal agent itself).
     model, _, _ = load_model(f"{out}/model.zip")
@@ -305,7 +305,7 @@ def test_checkpoints_load_like_a_finished_model(tmp_path):
             if self.model.num_timesteps == 48 and path.is_file():
                 seen.append(json.loads(path.read_text()))
                 agent = make_agent(f"sb3:{tmp_path / 'run'}")
-                assert agent.residual is not None
+                assert agent.policy.residual is not None
             return True
 
     config, out = _train(tmp_path, "--algo", "ppo", "--shield", "none", "--co-agent", "none", "--residual", "0.5",
@@ -473,7 +473,7 @@ def test_a_policy_blind_to_the_humans_never_sees_them(tmp_path, flags):
     assert min(recorder.humans) > 0  # the worlds had humans
     assert not obs[:, 39:39 + 52 * 8].any() and (obs[:, -4:] == DISTANCE_CAP).all()
     agent = make_agent(f"sb3:{out}/model.zip")
-    assert agent.config["observe_humans"] is False
+    assert agent.policy.config["observe_humans"] is False
     from envs.mobile_cbf_v0 import hide_humans, parallel_env
 
     world_env = parallel_env(scenario="random", scenario_seeds=[10_003])
@@ -531,7 +531,7 @@ def test_a_trained_model_loads_through_sb3_agent_with_its_statistics(tmp_path):
                     "--n-steps", "64", "--batch-size", "64")
     stats = np.load(f"{out}/obs_norm.npz")
     assert np.abs(stats["mean"]).max() > 0 and stats["var"].min() > 0  # fitted during training, not the prior
-    agent = SB3Agent(out, shield=None)
+    agent = SB3Agent(out)  # the policy alone: no shield
     env = parallel_env(scenario="paper", world_config=WorldConfig(max_steps=5))
     try:
         obs, infos = env.reset(seed=0)
@@ -563,7 +563,7 @@ def test_behaviour_cloning_warm_start_on_the_egocentric_layout(tmp_path):
         obs, infos = env.reset(seed=3)
         for model in (f"{out}/model.zip", f"{out}/bc/model.zip"):
             agent = SB3Agent(model, robot_index=0)
-            assert agent.egocentric is not None
+            assert agent.pipeline.spec.observation == "egocentric"
             action = agent.act(obs["robot_0"], infos["robot_0"])
             assert action.shape == (11,) and np.all(np.abs(action) <= env.limits + 1e-9)
     finally:
