@@ -1,6 +1,6 @@
 """Train a Stable-Baselines3 agent on MobileCBF-v0, with or without the safety shield.
 
-    python train.py --algo ppo --timesteps 300000 --out runs/ppo_shielded      # shield: shields.DEFAULT_MODE
+    python train.py --algo ppo --timesteps 300000 --out runs/ppo_shielded      # through the default shield
     python train.py --algo sac --shield none --multi-agent --out runs/sac_shared
 
 Reads top to bottom: flags (``--help`` shows every default), ``make_env``, ``main``. The reusable pieces
@@ -8,8 +8,10 @@ Reads top to bottom: flags (``--help`` shows every default), ``make_env``, ``mai
 :mod:`cbf_gym.rl`. The reference runs behind ``models/``: ``docs/rl.md``.
 
 One training env: ``MobileCBF-v0`` (the learner drives ``robot_0``; the other follows ``--co-agent``),
-then the wrappers of :mod:`cbf_gym.rl.wrappers` and the shield (``make_env``), ``VecNormalize`` on top.
+then the shield and the wrappers of :mod:`cbf_gym.rl.wrappers` (``make_env``), ``VecNormalize`` on top.
 ``--multi-agent``: one policy shared by all robots (:class:`cbf_gym.rl.vec_env.SharedPolicyVecEnv`).
+Either way the policy sees the env through the policy pipeline (:mod:`cbf_gym.rl.pipeline`: hidden humans,
+egocentric layout, residual, action in [-1, 1]) that ``SB3Agent`` runs at evaluation.
 
 Writes to ``--out``: ``model.zip``, ``obs_norm.npz``, ``config.json`` (:mod:`cbf_gym.rl.config`),
 ``monitor/*.monitor.csv``, ``progress.csv``, ``tensorboard/`` (SB3's ``tensorboard_log``, with the
@@ -27,30 +29,30 @@ from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
-import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.vec_env import VecEnv
 
 import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
+from agents import make_agent
 from cbf_gym.config import RewardConfig, WorldConfig
 from cbf_gym.overrides import PRESETS, valid_keys
 from cbf_gym.rl import callbacks as cb
 from cbf_gym.rl import config as rc
 from cbf_gym.rl import io, wrappers
+from cbf_gym.rl.pipeline import PolicyPipeline
 from cbf_gym.rl.vec_env import SharedPolicyVecEnv
 from cbf_gym.scenarios import SCENARIO_NAMES, TRAIN_SEEDS
 from envs.egocentric import OBSERVATIONS
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
-    from shields import DEFAULT_MODE
-
     reward, world = RewardConfig(), WorldConfig()
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     g = p.add_argument_group("run")
     g.add_argument("--algo", default="ppo", help=f"one of {', '.join(rc.ALGOS)}")
-    g.add_argument("--shield", default=DEFAULT_MODE, help=f"one of {', '.join(rc.SHIELDS)}")
+    g.add_argument("--shield", default="default", help=f"the shield the policy trains through, one of "
+                   f"{', '.join(rc.SHIELDS)} ('default': the product's, 'none': unshielded)")
     g.add_argument("--timesteps", type=int, default=300_000, help="env steps (robot steps with --multi-agent)")
     g.add_argument("--n-envs", type=int, default=1, help="parallel training envs")
     g.add_argument("--vec-env", default="subproc", choices=("subproc", "dummy"), help="VecEnv when --n-envs > 1")
@@ -140,15 +142,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     g.add_argument("--preset", default=None, choices=sorted(PRESETS), help="a named set of --set overrides")
     args = p.parse_args(argv)
     try:
-        return rc.check_args(args)
+        return rc.check_args(args, check_agent=make_agent)  # the agent names: the RL edge does not import agents
     except ValueError as exc:
         p.error(str(exc))
 
 
 def _co_agent(name: str, configs, robot_index: int):
     """Co-agent ``name`` for ``robot_index`` (a module function: it pickles into SubprocVecEnv)."""
-    from agents import make_agent
-
     return make_agent(name, robot_index=robot_index, overrides=configs)
 
 
@@ -159,11 +159,16 @@ def residual_base(args: argparse.Namespace):
     return functools.partial(_co_agent, args.residual_base, rc.overrides(args))
 
 
+def policy_pipeline(args: argparse.Namespace):
+    """``() -> PolicyPipeline`` of the flags (picklable): what the policy sees and how its action is read,
+    as :class:`agents.sb3_agent.SB3Agent` will run it from the saved config."""
+    return functools.partial(PolicyPipeline, rc.PolicySpec.from_record(vars(args)), base=residual_base(args))
+
+
 def make_env(args: argparse.Namespace, seeds: list[int], monitor_file: str | None, cycle: bool = False):
     """Factory of one single-agent training (or, with ``cycle``, evaluation) env."""
 
     def _init() -> gym.Env:
-        from gymnasium.wrappers import RescaleAction
         from stable_baselines3.common.monitor import Monitor
 
         from shields import SafetyShield
@@ -174,17 +179,11 @@ def make_env(args: argparse.Namespace, seeds: list[int], monitor_file: str | Non
                        disable_env_checker=True, **rc.env_kwargs(args))
         if cycle and args.scenario == "random":
             env = wrappers.CycleScenarios(env, seeds)
-        if not args.observe_humans:
-            env = wrappers.HideHumans(env)
         if args.shield != "none":
             env = SafetyShield(env, mode=args.shield, **ov.section("shield"))
             env = wrappers.InterventionPenalty(env, args.intervention_penalty)
-        if args.residual:
-            env = wrappers.ResidualNominal(env, args.residual, args.residual_fade, args.threat_features,
-                                           residual_base(args))
+        env = wrappers.PolicyWrapper(env, policy_pipeline(args)())
         env = wrappers.EpisodeStats(env)
-        if not args.residual:
-            env = RescaleAction(env, np.float32(-1.0), np.float32(1.0))
         return Monitor(env, monitor_file, info_keywords=wrappers.INFO_KEYWORDS)
 
     return _init
@@ -206,15 +205,10 @@ def make_vec_env(args: argparse.Namespace, n: int, seeds: list[int], monitor_dir
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
     if args.multi_agent:
-        from cbf_gym.rl.residual import ResidualController
-
-        residual = (functools.partial(ResidualController, args.residual, fade=args.residual_fade,
-                                      features=args.threat_features, base=residual_base(args))
-                    if args.residual else None)
         return SharedPolicyVecEnv([functools.partial(make_parallel_env, args, seeds) for _ in range(n)],
-                                  intervention_penalty=args.intervention_penalty, hide_humans=not args.observe_humans,
-                                  residual=residual, cycle_seeds=seeds if evaluation and args.scenario == "random"
-                                  else None, monitor_dir=monitor_dir)
+                                  intervention_penalty=args.intervention_penalty, pipeline=policy_pipeline(args),
+                                  cycle_seeds=seeds if evaluation and args.scenario == "random" else None,
+                                  monitor_dir=monitor_dir)
     fns = [make_env(args, seeds, f"{monitor_dir}/{k}" if monitor_dir else None, cycle=evaluation) for k in range(n)]
     return (SubprocVecEnv(fns, start_method="spawn") if args.vec_env == "subproc" and n > 1 else DummyVecEnv(fns))
 
@@ -252,7 +246,8 @@ def warm_start(args: argparse.Namespace, model, env: VecEnv) -> dict[str, Any]:
     teacher = functools.partial(_co_agent, args.bc_teacher, rc.overrides(args))
     demos = collect_demonstrations(demo_env, teacher, args.bc_steps, rc.train_seeds(args), gamma=args.gamma,
                                    noise=args.bc_noise, seed=args.seed,
-                                   intervention_penalty=args.intervention_penalty, progress=args.progress)
+                                   intervention_penalty=args.intervention_penalty, pipeline=policy_pipeline(args),
+                                   progress=args.progress)
     demo_env.close()
     collected = time.perf_counter() - start
     obs = demos.obs

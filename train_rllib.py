@@ -9,12 +9,13 @@ Reads top to bottom: ``Args`` (every hyper-parameter a flag, ``--help`` shows
 its default), ``make_env`` (the env pipeline of one env runner), ``main``.
 
 Pipeline of one env (innermost first): ``envs.mobile_cbf_v0.parallel_env``
--> ``shields.ParallelSafetyShield`` (``--shield``; ``none``: unshielded) ->
+-> ``shields.ParallelSafetyShield`` (``--shield``: ``default``, the product's shield, ``none`` or a mode) ->
 :class:`cbf_gym.rl.rllib_env.RLlibMultiAgentEnv`, the project's adapter to
 RLlib's multi-agent API (it ends an episode where one robot terminates and
 the other is truncated on the same step, which RLlib's
 ``ParallelPettingZooEnv`` does not). RLlib normalises actions: the policy acts
-in [-1, 1], mapped to the joint limits, as ``train.py``'s ``RescaleAction``.
+in [-1, 1], mapped to the joint limits (``rllib:<run>`` agents map it with the policy pipeline's action,
+:class:`cbf_gym.rl.pipeline.PolicyPipeline`).
 
 The shield audit (:class:`cbf_gym.rl.rllib_env.ShieldAudit`) checks at every
 env step of every env runner that the action the world applied is the
@@ -35,7 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from cbf_gym.modes import DEFAULT_MODE
+from cbf_gym.shield import SHIELD_NAMES
 
 ENV_NAME = "mobile_cbf_v0_shielded"
 
@@ -43,7 +44,7 @@ ENV_NAME = "mobile_cbf_v0_shielded"
 @dataclass
 class Args:
     scenario: str = "random"  # training scenario (random: TRAIN_SEEDS)
-    shield: str = DEFAULT_MODE  # shield mode of ParallelSafetyShield (cbf_gym.modes; none: unshielded)
+    shield: str = "default"  # ParallelSafetyShield's: default (the product's), none, or a mode (SHIELD_NAMES)
     policies: str = "shared"  # shared: one policy for both robots; separate: one per robot
     max_steps: int = 150  # episode limit (steps)
     iterations: int = 20  # PPO iterations
@@ -73,6 +74,8 @@ def parse_args(argv: list[str] | None = None) -> Args:
     args = Args(**vars(parser.parse_args(argv)))
     if args.policies not in ("shared", "separate"):
         parser.error(f"--policies {args.policies!r}: use shared or separate")
+    if args.shield not in SHIELD_NAMES:
+        parser.error(f"--shield {args.shield!r}: unknown; known: {', '.join(SHIELD_NAMES)}")
     return args
 
 

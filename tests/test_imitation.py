@@ -8,7 +8,9 @@ import pytest
 pytest.importorskip("stable_baselines3")
 
 from agents import make_agent  # noqa: E402
+from cbf_gym.rl.config import PolicySpec  # noqa: E402
 from cbf_gym.rl.imitation import behaviour_clone, collect_demonstrations  # noqa: E402
+from cbf_gym.rl.pipeline import PolicyPipeline  # noqa: E402
 from envs.mobile_cbf_v0 import parallel_env  # noqa: E402
 from shields import ParallelSafetyShield  # noqa: E402
 
@@ -78,3 +80,19 @@ def test_bad_demonstrations_are_value_errors():
         behaviour_clone(policy, np.zeros((4, 3)), np.zeros((5, 2)))
     with pytest.raises(ValueError, match="noise"):
         collect_demonstrations(None, None, 10, [0], gamma=0.99, noise=-1.0)
+    with pytest.raises(ValueError, match="residual pipeline"):
+        collect_demonstrations(None, None, 10, [0], gamma=0.99,
+                               pipeline=lambda: PolicyPipeline(PolicySpec(residual=0.5)))
+
+
+def test_demonstrations_are_recorded_as_the_policy_sees_them():
+    """Through training's pipeline: a policy blind to the humans is cloned on observations without them."""
+    env = ParallelSafetyShield(parallel_env(scenario="random", scenario_seeds=[7]))
+    try:
+        demos = collect_demonstrations(env, lambda i: make_agent("reactive", robot_index=i), 20, [7], gamma=0.99,
+                                       pipeline=lambda: PolicyPipeline(PolicySpec(observe_humans=False)))
+    finally:
+        env.close()
+    # the layout (envs/mobile_cbf_v0.py): own 29 values, the other robot 10, 8 human slots of 52, 4 distances
+    assert demos.obs.shape[1] == 459 and not demos.obs[:, 39:39 + 52 * 8].any()
+    np.testing.assert_array_equal(demos.obs[:, -4:], 5.0)

@@ -110,9 +110,14 @@ def test_shielded_training_applies_only_safe_actions(tmp_path, monkeypatch, algo
 
 
 def test_multi_agent_training(tmp_path):
-    config, out = _train(tmp_path, "--algo", "ppo", "--shield", "threat", "--multi-agent", "--eval-freq", "32",
+    """Through the product's shield, named as train.py records it; the model evaluates through the same."""
+    from cbf_gym.shield import shield_config
+
+    config, out = _train(tmp_path, "--algo", "ppo", "--shield", "default", "--multi-agent", "--eval-freq", "32",
                          "--eval-episodes", "2", "--max-steps", "10")
     assert config["multi_agent"] and config["shield_audit"]["unsafe_applied"] == 0
+    assert config["shield"] == json.loads((tmp_path / "run" / "config.json").read_text())["shield"] == "default"
+    assert make_agent(f"sb3:{out}").shield.config == shield_config("default")
     assert (tmp_path / "run" / "evaluations.npz").is_file()
     assert (tmp_path / "run" / "learning_curve.png").is_file()
     rows = run_episode(f"sb3:{out}/model.zip", "paper", 0, max_steps=3)["rows"]
@@ -191,10 +196,14 @@ def test_unknown_names_fail_listing_the_known_ones(capsys, flag, value, known):
     assert value in err and known in err
 
 
-def test_default_shield_is_the_shields_default():
-    from shields import DEFAULT_MODE
+def test_default_shield_is_the_products_default_shield(capsys):
+    from cbf_gym.shield import SHIELD_NAMES
 
-    assert train.parse_args([]).shield == DEFAULT_MODE
+    assert train.parse_args([]).shield == "default"
+    with pytest.raises(SystemExit):
+        train.parse_args(["--help"])
+    help_text = " ".join(capsys.readouterr().out.split())
+    assert "(default: default)" in help_text and ", ".join(SHIELD_NAMES) in help_text
 
 
 def test_committed_models_act_by_name():

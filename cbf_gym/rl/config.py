@@ -4,47 +4,67 @@ One owner of the format. A run's record holds every training flag (``--kebab-cas
 the ``--set`` / ``--preset`` overrides (``preset``, ``overrides``) and :func:`run_record`'s extras
 (``env_steps``, ``wall_time_s``, ``steps_per_second``, ``checkpoint``, ``observation_shape``, ``action``,
 ``obs_norm``, ``versions``, ``shield_audit``, ``final_eval``). What an agent needs to act as it was
-trained is :class:`PolicySpec`. Also here: the checks on the training flags (:func:`check_args`) and the
-configs every training env is built from (:func:`world_config`, :func:`env_kwargs`).
+trained is :class:`PolicySpec` (the input of :class:`cbf_gym.rl.pipeline.PolicyPipeline`). Also here:
+the checks on the training flags (:func:`check_args`; the agent names are checked by the caller's
+validator, as this edge does not import :mod:`agents`) and the configs every training env is built from
+(:func:`world_config`, :func:`env_kwargs`).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from cbf_gym.config import SHIELD_MODES, RewardConfig, WorldConfig
+from cbf_gym.config import RewardConfig, WorldConfig
 from cbf_gym.overrides import Overrides, parse_overrides
 from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
+from cbf_gym.shield import SHIELD_NAMES
+from envs.egocentric import OBSERVATIONS
 
-__all__ = ["CONFIG_FILE", "ALGOS", "SHIELDS", "PolicySpec", "read_run_config", "write_run_config", "run_record",
+__all__ = ["CONFIG_FILE", "ALGOS", "SHIELDS", "OBSERVATIONS", "PolicySpec", "read_run_config", "write_run_config", "run_record",
            "check_args", "overrides", "world_config", "env_kwargs", "train_seeds", "eval_seeds",
            "fixed_observation_statistics"]
 
 CONFIG_FILE = "config.json"
 ALGOS = ("ppo", "sac")
-SHIELDS = ("none",) + SHIELD_MODES
+#: ``train.py --shield``: ``none``, ``default`` (the product's shield) or a mode (:data:`cbf_gym.shield.SHIELD_NAMES`).
+SHIELDS = SHIELD_NAMES
 
 
 @dataclass(frozen=True)
 class PolicySpec:
-    """What a saved policy needs at evaluation to act as it was trained (the keys of the run config)."""
+    """What a saved policy needs at evaluation to act as it was trained (the keys of the run config).
+
+    A ``ValueError`` names a field whose value is not one of the known ones.
+    """
 
     algo: str = "ppo"
-    shield: str = "none"  # the mode it was trained through; "none": unshielded
+    shield: str = "none"  # the shield it was trained through, as train.py --shield names it (SHIELDS); "none"
     obs_norm: str | None = None  # file of the observation statistics beside the model; None: raw observations
     observe_humans: bool = True  # False: trained (and so evaluated) blind to the humans
     residual: float = 0.0  # > 0: the policy corrects the nominal controller by this x its action x limits
     residual_fade: float = 0.0  # the correction fades to 0 within this distance of the target (m); older runs: 0
     threat_features: bool = False  # the residual's observation carries the shield's closest obstacles
     residual_base: str = "nominal"  # the controller the residual corrects: eq. 7, or an agent's name (ours)
-    observation: str = "keypoints"  # the env's observation layout it saw (envs.egocentric.OBSERVATIONS)
+    observation: str = "keypoints"  # the observation layout it saw (envs.egocentric.OBSERVATIONS)
+
+    def __post_init__(self) -> None:
+        for name, known in (("algo", ALGOS), ("shield", SHIELDS), ("observation", OBSERVATIONS)):
+            if getattr(self, name) not in known:
+                raise ValueError(f"policy {name} {getattr(self, name)!r} unknown; known: {', '.join(known)}")
+        for name in ("residual", "residual_fade"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"policy {name} {value!r}: must be a finite number >= 0")
 
     @classmethod
     def from_record(cls, record: dict[str, Any]) -> PolicySpec:
+        """The spec of a run config (or of ``vars(args)`` of ``train.py``'s flags); absent or null keys keep
+        their defaults (older runs)."""
         return cls(**{f.name: record[f.name] for f in fields(cls) if record.get(f.name) is not None})
 
 
@@ -96,9 +116,22 @@ def _is_positive(text: str) -> bool:
         return False
 
 
-def check_args(args):
+def check_args(args, check_agent: Callable[[str], Any] | None = None):
     """Check ``train.py``'s flags; normalise ``init_model`` (a file), ``human_curriculum`` (a (start, end)
-    pair) and ``out``. Raises ``ValueError`` with the message for the user."""
+    pair) and ``out``. Raises ``ValueError`` with the message for the user.
+
+    ``check_agent(name)`` raises ``ValueError`` for an unknown agent name (``train.py`` passes
+    ``agents.make_agent``); it checks ``--co-agent``, ``--bc-teacher`` and ``--residual-base``. Without
+    it those names are left to the run to check (this edge does not import :mod:`agents`).
+    """
+
+    def agent(flag: str, name: str) -> None:
+        if check_agent is None:
+            return
+        try:
+            check_agent(name)
+        except ValueError as exc:
+            raise ValueError(f"{flag}: {exc}") from None
     parse_overrides(args.overrides, args.preset)
     if args.algo not in ALGOS:
         raise ValueError(f"unknown algorithm {args.algo!r}; known: {', '.join(ALGOS)}")
@@ -107,12 +140,7 @@ def check_args(args):
     if args.scenario not in SCENARIO_NAMES:
         raise ValueError(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIO_NAMES)}")
     if args.co_agent != "none":
-        from agents import make_agent
-
-        try:
-            make_agent(args.co_agent)
-        except ValueError as exc:
-            raise ValueError(f"--co-agent: {exc}") from None
+        agent("--co-agent", args.co_agent)
     if args.checkpoint_freq < 0:
         raise ValueError("--checkpoint-freq must be >= 0 (0: save only at the end)")
     if args.init_model:
@@ -149,12 +177,7 @@ def check_args(args):
     if args.observation != "keypoints" and not args.observe_humans:
         raise ValueError(f"--observation {args.observation} shows the humans; it contradicts --no-observe-humans")
     if args.bc_teacher:
-        from agents import make_agent
-
-        try:
-            make_agent(args.bc_teacher)
-        except ValueError as exc:
-            raise ValueError(f"--bc-teacher: {exc}") from None
+        agent("--bc-teacher", args.bc_teacher)
         if args.algo != "ppo" or args.residual or args.init_model:
             raise ValueError("--bc-teacher warm-starts a PPO policy of the whole command (not with --residual "
                              "or --init-model)")
@@ -167,12 +190,7 @@ def check_args(args):
     if args.residual_base != "nominal":
         if not args.residual:
             raise ValueError("--residual-base needs --residual (the base is what the residual corrects)")
-        from agents import make_agent
-
-        try:
-            make_agent(args.residual_base)
-        except ValueError as exc:
-            raise ValueError(f"--residual-base: {exc}") from None
+        agent("--residual-base", args.residual_base)
     if args.threat_features and not args.residual:
         raise ValueError("--threat-features needs --residual (the features come with the residual's observation)")
     if args.threat_features and not args.observe_humans:

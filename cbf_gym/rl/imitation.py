@@ -7,9 +7,10 @@ only have to improve.
 
 :func:`collect_demonstrations` drives every robot of the training env (the
 PettingZoo env behind its shield, as ``train.py`` builds it) with the teacher
-and records, per robot and step, the observation the policy will see and the
-teacher's action normalised to [-1, 1] by the limits (the policy's action
-space). The executed action is the teacher's plus Gaussian noise of
+and records, per robot and step, the observation the policy will see (through
+the policy pipeline of training, :class:`cbf_gym.rl.pipeline.PolicyPipeline`)
+and the teacher's action normalised to [-1, 1] by the limits (the policy's
+action space). The executed action is the teacher's plus Gaussian noise of
 ``noise`` x the limits (DART, Laskey et al. 2017): the recorded states then
 include the small departures a clone makes, each labelled with the teacher's
 correction. It also records the discounted return-to-go of each robot's
@@ -28,6 +29,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from cbf_gym.rl.pipeline import PolicyPipeline
+
 __all__ = ["Demonstrations", "collect_demonstrations", "behaviour_clone"]
 
 
@@ -36,7 +39,7 @@ class Demonstrations:
     """Teacher data, one row per robot and step.
 
     Attributes:
-        obs: Observations (N, n), float32, as the env gives them (not normalised).
+        obs: Observations (N, n), float32, as the policy sees them (the pipeline's; not normalised).
         actions: The teacher's actions over the limits, clipped to [-1, 1], (N, 11).
         returns: Discounted return-to-go of the row's robot-episode (N,), ``gamma`` of the collection.
         episodes: Robot-episodes recorded (complete ones only).
@@ -54,6 +57,7 @@ class Demonstrations:
 
 def collect_demonstrations(env, teacher: Callable[[int], Any], steps: int, seeds: list[int], *, gamma: float,
                            noise: float = 0.0, seed: int = 0, intervention_penalty: float = 0.0,
+                           pipeline: Callable[[], PolicyPipeline] = PolicyPipeline,
                            progress: bool = False) -> Demonstrations:
     """Run ``teacher`` on every robot of ``env`` for at least ``steps`` env steps (whole episodes).
 
@@ -67,6 +71,9 @@ def collect_demonstrations(env, teacher: Callable[[int], Any], steps: int, seeds
         noise: Executed action = teacher's + N(0, noise^2) x the limits, clipped to the limits.
         seed: Seed of the order of the scenarios, the env resets and the noise.
         intervention_penalty: Subtracted x the shield's correction from the reward, as in training.
+        pipeline: ``() -> PolicyPipeline`` of training, one per robot: the observation recorded is its
+            :meth:`~PolicyPipeline.observe` (hidden humans, egocentric layout) of the env's. Its residual is
+            not supported (the labels are the teacher's whole action).
     """
     if steps < 1:
         raise ValueError(f"collect_demonstrations: steps={steps} must be >= 1")
@@ -74,12 +81,16 @@ def collect_demonstrations(env, teacher: Callable[[int], Any], steps: int, seeds
         raise ValueError(f"collect_demonstrations: noise={noise!r} must be a finite number >= 0")
     if not seeds:
         raise ValueError("collect_demonstrations: seeds must not be empty")
+    if pipeline().residual is not None:
+        raise ValueError("collect_demonstrations: a residual pipeline is not supported (the labels are the "
+                         "teacher's whole action)")
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(seeds))
     base = env.unwrapped
     limits = base.limits.astype(float)
     names = list(base.possible_agents)
     agents = [teacher(i) for i in range(len(names))]
+    pipelines = [pipeline() for _ in names]
     obs_rows, act_rows, ret_rows = [], [], []
     episodes = reached = collided = 0
     bar = None
@@ -94,23 +105,26 @@ def collect_demonstrations(env, teacher: Callable[[int], Any], steps: int, seeds
         k += 1
         for agent in agents:
             agent.reset(seed=int(rng.integers(2**31)))
+        for p in pipelines:
+            p.reset()
         trace: dict[str, list] = {a: [] for a in names}  # (obs, action, reward) per step
         while env.agents:
             actions, labels = {}, {}
+            seen = {}
             for a in env.agents:
                 i = names.index(a)
+                seen[a] = pipelines[i].observe(obs[a], infos[a]["world"], infos[a]["robot_index"])
                 act = np.asarray(agents[i].act(obs[a], infos[a]), dtype=float)
                 labels[a] = np.clip(act / limits, -1.0, 1.0)
                 if noise:
                     act = act + noise * limits * rng.standard_normal(act.shape)
                 actions[a] = np.clip(act, -limits, limits)
-            step_obs = obs
             obs, rewards, terms, truncs, infos = env.step(actions)
             for a in actions:
                 reward = float(rewards[a])
                 if intervention_penalty and "shield" in infos[a]:
                     reward -= intervention_penalty * float(infos[a]["shield"]["correction"])
-                trace[a].append((step_obs[a], labels[a], reward))
+                trace[a].append((seen[a], labels[a], reward))
                 if terms[a] or truncs[a]:
                     episodes += 1
                     reached += bool(infos[a]["reached"])

@@ -38,9 +38,10 @@ an agent instead of eq. 7, e.g. ``ours`` (the nominal controller through the
 default shield with DCLF): :math:`a = 0` is then that agent, step for step,
 and the policy learns what it lacks.
 
-``train.py`` builds its training envs with :class:`ResidualController`, and
-:class:`agents.sb3_agent.SB3Agent` evaluates a residual model with it, so a
-model is judged exactly as it was trained.
+The controller is the residual step of the policy pipeline
+(:class:`cbf_gym.rl.pipeline.PolicyPipeline`), which training and
+:class:`agents.sb3_agent.SB3Agent` both run, so a model is judged exactly as
+it was trained.
 """
 
 from __future__ import annotations
@@ -111,7 +112,8 @@ class ResidualController:
                  base: Callable[[int], Any] | None = None) -> None:
         self.scale = check_scale(scale)
         #: ``base(robot_index)`` builds the controller corrected instead of eq. 7 (an agent with
-        #: ``act(observation, info)`` and ``reset()``, e.g. ``agents.make_agent("ours", ...)``); None: eq. 7.
+        #: ``act(observation, info)`` and ``reset()``, e.g. ``agents.make_agent("ours", ...)``, handed in by
+        #: the caller); None: eq. 7.
         self.base = base
         self._base_agents: dict[int, Any] = {}
         self.fade = float(fade)

@@ -14,7 +14,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
-from cbf_gym.rl.residual import ResidualController
+from cbf_gym.rl.pipeline import PolicyPipeline
 from cbf_gym.rl.wrappers import INFO_KEYWORDS, intervention_penalty, light_info
 
 __all__ = ["SharedPolicyVecEnv"]
@@ -37,16 +37,16 @@ class SharedPolicyVecEnv(VecEnv):
         env_fns: one factory per PettingZoo env (shielded or not: a ``shields.ParallelSafetyShield``
             puts its report in ``info["shield"]``).
         intervention_penalty: reward -= this x the shield's correction.
-        hide_humans: the policy's observations as if there were no humans (``envs.mobile_cbf_v0.hide_humans``).
-        residual: ``robot_config -> ResidualController``: actions in [-1, 1] correct each robot's nominal
-            action, whose observation layout the slots then share (as :class:`cbf_gym.rl.wrappers.ResidualNominal`);
-            ``None``: actions in [-1, 1] are mapped to the joint limits.
+        pipeline: ``() -> PolicyPipeline``, called once per slot: each robot's observation -> policy input
+            and action in [-1, 1] -> joint velocities (:mod:`cbf_gym.rl.pipeline`, as the single-agent
+            :class:`cbf_gym.rl.wrappers.PolicyWrapper` and ``SB3Agent``); default: the env's observation
+            as it is and the actions mapped to the joint limits.
         cycle_seeds: evaluation: every reset plays the next of these scenario seeds.
         monitor_dir: episode rows go to ``<monitor_dir>/0.monitor.csv``.
     """
 
     def __init__(self, env_fns: Sequence[Callable[[], Any]], *, intervention_penalty: float = 0.0,
-                 hide_humans: bool = False, residual: Callable[[Any], ResidualController] | None = None,
+                 pipeline: Callable[[], PolicyPipeline] = PolicyPipeline,
                  cycle_seeds: Sequence[int] | None = None, monitor_dir: str | None = None) -> None:
         from stable_baselines3.common.monitor import ResultsWriter
 
@@ -54,20 +54,14 @@ class SharedPolicyVecEnv(VecEnv):
         base = self.envs[0].unwrapped
         self.names = list(base.possible_agents)
         self.r = len(self.names)
-        self.limits = base.limits.astype(np.float32)
         self.coef = intervention_penalty
         self.cycle = list(cycle_seeds) if cycle_seeds else None
         self.k = 0
-        self.hide = hide_humans
-        # One residual controller per env: with threat features it tracks that env's humans.
-        self.residuals = [residual(base.robot_config) for _ in self.envs] if residual is not None else None
-        obs_space = base.observation_space(self.names[0])
-        if self.residuals is not None:
-            extra = self.residuals[0].extra_size
-            obs_space = spaces.Box(-np.inf, np.inf, (obs_space.shape[0] + extra,), np.float32)
-        super().__init__(len(self.envs) * self.r, obs_space, spaces.Box(-1.0, 1.0, self.limits.shape, np.float32))
-        self._nominal = np.zeros((self.num_envs, self.limits.size))
-        self._goal_distance = np.zeros(self.num_envs)
+        # One pipeline per slot (robot j of env e): with a residual's threat features it tracks that env's humans.
+        self.pipelines = [pipeline() for _ in range(len(self.envs) * self.r)]
+        obs_space = self.pipelines[0].observation_space(base.observation_space(self.names[0]))
+        n_actions = base.action_space(self.names[0]).shape
+        super().__init__(len(self.envs) * self.r, obs_space, spaces.Box(-1.0, 1.0, n_actions, np.float32))
         self._obs = np.zeros((self.num_envs,) + obs_space.shape, np.float32)
         self._alive = np.zeros(self.num_envs, dtype=bool)
         self._ret = np.zeros(self.num_envs)
@@ -83,32 +77,19 @@ class SharedPolicyVecEnv(VecEnv):
             options = {"scenario_seed": self.cycle[self.k % len(self.cycle)]}
             self.k += 1
         obs, infos = self.envs[e].reset(seed=seed, options=options)
-        if self.residuals is not None:
-            self.residuals[e].reset()
         for j, a in enumerate(self.names):
             slot = e * self.r + j
+            self.pipelines[slot].reset()
             self._obs[slot] = self._observe(slot, obs[a], infos[a])
             self._alive[slot] = True
             self.reset_infos[slot] = light_info(infos[a])
             self._ret[slot] = self._len[slot] = self._cost[slot] = 0
 
     def _observe(self, slot: int, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        if self.hide:
-            from envs.mobile_cbf_v0 import hide_humans
-
-            obs = hide_humans(obs, self.r)
-        if self.residuals is None:
-            return obs
-        residual = self.residuals[slot // self.r]
-        self._nominal[slot] = residual.nominal(info["world"], info["robot_index"])
-        self._goal_distance[slot] = residual.goal_distance
-        return residual.observation(obs, self._nominal[slot])
+        return self.pipelines[slot].observe(obs, info["world"], info["robot_index"])
 
     def _action(self, slot: int) -> np.ndarray:
-        if self.residuals is None:
-            return self._actions[slot] * self.limits
-        return self.residuals[slot // self.r].action(self._nominal[slot], self._actions[slot],
-                                                     self._goal_distance[slot])
+        return self.pipelines[slot].action(self._actions[slot])
 
     def reset(self) -> np.ndarray:
         for e in range(len(self.envs)):

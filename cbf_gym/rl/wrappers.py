@@ -1,8 +1,8 @@
-"""Gymnasium wrappers of one training env (``train.py``'s pipeline, innermost first).
+"""Gymnasium wrappers of one training env (``train.py``'s ``make_env``, innermost first).
 
-``MobileCBF-v0`` -> :class:`CycleScenarios` (evaluation) -> :class:`HideHumans` (``--no-observe-humans``)
--> ``shields.SafetyShield`` -> :class:`InterventionPenalty` -> :class:`ResidualNominal` (``--residual``)
--> :class:`EpisodeStats` -> ``RescaleAction`` (without ``--residual``) -> SB3 ``Monitor``.
+``MobileCBF-v0`` -> :class:`CycleScenarios` (evaluation) -> ``shields.SafetyShield`` (unless ``--shield none``)
+-> :class:`InterventionPenalty` -> :class:`PolicyWrapper` (the policy pipeline: hidden humans, egocentric
+layout, residual, action in [-1, 1]) -> :class:`EpisodeStats` -> SB3 ``Monitor``.
 """
 
 from __future__ import annotations
@@ -12,10 +12,11 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from cbf_gym.rl.residual import ResidualController
+from cbf_gym.rl.config import PolicySpec
+from cbf_gym.rl.pipeline import PolicyPipeline
 
-__all__ = ["INFO_KEYWORDS", "light_info", "InterventionPenalty", "ResidualNominal", "HideHumans", "EpisodeStats",
-           "CycleScenarios"]
+__all__ = ["INFO_KEYWORDS", "light_info", "intervention_penalty", "InterventionPenalty", "PolicyWrapper",
+           "ResidualNominal", "EpisodeStats", "CycleScenarios"]
 
 #: Episode-end keys of ``info`` that the monitor files carry as extra columns.
 INFO_KEYWORDS = ("is_success", "episode_cost", "final_goal_distance")
@@ -50,45 +51,42 @@ class InterventionPenalty(gym.Wrapper):
         return obs, intervention_penalty(reward, info, self.coef), terminated, truncated, info
 
 
-class ResidualNominal(gym.Wrapper):
-    """The policy corrects the nominal controller (:mod:`cbf_gym.rl.residual`): action in [-1, 1], obs + nu_nom.
+class PolicyWrapper(gym.Wrapper):
+    """The policy's side of one env: :class:`~cbf_gym.rl.pipeline.PolicyPipeline` on the learner's robot.
 
-    Sits between the shield (or the env) and the policy, where ``info["world"]`` is still there.
+    Observations become the policy's input (:meth:`PolicyPipeline.observe`), actions in [-1, 1] become
+    :math:`\\nu_{ref}` in rad/s (:meth:`PolicyPipeline.action`). Sits outside the shield (which projects
+    :math:`\\nu_{ref}`) and inside :class:`EpisodeStats`, where ``info["world"]`` is still there.
     """
 
-    def __init__(self, env: gym.Env, scale: float, fade: float = 0.0, features: bool = False,
-                 base: Any = None) -> None:
+    def __init__(self, env: gym.Env, pipeline: PolicyPipeline) -> None:
         super().__init__(env)
-        self.controller = ResidualController(scale, env.unwrapped.parallel.robot_config, fade=fade,
-                                             features=features, base=base)
-        size = self.controller.limits.size
-        n = env.observation_space.shape[0] + self.controller.extra_size
-        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (n,), np.float32)
-        self.action_space = gym.spaces.Box(-1.0, 1.0, (size,), np.float32)
+        self.pipeline = pipeline
+        self.observation_space = pipeline.observation_space(env.observation_space)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, env.action_space.shape, np.float32)
 
     def _observe(self, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        self._nominal = self.controller.nominal(info["world"], info["robot_index"])
-        return self.controller.observation(obs, self._nominal)
+        return self.pipeline.observe(obs, info["world"], info["robot_index"])
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self.controller.reset()
+        self.pipeline.reset()
         return self._observe(obs, info), info
 
     def step(self, action):
-        nu_ref = self.controller.action(self._nominal, action, self.controller.goal_distance)
-        obs, reward, terminated, truncated, info = self.env.step(nu_ref)
+        obs, reward, terminated, truncated, info = self.env.step(self.pipeline.action(action))
         return self._observe(obs, info), reward, terminated, truncated, info
 
 
-class HideHumans(gym.ObservationWrapper):
-    """The policy's observation as if there were no humans (:func:`envs.mobile_cbf_v0.hide_humans`);
-    the world, the shield and the reward still have them."""
+class ResidualNominal(PolicyWrapper):
+    """:class:`PolicyWrapper` of a residual policy alone (``PolicySpec(residual=scale, ...)``): action in
+    [-1, 1] corrects the nominal controller (or ``base``), observation + :math:`\\nu_{nom}` (:mod:`cbf_gym.rl.residual`)."""
 
-    def observation(self, observation: np.ndarray) -> np.ndarray:
-        from envs.mobile_cbf_v0 import hide_humans
-
-        return hide_humans(observation, self.env.unwrapped.parallel.n_robots)
+    def __init__(self, env: gym.Env, scale: float, fade: float = 0.0, features: bool = False,
+                 base: Any = None) -> None:
+        spec = PolicySpec(residual=scale, residual_fade=fade, threat_features=features,
+                          residual_base="nominal" if base is None else "base")
+        super().__init__(env, PolicyPipeline(spec, env.unwrapped.parallel.robot_config, base=base))
 
 
 class EpisodeStats(gym.Wrapper):
