@@ -69,7 +69,7 @@ _NAMED_DCBF: dict[str, tuple[str, bool]] = {
 
 #: Agents with a QP of their own (nominal eq. 7 through a DCBF shield): ``paper``, ..., and every mode's name.
 DCBF_AGENTS = ("paper", "paper_d", "proximity", "ours", "reactive",
-               *(m for m in SHIELD_MODES if m not in ("paper", "paper_d", "proximity", "ours", "reactive")))
+               *(m for m in SHIELD_MODES if m not in ("ours", *_NAMED_DCBF)))
 
 
 def dcbf_settings(name: str) -> ShieldConfig:
