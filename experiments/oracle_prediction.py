@@ -51,12 +51,11 @@ from pathlib import Path
 
 import numpy as np
 
-from agents.base import Agent
+from agents.shielded import through_shield
 from cbf_gym.config import LookaheadConfig
 from cbf_gym.lookahead.prediction import HumanPredictor
 from cbf_gym.rollout import parse_seeds, quiet_worker
 from cbf_gym.rollout.executors import PoolExecutor
-from cbf_gym.shield import Shield
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
@@ -101,25 +100,6 @@ def _future(prediction, time: float, paths: list, variant: str, steps: int, dt: 
     return dataclasses.replace(prediction, future=(axes, radii))
 
 
-class ThroughDefault(Agent):
-    """``agent``'s action projected through the default shield, which predicts with its own model (or with
-    ``predictor``, a test's recording one)."""
-
-    def __init__(self, agent: Agent, robot_index: int, predictor=None) -> None:
-        super().__init__(robot_index)
-        self.agent, self.shield = agent, Shield(predictor=predictor)
-
-    def reset(self, seed: int | None = None) -> None:
-        self.agent.reset(seed=seed)
-        self.shield.reset()
-
-    def act(self, observation, info: dict):
-        action = self.agent.act(observation, info)
-        step = self.shield.step(info["world"], info.get("robot_index", self.robot_index), action, who="oracle@default")
-        self.last = step.result
-        return step.action
-
-
 def run(job: tuple[int, str]) -> list[dict]:
     """One episode of ``ours`` on random scenario ``seed`` with the search's prediction of ``variant``."""
     from agents import make_agent
@@ -140,7 +120,8 @@ def run(job: tuple[int, str]) -> list[dict]:
     for i, robot in enumerate(("robot_0", "robot_1")):
         oracle = OraclePredictor(world.dt, shield.lookahead, shield.lost_track_speed, paths, variant)
         agent = make_agent("ours", robot_index=i, overrides=overrides, predictor=oracle)
-        agents[robot] = ThroughDefault(agent, i) if variant != name else agent
+        # the oracle's action through the default shield, with its own prediction: the product's ShieldedAgent
+        agents[robot] = through_shield(agent, "default", name="oracle@default") if variant != name else agent
         agents[robot].reset(seed=seed * 100 + i)
     rows = run_episode("ours", "random", seed, agents=agents, overrides=overrides)["rows"]
     for row in rows:

@@ -32,6 +32,7 @@ class Recording:
 
 def test_the_oracle_predicts_for_the_teacher_only():
     from agents import make_agent
+    from agents.shielded import through_shield
     from experiments import oracle_prediction as op
 
     world = WorldConfig()
@@ -41,7 +42,7 @@ def test_the_oracle_predicts_for_the_teacher_only():
     oracle = Recording(op.OraclePredictor(world.dt, shield.lookahead, shield.lost_track_speed, paths, "path"))
     teacher = make_agent("ours", robot_index=0, overrides=overrides, predictor=oracle)
     outer = Recording(HumanPredictor(world.dt))
-    agent = op.ThroughDefault(teacher, 0, predictor=outer)
+    agent = through_shield(teacher, "default", predictor=outer)  # what the study's @default variants run
     agent.reset(seed=0)
     env, options = make_episode_env("random", SEED, episode_world(max_steps=15))
     try:
