@@ -40,6 +40,7 @@ from typing import NamedTuple
 import numpy as np
 import pybullet as p
 import pybullet_data
+from numba import njit
 
 from cbf_gym.scenarios import HumanSpec, ReplayHuman
 
@@ -380,6 +381,130 @@ def _load_clip(name: str) -> MocapClip:
     return MocapClip(name, *arrays, distance_per_cycle=float(np.hypot(travel[0], travel[2])))
 
 
+# --------------------------------------------------------------------------- the humanoid's kinematics
+
+@njit(cache=True)
+def _qmul_n(ax, ay, az, aw, bx, by, bz, bw):
+    return (aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz)
+
+
+@njit(cache=True)
+def _qrot_n(qx, qy, qz, qw, vx, vy, vz):
+    # v + 2 w (q x v) + 2 q x (q x v)
+    cx, cy, cz = qy * vz - qz * vy, qz * vx - qx * vz, qx * vy - qy * vx
+    dx, dy, dz = qy * cz - qz * cy, qz * cx - qx * cz, qx * cy - qy * cx
+    return vx + 2.0 * (qw * cx + dx), vy + 2.0 * (qw * cy + dy), vz + 2.0 * (qw * cz + dz)
+
+
+@njit(cache=True)
+def humanoid_keypoints(parents, offset_pos, offset_quat, kind, slot, axis, keypoint_links, keypoint_offsets, base,
+                       orientation, spherical, revolute):
+    """World keypoints (K, 3) of the humanoid posed at ``base`` (3,) and ``orientation`` (4,) (xyzw) with joint
+    values ``spherical`` (S, 4) (xyzw) and ``revolute`` (R,) (rad): forward kinematics down the link tree
+    (:class:`HumanoidKinematics`), each link's frame its parent's, moved by its fixed offset, turned by its joint."""
+    n = parents.shape[0]
+    pos = np.empty((n, 3))
+    quat = np.empty((n, 4))
+    for j in range(n):
+        par = parents[j]
+        if par < 0:
+            px, py, pz = base[0], base[1], base[2]
+            qx, qy, qz, qw = orientation[0], orientation[1], orientation[2], orientation[3]
+        else:
+            px, py, pz = pos[par, 0], pos[par, 1], pos[par, 2]
+            qx, qy, qz, qw = quat[par, 0], quat[par, 1], quat[par, 2], quat[par, 3]
+        ox, oy, oz = _qrot_n(qx, qy, qz, qw, offset_pos[j, 0], offset_pos[j, 1], offset_pos[j, 2])
+        pos[j, 0], pos[j, 1], pos[j, 2] = px + ox, py + oy, pz + oz
+        qx, qy, qz, qw = _qmul_n(qx, qy, qz, qw, offset_quat[j, 0], offset_quat[j, 1], offset_quat[j, 2],
+                                 offset_quat[j, 3])
+        if kind[j] == 1:
+            s = slot[j]
+            qx, qy, qz, qw = _qmul_n(qx, qy, qz, qw, spherical[s, 0], spherical[s, 1], spherical[s, 2],
+                                     spherical[s, 3])
+        elif kind[j] == 2:
+            half = 0.5 * revolute[slot[j]]
+            sin = math.sin(half)
+            qx, qy, qz, qw = _qmul_n(qx, qy, qz, qw, axis[j, 0] * sin, axis[j, 1] * sin, axis[j, 2] * sin,
+                                     math.cos(half))
+        quat[j, 0], quat[j, 1], quat[j, 2], quat[j, 3] = qx, qy, qz, qw
+    k = keypoint_links.shape[0]
+    out = np.empty((k, 3))
+    for i in range(k):
+        j = keypoint_links[i]
+        ox, oy, oz = _qrot_n(quat[j, 0], quat[j, 1], quat[j, 2], quat[j, 3], keypoint_offsets[i, 0],
+                             keypoint_offsets[i, 1], keypoint_offsets[i, 2])
+        out[i, 0], out[i, 1], out[i, 2] = pos[j, 0] + ox, pos[j, 1] + oy, pos[j, 2] + oz
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class HumanoidKinematics:
+    """The humanoid's link tree as PyBullet builds it, for its keypoints without PyBullet.
+
+    Per link (PyBullet's order, parents first): its parent (-1: the base), the fixed offset of its URDF frame
+    from its parent's at rest (read off PyBullet once, with every joint at rest), its joint (0 fixed, 1
+    spherical, 2 revolute), the joint's slot among the pose's spherical or revolute values and a revolute
+    joint's axis. Per keypoint: its link and its offset in that link's frame (the head top, the toes).
+    :meth:`keypoints` is then pure forward kinematics in float64 (:func:`humanoid_keypoints`): PyBullet's own
+    link frames agree to about 1e-7 m (its float32 internals; ``tests/test_humans.py`` checks them against each
+    other on random poses), so the world reads a human's keypoints without posing its body, and poses the
+    body only when a ground-truth query or a frame needs it.
+    """
+
+    parents: np.ndarray
+    offset_pos: np.ndarray
+    offset_quat: np.ndarray
+    kind: np.ndarray
+    slot: np.ndarray
+    axis: np.ndarray
+    keypoint_links: np.ndarray
+    keypoint_offsets: np.ndarray
+
+    @classmethod
+    def measure(cls, client: int, body: int, joint_indices: list[int], n_spherical: int,
+                keypoint_links: list[int], keypoint_offsets: list[list[float]]) -> "HumanoidKinematics":
+        """The tree of ``body``, posed at rest for the measurement (re-pose it afterwards)."""
+        n = p.getNumJoints(body, physicsClientId=client)
+        infos = [p.getJointInfo(body, j, physicsClientId=client) for j in range(n)]
+        p.resetBasePositionAndOrientation(body, [0.0, 0.0, 0.0], list(_IDENTITY), physicsClientId=client)
+        rest = [list(_IDENTITY)] * n_spherical + [[0.0]] * (len(joint_indices) - n_spherical)
+        p.resetJointStatesMultiDof(body, joint_indices, rest, physicsClientId=client)
+        states = p.getLinkStates(body, list(range(n)), computeForwardKinematics=1, physicsClientId=client)
+        base_pos, base_orn = p.getBasePositionAndOrientation(body, physicsClientId=client)
+        frames = [(np.asarray(s[4], dtype=float), np.asarray(s[5], dtype=float)) for s in states]
+        parents = np.array([int(info[16]) for info in infos], dtype=np.int64)
+        offset_pos, offset_quat = np.zeros((n, 3)), np.zeros((n, 4))
+        for j in range(n):
+            ppos, porn = ((np.asarray(base_pos), np.asarray(base_orn)) if parents[j] < 0 else frames[parents[j]])
+            inverse = np.array([-porn[0], -porn[1], -porn[2], porn[3]])
+            offset_pos[j] = _qrotate(inverse, frames[j][0] - ppos)
+            offset_quat[j] = _qmul(inverse, frames[j][1])
+        kind, slot, axis = np.zeros(n, dtype=np.int64), np.zeros(n, dtype=np.int64), np.zeros((n, 3))
+        for k, j in enumerate(joint_indices):
+            spherical = k < n_spherical
+            kind[j] = 1 if spherical else 2
+            slot[j] = k if spherical else k - n_spherical
+            axis[j] = infos[j][13]
+        if np.any((kind == 0) & np.isin([info[2] for info in infos], (p.JOINT_SPHERICAL, p.JOINT_REVOLUTE))):
+            raise ValueError("humanoid: a moving joint the clip does not drive")
+        arrays = (parents, offset_pos, offset_quat, kind, slot, axis, np.asarray(keypoint_links, dtype=np.int64),
+                  np.asarray(keypoint_offsets, dtype=float).reshape(-1, 3))
+        for a in arrays:
+            a.setflags(write=False)
+        return cls(*arrays)
+
+    def keypoints(self, base: np.ndarray, orientation: np.ndarray, spherical: np.ndarray,
+                  revolute: np.ndarray) -> np.ndarray:
+        """World keypoints (K, 3) of the pose (base (3,), orientation (4,) xyzw, joint values), float64."""
+        return humanoid_keypoints(self.parents, self.offset_pos, self.offset_quat, self.kind, self.slot, self.axis,
+                                  self.keypoint_links, self.keypoint_offsets, base, orientation, spherical, revolute)
+
+
+#: The humanoid's kinematics per (scale, feet), measured once per process.
+_KINEMATICS: dict[tuple[float, bool], HumanoidKinematics] = {}
+
+
 # --------------------------------------------------------------------------- the human
 
 #: Poses a :class:`MocapHuman` keeps for revisited times (see :meth:`MocapHuman.update`).
@@ -387,15 +512,16 @@ _MEMO_SIZE = 4096
 
 
 class _Pose:
-    """One pose of a :class:`MocapHuman` at a time t: path state, PyBullet pose, and what was read from it."""
+    """One pose of a :class:`MocapHuman`: path state, base pose and joint values, and what was read from it."""
 
-    __slots__ = ("position", "heading", "distance", "base", "orientation", "values", "keypoints", "aabbs")
+    __slots__ = ("position", "heading", "distance", "base", "orientation", "spherical", "revolute", "keypoints",
+                 "aabbs")
 
-    def __init__(self, position: np.ndarray, heading: float, distance: float, base: list[float],
-                 orientation: list[float], values: list[list[float]]) -> None:
+    def __init__(self, position: np.ndarray, heading: float, distance: float, base: np.ndarray,
+                 orientation: np.ndarray, spherical: np.ndarray, revolute: np.ndarray) -> None:
         self.position, self.heading, self.distance = position, heading, distance
-        self.base, self.orientation, self.values = base, orientation, values
-        self.keypoints: np.ndarray | None = None  # (K, 3), read-only, once read
+        self.base, self.orientation, self.spherical, self.revolute = base, orientation, spherical, revolute
+        self.keypoints: np.ndarray | None = None  # (K, 3), read-only, once computed
         self.aabbs: np.ndarray | None = None  # (L, 2, 3), read-only, once read
 
 
@@ -448,6 +574,17 @@ class MocapHuman:
         self._keypoint_links = [links[n] for n in _KEYPOINT_LINKS[:None if self.feet else SPEC_KEYPOINTS]]
         self._head_offset = self._head_top_offset(links["neck"])
         self._toe_offset = [self._toe_point(links[name]) for name in ("left_ankle", "right_ankle")] if feet else []
+        key = (self.scale, self.feet)
+        if key not in _KINEMATICS:
+            offsets = np.zeros((len(self._keypoint_links), 3))
+            offsets[_HEAD_TOP] = self._head_offset
+            for toe, offset in zip(_TOES, self._toe_offset):
+                offsets[toe] = offset
+            _KINEMATICS[key] = HumanoidKinematics.measure(self.client, self._body, self._joint_indices,
+                                                          len(self.clip.spherical_joints), self._keypoint_links,
+                                                          offsets.tolist())
+        #: The humanoid's forward kinematics: its keypoints without posing the PyBullet body.
+        self.kinematics = _KINEMATICS[key]
         #: Links that carry a collision shape (for per-link ground-truth queries).
         self.collision_links = tuple(link for link in range(-1, len(links))
                                      if p.getCollisionShapeData(self._body, link, physicsClientId=self.client))
@@ -532,13 +669,13 @@ class MocapHuman:
             pose = self.clip.stride(pose, max(stride, 0.0))
         ox, oy, oz = (pose.root_offset * self._length_scale).tolist()
         c, s = math.cos(heading), math.sin(heading)
-        base = [x + c * ox - s * oy, y + s * ox + c * oy, oz]
+        base = np.array([x + c * ox - s * oy, y + s * ox + c * oy, oz])
         # Orientation: turn about the world z axis to the heading, then the clip's root rotation.
         qx, qy, qz, qw = pose.root_rotation.tolist()
         hs, hc = math.sin(0.5 * heading), math.cos(0.5 * heading)
-        orientation = [hc * qx - hs * qy, hc * qy + hs * qx, hc * qz + hs * qw, hc * qw - hs * qz]
-        values = pose.spherical.tolist() + [[a] for a in pose.revolute.tolist()]
-        return _Pose(np.asarray(position, dtype=float), heading, distance, base, orientation, values)
+        orientation = np.array([hc * qx - hs * qy, hc * qy + hs * qx, hc * qz + hs * qw, hc * qw - hs * qz])
+        return _Pose(np.asarray(position, dtype=float), heading, distance, base, orientation, pose.spherical,
+                     pose.revolute)
 
     def pose_at(self, t: float, position: np.ndarray, heading: float, distance: float, speed: float) -> None:
         """Pose the humanoid as a walker driven from outside (a reactive human, :mod:`envs.crowd`): at
@@ -554,22 +691,23 @@ class MocapHuman:
     def _apply_pose(self) -> None:
         """Move the PyBullet body to the pose of the last :meth:`update`."""
         pose = self._pose
-        p.resetBasePositionAndOrientation(self._body, pose.base, pose.orientation, physicsClientId=self.client)
-        p.resetJointStatesMultiDof(self._body, self._joint_indices, pose.values, physicsClientId=self.client)
+        values = pose.spherical.tolist() + [[a] for a in pose.revolute.tolist()]
+        p.resetBasePositionAndOrientation(self._body, pose.base.tolist(), pose.orientation.tolist(),
+                                          physicsClientId=self.client)
+        p.resetJointStatesMultiDof(self._body, self._joint_indices, values, physicsClientId=self.client)
         self._posed = True
 
     def keypoints(self) -> np.ndarray:
         """World positions (K, 3) m of :data:`KEYPOINT_NAMES` at the current pose (K = 16; 18 with the feet).
 
-        One ``getLinkStates`` call the first time a pose is read (see
-        :meth:`update`); the array is kept and read-only (copy it to modify it).
+        The humanoid's forward kinematics (:class:`HumanoidKinematics`), the first time a pose is read (see
+        :meth:`update`), without posing the PyBullet body; the array is kept and read-only (copy it to modify it).
         """
         if self._body is None:
             raise RuntimeError("this human was removed")
         pose = self._pose
         if pose.keypoints is None:
-            self.body  # noqa: B018  (reading the property poses the body)
-            points = self._read_keypoints()
+            points = self.kinematics.keypoints(pose.base, pose.orientation, pose.spherical, pose.revolute)
             points.setflags(write=False)
             pose.keypoints = points
         return pose.keypoints

@@ -49,7 +49,8 @@ def _fresh_keypoints(human) -> np.ndarray:
 
 
 def test_kept_poses_equal_pybullet_read_afresh(env):
-    """Second episode (poses kept from the first): keypoints and link boxes equal fresh PyBullet readings."""
+    """Second episode (poses kept from the first): link boxes equal fresh PyBullet readings, and the keypoints
+    (the humanoid's own forward kinematics, float64) PyBullet's link frames (float32 internals) to 1e-6 m."""
     rng = np.random.default_rng(0)
     for episode in range(2):
         env.reset(seed=episode)
@@ -57,7 +58,7 @@ def test_kept_poses_equal_pybullet_read_afresh(env):
             env.step(_random_actions(env, rng))
             for human in env.world.humans:
                 kept, boxes = human.keypoints(), human.link_aabbs()
-                assert np.array_equal(kept, _fresh_keypoints(human))
+                np.testing.assert_allclose(kept, _fresh_keypoints(human), rtol=0, atol=1e-6)
                 assert np.array_equal(boxes, link_aabbs(human.client, human.body, human.collision_links))
                 assert not kept.flags.writeable and not boxes.flags.writeable
             if not env.agents:
