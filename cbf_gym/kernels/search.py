@@ -69,11 +69,38 @@ def maximin(lx, ly, radii, cell, steps, hx, hy, cap):
     n_h = lx.shape[1]
     values = np.full((steps + 1, n, n), -np.inf)
     values[0, mid, mid] = np.inf
+    clear = np.empty((n, n))
     for j in range(1, steps + 1):
         prev = values[j - 1]
+        # The clearance of every cell of the layer's L1 ball: each human lowers it only on the cells within its
+        # reach (radius + cap) of the footprint, a box of cells about its axis (elsewhere its gap is >= cap).
         for i in range(mid - j, mid + j + 1):
             span = j - abs(i - mid)
-            x = (i - mid) * cell
+            for k in range(mid - span, mid + span + 1):
+                clear[i, k] = cap
+        for h in range(n_h):
+            px, py, r = lx[j - 1, h], ly[j - 1, h], radii[j - 1, h]
+            reach = r + cap
+            i0 = max(mid - j, int(math.floor((px - hx - reach) / cell)) + mid)
+            i1 = min(mid + j, int(math.ceil((px + hx + reach) / cell)) + mid)
+            for i in range(i0, i1 + 1):
+                span = j - abs(i - mid)
+                k0 = max(mid - span, int(math.floor((py - hy - reach) / cell)) + mid)
+                k1 = min(mid + span, int(math.ceil((py + hy + reach) / cell)) + mid)
+                x = (i - mid) * cell
+                dx = abs(x - px) - hx
+                dx = dx if dx > 0.0 else 0.0
+                for k in range(k0, k1 + 1):
+                    y = (k - mid) * cell
+                    dy = abs(y - py) - hy
+                    dy = dy if dy > 0.0 else 0.0
+                    d2 = dx * dx + dy * dy
+                    if d2 < reach * reach:
+                        gap = math.sqrt(d2) - r
+                        if gap < clear[i, k]:
+                            clear[i, k] = gap
+        for i in range(mid - j, mid + j + 1):
+            span = j - abs(i - mid)
             for k in range(mid - span, mid + span + 1):
                 best = prev[i, k]
                 if i > 0 and prev[i - 1, k] > best:
@@ -86,20 +113,8 @@ def maximin(lx, ly, radii, cell, steps, hx, hy, cap):
                     best = prev[i, k + 1]
                 if best == -np.inf:
                     continue
-                y = (k - mid) * cell
-                clear = cap
-                for h in range(n_h):
-                    dx = abs(x - lx[j - 1, h]) - hx
-                    dy = abs(y - ly[j - 1, h]) - hy
-                    dx = dx if dx > 0.0 else 0.0
-                    dy = dy if dy > 0.0 else 0.0
-                    reach = radii[j - 1, h] + cap
-                    d2 = dx * dx + dy * dy
-                    if d2 < reach * reach:
-                        gap = math.sqrt(d2) - radii[j - 1, h]
-                        if gap < clear:
-                            clear = gap
-                values[j, i, k] = clear if clear < best else best
+                c = clear[i, k]
+                values[j, i, k] = c if c < best else best
     return values
 
 
