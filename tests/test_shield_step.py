@@ -21,7 +21,6 @@ import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
 from agents import make_agent
 from agents.base import Agent
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
-from cbf_gym.modes import MODES, SHIELD_MODES
 from cbf_gym.shield import Shield, shield_config
 from envs.faults import SensorFaults
 from envs.mobile_cbf_v0 import parallel_env
@@ -78,12 +77,15 @@ def test_every_committed_model_runs_through_heavy_dropout(name):
     env.close()
 
 
-def test_residual_wrapper_with_threat_features_runs_through_heavy_dropout():
-    from cbf_gym.rl.wrappers import ResidualNominal
+def test_the_residual_pipeline_with_threat_features_runs_through_heavy_dropout():
+    from cbf_gym.rl.config import PolicySpec
+    from cbf_gym.rl.pipeline import PolicyPipeline
+    from cbf_gym.rl.wrappers import PolicyWrapper
 
     base = gym.make("MobileCBF-v0", co_agent="paper", scenario="dense", world_config=WorldConfig(max_steps=20))
     base.unwrapped.parallel = SensorFaults(base.unwrapped.parallel, **FAULTS)
-    env = ResidualNominal(SafetyShield(base, mode="threat"), 0.3, features=True)
+    spec = PolicySpec(residual=0.3, threat_features=True)
+    env = PolicyWrapper(SafetyShield(base), PolicyPipeline(spec, base.unwrapped.parallel.robot_config))
     obs, info = env.reset(seed=0)
     rng = np.random.default_rng(0)
     for _ in range(20):
@@ -140,7 +142,7 @@ class _Scripted(Agent):
         return self.shield.step(info["world"], info["robot_index"], nu).action
 
 
-@pytest.mark.parametrize("mode", ["threat", "per_body_margin"])
+@pytest.mark.parametrize("mode", ["default", "threat", "per_body_margin"])
 def test_the_wrapper_and_an_agent_apply_the_same_action(mode):
     """The same policy through ParallelSafetyShield and as a shielded agent: the same applied actions."""
     def episode(shielded_env: bool):
@@ -237,8 +239,34 @@ def test_shield_rejects_bad_actions_and_stops_on_nan():
     env.close()
 
 
-def test_every_mode_is_one_table_entry():
-    assert SHIELD_MODES == tuple(MODES)
+def test_every_default_constructor_builds_the_products_shield():
+    """ShieldConfig(), shield_config(), the name 'default', Shield(), SafetyFilter(), both wrappers, a policy through
+    '@default', train.py's --shield: one shield; agent ours is that shield plus the DCLF row, nothing else."""
+    from agents.shielded import through_shield
+    from cbf_gym.modes import DEFAULT_MODE
+    from cbf_gym.shield import SafetyFilter
+
+    default = ShieldConfig()
+    assert default.mode == DEFAULT_MODE == "lookahead" and default.passive and not default.use_dclf
+    env = parallel_env(scenario="paper", world_config=WorldConfig(max_steps=3))
+    single = SafetyShield(gym.make("MobileCBF-v0", world_config=WorldConfig(max_steps=3)))
+    import train
+
+    built = {"shield_config()": shield_config(), "shield_config('default')": shield_config("default"),
+             "Shield()": Shield().config, "SafetyFilter()": SafetyFilter().config,
+             "ParallelSafetyShield(env)": ParallelSafetyShield(env).config, "SafetyShield(env)": single.config,
+             "chase@default": make_agent("chase@default").shield.config,
+             "through_shield(.., 'default')": through_shield(make_agent("nominal"), "default").shield.config,
+             "train.py --shield": train.make_parallel_env(train.parse_args([]), [0]).config}
+    for name, config in built.items():
+        assert config == default, name
+    assert make_agent("ours").shield.config == replace(default, use_dclf=True)
+    assert make_agent("paper").shield.config == ShieldConfig(mode="threat", passive=False, use_dclf=True)
+    single.close()
+    env.close()
+
+
+def test_an_unknown_mode_or_shield_is_a_value_error_naming_the_known_ones():
     from cbf_gym.modes import ShieldMode
 
     with pytest.raises(ValueError, match="unknown pairs"):
@@ -249,3 +277,5 @@ def test_every_mode_is_one_table_entry():
 
     with pytest.raises(ValueError, match="unknown shield mode 'nope'"):
         shield_mode("nope")
+    with pytest.raises(ValueError, match="unknown shield 'predictive'; known shields: default, threat"):
+        shield_config("predictive")
