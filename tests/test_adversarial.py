@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from agents import make_agent
-from cbf_gym.config import ShieldConfig, WorldConfig
+from cbf_gym.config import WorldConfig
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 from cbf_gym.metrics.violations import closing_speeds
 from envs.mobile_cbf_v0 import parallel_env

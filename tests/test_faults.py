@@ -9,7 +9,7 @@ import pytest
 
 import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
 from agents import make_agent
-from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
+from cbf_gym.config import RobotConfig, WorldConfig
 from cbf_gym.core.limits import action_bounds
 from cbf_gym.core.qp import register_backend
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
