@@ -157,12 +157,15 @@ def run_chase(env, steps: int) -> list[dict]:
     return trace
 
 
-def test_lost_track_is_never_free_space():
-    """The human is lost for good at step 8 while robot 0 charges it: the robot still gets rows and stops."""
+@pytest.mark.parametrize("mode", ["default", "threat"])
+def test_lost_track_is_never_free_space(mode):
+    """The human is lost for good at step 8 while robot 0 charges it: the robot still gets rows and stops. The
+    one-step shield backs off as the lost track's margin grows; the default shield, once the track is lost past
+    its 0.5 s timeout, holds the protective stop."""
     lost_from = 8
     faults = SensorFaults(parallel_env(scenario=standing_human(), world_config=WorldConfig(max_steps=60)),
                           schedule=lambda step, h, k: [0] if step >= lost_from else [])
-    env = ParallelSafetyShield(faults, mode="threat")
+    env = ParallelSafetyShield(faults, mode=mode)
     trace = run_chase(env, 60)
     env.close()
     after = trace[lost_from + 1:]  # info[k]["shield"] reports the decision taken on snapshot k - 1
@@ -176,15 +179,21 @@ def test_lost_track_is_never_free_space():
     # stop the robot farther off than a fresh track would (0.5 m, tests/test_adversarial.py).
     assert truth > D_MIN + 0.3
     assert all(info["shield"]["status"] in ("ok", "relaxed") for info in trace)
+    if mode == "default":
+        timed_out = [info for info in after if info["shield"]["max_track_age"] > 0.5 + 1e-9]
+        assert timed_out and all(info["shield"]["protective_stop"] for info in timed_out)
+        assert all(np.all(info["safe_action"] == 0.0) for info in timed_out)  # the safe stop, held
+        return
     # The margin (2 m/s x age) outgrows what the robot (1 m/s) can keep: it backs off at full speed.
     last = [info["min_distance"] for info in trace[-10:]]
     assert last[-1] > last[0] + 0.5
     assert np.abs(trace[-1]["safe_action"][:4]).max() == pytest.approx(LIMITS[0])
 
 
-def test_never_seen_human_makes_the_shield_stop_and_random_dropouts_do_not_crash():
+@pytest.mark.parametrize("mode", ["default", "threat"])
+def test_never_seen_human_makes_the_shield_stop_and_random_dropouts_do_not_crash(mode):
     env = ParallelSafetyShield(SensorFaults(parallel_env(scenario=standing_human(), world_config=SHORT),
-                                            schedule={0: [0]}), mode="threat")
+                                            schedule={0: [0]}), mode=mode)
     _, infos = env.reset(seed=0)
     _, _, _, _, infos = env.step({a: np.full(11, 5.0) for a in env.agents})  # decided on the NaN snapshot
     for agent in ("robot_0", "robot_1"):
@@ -195,7 +204,7 @@ def test_never_seen_human_makes_the_shield_stop_and_random_dropouts_do_not_crash
     env.close()
     # Random whole-human losses and single-keypoint flicker in a crowd: every step is handled.
     env = ParallelSafetyShield(SensorFaults(parallel_env(scenario="dense", world_config=SHORT), dropout_prob=0.3,
-                                            keypoint_prob=0.1, seed=3), mode="all")
+                                            keypoint_prob=0.1, seed=3), mode=mode)
     trace = run_chase(env, 30)
     env.close()
     assert len(trace) == 30 and any(info["sensor_faults"]["lost_humans"] for info in trace)
@@ -240,10 +249,11 @@ register_backend("test-no-solution", _no_solution)
 register_backend("test-raises", _raises)
 
 
+@pytest.mark.parametrize("mode", ["default", "threat"])
 @pytest.mark.parametrize("solver", ["test-no-solution", "test-raises"])
-def test_failing_solver_gives_the_safe_stop_flagged_failed(solver):
+def test_failing_solver_gives_the_safe_stop_flagged_failed(solver, mode):
     env = ParallelSafetyShield(parallel_env(scenario=standing_human(), world_config=WorldConfig(max_steps=60)),
-                               mode="threat", solver=solver)
+                               mode=mode, solver=solver)
     trace = run_chase(env, 60)
     env.close()
     failed = [info for info in trace if info["shield"]["status"] == "failed"]
