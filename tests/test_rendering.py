@@ -254,16 +254,17 @@ def test_gym_shield_puts_the_learners_step_on_the_frames():
     assert frame.shape == (24, 32, 3)
 
 
-def test_predictive_overlay_draws_the_horizon():
-    """The predictive mode's step carries its horizon: each human's predicted axis and the platform's planned
-    path over T + 1 times, the path starting at the platform's centre, both drawn by ``shield_overlay``."""
+def test_lookahead_overlay_draws_the_horizon():
+    """The default shield's step (the look-ahead, agent ``ours``) carries its horizon: each human's predicted axis
+    and the platform's planned path over T + 1 times, the path starting at the platform's centre, both drawn by
+    ``shield_overlay``."""
     from agents import make_agent
     from envs.overlays import PLANNED_ROBOT, PREDICTED_HUMAN, shield_overlay
     from envs.mobile_cbf_v0 import parallel_env
 
     env = parallel_env(scenario="paper", world_config=WorldConfig(max_steps=5))
     obs, infos = env.reset(seed=0)
-    agent = make_agent("predictive", 0)
+    agent = make_agent("ours", 0)
     agent.reset(0)
     for _ in range(3):
         actions = {a: np.zeros(11) for a in env.agents}
@@ -272,7 +273,7 @@ def test_predictive_overlay_draws_the_horizon():
     result, state = agent.last, infos["robot_0"]["world"].robots[0]
     from cbf_gym.config import ShieldConfig
 
-    horizon = sum(ShieldConfig().predictive.blocks)  # control steps of the move blocks
+    horizon = ShieldConfig().lookahead.steps  # control steps looked ahead
     assert result.human_paths.shape == (len(env.unwrapped.world.humans), horizon + 1, 3)
     assert result.robot_path.shape == (horizon + 1, 3)
     # the path starts at the platform centre of the state the plan was made at (the step before this snapshot)
