@@ -18,7 +18,7 @@ One slot (:data:`FEATURES` values), for human :math:`h` with closest pair
 index  content
 =====  ==========================================================================
 0      present flag (1.0; 0.0 for an empty slot)
-1      :math:`d` (m), capped at :data:`envs.mobile_cbf_v0.DISTANCE_CAP`
+1      :math:`d` (m), capped at :data:`envs.observation.DISTANCE_CAP`
 2      distance rate :math:`\dot d = n \cdot v` (m/s; negative: closing)
 3      threat index :math:`k` of the pair (eqs. 25-27), capped at :data:`THREAT_CAP`
 4-6    :math:`Q - P` in the platform frame (m)
@@ -30,7 +30,7 @@ The robot's velocity is its last applied action (``snapshot.robot_velocity``)
 through its keypoint Jacobians; a human's, the tracker's (past observations
 only). A human whose track is lost (non-finite keypoints) is left out: the
 shield, not the observation, holds lost tracks (:mod:`cbf_gym.shield.tracking`).
-Empty slots are zeros with distance :data:`~envs.mobile_cbf_v0.DISTANCE_CAP`.
+Empty slots are zeros with distance :data:`~envs.observation.DISTANCE_CAP`.
 
 The env (``parallel_env(observation="egocentric")``), the training vector env
 and :class:`agents.sb3_agent.SB3Agent` all build this layout with
@@ -41,10 +41,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from cbf_gym.kernels.rows import pair_geometry
 from cbf_gym.config import ShieldConfig
-from cbf_gym.core.kinematics import SEGMENT_OBJECT
+from cbf_gym.core.obstacles import BODY_HUMAN, ObstacleSet
+from cbf_gym.core.pairs import pair_geometry
 from envs.humans import skeleton_segments
+from envs.observation import (DISTANCE_CAP, N_OBJECTS, OTHER, OWN, human_block_start, human_slots,
+                              keypoints_size)
 
 __all__ = ["OBSERVATIONS", "SLOTS", "FEATURES", "THREAT_CAP", "human_features", "egocentric_observation",
            "observation_size"]
@@ -58,14 +60,10 @@ FEATURES = 14
 #: The threat index is capped here in the observation (the shield's cap, 1e6, would swamp a network).
 THREAT_CAP = 10.0
 
-_N_OBJECTS = int(SEGMENT_OBJECT.max()) + 1
 
-
-def human_features(snapshot, robot_index: int, distance_cap: float | None = None) -> np.ndarray:
+def human_features(snapshot, robot_index: int, distance_cap: float = DISTANCE_CAP) -> np.ndarray:
     """The human slots of robot ``robot_index`` in ``snapshot``, shape (:data:`SLOTS`, :data:`FEATURES`);
-    distances capped at ``distance_cap`` (default :data:`envs.mobile_cbf_v0.DISTANCE_CAP`)."""
-    if distance_cap is None:
-        from envs.mobile_cbf_v0 import DISTANCE_CAP as distance_cap
+    distances capped at ``distance_cap`` (default :data:`envs.observation.DISTANCE_CAP`)."""
     out = np.zeros((SLOTS, FEATURES))
     out[:, 1] = distance_cap
     kp, vel = snapshot.human_keypoints, snapshot.human_velocity
@@ -76,19 +74,20 @@ def human_features(snapshot, robot_index: int, distance_cap: float | None = None
     if humans.size == 0:
         return out
     state = snapshot.robots[robot_index]
-    kv = state.keypoint_jacobians @ snapshot.robot_velocity[robot_index]  # (8, 3) m/s
     kp, vel = kp[humans], vel[humans]
     seg_a, seg_b = skeleton_segments(kp.shape[1]).T  # the spec's 13, or 15 with the feet
-    c = np.ascontiguousarray(kp[:, seg_a].reshape(-1, 3))
-    d = np.ascontiguousarray(kp[:, seg_b].reshape(-1, 3))
-    vc = np.ascontiguousarray(vel[:, seg_a].reshape(-1, 3))
-    vd = np.ascontiguousarray(vel[:, seg_b].reshape(-1, 3))
-    config = snapshot.config
-    distance, _, _, _, p, q, normal, v_robot, v_human, k = pair_geometry(
-        np.ascontiguousarray(state.keypoints, dtype=float), np.ascontiguousarray(kv, dtype=float), c, d, vc, vd,
-        float(config.d_min), float(config.dt), ShieldConfig.k_max)  # the index as the shield computes it
     h, n_seg = humans.size, seg_a.size
-    flat = distance.reshape(_N_OBJECTS, h, n_seg).transpose(1, 0, 2).reshape(h, -1)  # (h, objects x segments)
+    segments = ObstacleSet.trusted(
+        np.ascontiguousarray(kp[:, seg_a].reshape(-1, 3)), np.ascontiguousarray(kp[:, seg_b].reshape(-1, 3)),
+        np.ascontiguousarray(vel[:, seg_a].reshape(-1, 3)), np.ascontiguousarray(vel[:, seg_b].reshape(-1, 3)),
+        np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN))
+    config = snapshot.config
+    # The pairs and threat index as the shield computes them, under the robot's last applied action.
+    pairs = pair_geometry(state, segments, snapshot.robot_velocity[robot_index], float(config.d_min),
+                          float(config.dt), ShieldConfig.k_max, compiled=True)
+    distance, p, q, normal, v_robot, v_human, k = (pairs.distance, pairs.p, pairs.q, pairs.normal, pairs.v_robot,
+                                                   pairs.v_obstacle, pairs.k)
+    flat = distance.reshape(N_OBJECTS, h, n_seg).transpose(1, 0, 2).reshape(h, -1)  # (h, objects x segments)
     best = np.argmin(flat, axis=1)
     obj, seg = np.divmod(best, n_seg)
     col = np.arange(h) * n_seg + seg  # the pair's column in pair_geometry's (object, M) arrays
@@ -109,27 +108,23 @@ def human_features(snapshot, robot_index: int, distance_cap: float | None = None
     return out
 
 
-def observation_size(n_robots: int, observation: str, keypoints_size: int) -> int:
-    """Size of layout ``observation`` for ``n_robots``, given the size of the default (keypoints) layout."""
+def observation_size(n_robots: int, observation: str, max_humans: int) -> int:
+    """Length of layout ``observation`` (one of :data:`OBSERVATIONS`) for ``n_robots`` robots, the keypoints
+    layout holding ``max_humans`` human slots."""
     if observation not in OBSERVATIONS:
         raise ValueError(f"observation={observation!r}: known layouts {', '.join(OBSERVATIONS)}")
     if observation == "keypoints":
-        return keypoints_size
-    from envs.mobile_cbf_v0 import _OTHER, _OWN
-
-    return _OWN + _OTHER * (n_robots - 1) + SLOTS * FEATURES + _N_OBJECTS
+        return keypoints_size(n_robots, max_humans)
+    return OWN + OTHER * (n_robots - 1) + SLOTS * FEATURES + N_OBJECTS
 
 
 def egocentric_observation(obs: np.ndarray, snapshot, robot_index: int) -> np.ndarray:
     """Robot ``robot_index``'s observation ``obs`` (the default layout) with its human block replaced by
     :func:`human_features` (own state, other robots and distances unchanged), float32."""
-    from envs.mobile_cbf_v0 import _HUMAN, _OTHER, _OWN
-
     obs = np.asarray(obs, dtype=np.float32)
-    start = _OWN + _OTHER * (snapshot.n_robots - 1)
-    slots, rest = divmod(obs.shape[-1] - start - _N_OBJECTS, _HUMAN)
-    if obs.ndim != 1 or rest or slots < 0:
-        raise ValueError(f"egocentric_observation: an observation of shape {obs.shape} is not the keypoints "
-                         f"layout of {snapshot.n_robots} robots")
+    if obs.ndim != 1:
+        raise ValueError(f"egocentric_observation: one robot's observation (1-D), got shape {obs.shape}")
+    human_slots(obs.shape[-1], snapshot.n_robots, "egocentric_observation")  # raises on a foreign layout
+    start = human_block_start(snapshot.n_robots)
     features = human_features(snapshot, robot_index)
-    return np.concatenate([obs[:start], features.ravel().astype(np.float32), obs[obs.shape[-1] - _N_OBJECTS:]])
+    return np.concatenate([obs[:start], features.ravel().astype(np.float32), obs[obs.shape[-1] - N_OBJECTS:]])

@@ -7,7 +7,9 @@ limits are clipped and reported as ``info["action_clipped"]``; a wrong shape,
 a non-numeric dtype, NaN or inf raise ``ValueError`` naming the agent.
 
 Observation (float32, one flat Box per agent; positions and velocities are in
-the agent's platform frame, centred on its platform origin):
+the agent's platform frame, centred on its platform origin; the block sizes,
+the distance cap and :func:`~envs.observation.hide_humans` are in
+:mod:`envs.observation`):
 
 ====================  ======  ==================================================
 block                 size    content
@@ -27,7 +29,7 @@ humans                (1 + 3K + 3) x ``max_humans``: present flag, the K
                               zero-padded up to ``WorldConfig.max_humans_obs``
 distances             4       segment-model distance of each robot object
                               (platform, link 1-3) to the nearest human, capped
-                              at 5 m
+                              at ``DISTANCE_CAP`` = 5 m
 ====================  ======  ==================================================
 
 With ``observation="egocentric"`` the humans block is instead the nearest
@@ -74,9 +76,8 @@ one process, each with its own PyBullet client.
 
 from __future__ import annotations
 
-from typing import Any
-
 import math
+from typing import Any
 
 import gymnasium
 import numpy as np
@@ -88,38 +89,19 @@ from pettingzoo.utils.conversions import parallel_to_aec
 from cbf_gym.kernels.robot import object_distances
 from cbf_gym.config import RobotConfig, WorldConfig
 from cbf_gym.core.geometry import segment_distance
-from cbf_gym.core.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS, SEGMENT_OBJECT
+from cbf_gym.core.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS
 from cbf_gym.scenarios import TRAIN_SEEDS, Scenario, get_scenario
 from cbf_gym.core.se3 import matrix_to_rotvec
 from envs.egocentric import egocentric_observation, observation_size
-from envs.humans import SPEC_KEYPOINTS
-from envs.rendering import parse_camera, parse_size
+from envs.observation import DISTANCE_CAP, HUMAN, N_KEYPOINTS, N_OBJECTS, hide_humans
+from envs.overlays import CONTACT, Label, Overlay, contact_overlay, shield_overlay
+from envs.rendering import parse_camera, parse_size, render_rgb
 from envs.world import World, WorldSnapshot
 
+# hide_humans, N_KEYPOINTS and DISTANCE_CAP live in envs.observation (the layout) and are re-exported here.
 __all__ = ["MobileCBFParallelEnv", "parallel_env", "env", "hide_humans", "N_KEYPOINTS", "DISTANCE_CAP"]
 
-N_KEYPOINTS = SPEC_KEYPOINTS  # observed: the spec's keypoints (the toes serve the shields, not the policy)
-DISTANCE_CAP = 5.0  # m, distances in the observation are capped here
-_N_OBJECTS = int(SEGMENT_OBJECT.max()) + 1
-_OWN = 7 + 4 + 7 + 11
-_OTHER = 10
-_HUMAN = 1 + 3 * N_KEYPOINTS + 3
 _PELVIS = 0
-
-
-def hide_humans(obs: np.ndarray, n_robots: int) -> np.ndarray:
-    """A copy of ``obs`` (one observation or a batch, last axis the layout above) as it would be with no
-    human in the world: every human slot padding, every distance at :data:`DISTANCE_CAP`. The input of
-    a policy that leaves the humans to a shield (``train.py --no-observe-humans``)."""
-    obs = np.array(obs, dtype=np.float32, copy=True)
-    start = _OWN + _OTHER * (n_robots - 1)
-    slots, rest = divmod(obs.shape[-1] - start - _N_OBJECTS, _HUMAN)
-    if slots < 0 or rest:
-        raise ValueError(f"hide_humans: an observation of {obs.shape[-1]} values is not the layout of "
-                         f"{n_robots} robots ({start} + {_HUMAN} per human slot + {_N_OBJECTS})")
-    obs[..., start:start + _HUMAN * slots] = 0.0
-    obs[..., obs.shape[-1] - _N_OBJECTS:] = DISTANCE_CAP
-    return obs
 
 
 _F1, _F2, _F3, _F4 = (types.Array(types.float64, n, "A", readonly=True) for n in (1, 2, 3, 4))
@@ -251,8 +233,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         if len(first.humans) > self.max_humans:
             raise ValueError(f"scenario {first.name!r} has {len(first.humans)} humans; the observation holds "
                              f"max_humans_obs={self.max_humans} (raise it in WorldConfig)")
-        self.obs_size = observation_size(
-            self.n_robots, observation, _OWN + _OTHER * (self.n_robots - 1) + _HUMAN * self.max_humans + _N_OBJECTS)
+        self.obs_size = observation_size(self.n_robots, observation, self.max_humans)
         box = spaces.Box(-np.inf, np.inf, shape=(self.obs_size,), dtype=np.float32)
         act = spaces.Box(-self.limits.astype(np.float32), self.limits.astype(np.float32), dtype=np.float32)
         self._box_limit = np.maximum(act.high.astype(float), self.limits)
@@ -364,8 +345,6 @@ class MobileCBFParallelEnv(ParallelEnv):
         """
         self._require_open("render")
         if self.render_mode == "rgb_array":
-            from envs.rendering import render_rgb
-
             cam = self.render_camera if camera is None else parse_camera(camera, self.n_robots)
             self.world.pose_bodies()  # the world poses its PyBullet bodies only when something needs them
             overlay = self.overlay() if (self.render_overlays if overlays is None else overlays) else None
@@ -393,10 +372,8 @@ class MobileCBFParallelEnv(ParallelEnv):
         else:
             self._layers[name] = (getattr(self.world, "step_count", 0), overlay)
 
-    def overlay(self):
+    def overlay(self) -> Overlay:
         """The :class:`envs.overlays.Overlay` of this step: the live layers and the contacts, robots labelled."""
-        from envs.overlays import CONTACT, Label, Overlay, contact_overlay, shield_overlay
-
         now = self.world.step_count
         parts = [Overlay(labels=tuple(Label(np.r_[state.q[:2], self.robot_config.platform_height + 0.2],
                                             name) for name, state in zip(self.possible_agents, self.world.states)))]
@@ -494,7 +471,7 @@ class MobileCBFParallelEnv(ParallelEnv):
             vel = other.keypoint_jacobians[:4].mean(axis=0) @ snap.robot_velocity[j]
             others.append(np.concatenate([rel[:2], [np.cos(oth - th), np.sin(oth - th)],
                                           rot @ (other.ee_pose[:3, 3] - origin), rot @ vel]))
-        humans = np.zeros((self.max_humans, _HUMAN))
+        humans = np.zeros((self.max_humans, HUMAN))
         h = snap.n_humans
         if h:
             kp = (snap.human_keypoints[:, :N_KEYPOINTS] - origin) @ rot.T
@@ -525,7 +502,7 @@ class MobileCBFParallelEnv(ParallelEnv):
 def _object_distances_numpy(keypoints: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
     """The numpy reference of :func:`cbf_gym.kernels.robot.object_distances`, shape (R, 4)."""
     if not c.shape[0]:
-        return np.full((keypoints.shape[0], _N_OBJECTS), np.inf)
+        return np.full((keypoints.shape[0], N_OBJECTS), np.inf)
     a = keypoints[:, SEGMENT_ENDPOINTS[:, 0]].reshape(-1, 1, 3)
     b = keypoints[:, SEGMENT_ENDPOINTS[:, 1]].reshape(-1, 1, 3)
     dist = segment_distance(a, b, c[None], d[None], check=False).distance.min(axis=1)

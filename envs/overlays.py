@@ -6,7 +6,7 @@ It knows no camera. The same overlay is drawn
 
 - on a rendered frame by :func:`draw_overlay`, every point projected with the
   view and projection matrices the frame was rendered with
-  (:func:`envs.rendering.project`), so it lines up with the bodies;
+  (:func:`envs.projection.project`), so it lines up with the bodies;
 - in PyBullet's GUI as debug lines and text by :func:`draw_debug`
   (the interactive viewer, :mod:`envs.view`).
 
@@ -42,6 +42,8 @@ from functools import lru_cache
 from typing import Any, Sequence
 
 import numpy as np
+
+from envs.projection import project
 
 __all__ = ["Color", "Polyline", "Marker", "Label", "Overlay", "OverlayConfig", "threat_color", "shield_overlay",
            "contact_overlay", "paths_overlay", "draw_overlay", "draw_debug", "STATUS_COLORS", "PREDICTED_HUMAN",
@@ -237,8 +239,6 @@ def draw_overlay(rgb: np.ndarray, overlay: Overlay, view: tuple, proj: tuple) ->
     shaded panel at the top left. Drawing is deterministic (no antialiasing).
     """
     from PIL import Image, ImageDraw
-
-    from envs.rendering import project
 
     height, width = rgb.shape[:2]
     size = (width, height)

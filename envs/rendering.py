@@ -1,4 +1,4 @@
-r"""Headless rendering (PyBullet TinyRenderer), cameras, projection and episode videos (imageio).
+"""Headless rendering (PyBullet TinyRenderer), cameras, projection and episode videos (imageio).
 
 Three cameras (:func:`parse_camera`):
 
@@ -9,16 +9,8 @@ Three cameras (:func:`parse_camera`):
 Frames come from ``getCameraImage`` with the TinyRenderer (no display, no GPU),
 so they are the same bytes for the same world state. Overlays
 (:mod:`envs.overlays`) are projected with the camera's own view and
-projection matrices (:func:`project`), the ones ``getCameraImage`` renders
-with: a world point :math:`x` lands on pixel
-
-.. math::
-
-    c = P V \begin{pmatrix} x \\ 1 \end{pmatrix}, \qquad
-    u = \tfrac{W}{2} (1 + c_x / c_w), \qquad v = \tfrac{H}{2} (1 - c_y / c_w),
-
-(column-major 4 x 4 matrices as PyBullet returns them; pixel centres at
-half-integers, row 0 at the top).
+projection matrices, the ones ``getCameraImage`` renders with
+(:func:`envs.projection.project`, re-exported here as :func:`project`).
 """
 
 from __future__ import annotations
@@ -30,6 +22,9 @@ from typing import Any, Iterable
 
 import numpy as np
 import pybullet as p
+
+from envs.overlays import Overlay, draw_overlay
+from envs.projection import project
 
 __all__ = ["CAMERA", "CAMERA_KINDS", "Camera", "CameraConfig", "Capture", "parse_camera", "parse_size",
            "camera_matrices", "project", "capture", "render_rgb", "write_video"]
@@ -141,26 +136,6 @@ def camera_matrices(world: Any, camera: str | Camera, size: tuple[int, int]) -> 
     return tuple(view), tuple(proj)
 
 
-def project(points: np.ndarray, view: tuple, proj: tuple, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel coordinates (N, 2) (column u, row v; floats) of world points (N, 3), and (N,) in front of the camera.
-
-    The projection ``getCameraImage`` renders with (module docstring); a
-    point at or behind the camera plane reads ``False`` (its pixel is
-    meaningless).
-    """
-    points = np.asarray(points, dtype=float).reshape(-1, 3)
-    width, height = size
-    v = np.asarray(view, dtype=float).reshape(4, 4).T  # column-major -> row-major
-    pr = np.asarray(proj, dtype=float).reshape(4, 4).T
-    clip = np.c_[points, np.ones(len(points))] @ (pr @ v).T
-    w = clip[:, 3]
-    front = w > 1e-9
-    safe = np.where(front, w, 1.0)
-    u = 0.5 * width * (1.0 + clip[:, 0] / safe)
-    row = 0.5 * height * (1.0 - clip[:, 1] / safe)
-    return np.c_[u, row], front
-
-
 @dataclass(frozen=True)
 class Capture:
     """One ``getCameraImage``: ``rgb`` (H, W, 3) uint8, ``segmentation`` (H, W) int (body id, -1 for none),
@@ -187,7 +162,7 @@ def capture(world: Any, camera: str | Camera = "fixed", size: tuple[int, int] | 
 
 
 def render_rgb(world: Any, width: int = 480, height: int = 360, camera: str | Camera = "fixed",
-               overlay: Any = None) -> np.ndarray:
+               overlay: Overlay | None = None) -> np.ndarray:
     """An (height, width, 3) uint8 image of ``world`` from ``camera``, with ``overlay`` drawn on it.
 
     ``overlay`` is an :class:`envs.overlays.Overlay` in world coordinates (or None).
@@ -195,8 +170,6 @@ def render_rgb(world: Any, width: int = 480, height: int = 360, camera: str | Ca
     shot = capture(world, camera, (width, height))
     if overlay is None:
         return shot.rgb
-    from envs.overlays import draw_overlay
-
     return draw_overlay(shot.rgb, overlay, shot.view, shot.proj)
 
 
