@@ -59,7 +59,19 @@ compiled call per step (``cbf_gym.kernels.robot.object_distances``,
 ``_observations``); ``parallel_env(compiled=False)`` runs the numpy reference
 instead (``tests/test_env_kernels.py`` checks that they agree: bit for bit here).
 
-Rendering (``render_mode="rgb_array"``): headless TinyRenderer frames of
+Rendering, ``render_mode="human"``: PyBullet's GUI window shows a second
+world (:attr:`MobileCBFParallelEnv.display`, its client ``display.client``),
+opened at the first ``reset()``, built from the same scenario and stepped
+with the same actions; the env computes everything (ground truth,
+observations) in its DIRECT world as in the other modes, so the numbers are
+those of a headless run, and the GUI, which answers each call between its
+frames, only gets the bodies' poses (the viewer, :mod:`envs.view`, draws the
+overlays there). Without a display the constructor raises
+:class:`envs.display.NoDisplayError` (PyBullet would end the process).
+PyBullet opens one GUI per process: a second human-mode env that resets
+while the first one's window is open raises ``RuntimeError``.
+
+Rendering, ``render_mode="rgb_array"``: headless TinyRenderer frames of
 ``render_size`` (``(w, h)`` or ``"WxH"``) from ``render_camera`` (``fixed``,
 ``top``, ``follow:<i>``; :mod:`envs.rendering`), with ``render_overlays`` the
 shield's steps (:meth:`MobileCBFParallelEnv.show_shield`, which the shield
@@ -77,6 +89,7 @@ one process, each with its own PyBullet client.
 from __future__ import annotations
 
 import math
+import weakref
 from typing import Any
 
 import gymnasium
@@ -92,9 +105,10 @@ from cbf_gym.core.geometry import segment_distance
 from cbf_gym.core.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS
 from cbf_gym.scenarios import TRAIN_SEEDS, Scenario, get_scenario
 from cbf_gym.core.se3 import matrix_to_rotvec
+from envs.display import check_display
 from envs.egocentric import egocentric_observation, observation_size
 from envs.observation import DISTANCE_CAP, HUMAN, N_KEYPOINTS, N_OBJECTS, hide_humans
-from envs.overlays import CONTACT, Label, Overlay, contact_overlay, shield_overlay
+from envs.overlays import CONTACT, Label, Overlay, contact_overlay, rendering_paused, shield_overlay
 from envs.rendering import parse_camera, parse_size, render_rgb
 from envs.world import World, WorldSnapshot
 
@@ -174,6 +188,10 @@ def _observations(q, ee, targets, rot_err, goal_distance, robot_velocity, platfo
     return out
 
 
+#: The env whose display world holds this process's one PyBullet GUI (a weak reference), if any.
+_GUI_HOLDER: weakref.ref | None = None
+
+
 def _validate_action(agent: str, action: Any, size: int) -> np.ndarray:
     arr = np.asarray(action)
     if arr.dtype.kind not in "fiu":
@@ -202,6 +220,8 @@ class MobileCBFParallelEnv(ParallelEnv):
         self.observation = observation
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode={render_mode!r}: known modes {self.metadata['render_modes']}")
+        if render_mode == "human":
+            check_display()  # raises NoDisplayError here; PyBullet would end the process instead
         self.render_mode = render_mode
         self.render_size = parse_size(render_size)
         #: Draw the overlays (:mod:`envs.overlays`: shield rows, D_min, status, contacts) on rendered frames.
@@ -239,7 +259,11 @@ class MobileCBFParallelEnv(ParallelEnv):
         self._box_limit = np.maximum(act.high.astype(float), self.limits)
         self._observation_spaces = {a: box for a in self.possible_agents}
         self._action_spaces = {a: act for a in self.possible_agents}
-        self.world = World(first, self.world_config, self.robot_config, gui=render_mode == "human")
+        #: The world every mode computes in: PyBullet DIRECT, in this process (ground truth, poses, frames).
+        self.world = World(first, self.world_config, self.robot_config)
+        #: ``render_mode="human"``: a second world in PyBullet's GUI that only shows (module docstring),
+        #: opened at the first reset.
+        self.display: World | None = None
         self.np_random, _ = gymnasium.utils.seeding.np_random(None)
         self._snapshot: WorldSnapshot | None = None
 
@@ -279,6 +303,8 @@ class MobileCBFParallelEnv(ParallelEnv):
         self._done = np.zeros(self.n_robots, dtype=bool)
         self._reached = np.zeros(self.n_robots, dtype=bool)
         self._snapshot = self.world.reset()
+        if self.render_mode == "human":
+            self._show_reset()
         self._measure()
         self._prev_goal = self._goal_distance.copy()
         clipped = np.zeros(self.n_robots, dtype=bool)
@@ -308,6 +334,9 @@ class MobileCBFParallelEnv(ParallelEnv):
             clipped[i] = bool(np.any(np.abs(arr) > self._box_limit))
             nu[i] = bounded
         self._snapshot = self.world.step(nu)
+        if self.display is not None:  # kinematic and deterministic: the same state, posed in the GUI
+            with rendering_paused(self.display.client):
+                self.display.step(nu)
         self._measure()
         cfg = self.world_config
         rewards, terminations, truncations, observations, infos = {}, {}, {}, {}, {}
@@ -394,9 +423,27 @@ class MobileCBFParallelEnv(ParallelEnv):
                                             CONTACT),)))
         return Overlay.join(parts)
 
+    def _show_reset(self) -> None:
+        """The display world at the start of the episode: opened on the first reset, rebuilt on a new scenario."""
+        global _GUI_HOLDER
+        if self.display is None:
+            holder = _GUI_HOLDER() if _GUI_HOLDER is not None else None
+            if holder is not None and holder is not self and holder.display is not None and not holder.display.closed:
+                raise RuntimeError("render_mode='human': PyBullet opens one GUI window per process and another "
+                                   "mobile_cbf_v0 env holds it; close() that env first")
+            self.display = World(self.scenario, self.world_config, self.robot_config, gui=True)
+            _GUI_HOLDER = weakref.ref(self)
+        with rendering_paused(self.display.client):
+            if self.display.scenario != self.scenario:
+                self.display.rebuild(self.scenario)
+            self.display.reset()
+
     def close(self) -> None:
-        """Disconnect the PyBullet client. Idempotent; any later ``reset``/``step``/``render`` raises."""
+        """Disconnect the PyBullet clients (and close the GUI window). Idempotent; any later
+        ``reset``/``step``/``render`` raises."""
         self.world.close()
+        if self.display is not None:
+            self.display.close()
 
     def _require_open(self, method: str) -> None:
         if self.world.closed:

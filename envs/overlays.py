@@ -7,8 +7,9 @@ It knows no camera. The same overlay is drawn
 - on a rendered frame by :func:`draw_overlay`, every point projected with the
   view and projection matrices the frame was rendered with
   (:func:`envs.projection.project`), so it lines up with the bodies;
-- in PyBullet's GUI as debug lines and text by :func:`draw_debug`
-  (the interactive viewer, :mod:`envs.view`).
+- in PyBullet's GUI as debug lines and text by :class:`DebugDrawing`
+  (the interactive viewer, :mod:`envs.view`), which keeps its items and
+  moves them from one step to the next.
 
 Builders:
 
@@ -37,16 +38,20 @@ The env draws every layer set at the step it renders or the step before
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any, Sequence
 
 import numpy as np
+import pybullet as pb
 
 from envs.projection import project
 
 __all__ = ["Color", "Polyline", "Marker", "Label", "Overlay", "OverlayConfig", "threat_color", "shield_overlay",
-           "contact_overlay", "paths_overlay", "draw_overlay", "draw_debug", "STATUS_COLORS", "PREDICTED_HUMAN",
+           "contact_overlay", "paths_overlay", "draw_overlay", "DebugDrawing", "DebugStyle",
+           "rendering_paused", "STATUS_COLORS", "PREDICTED_HUMAN",
            "PLANNED_ROBOT"]
 
 Color = tuple[int, int, int]
@@ -284,34 +289,265 @@ def draw_overlay(rgb: np.ndarray, overlay: Overlay, view: tuple, proj: tuple) ->
 
 
 # -- drawing in PyBullet's GUI ------------------------------------------------------------
-def draw_debug(client: int, overlay: Overlay, text_anchor: Sequence[float] = (-4.0, 4.5, 2.5),
-               previous: Sequence[int] = ()) -> list[int]:
-    """Draw ``overlay`` as PyBullet debug lines and text in ``client``; returns the new items' ids.
+@dataclass(frozen=True)
+class DebugStyle:
+    """How :class:`DebugDrawing` shows an overlay in PyBullet's GUI.
 
-    ``previous`` (the ids of the last call) are removed first. Status lines
-    are stacked as text from ``text_anchor`` (world, m) downwards.
+    The GUI's floor is light, so text is drawn dark (its colour times
+    ``text_shade``) and near-white lines (the D_min ring) dark grey. The
+    status lines are stacked at the top left of the view, ``line_spacing``
+    text heights apart, placed for the GUI camera at every draw
+    (:meth:`DebugDrawing._panel`). Every debug line is one
+    GUI call, a whole set of points one: so the DCBF rows (two-point
+    polylines) and the contact lines are lines, and the longer polylines
+    (the predicted paths, the D_min rings) are dotted, a point every
+    ``dot_spacing`` metres, all in one call.
     """
-    import pybullet as pb
 
-    for item in previous:
-        pb.removeUserDebugItem(item, physicsClientId=client)
-    ids = []
+    text_size: float = 1.3  # PyBullet's textSize of every label and status line
+    text_height: float = 0.028  # one status line's height as a fraction of the view's (measured, llvmpipe)
+    line_spacing: float = 1.5  # status lines this many text heights apart
+    text_shade: float = 0.45  # text colours times this
+    light: int = 600  # a line colour whose r + g + b exceeds this is drawn as ``light_as``
+    light_as: Color = (70, 70, 70)
+    panel_margin: tuple[float, float] = (0.04, 0.06)  # the first status line's offset from the top left (fractions)
+    dotted_from: int = 3  # polylines of this many points or more are dotted
+    dot_spacing: float = 0.04  # m between the dots of a dotted polyline
+    dot_size: float = 3.0  # px
+    marker_size: float = 6.0  # px, the dot markers
+
+
+#: PyBullet's GUI: vertical field of view (deg) and default window (px), as ``getDebugVisualizerCamera`` reports.
+GUI_FOV = 90.0
+GUI_WINDOW = (1024, 768)
+
+_PARKED = ((0.0, 0.0, -100.0), (0.0, 0.0, -100.0), (0, 0, 0), 1.0)  # a spare line: zero length, under the floor
+
+
+class DebugDrawing:
+    """An :class:`Overlay` kept in PyBullet's GUI (``client``) as debug lines, points and text, moved in place.
+
+    Every GUI debug call waits for the GUI thread, which, while it renders,
+    answers about once a frame: re-creating ~200 items a step took tens of
+    seconds with software OpenGL. So :meth:`draw` keeps its items and moves
+    them (``replaceItemUniqueId``), re-issues only the items whose geometry,
+    colour or text changed, draws a segment that two layers share once (both
+    robots' shields predict the same humans), puts the dotted polylines and
+    the dot markers in two points items (:class:`DebugStyle`), adds items
+    only when an overlay needs more than it has, and
+    parks the spare ones (zero length, text emptied) instead of removing
+    them. Call it inside :func:`rendering_paused`, so that no call waits for
+    a frame at all. In PyBullet's DIRECT mode (no GUI) the calls do nothing.
+    """
+
+    def __init__(self, client: int, style: DebugStyle = DebugStyle(),
+                 camera: tuple[float, float, float, Sequence[float]] | None = None) -> None:
+        self.client = int(client)
+        self.style = style
+        #: The GUI camera set by the caller (distance, yaw, pitch, target), for when PyBullet cannot report it.
+        self.camera = camera
+        self._lines: list[int] = []
+        self._line_shown: list[tuple] = []  # what each line item shows now (from, to, colour, width)
+        self._texts: dict[str, list[int]] = {"labels": [], "status": []}
+        self._text_shown: dict[str, list[tuple]] = {"labels": [], "status": []}
+        self._points: dict[str, int] = {}  # "paths", "markers": one points item each
+        self._points_shown: dict[str, tuple] = {"paths": (), "markers": ()}
+        self._shown = (0, 0, 0)
+        self._pending: list[tuple] = []  # the calls planned by draw: (function, args, kwargs, store(item id))
+        self.calls = 0  #: GUI debug calls made so far (the cost: each one a hand-over to the GUI thread)
+
+    @property
+    def shown(self) -> tuple[int, int, int]:
+        """How many lines, labels and status lines the last :meth:`draw` showed."""
+        return self._shown
+
+    @property
+    def items(self) -> int:
+        """Debug items held (shown or parked)."""
+        return len(self.item_ids)
+
+    @property
+    def item_ids(self) -> tuple[int, ...]:
+        """PyBullet's ids of the items held: lines, labels, status lines, points (-1 each in DIRECT mode)."""
+        return tuple(self._lines + self._texts["labels"] + self._texts["status"]) + tuple(self._points.values())
+
+    def draw(self, overlay: Overlay) -> tuple[int, int, int]:
+        """Show ``overlay`` (replacing the last one); returns :attr:`shown`."""
+        style = self.style
+        short = Overlay(tuple(line for line in overlay.polylines if len(line.points) + line.closed < style.dotted_from),
+                        tuple(m for m in overlay.markers if m.shape == "cross"))
+        segments = list(dict.fromkeys((a, b, _gui_line_color(color, style), width)
+                                      for a, b, color, width in _segments(short)))
+        for k, segment in enumerate(segments):
+            self._line(k, segment)
+        for k in range(len(segments), len(self._lines)):
+            self._line(k, _PARKED)
+        dotted = [line for line in overlay.polylines if len(line.points) + line.closed >= style.dotted_from]
+        paths = dict.fromkeys((point, _gui_line_color(line.color, style))
+                              for line in dotted for point in _dots(line, style.dot_spacing))
+        self._dots("paths", tuple(paths), style.dot_size)
+        self._dots("markers", tuple((tuple(m.position.tolist()), m.color) for m in overlay.markers if m.shape == "dot"),
+                   style.marker_size)
+        anchor, down = self._panel() if overlay.text or self._text_shown["status"] else (None, None)
+        labels = [(label.text, tuple(label.position.tolist()), label.color) for label in overlay.labels]
+        status = [(text, tuple((anchor + row * down).tolist()), color)
+                  for row, (text, color) in enumerate(overlay.text)]
+        for pool, items in (("labels", labels), ("status", status)):
+            for k, (text, position, color) in enumerate(items):
+                self._text(pool, k, (text, position, tuple(round(style.text_shade * c) for c in color)))
+            for k in range(len(items), len(self._texts[pool])):
+                self._text(pool, k, ("", _PARKED[0], (0, 0, 0)))
+        self._shown = (len(segments), len(labels), len(status))
+        self._flush()
+        return self._shown
+
+    def _flush(self) -> None:
+        """Make the planned calls back to back: PyBullet's GUI thread answers a call at once while it is busy
+        with calls, and only after a nap (about a millisecond, more on a loaded machine) once it ran idle,
+        so the drawing computes everything first and then hands the calls over in one burst."""
+        pending, self._pending = self._pending, []
+        for function, args, kwargs, store in pending:
+            store(function(*args, physicsClientId=self.client, **kwargs))
+        self.calls += len(pending)
+
+    def clear(self) -> None:
+        """Remove every item (idempotent; nothing to do once the client is gone)."""
+        if pb.isConnected(self.client):
+            for item in self.item_ids:
+                pb.removeUserDebugItem(item, physicsClientId=self.client)
+        self.__init__(self.client, self.style, self.camera)
+
+    def _line(self, k: int, segment: tuple) -> None:
+        """Plan line item ``k`` to show ``segment`` (unless it does already)."""
+        lines, shown = self._lines, self._line_shown
+        if k < len(lines) and shown[k] == segment:
+            return
+        a, b, color, width = segment
+        if k < len(lines):
+            shown[k] = segment
+            replace, store = {"replaceItemUniqueId": lines[k]}, lambda item: lines.__setitem__(k, item)
+        else:
+            shown.append(segment)
+            lines.append(-1)
+            replace, store = {}, lambda item: lines.__setitem__(k, item)
+        self._pending.append((pb.addUserDebugLine, (list(a), list(b), [c / 255.0 for c in color]),
+                              dict(lineWidth=float(width), **replace), store))
+
+    def _dots(self, pool: str, dots: tuple, size: float) -> None:
+        """Plan the points item ``pool`` to show ``dots`` ((position, colour) pairs; none: one parked point)."""
+        if dots == self._points_shown[pool] or (not dots and pool not in self._points):
+            return
+        shown = dots or ((_PARKED[0], (0, 0, 0)),)
+        replace = {"replaceItemUniqueId": self._points[pool]} if pool in self._points else {}
+        self._points.setdefault(pool, -1)
+        self._points_shown[pool] = dots
+        self._pending.append((pb.addUserDebugPoints, ([list(p) for p, _ in shown],
+                                                      [[c / 255.0 for c in color] for _, color in shown]),
+                              dict(pointSize=size, **replace), lambda item: self._points.__setitem__(pool, item)))
+
+    def _text(self, pool: str, k: int, item: tuple) -> None:
+        """Plan text item ``k`` of ``pool`` to show ``item`` (text, position, colour)."""
+        ids, shown = self._texts[pool], self._text_shown[pool]
+        if k < len(ids) and shown[k] == item:
+            return
+        text, position, color = item
+        if k < len(ids):
+            shown[k] = item
+            replace = {"replaceItemUniqueId": ids[k]}
+        else:
+            shown.append(item)
+            ids.append(-1)
+            replace = {}
+        self._pending.append((pb.addUserDebugText, (text, list(position), [c / 255.0 for c in color]),
+                              dict(textSize=self.style.text_size, **replace), lambda new: ids.__setitem__(k, new)))
+
+    def _panel(self) -> tuple[np.ndarray, np.ndarray]:
+        """World point of the first status line and the step (world vector) to the next: the top-left corner
+        of the view, in the plane through the camera's target facing the camera.
+
+        The camera is the GUI's own (``getDebugVisualizerCamera``), so the lines follow the user's camera.
+        PyBullet reports it only for a GUI that is the process's first client; otherwise the camera given
+        to the drawing (``camera``: distance, yaw, pitch, target, as ``resetDebugVisualizerCamera`` takes
+        them) with the GUI's field of view (:data:`GUI_FOV`) and window (:data:`GUI_WINDOW`), or, with
+        none, fixed lines at the scene's top left.
+        """
+        style = self.style
+        camera = pb.getDebugVisualizerCamera(physicsClientId=self.client)
+        if camera[0] and camera[1] and camera[3][5]:
+            width, height, proj, distance, target = camera[0], camera[1], camera[3], camera[10], camera[11]
+            right, up = np.asarray(camera[6], dtype=float), np.asarray(camera[7], dtype=float)
+            right, up = right / np.linalg.norm(right), up / np.linalg.norm(up)
+            tan_half = 1.0 / float(proj[5])
+        elif self.camera is not None:
+            distance, yaw, pitch, target = self.camera
+            view = np.asarray(pb.computeViewMatrixFromYawPitchRoll(list(target), distance, yaw, pitch, 0.0, 2),
+                              dtype=float).reshape(4, 4).T  # column-major -> rows: the camera's axes in world
+            right, up = view[0, :3], view[1, :3]
+            (width, height), tan_half = GUI_WINDOW, float(np.tan(np.radians(GUI_FOV) / 2.0))
+        else:
+            return np.array([-4.0, 4.5, 2.5]), np.array([0.0, 0.0, -0.3])
+        half_height = float(distance) * tan_half  # at the target's depth
+        half_width = half_height * width / height
+        mx, my = style.panel_margin
+        anchor = np.asarray(target, dtype=float) - (1.0 - 2.0 * mx) * half_width * right \
+            + (1.0 - 2.0 * my) * half_height * up
+        step = 2.0 * half_height * style.text_height * style.line_spacing
+        return anchor, -step * up
+
+
+def _segments(overlay: Overlay) -> list[tuple[tuple, tuple, Color, float]]:
+    """The overlay's polylines and markers (each a cross of two segments) as straight segments
+    ``(from, to, colour, width)``."""
+    out = []
     for line in overlay.polylines:
         pts = np.vstack([line.points, line.points[:1]]) if line.closed else line.points
-        color = [c / 255.0 for c in line.color]
-        for a, b in zip(pts[:-1], pts[1:]):
-            ids.append(pb.addUserDebugLine(a.tolist(), b.tolist(), color, lineWidth=float(line.width),
-                                           physicsClientId=client))
+        pts = [tuple(p) for p in pts.tolist()]
+        out += [(a, b, line.color, float(line.width)) for a, b in zip(pts[:-1], pts[1:])]
     for marker in overlay.markers:
-        color, r = [c / 255.0 for c in marker.color], 0.02 * marker.size
+        r = 0.02 * marker.size
         for axis in np.eye(3)[:2]:
-            ids.append(pb.addUserDebugLine((marker.position - r * axis).tolist(), (marker.position + r * axis).tolist(),
-                                           color, lineWidth=2.0, physicsClientId=client))
-    for label in overlay.labels:
-        ids.append(pb.addUserDebugText(label.text, label.position.tolist(), [c / 255.0 for c in label.color],
-                                       textSize=1.2, physicsClientId=client))
-    anchor = np.asarray(text_anchor, dtype=float)
-    for row, (text, color) in enumerate(overlay.text):
-        ids.append(pb.addUserDebugText(text, (anchor - [0.0, 0.0, 0.3 * row]).tolist(), [c / 255.0 for c in color],
-                                       textSize=1.2, physicsClientId=client))
-    return ids
+            out.append((tuple((marker.position - r * axis).tolist()), tuple((marker.position + r * axis).tolist()),
+                        marker.color, 2.0))
+    return out
+
+
+def _dots(line: Polyline, spacing: float) -> list[tuple[float, float, float]]:
+    """Points along ``line`` about ``spacing`` m apart, its vertices' ends included."""
+    pts = np.vstack([line.points, line.points[:1]]) if line.closed else line.points
+    out = [pts[:1]]
+    for a, b in zip(pts[:-1], pts[1:]):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / spacing)))
+        out.append(a + np.outer(np.arange(1, n + 1) / n, b - a))
+    return [tuple(p) for p in np.vstack(out).tolist()]
+
+
+def _gui_line_color(color: Color, style: DebugStyle) -> Color:
+    return style.light_as if sum(color) > style.light else color
+
+
+_PAUSED: dict[int, int] = {}  # client -> depth of the rendering_paused blocks open on it
+
+
+@contextmanager
+def rendering_paused(client: int) -> Iterator[None]:
+    """Stop PyBullet's GUI from rendering inside the block (``COV_ENABLE_RENDERING``), then render again.
+
+    The GUI answers debug and posing calls between frames; with rendering
+    off it answers at once, so a batch of them (a world step, a
+    :meth:`DebugDrawing.draw`) costs no frames. Blocks nest (only the
+    outermost switches); rendering is switched back on even if the block
+    raises, unless the window was closed meanwhile.
+    """
+    depth = _PAUSED.get(client, 0)
+    if depth == 0:
+        pb.configureDebugVisualizer(pb.COV_ENABLE_RENDERING, 0, physicsClientId=client)
+    _PAUSED[client] = depth + 1
+    try:
+        yield
+    finally:
+        if depth:
+            _PAUSED[client] = depth
+        else:
+            del _PAUSED[client]
+            if pb.isConnected(client):
+                pb.configureDebugVisualizer(pb.COV_ENABLE_RENDERING, 1, physicsClientId=client)
