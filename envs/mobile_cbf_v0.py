@@ -52,7 +52,11 @@ segment model), ``distances`` (4,), ``min_distance``, ``min_distance_truth``
 arrays, human velocities estimated from past observations only).
 
 An agent terminates on reaching its target or on a collision; every agent is
-truncated at ``WorldConfig.max_steps``.
+truncated at ``WorldConfig.max_steps``. ``parallel_env(max_cycles=N)`` (and
+``env(max_cycles=N)``; PettingZoo's name for the step limit) sets that limit:
+the env runs on ``world_config`` with ``max_steps=N``. Given together with a
+``world_config`` whose ``max_steps`` differs, it raises ``ValueError``: two
+limits, and neither wins silently.
 
 The segment-model distances and the observations of all robots are each one
 compiled call per step (``cbf_gym.kernels.robot.object_distances``,
@@ -90,6 +94,7 @@ from __future__ import annotations
 
 import math
 import weakref
+from dataclasses import replace
 from typing import Any
 
 import gymnasium
@@ -192,6 +197,18 @@ def _observations(q, ee, targets, rot_err, goal_distance, robot_velocity, platfo
 _GUI_HOLDER: weakref.ref | None = None
 
 
+def _with_step_limit(world_config: WorldConfig | None, max_cycles: int | None) -> WorldConfig:
+    """``world_config`` (default :class:`WorldConfig`) with the step limit ``max_cycles`` when it is given."""
+    if max_cycles is None:
+        return world_config or WorldConfig()
+    if isinstance(max_cycles, bool) or not isinstance(max_cycles, (int, np.integer)) or max_cycles < 1:
+        raise ValueError(f"max_cycles={max_cycles!r}: the step limit must be a positive integer")
+    if world_config is not None and world_config.max_steps != max_cycles:
+        raise ValueError(f"max_cycles={max_cycles} and world_config.max_steps={world_config.max_steps} are two "
+                         "step limits; give one of them (or the same value)")
+    return replace(world_config or WorldConfig(), max_steps=int(max_cycles))
+
+
 def _validate_action(agent: str, action: Any, size: int) -> np.ndarray:
     arr = np.asarray(action)
     if arr.dtype.kind not in "fiu":
@@ -215,7 +232,7 @@ class MobileCBFParallelEnv(ParallelEnv):
                  scenario_seeds: range | list[int] | None = None, n_robots: int = 2,
                  render_size: tuple[int, int] | str = (480, 360), compiled: bool = True,
                  render_camera: str = "fixed", render_overlays: bool = False,
-                 observation: str = "keypoints") -> None:
+                 observation: str = "keypoints", max_cycles: int | None = None) -> None:
         #: Observation layout: ``"keypoints"`` (the table above) or ``"egocentric"`` (:mod:`envs.egocentric`).
         self.observation = observation
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -230,7 +247,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         #: Measure and observe with the compiled kernels (default) or the numpy reference (same layout).
         self.compiled = bool(compiled)
         self._observations: np.ndarray | None = None
-        self.world_config = world_config or WorldConfig()
+        self.world_config = _with_step_limit(world_config, max_cycles)
         self.robot_config = robot_config or RobotConfig()
         self._random = isinstance(scenario, str) and scenario == "random"
         self.scenario_seeds = list(scenario_seeds if scenario_seeds is not None else TRAIN_SEEDS)
@@ -436,7 +453,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         with rendering_paused(self.display.client):
             if self.display.scenario != self.scenario:
                 self.display.rebuild(self.scenario)
-            self.display.reset()
+            self.display.reset()  # as self.world was reset, so it replays the same episode
 
     def close(self) -> None:
         """Disconnect the PyBullet clients (and close the GUI window). Idempotent; any later

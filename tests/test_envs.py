@@ -1,4 +1,7 @@
-"""The world and the envs: the libraries' own checkers, determinism, ground truth, leaks."""
+"""The world and the envs: Gymnasium's and SB3's checkers, determinism, ground truth, leaks.
+
+PettingZoo's own battery (API, seeding, max_cycles, rendering) is in ``tests/test_pettingzoo_battery.py``.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +9,6 @@ import gymnasium as gym
 import numpy as np
 import pybullet as p
 import pytest
-from pettingzoo.test import parallel_api_test, parallel_seed_test
 
 import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
 from cbf_gym.config import RobotConfig, WorldConfig
@@ -14,16 +16,6 @@ from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 from envs.mobile_cbf_v0 import parallel_env
 
 SHORT = WorldConfig(max_steps=25)
-
-
-def test_parallel_api():
-    env = parallel_env(world_config=SHORT)
-    parallel_api_test(env, num_cycles=30)
-    env.close()
-
-
-def test_parallel_seed():
-    parallel_seed_test(lambda: parallel_env(world_config=SHORT), num_cycles=10)
 
 
 def test_gymnasium_check_env():
