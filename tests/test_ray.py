@@ -1,6 +1,7 @@
 """Ray: the evaluation executor against the process pool, the RLlib adapter's episode ends, RLlib through the shield.
 
-Skipped without the ``ray`` extra. Every Ray here is local with at most 2 CPUs.
+Skipped without the ``ray`` extra. Every Ray here is a private local instance with at most 2 CPUs (never a
+cluster found on the machine: see the stray-address test).
 """
 
 from __future__ import annotations
@@ -60,6 +61,21 @@ def test_bad_address_is_a_clear_error_not_a_hang():
         make_executor("ray", address="no-port-here", connect_timeout=1.0)
     with pytest.raises(ValueError, match="use it with --executor ray"):
         make_executor("pool", address=address)
+
+
+def test_without_an_address_a_private_ray_starts_beside_a_stray_cluster(monkeypatch):
+    """A cluster's address left in the environment (as ``RAY_ADDRESS``; ``ray start`` leaves it in
+    /tmp/ray/ray_current_cluster, which Ray reads the same way) must not be joined without ``--address``:
+    Ray would connect there and refuse the CPU count (``ValueError: When connecting to an existing cluster,
+    num_cpus and num_gpus must not be provided``). Nothing listens at the stray address here, so joining it
+    could not succeed either."""
+    import ray
+
+    monkeypatch.setenv("RAY_ADDRESS", f"127.0.0.1:{_free_port()}")
+    with make_executor("ray", workers=1) as executor:
+        assert ray.is_initialized() and executor.workers == 1  # its own instance, of the CPUs asked for
+        assert list(executor.imap(abs, [-2, 3, -5])) == [2, 3, 5]
+    assert not ray.is_initialized()  # stopped on close
 
 
 class _MixedEnd:

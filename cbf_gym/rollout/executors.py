@@ -16,10 +16,14 @@ on the same arguments, only the process differs.
 
 - ``pool``: ``workers`` spawned processes (``workers <= 1``: in this
   process, no pool). Stops at this machine's cores.
-- ``ray``: one Ray task of one CPU per job. ``address=None`` starts a local
-  Ray of ``workers`` CPUs (stopped on close); ``"auto"`` or ``"HOST:PORT"``
-  joins a running cluster (``ray start --head``; ``docs/scale.md``), whose
-  nodes must have the project installed. A cluster that does not answer
+- ``ray``: one Ray task of one CPU per job. ``address=None`` starts a
+  private local Ray of ``workers`` CPUs (stopped on close): always a new
+  instance (``ray.init(address="local")``), never a cluster that happens to
+  run on this machine or to have left its address behind (``RAY_ADDRESS``,
+  or ``/tmp/ray/ray_current_cluster`` after ``ray start``), which Ray would
+  otherwise join, and then refuse the CPU count. ``"auto"`` or
+  ``"HOST:PORT"`` joins a running cluster (``ray start --head``;
+  ``docs/scale.md``) as it is, whose nodes must have the project installed. A cluster that does not answer
   within ``connect_timeout`` seconds is a :class:`ConnectionError` naming
   the address, not a hang. At most ``4 x`` the cluster's CPUs jobs are in
   flight, so a campaign of thousands of episodes does not fill the object
@@ -103,7 +107,8 @@ def check_address(address: str, timeout: float = 5.0) -> None:
 
 
 class RayExecutor(Executor):
-    """One Ray task (1 CPU) per job, on a local Ray of ``workers`` CPUs or on the cluster at ``address``."""
+    """One Ray task (1 CPU) per job, on a private local Ray of ``workers`` CPUs (``address=None``) or on the
+    cluster at ``address`` (``"auto"``, ``"HOST:PORT"``, ``"ray://HOST:PORT"``)."""
 
     def __init__(self, workers: int = 1, address: str | None = None, connect_timeout: float = 5.0,
                  initializer: Callable[[], None] | None = None) -> None:
@@ -117,9 +122,10 @@ class RayExecutor(Executor):
         self._started = False
         if not ray.is_initialized():
             if address is None:
-                # A single-threaded episode per CPU, as the pool's workers; no dashboard on a shared machine.
-                ray.init(num_cpus=max(int(workers), 1), include_dashboard=False, log_to_driver=False,
-                         configure_logging=False)
+                # A new instance of its own ("local": not a cluster found through RAY_ADDRESS or the address file
+                # of `ray start`); a single-threaded episode per CPU, as the pool's workers; no dashboard.
+                ray.init(address="local", num_cpus=max(int(workers), 1), include_dashboard=False,
+                         log_to_driver=False, configure_logging=False)
             else:
                 if address != "auto":
                     check_address(address, connect_timeout)
