@@ -173,8 +173,50 @@ def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, work
     return rows
 
 
+def _checked(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple[Overrides, list[str], list[int],
+                                                                               VideoOptions | bool]:
+    """Every argument checked before any worker starts, as ``train.py`` does: a bad one ends the process with
+    one ``evaluate.py: error: ...`` line and exit status 2 (``parser.error``). Returns the overrides, the agent
+    names, the seeds and the video options."""
+    from agents import make_agent
+
+    try:
+        overrides = parse_overrides(args.overrides, args.preset)
+    except ValueError as exc:
+        parser.error(str(exc))
+    if args.address and args.executor != "ray":
+        parser.error("--address joins a Ray cluster: use it with --executor ray")
+    if args.scenario not in SCENARIO_NAMES:
+        parser.error(f"--scenario {args.scenario!r}: known scenarios: {', '.join(SCENARIO_NAMES)}")
+    try:
+        seeds = parse_seeds(args.seeds)
+    except ValueError as exc:
+        parser.error(f"--seeds: {exc}")
+    if args.max_steps is not None and args.max_steps < 1:
+        parser.error(f"--max-steps must be a positive number of steps, got {args.max_steps}")
+    try:
+        episode_world(args.max_steps, overrides)  # the world every episode will run in (its own checks)
+    except ValueError as exc:
+        parser.error(str(exc))
+    agents = [a.strip() for a in args.agents.split(",") if a.strip()]
+    if not agents:
+        parser.error(f"--agents {args.agents!r}: no agent name")
+    for name in agents:
+        try:
+            make_agent(name, overrides=overrides)
+        except (ValueError, FileNotFoundError) as exc:
+            parser.error(f"--agents: {exc}")
+    try:
+        video = VideoOptions(args.camera, args.video_size, not args.no_overlays, args.video_format) \
+            if args.video else False
+    except ValueError as error:
+        parser.error(str(error))
+    return overrides, agents, seeds, video
+
+
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="evaluate.py", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default="paper", help=f"one of {', '.join(SCENARIO_NAMES)} (default: paper)")
     parser.add_argument("--agents", default=DEFAULT_AGENTS, help=f"comma-separated agent names (default: {DEFAULT_AGENTS})")
     parser.add_argument("--seeds", default="0", help="seeds: 0 | 0,3 | 0-49 | test:50 | train:50 (default: 0)")
@@ -198,20 +240,9 @@ def main(argv: list[str] | None = None) -> None:
                         help="a named set of --set overrides (applied first): " + "; ".join(
                             f"{k}: {' '.join(v)}" for k, v in PRESETS.items()))
     args = parser.parse_args(argv)
-    try:
-        overrides = parse_overrides(args.overrides, args.preset)
-    except ValueError as exc:
-        parser.error(str(exc))
-    if args.address and args.executor != "ray":
-        parser.error("--address joins a Ray cluster: use it with --executor ray")
+    overrides, agents, seeds, video = _checked(parser, args)
     out = Path(args.out)
-    try:
-        video = VideoOptions(args.camera, args.video_size, not args.no_overlays, args.video_format) \
-            if args.video else False
-    except ValueError as error:
-        parser.error(str(error))
-    rows = evaluate([a.strip() for a in args.agents.split(",") if a.strip()], args.scenario, parse_seeds(args.seeds),
-                    out, workers=args.workers, max_steps=args.max_steps, video=video,
+    rows = evaluate(agents, args.scenario, seeds, out, workers=args.workers, max_steps=args.max_steps, video=video,
                     progress=not args.no_progress, overrides=overrides, executor=args.executor, address=args.address)
     print((out / "summary.md").read_text())
     print(f"{len(rows)} rows; table, summary.json and plots in {out}{os.sep}")

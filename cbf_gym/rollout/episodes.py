@@ -44,21 +44,34 @@ class VideoOptions:
 
 
 def parse_seeds(text: str) -> list[int]:
-    """``"0"``, ``"0,3"``, ``"0-49"``, ``"test:50"``, ``"train:20"`` -> list of seeds."""
+    """``"0"``, ``"0,3"``, ``"0-49"`` (inclusive), ``"test:50"``, ``"train:20"`` -> list of seeds.
+
+    Seeds are non-negative integers. Anything else raises ``ValueError``
+    naming ``text`` and the bad part: a non-number (``"abc"``), a descending
+    range (``"5-2"``), an unknown range name, a count that is not a positive
+    integer, or no seed at all.
+    """
     text = text.strip()
     if ":" in text:
-        which, count = text.split(":", 1)
+        which, count = (part.strip() for part in text.split(":", 1))
         ranges = {"test": TEST_SEEDS, "train": TRAIN_SEEDS}
         if which not in ranges:
-            raise ValueError(f"unknown seed range {which!r}; use test:N or train:N")
+            raise ValueError(f"seeds {text!r}: unknown seed range {which!r}; use test:N or train:N")
+        if not count.isdigit() or int(count) < 1:
+            raise ValueError(f"seeds {text!r}: the N of {which}:N must be a positive integer, got {count!r}")
         return list(ranges[which][: int(count)])
     seeds: list[int] = []
-    for part in text.split(","):
-        if "-" in part.strip()[1:]:
-            lo, hi = part.split("-", 1)
-            seeds.extend(range(int(lo), int(hi) + 1))
-        elif part.strip():
+    for part in (part.strip() for part in text.split(",")):
+        lo, dash, hi = part.partition("-")
+        if part.isdigit():
             seeds.append(int(part))
+        elif dash and lo.strip().isdigit() and hi.strip().isdigit():
+            if int(lo) > int(hi):
+                raise ValueError(f"seeds {text!r}: the range {part!r} runs backwards; write LO-HI with LO <= HI")
+            seeds.extend(range(int(lo), int(hi) + 1))
+        elif part:
+            raise ValueError(f"seeds {text!r}: {part!r} is not a seed; use N, N,M, LO-HI (inclusive), test:N or "
+                             "train:N with non-negative integers")
     if not seeds:
         raise ValueError(f"no seeds in {text!r}")
     return seeds
