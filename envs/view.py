@@ -25,7 +25,7 @@ predicted paths and rings as dots, one call for all
 (:class:`envs.overlays.DebugDrawing`); a step's posing and drawing run with
 rendering paused (:func:`envs.overlays.rendering_paused`); the GUI's shadows
 are off (3/4 of a frame with software OpenGL). About 30 GUI calls a step
-instead of ~420; ``python -m benchmarks.bench_view`` measures the control
+instead of ~500; ``python -m benchmarks.bench_view`` measures the control
 steps per second (``docs/benchmarks.md``).
 
 It needs a display: without one (no ``$DISPLAY``, or no X server answering
