@@ -11,7 +11,9 @@ robot), on the same scenario and seeds. Writes to ``--out``:
   contact, ``contact_robot_caused`` / ``contact_robot_speed``, from
   :func:`cbf_gym.metrics.contact_metrics`);
 - ``summary.md``: the table aggregated over seeds (with a human contact, robot-caused contact rate and
-  the largest robot approach speed at a contact);
+  the largest robot approach speed at a contact), then the social metrics' (intimate, personal and
+  social zone shares, danger share, path length ratio, path irregularity, jerk, steps below D_min by
+  ground truth; a replayed scene's encounters and left-out entries; ``docs/crowds.md``);
 - ``distances_robot_<i>.png``: each robot object's distance to the nearest
   human over time, one line per agent, D_min dashed (paper Figs. 7-8; first
   seed);
@@ -52,7 +54,7 @@ from cbf_gym.metrics import aggregate
 from cbf_gym.overrides import PRESETS, Overrides, parse_overrides, valid_keys
 from cbf_gym.rollout import (VideoOptions, episode_world, make_episode_agents, make_episode_env, parse_seeds,
                              run_episode, run_jobs)
-from cbf_gym.scenarios import SCENARIO_NAMES
+from cbf_gym.scenarios import SCENARIO_NAMES, cached_recording
 
 __all__ = ["make_episode_env", "make_episode_agents", "episode_world", "run_episode", "run_jobs", "parse_seeds",
            "evaluate", "main", "VideoOptions"]
@@ -93,6 +95,23 @@ def summary_table(rows: list[dict]) -> str:
                 f"{_fmt(g['min_distance_truth'])} | {_fmt(g['intervention_rate'], 2)} | "
                 f"{g['qp_infeasible_steps']} | {_fmt(g['step_time_ms_median'], 2)} | "
                 f"{_fmt(g['step_time_ms_p99'], 2)} |")
+    return "\n".join(lines) + "\n"
+
+
+def social_table(rows: list[dict]) -> str:
+    """Markdown table of the social metrics (:mod:`cbf_gym.metrics.social`), means over the robot-episodes of each
+    agent; a replayed scene's encounters and left-out entries per robot-episode."""
+    header = ("| agent | robot-episodes | intimate | personal | social | danger | path length ratio | "
+              "path irregularity (rad/m) | jerk (m/s^3) | steps below D_min (truth) | humans seen | encounters | "
+              "entries left out |")
+    lines = [header, "|" + "---|" * 13]
+    for agent in dict.fromkeys(r["agent"] for r in rows):
+        g = aggregate([r for r in rows if r["agent"] == agent])
+        cells = [_fmt(g[f"{k}_mean"], 3) for k in ("intimate_share", "personal_share", "social_share", "danger_share")]
+        cells += [_fmt(g["path_length_ratio_mean"], 2), _fmt(g["path_irregularity_mean"], 2), _fmt(g["jerk_mean"], 1),
+                  _fmt(g["violation_steps_truth_mean"], 1), _fmt(g["humans_seen_mean"], 1),
+                  _fmt(g["encounters_mean"], 1), _fmt(g["suppressed_entries_mean"], 2)]
+        lines.append(f"| {agent} | {g['episodes']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -145,9 +164,10 @@ def plot_traces(traces: dict[str, dict], out: Path, d_min: float, dt: float) -> 
 
 def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, workers: int = 1,
              max_steps: int | None = None, video: bool | VideoOptions = False, progress: bool = True,
-             overrides: Overrides | None = None, executor: str = "pool", address: str | None = None) -> list[dict]:
+             overrides: Overrides | None = None, executor: str = "pool", address: str | None = None,
+             tracks: list[str] | None = None) -> list[dict]:
     """Run every agent x seed (with the configs of ``overrides``) on ``executor`` (:func:`run_jobs`), write the
-    outputs, return the rows (``video``: of the first seed)."""
+    outputs, return the rows (``video``: of the first seed). ``tracks``: the recordings of scenario ``replay``."""
     from agents import make_agent
 
     if scenario not in SCENARIO_NAMES:
@@ -156,11 +176,14 @@ def evaluate(agents: list[str], scenario: str, seeds: list[int], out: Path, work
         make_agent(name, overrides=overrides)
     out.mkdir(parents=True, exist_ok=True)
     video = VideoOptions() if video is True else (video or None)
-    jobs = [(a, scenario, s, max_steps, video if s == seeds[0] else None, overrides) for a in agents for s in seeds]
+    env_kwargs = {"tracks": list(tracks)} if tracks else {}
+    jobs = [(a, scenario, s, max_steps, video if s == seeds[0] else None, overrides, env_kwargs)
+            for a in agents for s in seeds]
     results = run_jobs(jobs, workers, progress, executor, address)
     rows = [row for res in results for row in res["rows"]]
     (out / "summary.json").write_text(json.dumps(rows, indent=1))
-    (out / "summary.md").write_text(f"# {scenario}: {len(seeds)} seed(s)\n\n" + summary_table(rows))
+    (out / "summary.md").write_text(f"# {scenario}: {len(seeds)} seed(s)\n\n" + summary_table(rows)
+                                    + "\n## How the robots treat people\n\n" + social_table(rows))
     first = {job[0]: res["trace"] for job, res in zip(jobs, results) if job[2] == seeds[0]}
     cfg = episode_world(max_steps, overrides)
     plot_traces(first, out, cfg.d_min, cfg.dt)
@@ -188,6 +211,15 @@ def _checked(parser: argparse.ArgumentParser, args: argparse.Namespace) -> tuple
         parser.error("--address joins a Ray cluster: use it with --executor ray")
     if args.scenario not in SCENARIO_NAMES:
         parser.error(f"--scenario {args.scenario!r}: known scenarios: {', '.join(SCENARIO_NAMES)}")
+    if args.scenario == "replay" and not args.tracks:
+        parser.error("--scenario replay needs the recordings: --tracks FILE [--tracks FILE ...]")
+    if args.tracks and args.scenario != "replay":
+        parser.error(f"--tracks are the recordings of --scenario replay, not of {args.scenario!r}")
+    for path in args.tracks:
+        try:
+            cached_recording(path)  # the file's own checks: a bad line is named here, before any worker
+        except (ValueError, OSError) as exc:
+            parser.error(f"--tracks: {exc}")
     try:
         seeds = parse_seeds(args.seeds)
     except ValueError as exc:
@@ -219,6 +251,8 @@ def main(argv: list[str] | None = None) -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--scenario", default="paper", help=f"one of {', '.join(SCENARIO_NAMES)} (default: paper)")
     parser.add_argument("--agents", default=DEFAULT_AGENTS, help=f"comma-separated agent names (default: {DEFAULT_AGENTS})")
+    parser.add_argument("--tracks", action="append", default=[], metavar="FILE",
+                        help="--scenario replay: a recording in the four-column format (frame id x y; repeatable)")
     parser.add_argument("--seeds", default="0", help="seeds: 0 | 0,3 | 0-49 | test:50 | train:50 (default: 0)")
     parser.add_argument("--out", default="results/paper", help="output folder (default: results/paper)")
     parser.add_argument("--workers", type=int, default=1, help="episodes in parallel processes (default: 1)")
@@ -243,7 +277,8 @@ def main(argv: list[str] | None = None) -> None:
     overrides, agents, seeds, video = _checked(parser, args)
     out = Path(args.out)
     rows = evaluate(agents, args.scenario, seeds, out, workers=args.workers, max_steps=args.max_steps, video=video,
-                    progress=not args.no_progress, overrides=overrides, executor=args.executor, address=args.address)
+                    progress=not args.no_progress, overrides=overrides, executor=args.executor, address=args.address,
+                    tracks=args.tracks)
     print((out / "summary.md").read_text())
     print(f"{len(rows)} rows; table, summary.json and plots in {out}{os.sep}")
 

@@ -41,7 +41,7 @@ from cbf_gym.rl import config as rc
 from cbf_gym.rl import io, wrappers
 from cbf_gym.rl.pipeline import PolicyPipeline
 from cbf_gym.rl.vec_env import SharedPolicyVecEnv
-from cbf_gym.scenarios import SCENARIO_NAMES, TRAIN_SEEDS
+from cbf_gym.scenarios import SCENARIO_NAMES, SEEDED, TRAIN_SEEDS
 from envs.egocentric import OBSERVATIONS
 
 
@@ -57,8 +57,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     g.add_argument("--n-envs", type=int, default=1, help="parallel training envs")
     g.add_argument("--vec-env", default="subproc", choices=("subproc", "dummy"), help="VecEnv when --n-envs > 1")
     g.add_argument("--seed", type=int, default=0, help="seed of the model and the envs")
-    g.add_argument("--scenario", default="random", help=f"one of {', '.join(SCENARIO_NAMES)}; 'random' trains on "
-                   f"TRAIN_SEEDS {TRAIN_SEEDS.start}-{TRAIN_SEEDS.stop - 1}")
+    g.add_argument("--scenario", default="random", help=f"one of {', '.join(SCENARIO_NAMES)}; the seeded families "
+                   f"({', '.join(SEEDED)}) train on TRAIN_SEEDS {TRAIN_SEEDS.start}-{TRAIN_SEEDS.stop - 1}")
+    g.add_argument("--tracks", action="append", default=[], metavar="FILE",
+                   help="--scenario replay: a recording in the four-column format (frame id x y; repeatable)")
     g.add_argument("--co-agent", default="paper", help="agent driving the other robots ('none': they stand still)")
     g.add_argument("--multi-agent", action="store_true", help="one policy shared by all robots (PettingZoo env; "
                    "--co-agent and --vec-env do not apply)")
@@ -177,7 +179,7 @@ def make_env(args: argparse.Namespace, seeds: list[int], monitor_file: str | Non
         co_agent = None if args.co_agent == "none" else functools.partial(_co_agent, args.co_agent, ov)
         env = gym.make("MobileCBF-v0", co_agent=co_agent, scenario=args.scenario, scenario_seeds=seeds,
                        disable_env_checker=True, **rc.env_kwargs(args))
-        if cycle and args.scenario == "random":
+        if cycle and args.scenario in SEEDED:
             env = wrappers.CycleScenarios(env, seeds)
         if args.shield != "none":
             env = SafetyShield(env, mode=args.shield, **ov.section("shield"))
@@ -207,7 +209,7 @@ def make_vec_env(args: argparse.Namespace, n: int, seeds: list[int], monitor_dir
     if args.multi_agent:
         return SharedPolicyVecEnv([functools.partial(make_parallel_env, args, seeds) for _ in range(n)],
                                   intervention_penalty=args.intervention_penalty, pipeline=policy_pipeline(args),
-                                  cycle_seeds=seeds if evaluation and args.scenario == "random" else None,
+                                  cycle_seeds=seeds if evaluation and args.scenario in SEEDED else None,
                                   monitor_dir=monitor_dir)
     fns = [make_env(args, seeds, f"{monitor_dir}/{k}" if monitor_dir else None, cycle=evaluation) for k in range(n)]
     return (SubprocVecEnv(fns, start_method="spawn") if args.vec_env == "subproc" and n > 1 else DummyVecEnv(fns))

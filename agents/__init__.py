@@ -138,7 +138,7 @@ def _learned(name: str, robot_index: int, **kwargs: Any) -> Agent | None:
     if name.startswith("sb3:"):
         from agents.sb3_agent import SB3Agent
 
-        return SB3Agent(name[4:], robot_index=robot_index, **kwargs)
+        return SB3Agent(name[4:], robot_index=robot_index, make_base=make_agent, **kwargs)
     if name.startswith("rllib:"):
         from agents.rllib_agent import RLlibAgent
 
@@ -146,7 +146,7 @@ def _learned(name: str, robot_index: int, **kwargs: Any) -> Agent | None:
     from agents.sb3_agent import MODEL_NAMES, SB3Agent
 
     if name in MODEL_NAMES:
-        return SB3Agent(MODEL_NAMES[name], robot_index=robot_index, **kwargs)
+        return SB3Agent(MODEL_NAMES[name], robot_index=robot_index, make_base=make_agent, **kwargs)
     return None
 
 

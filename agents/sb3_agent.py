@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import functools
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -56,10 +56,14 @@ class SB3Agent(Agent):
         algo: The algorithm, if the run config does not say (default PPO).
         deterministic: The policy's mean action (default) or a sample.
         robot: The robot's limits; ``None``: the world's.
+        make_base: ``make_base(name, robot_index, robot=...)`` builds the controller a residual model corrects
+            when it is an agent (its config's ``residual_base``, e.g. ``ours``): :func:`agents.make_agent`
+            hands itself in.
     """
 
     def __init__(self, path: str | Path, robot_index: int = 0, algo: str | None = None,
-                 deterministic: bool = True, robot: RobotConfig | None = None) -> None:
+                 deterministic: bool = True, robot: RobotConfig | None = None,
+                 make_base: Callable[..., Agent] | None = None) -> None:
         super().__init__(robot_index)
         self.model, self.config, self.path = load_model(path, algo)
         self.name = f"sb3:{self.path}"
@@ -76,9 +80,10 @@ class SB3Agent(Agent):
             raise ValueError(f"{self.path}: its config.json: {exc}") from None
         base = None
         if self.spec.residual and self.spec.residual_base != "nominal":  # the controller it corrects, as trained
-            from agents import make_agent
-
-            base = functools.partial(make_agent, self.spec.residual_base, robot=robot)
+            if make_base is None:
+                raise ValueError(f"{self.path}: a residual on {self.spec.residual_base!r} needs make_base (the "
+                                 "agents' factory; agents.make_agent hands it in)")
+            base = functools.partial(make_base, self.spec.residual_base, robot=robot)
         self.pipeline = PolicyPipeline(self.spec, robot, base=base)
 
     @property

@@ -3,18 +3,18 @@
 On a virtual display (Xvfb) with Mesa's software OpenGL (llvmpipe), as a
 machine without a GPU has it: without ``$DISPLAY`` (or with ``--xvfb``) the
 script starts its own Xvfb, and it records the renderer (``glxinfo -B``).
-The scene is the viewer's default, ``python -m envs.view --scenario paper
+The scene is the viewer's default, ``python -m cbf_gym.rollout.viewer --scenario paper
 --agent ours``: the paper scenario, ``ours`` on both robots, every overlay
 (the rows, D_min rings, the predicted paths, labels, status lines).
 
 Measured in one run, one after the other (one process holds one GUI), each
-through the viewer's own loop (:meth:`envs.view.Viewer.run`: keys read,
+through the viewer's own loop (:meth:`cbf_gym.rollout.viewer.Viewer.run`: keys read,
 world stepped and overlays moved with rendering paused, the GUI drawing in
 between), over the whole episode:
 
 - ``real_time``: ``--speed 1``, a step every dt = 0.1 s: the control steps
   per second reached (10 is real time; a slow step is made up by the next
-  ones, :data:`envs.view.CATCH_UP`) and the spread of the intervals.
+  ones, :data:`cbf_gym.rollout.viewer.CATCH_UP`) and the spread of the intervals.
 - ``as_fast_as_possible``: ``--speed 1000``: steps back to back, each
   followed by a key read (which the GUI answers after the frame it is
   drawing): how many steps per second the viewer can show.
@@ -117,7 +117,7 @@ def main() -> None:
     import pybullet as p
 
     from envs.overlays import Overlay
-    from envs.view import Viewer
+    from cbf_gym.rollout.viewer import Viewer
 
     with display(args.xvfb) as name:
         result = {"machine": machine(), "display": name, "renderer": renderer()}

@@ -319,8 +319,9 @@ class WorldConfig:
     # the most humans a replayed scene holds (the pedestrians nearest the robots' ways; cbf_gym.scenarios.replay);
     # not the observation's K (max_humans_obs)
     max_scene_humans: int = 8
-    # humans of scenario "random" (None: 1-8 drawn from the seed, as before)
+    # humans of scenario "random" (None: 1-8 drawn from the seed, as before) and "circle_crossing" (None: 5)
     n_humans: int | None = None
+    circle_radius: float = 4.0  # m, the humans' circle of scenario "circle_crossing" (CrowdNav's)
     reward: RewardConfig = field(default_factory=RewardConfig)
 
     # The names of human_motion, human_model and human_behaviour (class constants, not fields).
@@ -341,6 +342,8 @@ class WorldConfig:
         _require(self.n_humans is None or (isinstance(self.n_humans, int) and not isinstance(self.n_humans, bool)
                                            and self.n_humans >= 0), "n_humans", self.n_humans,
                  "must be None (drawn) or an integer >= 0")
+        _require(isinstance(self.circle_radius, (int, float)) and math.isfinite(self.circle_radius)
+                 and self.circle_radius > 0, "circle_radius", self.circle_radius, "must be a positive finite number (m)")
         _require(isinstance(self.max_humans_obs, int) and self.max_humans_obs >= 0, "max_humans_obs",
                  self.max_humans_obs, "must be an integer >= 0")
         _require(math.isfinite(self.human_speed_scale) and self.human_speed_scale > 0, "human_speed_scale",

@@ -3,7 +3,7 @@
 On Linux, ``pybullet.connect(pybullet.GUI)`` without a reachable X server
 does not raise: PyBullet prints "cannot connect to X server" and ends the
 whole Python process, before any line of the caller can react. So
-``parallel_env(render_mode="human")`` and the viewer (:mod:`envs.view`)
+``parallel_env(render_mode="human")`` and the viewer (:mod:`cbf_gym.rollout.viewer`)
 call :func:`check_display` first, which raises :class:`NoDisplayError`
 naming the problem and the ways out: a desktop session (or ``ssh -X``), a
 virtual display (``Xvfb``), or headless frames (``render_mode="rgb_array"``).

@@ -69,7 +69,7 @@ opened at the first ``reset()``, built from the same scenario and stepped
 with the same actions; the env computes everything (ground truth,
 observations) in its DIRECT world as in the other modes, so the numbers are
 those of a headless run, and the GUI, which answers each call between its
-frames, only gets the bodies' poses (the viewer, :mod:`envs.view`, draws the
+frames, only gets the bodies' poses (the viewer, :mod:`cbf_gym.rollout.viewer`, draws the
 overlays there). Without a display the constructor raises
 :class:`envs.display.NoDisplayError` (PyBullet would end the process).
 PyBullet opens one GUI per process: a second human-mode env that resets
@@ -108,7 +108,7 @@ from cbf_gym.kernels.robot import object_distances
 from cbf_gym.config import RobotConfig, WorldConfig
 from cbf_gym.core.geometry import segment_distance
 from cbf_gym.core.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS
-from cbf_gym.scenarios import TRAIN_SEEDS, Scenario, get_scenario
+from cbf_gym.scenarios import SEEDED, TRAIN_SEEDS, Scenario, get_scenario
 from cbf_gym.core.se3 import matrix_to_rotvec
 from envs.display import check_display
 from envs.egocentric import egocentric_observation, observation_size
@@ -232,7 +232,8 @@ class MobileCBFParallelEnv(ParallelEnv):
                  scenario_seeds: range | list[int] | None = None, n_robots: int = 2,
                  render_size: tuple[int, int] | str = (480, 360), compiled: bool = True,
                  render_camera: str = "fixed", render_overlays: bool = False,
-                 observation: str = "keypoints", max_cycles: int | None = None) -> None:
+                 observation: str = "keypoints", max_cycles: int | None = None,
+                 tracks: str | list[str] | tuple[str, ...] | None = None) -> None:
         #: Observation layout: ``"keypoints"`` (the table above) or ``"egocentric"`` (:mod:`envs.egocentric`).
         self.observation = observation
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
@@ -249,16 +250,24 @@ class MobileCBFParallelEnv(ParallelEnv):
         self._observations: np.ndarray | None = None
         self.world_config = _with_step_limit(world_config, max_cycles)
         self.robot_config = robot_config or RobotConfig()
-        self._random = isinstance(scenario, str) and scenario == "random"
+        #: A seeded family (``random``, ``circle_crossing``, ``replay``): every reset draws one of its scenarios.
+        self.family = scenario if isinstance(scenario, str) and scenario in SEEDED else None
+        self._random = self.family == "random"
+        #: Track files of scenario ``replay`` (the four-column format; :mod:`cbf_gym.scenarios.tracks`).
+        self.tracks = (tracks,) if isinstance(tracks, str) else tuple(tracks or ())
+        if self.family == "replay" and not self.tracks:
+            raise ValueError("scenario 'replay' needs tracks: parallel_env(scenario='replay', tracks=[FILE, ...]) "
+                             "(evaluate.py and train.py: --tracks FILE)")
+        if self.tracks and self.family != "replay":
+            raise ValueError(f"tracks are the recordings of scenario 'replay'; scenario {scenario!r} has none")
         self.scenario_seeds = list(scenario_seeds if scenario_seeds is not None else TRAIN_SEEDS)
         #: Random scenarios keep at most this many of their humans from the next reset on (None: all of
         #: them). A training curriculum; set it with :meth:`set_human_cap`.
         self.human_cap: int | None = None
-        if self._random and not self.scenario_seeds:
+        if self.family and not self.scenario_seeds:
             raise ValueError("scenario_seeds must not be empty")
-        first = (get_scenario("random", seed=self.scenario_seeds[0], n_robots=n_robots,
-                                          d_min=self.world_config.d_min) if self._random
-                 else get_scenario(scenario))
+        self._n_robots_asked = n_robots
+        first = self._seeded(self.scenario_seeds[0]) if self.family else get_scenario(scenario)
         self.scenario = first
         self.n_robots = len(first.robots)
         self.render_camera = parse_camera(render_camera, self.n_robots)
@@ -266,10 +275,8 @@ class MobileCBFParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self.limits = self.robot_config.action_limits
         self._arm_position_limits = self.robot_config.arm_position_limits
+        #: Humans in the observation (K): a scene with more shows each robot its nearest K.
         self.max_humans = self.world_config.max_humans_obs
-        if len(first.humans) > self.max_humans:
-            raise ValueError(f"scenario {first.name!r} has {len(first.humans)} humans; the observation holds "
-                             f"max_humans_obs={self.max_humans} (raise it in WorldConfig)")
         self.obs_size = observation_size(self.n_robots, observation, self.max_humans)
         box = spaces.Box(-np.inf, np.inf, shape=(self.obs_size,), dtype=np.float32)
         act = spaces.Box(-self.limits.astype(np.float32), self.limits.astype(np.float32), dtype=np.float32)
@@ -283,6 +290,20 @@ class MobileCBFParallelEnv(ParallelEnv):
         self.display: World | None = None
         self.np_random, _ = gymnasium.utils.seeding.np_random(None)
         self._snapshot: WorldSnapshot | None = None
+
+    def _seeded(self, seed: int) -> Scenario:
+        """Scenario ``seed`` of the env's seeded family, built from the world's config (``WorldConfig.n_humans``,
+        ``circle_radius``, ``max_scene_humans``, the episode's length, ...)."""
+        cfg, n_robots = self.world_config, self._n_robots_asked
+        if self.family == "random":
+            return get_scenario("random", seed=seed, n_robots=n_robots, human_cap=self.human_cap, d_min=cfg.d_min,
+                                n_humans=cfg.n_humans)
+        if self.family == "circle_crossing":
+            return get_scenario("circle_crossing", seed=seed, n_robots=n_robots, n_humans=cfg.n_humans,
+                                radius=cfg.circle_radius, speed=cfg.human_speed or 1.0, d_min=cfg.d_min)
+        return get_scenario("replay", seed=seed, tracks=self.tracks, n_robots=n_robots,
+                            max_humans=cfg.max_scene_humans, d_min=cfg.d_min, duration=cfg.max_steps * cfg.dt,
+                            start_margin=cfg.entry_margin, dt=cfg.dt)
 
     def set_human_cap(self, cap: int | None) -> None:
         """Random scenarios keep only their first ``cap`` humans from the next reset on (None: all)."""
@@ -304,14 +325,11 @@ class MobileCBFParallelEnv(ParallelEnv):
         if seed is not None:
             self.np_random, _ = gymnasium.utils.seeding.np_random(seed)
         options = options or {}
-        if self._random:
+        if self.family:
             scenario_seed = options.get("scenario_seed")
             if scenario_seed is None:
                 scenario_seed = int(self.scenario_seeds[int(self.np_random.integers(len(self.scenario_seeds)))])
-            scenario = get_scenario("random", seed=int(scenario_seed), n_robots=self.n_robots,
-                                    human_cap=self.human_cap, d_min=self.world_config.d_min)
-            if len(scenario.humans) > self.max_humans:
-                raise ValueError(f"random scenario {scenario_seed} has more humans than max_humans_obs")
+            scenario = self._seeded(int(scenario_seed))
             if scenario != self.world.scenario:
                 self.world.rebuild(scenario)
             self.scenario = scenario
@@ -319,7 +337,9 @@ class MobileCBFParallelEnv(ParallelEnv):
         self._layers.clear()
         self._done = np.zeros(self.n_robots, dtype=bool)
         self._reached = np.zeros(self.n_robots, dtype=bool)
-        self._snapshot = self.world.reset()
+        # reactive humans draw their speeds, targets and who sees the robots from the episode's seed
+        self._crowd_seed = int(self.np_random.integers(2**31)) if self.world.reactive else None
+        self._snapshot = self.world.reset(seed=self._crowd_seed)
         if self.render_mode == "human":
             self._show_reset()
         self._measure()
@@ -453,7 +473,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         with rendering_paused(self.display.client):
             if self.display.scenario != self.scenario:
                 self.display.rebuild(self.scenario)
-            self.display.reset()  # as self.world was reset, so it replays the same episode
+            self.display.reset(seed=self._crowd_seed)  # as self.world was reset: it replays the same episode
 
     def close(self) -> None:
         """Disconnect the PyBullet clients (and close the GUI window). Idempotent; any later
@@ -495,21 +515,37 @@ class MobileCBFParallelEnv(ParallelEnv):
             return egocentric_observation(obs, self._snapshot, i)
         return obs
 
+    def _observed_humans(self, i: int) -> np.ndarray:
+        """The humans robot ``i`` observes (rows of the snapshot): all of them, in the scene's order, when the
+        observation holds them all (at most ``max_humans_obs``); else the nearest ``max_humans_obs`` to its
+        platform (pelvis to platform origin, in the floor plane), nearest first."""
+        snap = self._snapshot
+        rows = np.arange(snap.n_humans)
+        if snap.n_humans <= self.max_humans:
+            return rows
+        gap = snap.human_keypoints[:, _PELVIS, :2] - snap.robots[i].q[:2]
+        return np.argsort(np.hypot(gap[:, 0], gap[:, 1]), kind="stable")[:self.max_humans]
+
     def _observe_keypoints(self, i: int) -> np.ndarray:
         if not self.compiled:
             return self._observe_numpy(i)
+        snap = self._snapshot
+        if snap.n_humans > self.max_humans:  # each robot its own nearest K: one call per robot
+            return self._compiled_observations(self._observed_humans(i))[i].copy()
         if self._observations is None:
-            snap = self._snapshot
-            rot_err = np.stack([matrix_to_rotvec(s.ee_pose[:3, :3].T @ t[:3, :3])
-                                for s, t in zip(snap.robots, snap.targets)])
-            self._observations = _observations(
-                np.stack([s.q for s in snap.robots]), np.stack([s.ee_pose for s in snap.robots]), snap.targets,
-                rot_err, self._goal_distance, snap.robot_velocity,
-                np.stack([s.keypoint_jacobians[:4] for s in snap.robots]),
-                np.ascontiguousarray(snap.human_keypoints[:, :N_KEYPOINTS]),
-                np.ascontiguousarray(snap.human_velocity[:, _PELVIS]).reshape(-1, 3), self._object_distance,
-                self.limits, self._arm_position_limits, self.max_humans, DISTANCE_CAP)
+            self._observations = self._compiled_observations(np.arange(snap.n_humans))
         return self._observations[i].copy()
+
+    def _compiled_observations(self, humans: np.ndarray) -> np.ndarray:
+        """Every robot's observation (R, n) with the humans of rows ``humans`` of the snapshot, one compiled call."""
+        snap = self._snapshot
+        rot_err = np.stack([matrix_to_rotvec(s.ee_pose[:3, :3].T @ t[:3, :3]) for s, t in zip(snap.robots, snap.targets)])
+        return _observations(
+            np.stack([s.q for s in snap.robots]), np.stack([s.ee_pose for s in snap.robots]), snap.targets,
+            rot_err, self._goal_distance, snap.robot_velocity, np.stack([s.keypoint_jacobians[:4] for s in snap.robots]),
+            np.ascontiguousarray(snap.human_keypoints[humans, :N_KEYPOINTS]),
+            np.ascontiguousarray(snap.human_velocity[humans, _PELVIS]).reshape(-1, 3), self._object_distance,
+            self.limits, self._arm_position_limits, self.max_humans, DISTANCE_CAP)
 
     def _observe_numpy(self, i: int) -> np.ndarray:
         """The numpy reference of :meth:`_observe` (one robot's observation)."""
@@ -536,10 +572,11 @@ class MobileCBFParallelEnv(ParallelEnv):
             others.append(np.concatenate([rel[:2], [np.cos(oth - th), np.sin(oth - th)],
                                           rot @ (other.ee_pose[:3, 3] - origin), rot @ vel]))
         humans = np.zeros((self.max_humans, HUMAN))
-        h = snap.n_humans
+        rows = self._observed_humans(i)
+        h = rows.size
         if h:
-            kp = (snap.human_keypoints[:, :N_KEYPOINTS] - origin) @ rot.T
-            vel = snap.human_velocity[:, _PELVIS] @ rot.T
+            kp = (snap.human_keypoints[rows, :N_KEYPOINTS] - origin) @ rot.T
+            vel = snap.human_velocity[rows, _PELVIS] @ rot.T
             humans[:h, 0] = 1.0
             humans[:h, 1:1 + 3 * N_KEYPOINTS] = kp.reshape(h, -1)
             humans[:h, 1 + 3 * N_KEYPOINTS:] = vel

@@ -8,7 +8,7 @@ It knows no camera. The same overlay is drawn
   view and projection matrices the frame was rendered with
   (:func:`envs.projection.project`), so it lines up with the bodies;
 - in PyBullet's GUI as debug lines and text by :class:`DebugDrawing`
-  (the interactive viewer, :mod:`envs.view`), which keeps its items and
+  (the interactive viewer, :mod:`cbf_gym.rollout.viewer`), which keeps its items and
   moves them from one step to the next.
 
 Builders:

@@ -25,8 +25,22 @@ NAMED = [name for name in AGENT_NAMES if ":" not in name and "<" not in name and
 ONE_SCENARIO = [m for m in SHIELD_MODES if m not in NAMED] + ["chase@default", "nominal@threat"]
 
 
-def _finishes(agent: str, scenario: str) -> None:
-    out = run_episode(agent, scenario, seed=10_000 if scenario == "random" else 0, max_steps=12)
+@pytest.fixture(scope="module")
+def tracks(tmp_path_factory) -> list[str]:
+    """A recording for scenario ``replay``: 20 s of 12 pedestrians crossing a 12 m scene on lanes 0.5 m apart,
+    both ways, 1.6 s apart (built here: the tests need no recorded data)."""
+    rows = []
+    for k in range(12):
+        y, sign, first = 0.5 * (k - 5.5), (1 if k % 2 else -1), 4 * k
+        rows += [(10 * (first + n), k, sign * (-6.0 + 0.4 * n), y) for n in range(31)]
+    path = tmp_path_factory.mktemp("tracks") / "lanes.txt"
+    path.write_text("".join(f"{f}\t{i}\t{x:.2f}\t{y:.2f}\n" for f, i, x, y in rows))
+    return [str(path)]
+
+
+def _finishes(agent: str, scenario: str, tracks: list[str] | None = None) -> None:
+    out = run_episode(agent, scenario, seed=10_000 if scenario == "random" else 0, max_steps=12,
+                      env_kwargs={"tracks": tracks} if scenario == "replay" else None)
     rows = out["rows"]
     assert len(rows) == 2
     for row in rows:
@@ -36,8 +50,8 @@ def _finishes(agent: str, scenario: str) -> None:
 
 @pytest.mark.parametrize("scenario", SCENARIO_NAMES)
 @pytest.mark.parametrize("agent", NAMED)
-def test_every_agent_finishes_every_scenario(agent, scenario):
-    _finishes(agent, scenario)
+def test_every_agent_finishes_every_scenario(agent, scenario, tracks):
+    _finishes(agent, scenario, tracks)
 
 
 @pytest.mark.parametrize("agent", ONE_SCENARIO)
@@ -146,12 +160,14 @@ def test_evaluate_writes_well_formed_outputs(tmp_path):
     rows = json.loads((out / "summary.json").read_text())
     assert len(rows) == 4
     keys = {"agent", "scenario", "seed", "robot", "reached", "steps_to_goal", "min_distance", "min_distance_truth",
-            "violation_steps", "collision", "intervention_rate", "qp_infeasible_steps", "step_time_ms_median"}
+            "violation_steps", "collision", "intervention_rate", "qp_infeasible_steps", "step_time_ms_median",
+            "intimate_share", "personal_share", "social_share", "danger_share", "path_length_ratio",
+            "path_irregularity", "jerk", "violation_steps_truth", "humans_seen", "suppressed_entries"}
     for row in rows:
         assert keys <= set(row)
     table = (out / "summary.md").read_text()
-    assert "| paper | 0 |" in table and "| nominal | 1 |" in table
+    assert "| paper | 0 |" in table and "| nominal | 1 |" in table and "How the robots treat people" in table
     for name in ("distances_robot_0.png", "distances_robot_1.png", "goal_distance.png"):
         assert (out / name).stat().st_size > 1000
-    with pytest.raises(ValueError, match="paper"):
+    with pytest.raises(SystemExit):  # one line "evaluate.py: error: ..." naming the known ones (test_evaluate_args.py)
         evaluate_main(["--scenario", "nope", "--out", str(out), "--no-progress"])

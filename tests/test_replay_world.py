@@ -108,3 +108,54 @@ def test_the_same_seed_gives_the_same_episode(tmp_path):
     for (oa, ia), (ob, ib) in zip(*runs):
         np.testing.assert_array_equal(oa, ob)
         np.testing.assert_array_equal(ia, ib)
+
+
+def _lanes(tmp_path):
+    """20 s of 12 pedestrians crossing a 12 m scene on lanes 0.5 m apart, both ways, 1.6 s apart."""
+    rows = []
+    for k in range(12):
+        y, sign, first = 0.5 * (k - 5.5), (1 if k % 2 else -1), 4 * k
+        rows += [(10 * (first + n), k, sign * (-6.0 + 0.4 * n), y) for n in range(31)]
+    path = tmp_path / "lanes.txt"
+    path.write_text("".join(f"{f}\t{i}\t{x:.2f}\t{y:.2f}\n" for f, i, x, y in rows))
+    return str(path)
+
+
+def test_scenario_replay_by_name_through_gymnasium_passes_check_env(tmp_path):
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    import cbf_gym  # noqa: F401  (registers MobileCBF-v0)
+
+    env = gym.make("MobileCBF-v0", scenario="replay", tracks=[_lanes(tmp_path)], world_config=WorldConfig(max_steps=40))
+    check_env(env.unwrapped, skip_render_check=True)
+    env.close()
+    with pytest.raises(ValueError, match="tracks"):
+        gym.make("MobileCBF-v0", scenario="replay")
+
+
+def test_a_scene_with_more_humans_than_the_observation_shows_each_robot_its_nearest():
+    from envs.mobile_cbf_v0 import parallel_env
+    from envs.observation import HUMAN
+
+    world = WorldConfig(n_humans=12, max_humans_obs=5, max_steps=10)
+    fast = parallel_env(scenario="random", world_config=world, scenario_seeds=[10_004])
+    slow = parallel_env(scenario="random", world_config=world, scenario_seeds=[10_004], compiled=False)
+    obs, infos = fast.reset(seed=0)
+    obs_ref, _ = slow.reset(seed=0)
+    for _ in range(3):
+        actions = {a: np.full(11, 0.3) for a in fast.agents}
+        obs, _, _, _, infos = fast.step(actions)
+        obs_ref, *_ = slow.step(actions)
+        for i, a in enumerate(fast.possible_agents):
+            np.testing.assert_allclose(obs[a], obs_ref[a], rtol=1e-6, atol=1e-6)
+            snap = infos[a]["world"]
+            assert snap.n_humans == 12
+            start = obs[a].size - 4 - 5 * HUMAN  # the human block: 5 slots, all present
+            block = obs[a][start:start + 5 * HUMAN].reshape(5, HUMAN)
+            assert np.all(block[:, 0] == 1.0)
+            seen = np.hypot(block[:, 1], block[:, 2])  # each slot's pelvis in the platform frame
+            gaps = np.sort(np.hypot(*(snap.human_keypoints[:, 0, :2] - snap.robots[i].q[:2]).T))
+            np.testing.assert_allclose(seen, gaps[:5], atol=1e-5)  # the nearest five, nearest first
+    fast.close()
+    slow.close()

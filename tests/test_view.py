@@ -1,4 +1,4 @@
-"""The interactive viewer (envs/view.py) and the display check (envs/display.py).
+"""The interactive viewer (cbf_gym/rollout/viewer.py) and the display check (envs/display.py).
 
 Headless: the viewer's loop runs on PyBullet's DIRECT mode (``Viewer(gui=False)``) with scripted keyboard
 events; one test runs it in PyBullet's GUI on a private Xvfb, and is skipped where Xvfb is not installed.
@@ -14,7 +14,7 @@ import pytest
 
 from envs.display import NoDisplayError, check_display
 from envs.overlays import DebugDrawing, Marker, Overlay, Polyline
-from envs.view import KeyReader, Viewer, main
+from cbf_gym.rollout.viewer import KeyReader, Viewer, main
 from tests.xvfb import run_on_display, virtual_display
 
 TRIGGERED, DOWN, RELEASED = pybullet.KEY_WAS_TRIGGERED, pybullet.KEY_IS_DOWN, pybullet.KEY_WAS_RELEASED
@@ -168,7 +168,7 @@ def test_viewer_plays_in_the_gui_on_a_virtual_display():
     quietly."""
     code = """
 import pybullet as p
-from envs.view import Viewer
+from cbf_gym.rollout.viewer import Viewer
 viewer = Viewer("paper", "ours", 0)
 viewer.control_step()
 first = viewer.drawing.item_ids

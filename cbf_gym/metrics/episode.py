@@ -153,4 +153,17 @@ def aggregate(rows: list[dict]) -> dict:
         "qp_infeasible_steps": int(np.sum([r["qp_infeasible_steps"] for r in rows])),
         "step_time_ms_median": float(np.median([r["step_time_ms_median"] for r in rows])),
         "step_time_ms_p99": float(np.max([r["step_time_ms_p99"] for r in rows])),
+        **{f"{key}_mean": _mean(rows, key) for key in _MEANS},
     }
+
+
+#: Row keys whose mean over robot-episodes :func:`aggregate` reports as ``<key>_mean`` (None where no row holds
+#: one): the social metrics (:mod:`cbf_gym.metrics.social`), the steps below D_min by ground truth, and a
+#: replayed scene's encounters and left-out entries.
+_MEANS = ("intimate_share", "personal_share", "social_share", "danger_share", "path_length_ratio",
+          "path_irregularity", "jerk", "violation_steps_truth", "encounters", "suppressed_entries", "humans_seen")
+
+
+def _mean(rows: list[dict], key: str) -> float | None:
+    values = [r[key] for r in rows if r.get(key) is not None]
+    return float(np.mean(values)) if values else None

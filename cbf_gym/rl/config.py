@@ -21,7 +21,7 @@ from typing import Any
 
 from cbf_gym.config import RewardConfig, WorldConfig
 from cbf_gym.overrides import Overrides, parse_overrides
-from cbf_gym.scenarios import SCENARIO_NAMES, TEST_SEEDS, TRAIN_SEEDS
+from cbf_gym.scenarios import SCENARIO_NAMES, SEEDED, TEST_SEEDS, TRAIN_SEEDS, cached_recording
 from cbf_gym.shield import SHIELD_NAMES
 from envs.egocentric import OBSERVATIONS
 
@@ -139,6 +139,16 @@ def check_args(args, check_agent: Callable[[str], Any] | None = None):
         raise ValueError(f"unknown shield {args.shield!r}; known: {', '.join(SHIELDS)}")
     if args.scenario not in SCENARIO_NAMES:
         raise ValueError(f"unknown scenario {args.scenario!r}; known: {', '.join(SCENARIO_NAMES)}")
+    tracks = getattr(args, "tracks", None) or []
+    if args.scenario == "replay" and not tracks:
+        raise ValueError("--scenario replay needs the recordings: --tracks FILE [--tracks FILE ...]")
+    if tracks and args.scenario != "replay":
+        raise ValueError(f"--tracks are the recordings of --scenario replay, not of {args.scenario!r}")
+    for path in tracks:
+        try:
+            cached_recording(path)
+        except (ValueError, OSError) as exc:
+            raise ValueError(f"--tracks: {exc}") from None
     if args.co_agent != "none":
         agent("--co-agent", args.co_agent)
     if args.checkpoint_freq < 0:
@@ -222,21 +232,26 @@ def world_config(args) -> WorldConfig:
 
 
 def env_kwargs(args) -> dict[str, Any]:
-    """The configs every training and evaluation env is built from: world, robot (from ``--set``)."""
+    """The configs every training and evaluation env is built from: world, robot (from ``--set``), the track
+    files of scenario ``replay``."""
     ov = overrides(args)
     kwargs: dict[str, Any] = {"world_config": world_config(args), "observation": args.observation}
     if ov.section("robot"):
         kwargs["robot_config"] = ov.apply("robot")
+    if getattr(args, "tracks", None):
+        kwargs["tracks"] = list(args.tracks)
     return kwargs
 
 
 def train_seeds(args) -> list[int]:
-    return list(TRAIN_SEEDS) if args.scenario == "random" else [0]
+    """A seeded family (``random``, ``circle_crossing``, ``replay``) trains on :data:`TRAIN_SEEDS`; a fixed scenario
+    is its one scenario."""
+    return list(TRAIN_SEEDS) if args.scenario in SEEDED else [0]
 
 
 def eval_seeds(args) -> list[int]:
     """The last ``--eval-episodes`` test seeds: held out from training, disjoint from ``evaluate.py --seeds test:N``."""
-    return list(TEST_SEEDS[-args.eval_episodes:]) if args.scenario == "random" else [0]
+    return list(TEST_SEEDS[-args.eval_episodes:]) if args.scenario in SEEDED else [0]
 
 
 def fixed_observation_statistics(args) -> bool:

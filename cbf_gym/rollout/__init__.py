@@ -4,7 +4,9 @@ Unlike the layers below it, this package meets the env and the agents (imported 
 
 - :mod:`~cbf_gym.rollout.episodes`: :func:`run_episode` (one episode, its metrics rows and traces),
   :func:`run_jobs` (a list of them), :func:`parse_seeds`;
-- :mod:`~cbf_gym.rollout.executors`: where independent jobs run, a process pool or Ray.
+- :mod:`~cbf_gym.rollout.executors`: where independent jobs run, a process pool or Ray;
+- :mod:`~cbf_gym.rollout.viewer`: an episode played in PyBullet's GUI with the shield's overlays
+  (``python -m cbf_gym.rollout.viewer``).
 """
 
 from cbf_gym.rollout.episodes import (VideoOptions, episode_world, make_episode_agents, make_episode_env,

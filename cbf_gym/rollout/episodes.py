@@ -18,6 +18,7 @@ import numpy as np
 
 from cbf_gym.config import WorldConfig
 from cbf_gym.metrics import ContactConfig, contact_metrics, episode_metrics
+from cbf_gym.metrics.social import footprint_distances, social_metrics
 from cbf_gym.overrides import Overrides
 from cbf_gym.scenarios import TEST_SEEDS, TRAIN_SEEDS
 
@@ -80,13 +81,15 @@ def parse_seeds(text: str) -> list[int]:
 def make_episode_env(scenario: str, seed: int, world_config: WorldConfig, **kwargs: Any):
     """The parallel env of one evaluation episode and the ``reset`` options that pin its scenario.
 
-    For ``random`` the seed is also the scenario seed, so episode ``seed`` is
-    the same world for every agent.
+    For a seeded family (``random``, ``circle_crossing``, ``replay``: :data:`cbf_gym.scenarios.SEEDED`) the
+    seed is also the scenario seed, so episode ``seed`` is the same world for every agent. ``kwargs`` go to
+    :func:`envs.mobile_cbf_v0.parallel_env` (``tracks=[FILE, ...]`` for ``replay``).
     """
+    from cbf_gym.scenarios import SEEDED
     from envs.mobile_cbf_v0 import parallel_env
 
     options = None
-    if scenario == "random":
+    if scenario in SEEDED:
         kwargs.setdefault("scenario_seeds", [seed])
         options = {"scenario_seed": seed}
     return parallel_env(scenario=scenario, world_config=world_config, **kwargs), options
@@ -115,7 +118,12 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
 
     ``agents`` (``{robot name: Agent}``, already reset) replaces the agents built from ``agent_name``
     (which then only labels the rows). ``overrides`` (``--set``) shape the world, the robot and the agents;
-    every row records them (``preset``, ``overrides``). At every human contact step (ground truth at most the collision
+    every row records them (``preset``, ``overrides``); ``env_kwargs`` go to the env (``tracks`` for ``replay``).
+    Every row holds the spec's metrics (:func:`cbf_gym.metrics.episode_metrics`), the social ones
+    (:func:`cbf_gym.metrics.social.social_metrics`), ``violation_steps_truth`` (steps closer than D_min to a human by
+    ground truth), ``humans_seen`` (distinct humans in the scene over the episode), ``suppressed_entries``
+    (recorded pedestrians left out for entering too close) and, for a replayed scene, ``recording`` and
+    ``encounters`` (the robot's, :class:`cbf_gym.scenarios.ReplayInfo`). At every human contact step (ground truth at most the collision
     margin) the world's closest points give the robot's approach speed (:meth:`envs.world.World.human_contact`),
     reduced to ``contact_robot_caused`` / ``contact_robot_speed`` by :func:`cbf_gym.metrics.contact_metrics`.
 
@@ -138,7 +146,10 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
         obs, infos = env.reset(seed=seed, options=options)
         trace = {a: {k: [] for k in ("distances", "min_distance", "min_distance_truth", "robot_distance_truth", "goal_distance",
                                      "collision", "platform_xy", "robot_speed", "step_time", "intervened",
-                                     "correction", "status", "approach_speed")} for a in names}
+                                     "correction", "status", "approach_speed", "nearest")} for a in names}
+        starts = {a: infos[a]["world"].robots[infos[a]["robot_index"]].q[:2].copy() for a in names}
+        robot_cfg = env.robot_config
+        seen: set[int] = set()
         frames = []
         while env.agents:
             actions = {}
@@ -175,6 +186,11 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
                     speed = touch.robot_approach_speed if touch is not None else np.nan
                 tr["approach_speed"].append(speed)
                 tr["platform_xy"].append(state.q[:2].tolist())
+                pelvis = world.human_keypoints[:, 0, :2]
+                tr["nearest"].append(float(footprint_distances(pelvis, state.q[:3], robot_cfg.platform_length,
+                                                               robot_cfg.platform_width).min()) if len(pelvis)
+                                     else np.inf)
+                seen.update(world.human_ids.tolist())
                 tr["robot_speed"].append(float(np.linalg.norm(state.keypoint_jacobians @ world.robot_velocity[i],
                                                               axis=1).max()))
         if opts is not None:
@@ -194,6 +210,16 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
             metrics["collision_robot"] = bool(np.any(robot_truth <= config.collision_margin))
             metrics["collision_human"] = bool(np.any(np.asarray(tr["min_distance_truth"]) <= config.collision_margin))
             metrics.update(contact_metrics(np.asarray(tr["approach_speed"]), contact))
+            truth = np.asarray(tr["min_distance_truth"])
+            metrics["violation_steps_truth"] = int(np.count_nonzero(truth < config.d_min))
+            metrics.update(social_metrics(np.asarray(tr["nearest"]), truth, np.asarray(tr["platform_xy"]).reshape(-1, 2),
+                                          starts[a], config.dt))
+            metrics["humans_seen"] = len(seen)
+            metrics["suppressed_entries"] = int(env.world.suppressed_entries)
+            info_ = env.scenario.info
+            if info_ is not None and hasattr(info_, "robot_encounters"):
+                metrics["recording"] = info_.recording
+                metrics["encounters"] = int(info_.robot_encounters[i])
             rows.append({"agent": agent_name, "scenario": scenario, "seed": seed, "robot": i, **metrics, **record})
         return {"rows": rows, "trace": trace, "frames": frames}
     finally:
@@ -201,10 +227,11 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
 
 
 def run_job(args: tuple) -> dict:
-    """One job of :func:`run_jobs`, ``(agent, scenario, seed, max_steps, video, overrides)``: a module function
-    that pickles to pool workers and Ray tasks."""
-    agent, scenario, seed, max_steps, video, overrides = args
-    out = run_episode(agent, scenario, seed, max_steps=max_steps, video=video or False, overrides=overrides)
+    """One job of :func:`run_jobs`, ``(agent, scenario, seed, max_steps, video, overrides[, env_kwargs])``: a
+    module function that pickles to pool workers and Ray tasks."""
+    agent, scenario, seed, max_steps, video, overrides, *rest = args
+    out = run_episode(agent, scenario, seed, max_steps=max_steps, video=video or False, overrides=overrides,
+                      env_kwargs=rest[0] if rest else None)
     if not video:
         out.pop("frames")
     return out

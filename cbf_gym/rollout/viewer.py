@@ -1,6 +1,6 @@
 """Interactive viewer: an agent on a scenario in PyBullet's GUI, with the shield's overlays as debug items.
 
-    python -m envs.view --scenario paper --agent ours
+    python -m cbf_gym.rollout.viewer --scenario paper --agent ours
 
 The overlays are those of the videos (:mod:`envs.overlays`: every DCBF row
 from robot point to obstacle point coloured by threat index, D_min around the
@@ -118,7 +118,7 @@ class Viewer:
 
     def restart(self) -> None:
         """A new episode (the same seed, so the same episode) and the agents' first decision."""
-        from agents import make_agent  # an edge script, like evaluate.py: the env itself never imports an agent
+        from agents import make_agent  # the rollout edge: it builds agents by name, like evaluate.py
 
         self.agents = {a: make_agent(self.agent_name, robot_index=i) for i, a in enumerate(self.env.possible_agents)}
         for i, agent in enumerate(self.agents.values()):
