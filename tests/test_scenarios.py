@@ -88,9 +88,9 @@ def test_scenario_rejects_wrong_types() -> None:
 def test_unknown_name_lists_known_names() -> None:
     with pytest.raises(ValueError) as err:
         get_scenario("nope")
-    for name in ("paper", "crossing", "dense", "random", "replay"):
+    for name in ("paper", "crossing", "dense", "random", "circle_crossing", "replay"):
         assert name in str(err.value)
-    assert set(SCENARIO_NAMES) == {"paper", "crossing", "dense", "random", "replay"}
+    assert set(SCENARIO_NAMES) == {"paper", "crossing", "dense", "random", "circle_crossing", "replay"}
 
 
 def test_get_scenario_forms() -> None:

@@ -1,0 +1,130 @@
+"""The shielded two-robot env's step against the number of humans (3, 8, 16, 32), and where the time goes.
+
+The scenes are :func:`benchmarks.bench_scaling.scaling_scenario`'s (two robots on a 4 m circle reaching
+across it, H humans shuttling at 1 m/s between seeded random points of the 10 m arena; contacts do not end
+episodes), with ``max_humans_obs`` left at its default: a scene with more humans shows each robot its nearest
+8. Per H, the bare env's step (``parallel_env``) and the shielded one's
+(``ParallelSafetyShield(parallel_env())``, the default shield on both robots), random actions at 30 % of the
+limits, timed in interleaved blocks (the order rotates, so a slow spell of the shared machine hits every
+configuration alike). Then one profiled pass per H splits the shielded step into its parts: the world's step
+(robots and humans), ground truth, observations, the shield's prediction, search, rows and QP.
+
+Prints median us per step, the ratios to 3 humans and the parts; writes
+``benchmarks/results/bench_crowd_scale.json``. Run: ``python -m benchmarks.bench_crowd_scale`` (about 2 min;
+``--quick``: fewer steps).
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import math
+import pstats
+import time
+
+import numpy as np
+
+from benchmarks.bench_scaling import scaling_scenario
+from benchmarks.common import machine, native_output_silenced, summary, write_json
+from cbf_gym.config import RobotConfig, WorldConfig
+
+HUMANS = (3, 8, 16, 32)
+#: The parts of a shielded step: (label, file suffix, function name) of the functions whose cumulative time is it.
+PARTS = (
+    ("world step (robots, humans)", "envs/world.py", "step"),
+    ("ground truth", "envs/world.py", "ground_truth"),
+    ("segment distances, goal", "envs/mobile_cbf_v0.py", "_measure"),
+    ("observations", "envs/mobile_cbf_v0.py", "_observe"),
+    ("shield: prediction", "cbf_gym/lookahead/prediction.py", "update"),
+    ("shield: search", "cbf_gym/lookahead/search.py", "search_reference"),
+    ("shield: rows", "cbf_gym/shield/filter.py", "constraints"),
+    ("shield: QP", "cbf_gym/core/qp.py", "solve_safety_qp"),
+    ("shield: whole step", "cbf_gym/shield/step.py", "step"),
+)
+
+
+def _env(n_humans: int, shielded: bool, steps: int):
+    from envs.mobile_cbf_v0 import parallel_env
+    from shields import ParallelSafetyShield
+
+    world = WorldConfig(collision_margin=-math.inf, max_steps=10 * steps + 100)
+    with native_output_silenced():
+        env = parallel_env(scenario=scaling_scenario(2, n_humans), world_config=world)
+    return ParallelSafetyShield(env) if shielded else env
+
+
+def _actions(steps: int) -> np.ndarray:
+    return np.random.default_rng(1).uniform(-0.3, 0.3, (steps, 2, 11)) * RobotConfig().action_limits
+
+
+def timed(blocks: int, block: int) -> dict[str, dict]:
+    """Median us per env step of every (H, bare/shielded), interleaved blocks of ``block`` steps."""
+    configs = [(h, s) for h in HUMANS for s in (False, True)]
+    envs = {c: _env(*c, steps=blocks * block) for c in configs}
+    actions = _actions(blocks * block + 10)
+    times: dict[tuple, list[float]] = {c: [] for c in configs}
+    done = {c: 0 for c in configs}
+    for env in envs.values():
+        env.reset(seed=0)
+    for b in range(blocks):
+        for c in configs[b % len(configs):] + configs[:b % len(configs)]:
+            env = envs[c]
+            for _ in range(block):
+                k = done[c]
+                act = {a: actions[k, j] for j, a in enumerate(env.possible_agents)}
+                start = time.perf_counter()
+                env.step(act)
+                times[c].append(time.perf_counter() - start)
+                done[c] += 1
+    for env in envs.values():
+        env.close()
+    return {f"{h} humans, {'shielded' if s else 'bare'}": summary(times[(h, s)]) for h, s in configs}
+
+
+def parts(n_humans: int, steps: int) -> dict[str, float]:
+    """us per step of each part of :data:`PARTS` (cumulative, one profiled pass of the shielded env)."""
+    env = _env(n_humans, True, steps)
+    actions = _actions(steps)
+    env.reset(seed=0)
+    profile = cProfile.Profile()
+    profile.enable()
+    for k in range(steps):
+        env.step({a: actions[k, j] for j, a in enumerate(env.possible_agents)})
+    profile.disable()
+    env.close()
+    stats = pstats.Stats(profile).stats
+    out = {}
+    for label, path, name in PARTS:
+        out[label] = sum(v[3] for (file, _, func), v in stats.items() if func == name and file.endswith(path)) \
+            / steps * 1e6
+    total = sum(v[3] for (file, _, func), v in stats.items() if func == "step" and file.endswith("safety_shield.py"))
+    out["whole env step (profiled)"] = total / steps * 1e6
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true")
+    args = parser.parse_args()
+    blocks, block, steps = (4, 25, 100) if args.quick else (8, 50, 300)
+    started = time.time()
+    rows = timed(blocks, block)
+    base = {s: rows[f"3 humans, {s}"]["median_us"] for s in ("bare", "shielded")}
+    print(f"{'configuration':24s} {'median us':>10s} {'x 3 humans':>11s}")
+    for name, row in rows.items():
+        kind = name.split(", ")[1]
+        row["ratio_to_3_humans"] = row["median_us"] / base[kind]
+        print(f"{name:24s} {row['median_us']:10.0f} {row['ratio_to_3_humans']:11.2f}")
+    breakdown = {h: parts(h, steps // 2) for h in HUMANS}
+    print("\nwhere the shielded step's time goes (us per env step, profiled, so inflated):")
+    print(f"{'part':32s}" + "".join(f"{h:>9d}h" for h in HUMANS))
+    for label in breakdown[HUMANS[0]]:
+        print(f"{label:32s}" + "".join(f"{breakdown[h][label]:10.0f}" for h in HUMANS))
+    path = write_json("bench_crowd_scale", {"machine": machine(), "blocks": blocks, "block": block, "steps": rows,
+                                            "parts_us_per_step": {str(h): v for h, v in breakdown.items()},
+                                            "seconds": time.time() - started})
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
