@@ -1,4 +1,4 @@
-"""Reactive humans' cost per step (envs/crowd.py, issue 30): ReactiveCrowd.step beside bare navground and the
+"""Reactive humans' cost per step (envs/crowd.py): ReactiveCrowd.step beside bare navground and the
 scripted paths, per model, with 3 and 16 humans among 2 moving robots.
 
 For every human model (``hl``, ``orca``, ``hrvo``, ``social_force``) and crowd size, timed side by side in

@@ -298,7 +298,7 @@ class WorldConfig:
     # the humans' feet (a toe keypoint and an ankle-to-toe segment each) in what the controllers see, beyond
     # the spec's 13 segments; off: the spec's skeleton (measured both ways: docs/design.md, "The humans' feet")
     human_feet: bool = False
-    # Reactive humans (issue 30; envs/crowd.py). Read only when human_motion is "reactive": the defaults keep
+    # Reactive humans (envs/crowd.py; SPEC.md section 6). Read only when human_motion is "reactive": the defaults keep
     # today's scripted humans, who ignore the robots (spec section 2).
     human_motion: str = "scripted"  # "scripted": the scenario's preset paths; "reactive": navground pedestrians
     human_model: str = "hl"  # navground behaviour: HL (Guzzi et al. 2013), "orca", "hrvo", "social_force"

@@ -1,4 +1,4 @@
-r"""Reactive humans: navground pedestrians who may see the robots (issue 30, items 1-3; ``SPEC.md`` section 6).
+r"""Reactive humans: navground pedestrians who may see the robots (``SPEC.md`` section 6).
 
 :class:`ReactiveCrowd` owns one navground ``core.Behavior`` per human and
 moves the humans in the floor plane, one control period at a time. The world
@@ -104,7 +104,7 @@ assert tuple(NAVGROUND_BEHAVIOURS) == WorldConfig.HUMAN_MODELS
 
 # Random streams of a human (one SeedSequence per seed, human and stream: a human's draws do not depend on how
 # many humans there are or on the other streams).
-_CROWD_TAG = 30  # issue 30; keeps these streams apart from other users of the episode seed
+_CROWD_TAG = 30  # a fixed tag of the crowd's streams; keeps them apart from other users of the episode seed
 _VISIBILITY, _SPEED, _TARGETS = 0, 1, 2
 
 # Behaviours, in WorldConfig.HUMAN_BEHAVIOURS' order.

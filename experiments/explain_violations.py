@@ -13,7 +13,7 @@ decision taken on snapshot ``k - 1``:
 - ``relaxed``: the QP could not meet every row (slack > 0): no admissible
   action kept the distance;
 - ``no row``: the QP was ``ok`` but pair (i, n) had no row of its own (the
-  mode's pair selection, issue #8: "Leak of the paper's pair selection");
+  mode's pair selection; ``docs/logs/2026-12-safety-studies.md``, "Leak of the paper's pair selection");
 - ``human moved otherwise``: the row held in the linear model, and the human's
   motion over the step differed from the estimate the row used
   (:math:`\\Delta t\\, n^T (V_h^{actual} - V_h^{est})` explains most of the

@@ -1,4 +1,4 @@
-"""Leak of the paper's pair selection, and the shield modes compared on it (issue #8).
+"""Leak of the paper's pair selection, and the shield modes compared on it (``docs/logs/2026-12-safety-studies.md``).
 
     # the campaign -> experiments/results/leak.json
     python -m experiments.leak --seeds test:50 --chase-steps 120 --workers 2

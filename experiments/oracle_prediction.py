@@ -28,7 +28,7 @@ rows, the passive rows and the nominal controller are the default's. Variants
   look-ahead's growth was for the prediction's error, which is gone).
 
 ``<variant>@default`` (e.g. ``path@default``) asks what a learned policy could buy
-with that knowledge (issue 18): the oracle's action projected through the
+with that knowledge (``docs/rl.md``): the oracle's action projected through the
 default shield, with its own prediction (the model and the route memory). A policy
 that imitated the oracle perfectly, run the way every policy is evaluated, does
 exactly that.

@@ -1,4 +1,4 @@
-r"""The shield's human predictor on recorded pedestrians, under the trajectory-forecasting protocol (issue 29).
+r"""The shield's human predictor on recorded pedestrians, under the trajectory-forecasting protocol (SPEC.md section 6).
 
     python -m experiments.prediction_benchmark --tracks FILE [FILE ...] --out DIR
 

@@ -1,4 +1,4 @@
-"""Reactive humans (envs/crowd.py, issue 30 items 1-3): navground pedestrians who see the robots or not, and
+"""Reactive humans (envs/crowd.py): navground pedestrians who see the robots or not, and
 HuNavSim's behaviours towards them, on hand-built scenes. Headless, no PyBullet.
 
 Every scene has one robot standing at the origin, heading +x (its front point 1.1 m ahead is (1.1, 0)), and

@@ -1,5 +1,5 @@
-"""The route memory of the human predictor (issue 14): walkers who repeat their routes are predicted from their
-own past, through turnarounds and corners the constant-turn model cannot see.
+"""The route memory of the human predictor (cbf_gym.lookahead.route_memory): walkers who repeat their routes are
+predicted from their own past, through turnarounds and corners the constant-turn model cannot see.
 
 The truth is :class:`cbf_gym.scenarios.HumanPath`, the humans' scripted paths; the compiled matching rule
 (:func:`cbf_gym.kernels.prediction.replay`) is checked against a plain-Python reading of its docstring.

@@ -1,4 +1,4 @@
-"""The space-time search (cbf_gym.lookahead.search, issue 14) against brute force, and the avoidability study's bounds."""
+"""The space-time search (cbf_gym.lookahead.search) against brute force, and the avoidability study's bounds."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The world's shortcuts (issue #6, env throughput) give what the direct computations give.
+"""The world's shortcuts (the env-throughput work, ``docs/benchmarks.md``) give what the direct computations give.
 
 The world poses PyBullet bodies only when something reads them, keeps each
 human's pose per time (episodes replay the same times), builds a snapshot's

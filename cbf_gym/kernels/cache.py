@@ -4,8 +4,9 @@
 its source) and its bytecode, not on the functions it calls: numba links or
 inlines a callee from another file into the kernel's object code, and after
 an edit of that file the next import loads the old code silently (numba's
-"Cache invalidation" notes in ``docs/source/user/jit.rst``; issue #1833, open
-since 2016; PR #8396, which would track such dependencies, is not merged).
+"Cache invalidation" notes in ``docs/source/user/jit.rst``; numba's tracker,
+github.com/numba/numba/issues/1833, open since 2016, and pull/8396, which would
+track such dependencies, not merged).
 :func:`njit_cached` is ``njit(signature, cache=True)`` whose cache stamp also
 holds a SHA-256 of every file in ``depends``: an edit there recompiles the
 kernel at its next import, and loading an unchanged cache costs one hash of

@@ -83,7 +83,7 @@ __all__ = ["ReplayInfo", "make_replay_scenario", "cached_recording", "ENCOUNTER_
 
 _WORLD = WorldConfig()
 _ROBOT = RobotConfig()
-#: m, a pedestrian this close to the part of a robot's way the robot could be on is an encounter (issue 29).
+#: m, a pedestrian this close to the part of a robot's way the robot could be on is an encounter (SPEC.md section 6).
 ENCOUNTER_RADIUS = 2.0
 #: m, a pedestrian of the window whose nearness to the robots' ways exceeds this is left out of the scene
 #: (the observation caps distances at 5 m).

@@ -572,7 +572,7 @@ def _random_human(rng: np.random.Generator, robots: Sequence[RobotSpec], clearan
         position = path.position(phase)
         if np.linalg.norm(starts - position, axis=1).min() < _HUMAN_START_CLEARANCE:
             continue
-        # Whole bodies (issue 13): the human's reach from its path position and the robots' footprints.
+        # Whole bodies, not centres: the human's reach from its path position and the robots' footprints.
         # Checked after the centre rule, so a seed whose humans all pass it draws exactly what it drew before.
         if min(footprint_distance(position, r.start) for r in robots) < clearance + HUMAN_REACH[clip]:
             continue
