@@ -114,9 +114,6 @@ def live_distance_timings(repeats: int):
                     default=np.inf)
 
         def branch_and_bound() -> None:
-            world._robot_boxes = [None] * world.n_robots  # fresh link boxes, as at the first query of a step
-            for human in world.humans:
-                human._aabbs = None
             world.ground_truth(i)
 
         fns = {names[0]: kernel, names[1]: whole_bodies, names[2]: branch_and_bound}

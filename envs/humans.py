@@ -26,7 +26,6 @@ ankle-to-toe segments follow them (a foot reaches 13 cm ahead of its ankle;
 
 from __future__ import annotations
 
-import bisect
 import functools
 import hashlib
 import json
@@ -56,7 +55,7 @@ __all__ = [
     "MocapClip",
     "MocapHuman",
     "humanoid_urdf",
-    "link_aabbs",
+    "pose_walkers",
 ]
 
 #: ``globalScaling`` of humanoid.urdf that the clips' root positions are in metres for.
@@ -183,19 +182,6 @@ def humanoid_urdf(source: str | None = None, cache_dir: str | None = None) -> st
     return path
 
 
-def link_aabbs(client_id: int, body: int, links: tuple[int, ...]) -> np.ndarray:
-    """World axis-aligned bounding boxes of ``links`` of ``body``, shape (L, 2, 3) (min, max corners, m), read-only.
-
-    PyBullet's boxes enclose each link's collision shape with its margin, so
-    the distance between two boxes is a lower bound of the distance
-    ``getClosestPoints`` reports for those links.
-    """
-    flat = [x for link in links for corner in p.getAABB(body, link, physicsClientId=client_id) for x in corner]
-    boxes = np.array(flat, dtype=float).reshape(len(links), 2, 3)
-    boxes.setflags(write=False)
-    return boxes
-
-
 # --------------------------------------------------------------------------- quaternions (x, y, z, w)
 
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -299,9 +285,8 @@ class MocapClip:
         return _load_clip(name)
 
     def __post_init__(self) -> None:
-        # Packed copies for :meth:`sample`: the 9 quaternions (root, then spherical joints) and the 7 scalars
-        # (root offset, then revolute joints), with each frame interval's slerp angle precomputed, so one
-        # pose costs a handful of numpy calls.
+        # Packed copies for :func:`walker_poses`: the 9 quaternions (root, then spherical joints) and the 7
+        # scalars (root offset, then revolute joints), with each frame interval's slerp angle precomputed.
         quats = np.concatenate([self.root_rotation[:, None], self.spherical], axis=1)
         start, end = quats[:-1], quats[1:].copy()
         end[np.sum(start * end, axis=-1) < 0.0] *= -1.0  # the shorter arc
@@ -309,8 +294,7 @@ class MocapClip:
         omega = np.maximum(omega, 1e-9)  # sin(u w) / sin(w) -> u as w -> 0
         for name, value in (("_q_start", start), ("_q_end", end), ("_omega", omega),
                             ("_sin_omega", np.sin(omega)),
-                            ("_linear", np.concatenate([self.root_offset, self.revolute], axis=1)),
-                            ("_times_list", self.times.tolist())):
+                            ("_linear", np.concatenate([self.root_offset, self.revolute], axis=1))):
             object.__setattr__(self, name, value)
 
     @functools.cached_property
@@ -319,29 +303,29 @@ class MocapClip:
         return ClipPose(np.array([0.0, 0.0, float(self.root_offset[:, 2].mean())]), _Y_UP_TO_Z_UP.copy(),
                         np.tile(np.asarray(_IDENTITY), (self.spherical.shape[1], 1)), np.zeros(self.revolute.shape[1]))
 
-    def stride(self, pose: ClipPose, amount: float) -> ClipPose:
-        """``pose`` with its stride scaled by ``amount`` in [0, 1]: normalised lerp of every rotation from
-        :attr:`standing` (the shorter arc), lerp of the rest (0: standing, 1: ``pose``)."""
+    @functools.cached_property
+    def _rest(self) -> tuple[np.ndarray, np.ndarray]:
+        """The standing pose packed as the kernel reads it: its 1 + S quaternions and its root offset."""
         rest = self.standing
-        quats = np.concatenate([rest.root_rotation[None], rest.spherical])
-        target = np.concatenate([pose.root_rotation[None], pose.spherical])
-        target = np.where((np.sum(quats * target, axis=-1) < 0.0)[:, None], -target, target)
-        mixed = (1.0 - amount) * quats + amount * target
-        mixed /= np.linalg.norm(mixed, axis=-1, keepdims=True)
-        return ClipPose((1.0 - amount) * rest.root_offset + amount * pose.root_offset, mixed[0], mixed[1:],
-                        amount * pose.revolute)
+        return np.concatenate([rest.root_rotation[None], rest.spherical]), rest.root_offset
 
-    def sample(self, phase: float) -> ClipPose:
-        """The pose at gait ``phase`` (cycles; wrapped to [0, 1)): slerp of quaternions, lerp of the rest."""
-        times = self._times_list
-        t = (phase % 1.0) * times[-1]
-        i = min(max(bisect.bisect_right(times, t) - 1, 0), len(times) - 2)
-        u = (t - times[i]) / (times[i + 1] - times[i])
-        omega = self._omega[i]
-        quats = (np.sin((1.0 - u) * omega) * self._q_start[i]
-                 + np.sin(u * omega) * self._q_end[i]) / self._sin_omega[i]
-        linear = (1.0 - u) * self._linear[i] + u * self._linear[i + 1]
-        return ClipPose(linear[:3], quats[0], quats[1:], linear[3:])
+    def poses(self, phase: np.ndarray, heading: np.ndarray, x: np.ndarray, y: np.ndarray, stride: np.ndarray,
+              length_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Base (H, 3), orientation (H, 4), spherical (H, S, 4) and revolute (H, R) values of H walkers
+        (:func:`walker_poses`, the one implementation): at ``(x, y)`` facing ``heading`` (rad) at gait
+        ``phase`` (cycles) with the stride scaled by ``stride`` (1: the clip's; 0: standing)."""
+        rest_quats, rest_offset = self._rest
+        return walker_poses(*(np.ascontiguousarray(a, dtype=float) for a in (phase, heading, x, y, stride)),
+                            self.times, self._q_start, self._q_end, self._omega, self._sin_omega, self._linear,
+                            rest_quats, rest_offset, float(length_scale))
+
+    def sample(self, phase: float, stride: float = 1.0) -> ClipPose:
+        """The pose at gait ``phase`` (cycles; wrapped to [0, 1)) in the walker frame: slerp of quaternions,
+        lerp of the rest; with ``stride`` < 1 blended towards :attr:`standing` (normalised lerp of every rotation
+        on the shorter arc, the rest scaled)."""
+        zero = np.zeros(1)
+        base, orientation, spherical, revolute = self.poses(np.array([phase]), zero, zero, zero, np.array([stride]))
+        return ClipPose(base[0], orientation[0], spherical[0], revolute[0])
 
 
 @functools.lru_cache(maxsize=None)
@@ -438,6 +422,87 @@ def humanoid_keypoints(parents, offset_pos, offset_quat, kind, slot, axis, keypo
     return out
 
 
+@njit(cache=True)
+def walker_poses(phase, heading, x, y, stride, times, q_start, q_end, omega, sin_omega, linear, rest_quats,
+                 rest_offset, length_scale):
+    """Base (H, 3), orientation (H, 4) (xyzw) and joint values (H, S, 4), (H, R) of H walkers, in one call.
+
+    Walker ``h`` is at ``(x[h], y[h])`` facing ``heading[h]`` at gait ``phase[h]`` (cycles) with its stride scaled
+    by ``stride[h]`` (1: the clip's; towards 0, standing). The clip (:class:`MocapClip`'s packed arrays: frame
+    ``times``, each interval's quaternions at its ends, their slerp angle, the root offset and revolute values)
+    is sampled by slerp of its 1 + S quaternions and lerp of the rest (:meth:`MocapClip.sample`); a stride below
+    1 blends every rotation from the standing pose by a normalised lerp on the shorter arc and scales the rest
+    (the stride blend); then the root offset, scaled by ``length_scale``, is turned to the heading and
+    the root's orientation turned about the world z axis (:meth:`MocapHuman.update`).
+    """
+    n = phase.shape[0]
+    n_q = q_start.shape[1]
+    n_lin = linear.shape[1]
+    last = times.shape[0] - 1
+    base = np.empty((n, 3))
+    orientation = np.empty((n, 4))
+    spherical = np.empty((n, n_q - 1, 4))
+    revolute = np.empty((n, n_lin - 3))
+    quats = np.empty((n_q, 4))
+    lin = np.empty(n_lin)
+    for h in range(n):
+        t = (phase[h] % 1.0) * times[last]
+        i = np.searchsorted(times, t, side="right") - 1
+        i = min(max(i, 0), last - 1)
+        u = (t - times[i]) / (times[i + 1] - times[i])
+        for q in range(n_q):
+            w = omega[i, q, 0]
+            a, b = math.sin((1.0 - u) * w), math.sin(u * w)
+            for c in range(4):
+                quats[q, c] = (a * q_start[i, q, c] + b * q_end[i, q, c]) / sin_omega[i, q, 0]
+        for k in range(n_lin):
+            lin[k] = (1.0 - u) * linear[i, k] + u * linear[i + 1, k]
+        s = stride[h]
+        if s < 1.0:
+            s = max(s, 0.0)
+            for q in range(n_q):
+                dot = 0.0
+                for c in range(4):
+                    dot += rest_quats[q, c] * quats[q, c]
+                sign = -1.0 if dot < 0.0 else 1.0
+                norm = 0.0
+                for c in range(4):
+                    quats[q, c] = (1.0 - s) * rest_quats[q, c] + s * sign * quats[q, c]
+                    norm += quats[q, c] * quats[q, c]
+                norm = math.sqrt(norm)
+                for c in range(4):
+                    quats[q, c] /= norm
+            for k in range(3):
+                lin[k] = (1.0 - s) * rest_offset[k] + s * lin[k]
+            for k in range(3, n_lin):
+                lin[k] = s * lin[k]
+        ox, oy, oz = lin[0] * length_scale, lin[1] * length_scale, lin[2] * length_scale
+        c, sn = math.cos(heading[h]), math.sin(heading[h])
+        base[h, 0], base[h, 1], base[h, 2] = x[h] + c * ox - sn * oy, y[h] + sn * ox + c * oy, oz
+        qx, qy, qz, qw = quats[0, 0], quats[0, 1], quats[0, 2], quats[0, 3]
+        hs, hc = math.sin(0.5 * heading[h]), math.cos(0.5 * heading[h])
+        orientation[h, 0], orientation[h, 1] = hc * qx - hs * qy, hc * qy + hs * qx
+        orientation[h, 2], orientation[h, 3] = hc * qz + hs * qw, hc * qw - hs * qz
+        for q in range(1, n_q):
+            for cc in range(4):
+                spherical[h, q - 1, cc] = quats[q, cc]
+        for k in range(3, n_lin):
+            revolute[h, k - 3] = lin[k]
+    return base, orientation, spherical, revolute
+
+
+@njit(cache=True)
+def humanoid_keypoints_many(parents, offset_pos, offset_quat, kind, slot, axis, keypoint_links, keypoint_offsets,
+                            base, orientation, spherical, revolute):
+    """:func:`humanoid_keypoints` of H poses at once, (H, K, 3)."""
+    n = base.shape[0]
+    out = np.empty((n, keypoint_links.shape[0], 3))
+    for h in range(n):
+        out[h] = humanoid_keypoints(parents, offset_pos, offset_quat, kind, slot, axis, keypoint_links,
+                                    keypoint_offsets, base[h], orientation[h], spherical[h], revolute[h])
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class HumanoidKinematics:
     """The humanoid's link tree as PyBullet builds it, for its keypoints without PyBullet.
@@ -446,7 +511,7 @@ class HumanoidKinematics:
     from its parent's at rest (read off PyBullet once, with every joint at rest), its joint (0 fixed, 1
     spherical, 2 revolute), the joint's slot among the pose's spherical or revolute values and a revolute
     joint's axis. Per keypoint: its link and its offset in that link's frame (the head top, the toes).
-    :meth:`keypoints` is then pure forward kinematics in float64 (:func:`humanoid_keypoints`): PyBullet's own
+    :meth:`keypoints_many` is then pure forward kinematics in float64 (:func:`humanoid_keypoints`): PyBullet's own
     link frames agree to about 1e-7 m (its float32 internals; ``tests/test_humans.py`` checks them against each
     other on random poses), so the world reads a human's keypoints without posing its body, and poses the
     body only when a ground-truth query or a frame needs it.
@@ -494,11 +559,13 @@ class HumanoidKinematics:
             a.setflags(write=False)
         return cls(*arrays)
 
-    def keypoints(self, base: np.ndarray, orientation: np.ndarray, spherical: np.ndarray,
-                  revolute: np.ndarray) -> np.ndarray:
-        """World keypoints (K, 3) of the pose (base (3,), orientation (4,) xyzw, joint values), float64."""
-        return humanoid_keypoints(self.parents, self.offset_pos, self.offset_quat, self.kind, self.slot, self.axis,
-                                  self.keypoint_links, self.keypoint_offsets, base, orientation, spherical, revolute)
+    def keypoints_many(self, base: np.ndarray, orientation: np.ndarray, spherical: np.ndarray,
+                       revolute: np.ndarray) -> np.ndarray:
+        """World keypoints (H, K, 3) of H poses (base (H, 3), orientation (H, 4) xyzw, joint values (H, S, 4) and
+        (H, R)), float64."""
+        return humanoid_keypoints_many(self.parents, self.offset_pos, self.offset_quat, self.kind, self.slot,
+                                       self.axis, self.keypoint_links, self.keypoint_offsets, base, orientation,
+                                       spherical, revolute)
 
 
 #: The humanoid's kinematics per (scale, feet), measured once per process.
@@ -514,15 +581,59 @@ _MEMO_SIZE = 4096
 class _Pose:
     """One pose of a :class:`MocapHuman`: path state, base pose and joint values, and what was read from it."""
 
-    __slots__ = ("position", "heading", "distance", "base", "orientation", "spherical", "revolute", "keypoints",
-                 "aabbs")
+    __slots__ = ("position", "heading", "distance", "base", "orientation", "spherical", "revolute", "keypoints")
 
     def __init__(self, position: np.ndarray, heading: float, distance: float, base: np.ndarray,
-                 orientation: np.ndarray, spherical: np.ndarray, revolute: np.ndarray) -> None:
+                 orientation: np.ndarray, spherical: np.ndarray, revolute: np.ndarray, keypoints: np.ndarray) -> None:
         self.position, self.heading, self.distance = position, heading, distance
         self.base, self.orientation, self.spherical, self.revolute = base, orientation, spherical, revolute
-        self.keypoints: np.ndarray | None = None  # (K, 3), read-only, once computed
-        self.aabbs: np.ndarray | None = None  # (L, 2, 3), read-only, once read
+        keypoints.setflags(write=False)
+        self.keypoints = keypoints  # (K, 3), read-only
+
+
+def pose_walkers(humans: list[MocapHuman], t: float, walkers: tuple[np.ndarray, ...] | None = None) -> None:
+    """Pose ``humans`` at time ``t`` (s): each along its path (:meth:`MocapHuman.update`), or, with ``walkers``
+    = (position (H, 2) m, heading (H,) rad, distance walked (H,) m, speed (H,) m/s), there
+    (:meth:`MocapHuman.pose_at`).
+
+    The one implementation of posing: the humans who need a new pose are posed together, one
+    :func:`walker_poses` and one :func:`humanoid_keypoints_many` call per clip and scale. Path poses are
+    functions of ``t`` alone and are kept for the next visit of ``t``; poses given by ``walkers`` are not.
+    """
+    t = float(t)
+    todo: dict[tuple, list[tuple[int, MocapHuman, np.ndarray, float, float, float]]] = {}
+    for n, human in enumerate(humans):
+        if human._body is None:
+            raise RuntimeError("this human was removed")
+        if walkers is None:
+            pose = human._memo.get(t)
+            if pose is not None:
+                human._set_pose(t, pose)
+                continue
+            position, heading, distance = human.path.state(t, human.turn_distance)
+            speed = human.path.speed(t)
+        else:
+            position, heading, distance, speed = (w[n] for w in walkers)
+        key = (id(human.clip), human._length_scale, id(human.kinematics))
+        todo.setdefault(key, []).append((n, human, np.asarray(position, dtype=float), float(heading),
+                                         float(distance), float(speed)))
+    for group in todo.values():
+        first = group[0][1]
+        position = np.array([g[2][:2] for g in group])
+        heading = np.array([g[3] for g in group])
+        distance = np.array([g[4] for g in group])
+        phase = distance / first.distance_per_cycle
+        stride = np.array([g[5] for g in group]) / STRIDE_SPEED
+        base, orientation, spherical, revolute = first.clip.poses(phase, heading, position[:, 0], position[:, 1],
+                                                                  stride, first._length_scale)
+        keypoints = first.kinematics.keypoints_many(base, orientation, spherical, revolute)
+        for k, (_, human, pos, head, dist, _) in enumerate(group):
+            pose = _Pose(pos, head, dist, base[k], orientation[k], spherical[k], revolute[k], keypoints[k])
+            if walkers is None:
+                if len(human._memo) >= _MEMO_SIZE:
+                    human._memo.clear()
+                human._memo[t] = pose
+            human._set_pose(t, pose)
 
 
 class MocapHuman:
@@ -626,9 +737,9 @@ class MocapHuman:
         """The PyBullet body id (``None`` once removed), posed at the last :meth:`update` when read.
 
         :meth:`update` only computes the pose; the body is moved there the
-        first time anything needs it (this property, :meth:`keypoints` or
-        :meth:`link_aabbs` on a pose not seen before), so a step that queries
-        no collision shape of this human costs no PyBullet call.
+        first time this property is read after it (:meth:`keypoints` is the
+        humanoid's own forward kinematics), so a step that queries no
+        collision shape of this human costs no PyBullet call.
         """
         if self._body is not None and not self._posed:
             self._apply_pose()
@@ -638,55 +749,24 @@ class MocapHuman:
         """Pose the humanoid at time ``t`` (s) of its path (any real t; the path is periodic).
 
         The pose at ``t`` is a function of ``t`` alone, so it is kept (with its
-        keypoints and link boxes, once read) for the next visit of the same
+        keypoints, once read) for the next visit of the same
         ``t``: every episode of a world replays the times 0, dt, 2 dt, ... The
         store holds up to :data:`_MEMO_SIZE` poses (~1.3 KB each) and starts
         afresh when full.
         """
-        if self._body is None:
-            raise RuntimeError("this human was removed")
-        t = float(t)
-        pose = self._memo.get(t)
-        if pose is None:
-            if len(self._memo) >= _MEMO_SIZE:
-                self._memo.clear()
-            pose = self._memo[t] = self._compute_pose(t)
+        pose_walkers([self], t)
+
+    def _set_pose(self, t: float, pose: _Pose) -> None:
         self._pose, self._posed = pose, False
         self.time, self.position, self.heading, self.distance = t, pose.position, pose.heading, pose.distance
-
-    def _compute_pose(self, t: float) -> _Pose:
-        """Where the path and the clip put the humanoid at ``t``: base pose and joint values (no PyBullet)."""
-        position, heading, distance = self.path.state(t, self.turn_distance)
-        return self._pose_from(position, float(heading), float(distance), self.path.speed(t))
-
-    def _pose_from(self, position: np.ndarray, heading: float, distance: float, speed: float) -> _Pose:
-        """The pose of a walker at ``position`` facing ``heading`` (rad) that has walked ``distance`` (m, the
-        clip's phase) at ``speed`` (m/s; slower than :data:`STRIDE_SPEED`, its stride shrinks)."""
-        x, y = float(position[0]), float(position[1])
-        pose = self.clip.sample(distance / self.distance_per_cycle)
-        stride = speed / STRIDE_SPEED
-        if stride < 1.0:  # slower than a stride: towards standing
-            pose = self.clip.stride(pose, max(stride, 0.0))
-        ox, oy, oz = (pose.root_offset * self._length_scale).tolist()
-        c, s = math.cos(heading), math.sin(heading)
-        base = np.array([x + c * ox - s * oy, y + s * ox + c * oy, oz])
-        # Orientation: turn about the world z axis to the heading, then the clip's root rotation.
-        qx, qy, qz, qw = pose.root_rotation.tolist()
-        hs, hc = math.sin(0.5 * heading), math.cos(0.5 * heading)
-        orientation = np.array([hc * qx - hs * qy, hc * qy + hs * qx, hc * qz + hs * qw, hc * qw - hs * qz])
-        return _Pose(np.asarray(position, dtype=float), heading, distance, base, orientation, pose.spherical,
-                     pose.revolute)
 
     def pose_at(self, t: float, position: np.ndarray, heading: float, distance: float, speed: float) -> None:
         """Pose the humanoid as a walker driven from outside (a reactive human, :mod:`envs.crowd`): at
         ``position`` (m) facing ``heading`` (rad), its clip's phase from ``distance`` walked (m), its stride from
         ``speed`` (m/s); ``t`` (s) is recorded as the time of the pose (not memoised: the pose is not a function
         of t)."""
-        if self._body is None:
-            raise RuntimeError("this human was removed")
-        pose = self._pose_from(np.asarray(position, dtype=float), float(heading), float(distance), float(speed))
-        self._pose, self._posed = pose, False
-        self.time, self.position, self.heading, self.distance = float(t), pose.position, pose.heading, pose.distance
+        pose_walkers([self], t, (np.asarray(position, dtype=float)[None], np.array([heading]),
+                                 np.array([distance]), np.array([speed])))
 
     def _apply_pose(self) -> None:
         """Move the PyBullet body to the pose of the last :meth:`update`."""
@@ -700,17 +780,12 @@ class MocapHuman:
     def keypoints(self) -> np.ndarray:
         """World positions (K, 3) m of :data:`KEYPOINT_NAMES` at the current pose (K = 16; 18 with the feet).
 
-        The humanoid's forward kinematics (:class:`HumanoidKinematics`), the first time a pose is read (see
-        :meth:`update`), without posing the PyBullet body; the array is kept and read-only (copy it to modify it).
+        The humanoid's forward kinematics (:class:`HumanoidKinematics`) at posing (:func:`pose_walkers`),
+        without posing the PyBullet body; the array is kept and read-only (copy it to modify it).
         """
         if self._body is None:
             raise RuntimeError("this human was removed")
-        pose = self._pose
-        if pose.keypoints is None:
-            points = self.kinematics.keypoints(pose.base, pose.orientation, pose.spherical, pose.revolute)
-            points.setflags(write=False)
-            pose.keypoints = points
-        return pose.keypoints
+        return self._pose.keypoints
 
     def _read_keypoints(self) -> np.ndarray:
         """The keypoints (K, 3) of the PyBullet body as it is posed now (one ``getLinkStates``)."""
@@ -757,19 +832,6 @@ class MocapHuman:
                                                             self._read_keypoints, self._random_pose)
             self._posed = False
         return features
-
-    def link_aabbs(self) -> np.ndarray:
-        """World AABBs of :attr:`collision_links` at the current pose, shape (L, 2, 3) (min, max corners, m).
-
-        One ``getAABB`` per link the first time a pose is read (see
-        :meth:`update`); kept and read-only.
-        """
-        if self._body is None:
-            raise RuntimeError("this human was removed")
-        pose = self._pose
-        if pose.aabbs is None:
-            pose.aabbs = link_aabbs(self.client, self.body, self.collision_links)
-        return pose.aabbs
 
     def segments(self) -> tuple[np.ndarray, np.ndarray]:
         """Endpoints ``(C, D)``, each (S, 3) m, of :data:`SKELETON_SEGMENTS` at the current pose (S = 13; 15 with

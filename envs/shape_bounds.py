@@ -58,7 +58,7 @@ from cbf_gym.kernels import segment as _segment_kernel
 from cbf_gym.kernels.cache import njit_cached
 from cbf_gym.kernels.segment import segment_distance
 
-__all__ = ["LinkFeatures", "link_features", "link_pair_bounds", "tighten_with_boxes", "GRID_STEP",
+__all__ = ["LinkFeatures", "link_features", "link_pair_bounds", "GRID_STEP",
            "RIGID_TOLERANCE"]
 
 #: Cell edge (m) of the grid that bounds a link's deviation (adds at most sqrt(3)/2 of it to the bound).
@@ -294,33 +294,3 @@ def link_pair_bounds(keypoints_a: np.ndarray, a: LinkFeatures, keypoints_b: np.n
     out = np.empty((a.deviation.size, keypoints_b.shape[0] * b.deviation.size))
     return _link_pair_bounds(keypoints_a, a.features, a.offsets, a.members, a.deviation, a.radius, keypoints_b,
                              b.features, b.offsets, b.members, b.deviation, b.radius, float(cutoff), out)
-
-
-@njit(cache=True)
-def _tighten_with_boxes(bounds, a_boxes, b_boxes, columns):
-    for c in columns:
-        for x in range(bounds.shape[0]):
-            gap = 0.0
-            for k in range(3):
-                g = max(b_boxes[c, 0, k] - a_boxes[x, 1, k], a_boxes[x, 0, k] - b_boxes[c, 1, k], 0.0)
-                gap += g * g
-            if gap > 0.0:
-                bounds[x, c] = max(bounds[x, c], math.sqrt(gap))
-    return bounds
-
-
-def tighten_with_boxes(bounds: np.ndarray, a_boxes: np.ndarray, b_boxes: np.ndarray,
-                       columns: np.ndarray) -> np.ndarray:
-    """Raise the bounds of ``columns`` to the distance of the links' AABBs where it is larger (in place).
-
-    Boxes (min, max corners) enclose the collision shapes with their margin, so the distance of two
-    separated boxes is a lower bound too (and says the shapes do not touch); overlapping boxes leave the
-    bound as it is.
-
-    Args:
-        bounds: (La, C) from :func:`link_pair_bounds`.
-        a_boxes: Boxes of body a's links, (La, 2, 3).
-        b_boxes: Boxes of the columns' links, (C, 2, 3) (only the rows in ``columns`` are read).
-        columns: Columns to tighten (int64).
-    """
-    return _tighten_with_boxes(bounds, a_boxes, b_boxes, columns)

@@ -37,8 +37,8 @@ from cbf_gym.core.kinematics import (SEGMENT_ENDPOINTS, MobileManipulator, Robot
 from cbf_gym.core.nominal import target_pose
 from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.scenarios import Scenario
-from envs.humans import KEYPOINT_NAMES, SPEC_KEYPOINTS, MocapHuman, link_aabbs, skeleton_segments
-from envs.shape_bounds import LinkFeatures, link_features, link_pair_bounds, tighten_with_boxes
+from envs.humans import KEYPOINT_NAMES, SPEC_KEYPOINTS, MocapHuman, pose_walkers, skeleton_segments
+from envs.shape_bounds import LinkFeatures, link_features, link_pair_bounds
 
 __all__ = ["World", "WorldSnapshot", "HumanContact", "GROUND_TRUTH_RANGE"]
 
@@ -47,7 +47,7 @@ GROUND_TRUTH_RANGE = 3.0
 #: Slack (m) of the lower bounds in :meth:`World.ground_truth`: a link pair whose bound is this much
 #: farther than the best distance so far is not queried (GJK's tolerance is far below it, so the
 #: pruning never drops the minimum).
-_AABB_SLACK = 0.01
+_BOUND_SLACK = 0.01
 
 #: Gate features of the robot body per (URDF, links) (:meth:`World._shape_features_of_robot`).
 _ROBOT_FEATURES: dict = {}
@@ -291,7 +291,6 @@ class World:
                                    if p.getCollisionShapeData(body, link, physicsClientId=self.client))
                              for body in self._robot_ids]
         self._robot_posed = [True] * self.n_robots
-        self._robot_boxes: list[np.ndarray | None] = [None] * self.n_robots
         speed = self.config.human_speed_scale  # WorldConfig: every scripted human's speed times this
         #: Every human of the scenario, present now or not (:attr:`humans`: those present).
         self.all_humans = [MocapHuman(self.client, _scaled(spec, speed), scale=self.config.human_scale,
@@ -418,14 +417,16 @@ class World:
         self._human_now = self._observe_humans(0.0)
         return self.snapshot()
 
-    def _pose_human(self, j: int, t: float) -> None:
-        """Pose human ``j`` at ``t``: along its path, or where the crowd has put it (reactive humans)."""
-        human = self.all_humans[j]
+    def _pose_humans(self, rows: list[int], t: float) -> None:
+        """Pose humans ``rows`` (indices into :attr:`all_humans`) at ``t``, in one batch: along their paths, or
+        where the crowd has put them (reactive humans)."""
+        humans = [self.all_humans[j] for j in rows]
         if self.crowd is None:
-            human.update(t)
+            pose_walkers(humans, t)
             return
         state = self._crowd_state
-        human.pose_at(t, state.position[j], state.heading[j], state.distance[j], float(np.hypot(*state.velocity[j])))
+        pose_walkers(humans, t, (state.position[rows], state.heading[rows], state.distance[rows],
+                                 np.hypot(state.velocity[rows, 0], state.velocity[rows, 1])))
 
     def _observe_humans(self, t: float) -> np.ndarray:
         """Pose the humans present at ``t`` and return their keypoints (H, K, 3); keep the previous step's as
@@ -440,28 +441,29 @@ class World:
         old_rows = {int(j): row for row, j in enumerate(np.flatnonzero(was))}
         previous = getattr(self, "_human_now", None)
         rows = np.flatnonzero(now)
+        listed = rows.tolist()
+        if previous is None:
+            old_rows = {}
+        fresh = [j for j in listed if j not in old_rows]
+        if fresh:  # first seen now (or the episode starts): its pose one period earlier on its path, or, for a
+            # reactive human (who starts at rest), its pose now
+            if self.crowd is None:
+                pose_walkers([self.all_humans[j] for j in fresh], t - dt)
+            else:
+                self._pose_humans(fresh, t)
         prev = np.empty((rows.size, k, 3))
-        for row, j in enumerate(rows.tolist()):
-            if j in old_rows and previous is not None:
-                prev[row] = previous[old_rows[j]]
-            elif self.crowd is None:  # first seen now (or the episode starts): its pose one period earlier
-                human = self.all_humans[j]
-                human.update(t - dt)
-                prev[row] = human.keypoints()
-            else:  # a reactive human starts at rest
-                self._pose_human(j, t)
-                prev[row] = self.all_humans[j].keypoints()
-        for j in rows.tolist():
-            self._pose_human(j, t)
+        for row, j in enumerate(listed):
+            prev[row] = previous[old_rows[j]] if j in old_rows else self.all_humans[j].keypoints()
+        self._pose_humans(listed, t)
         for j in np.flatnonzero(was & ~now).tolist():
             self.all_humans[j].hide()
         self._present = now
-        self.humans = [self.all_humans[j] for j in rows.tolist()]
+        self.humans = [self.all_humans[j] for j in listed]
         self.human_ids = self.all_human_ids[rows]
         self._human_prev = prev
         if not rows.size:
             return np.zeros((0, k, 3))
-        return np.stack([self.all_humans[j].keypoints() for j in rows.tolist()])
+        return np.stack([human.keypoints() for human in self.humans])
 
     def _too_close(self, humans: np.ndarray, t: float) -> np.ndarray:
         """Which of the entering ``humans`` (indices into :attr:`all_humans`) begin closer than
@@ -485,7 +487,7 @@ class World:
 
     def _sync_robots(self, previous: np.ndarray | None = None) -> None:
         """Robot states at :attr:`q`; a robot whose q equals ``previous`` (it did not move) keeps its state,
-        its PyBullet pose and its link boxes."""
+        and its PyBullet pose."""
         old = self.states if previous is not None else None
         states = []
         for j, q in enumerate(self.q):
@@ -494,7 +496,6 @@ class World:
                 continue
             states.append(self.model.forward(q))
             self._robot_posed[j] = False  # posed in PyBullet when needed (robot_bodies)
-            self._robot_boxes[j] = None
         self.states = tuple(states)
         if self.gui:
             self.pose_bodies()  # the viewer shows the current step
@@ -542,71 +543,55 @@ class World:
         link, minus how far the link's collision shape reaches from them), with no
         PyBullet call; pairs are queried one at a time (``linkIndexA``/``linkIndexB``)
         in the order of their bounds, and the search stops at the first pair whose
-        bound exceeds the best distance so far (plus :data:`_AABB_SLACK`) or
+        bound exceeds the best distance so far (plus :data:`_BOUND_SLACK`) or
         ``max_range``. Pairs that may touch (bound at most 0) are always queried.
         No skipped pair could be closer, so the result is the one of the
         whole-body query; a body is posed in PyBullet only when one of its pairs
         is queried, and a step with nothing within reach costs no PyBullet call.
         """
-        cutoff = max_range + _AABB_SLACK
+        cutoff = max_range + _BOUND_SLACK
         keypoints = self.states[robot_index].keypoints
         to_human = to_robot = np.inf
         if self.humans:
             bounds = link_pair_bounds(keypoints, self._robot_features, self._human_now, self._human_features, cutoff)
-            to_human = self._search(robot_index, bounds, [(lambda h=h: h.body, h.link_aabbs) for h in self.humans],
+            to_human = self._search(robot_index, bounds, [lambda h=h: h.body for h in self.humans],
                                     self._human_features.links, max_range)
         others = [j for j in range(self.n_robots) if j != robot_index]
         if others:
             bounds = link_pair_bounds(keypoints, self._robot_features,
                                       np.stack([self.states[j].keypoints for j in others]), self._robot_features,
                                       cutoff)
-            to_robot = self._search(robot_index, bounds,
-                                    [(lambda j=j: self._pose_robot(j), lambda j=j: self._boxes_of_robot(j))
-                                     for j in others], self._robot_features.links, max_range)
+            to_robot = self._search(robot_index, bounds, [lambda j=j: self._pose_robot(j) for j in others],
+                                    self._robot_features.links, max_range)
         return to_human, to_robot
 
-    def _boxes_of_robot(self, j: int) -> np.ndarray:
-        """Link AABBs of robot ``j`` at this step (posing it), read once per step."""
-        boxes = self._robot_boxes[j]
-        if boxes is None:
-            boxes = self._robot_boxes[j] = link_aabbs(self.client, self._pose_robot(j), self._robot_features.links)
-        return boxes
-
     def _search(self, robot_index: int, bounds: np.ndarray,
-                bodies: list[tuple[Callable[[], int], Callable[[], np.ndarray]]], links: tuple[int, ...],
-                max_range: float) -> float:
+                bodies: list[Callable[[], int]], links: tuple[int, ...], max_range: float) -> float:
         """The smallest ``getClosestPoints`` distance of the robot to ``bodies``, by branch and bound.
 
         ``bounds`` (La, N * Lb) are the link pairs' lower bounds (:func:`envs.shape_bounds.link_pair_bounds`),
-        ``links`` the Lb links of each body; ``bodies[n]`` is (a function that poses body ``n`` and returns
-        its id, a function that returns its link boxes). When some pair is within reach, the bounds of the
-        bodies within reach are raised to their link boxes' distances where those are larger
-        (:func:`envs.shape_bounds.tighten_with_boxes`; fewer queries), then pairs are queried in the order
-        of their bounds.
+        ``links`` the Lb links of each body; ``bodies[n]`` poses body ``n`` and returns its id. Pairs are
+        queried in the order of their bounds. (Raising the bounds to the links' AABB distances first cost one
+        ``getAABB`` per link of every body within reach and did not pay for itself: the same distances,
+        slower; docs/design.md.)
         """
-        limit = max_range + _AABB_SLACK
+        limit = max_range + _BOUND_SLACK
         n_links = len(links)
-        near = np.flatnonzero((bounds < limit).any(axis=0).reshape(-1, n_links).any(axis=1))
-        if not near.size:
-            return np.inf
         width = bounds.shape[1]
-        b_boxes = np.empty((width, 2, 3))
-        for n in near.tolist():
-            b_boxes[n * n_links:(n + 1) * n_links] = bodies[n][1]()
-        columns = (near[:, None] * n_links + np.arange(n_links)).ravel()
-        tighten_with_boxes(bounds, self._boxes_of_robot(robot_index), b_boxes, columns)
         flat = bounds.ravel()
         candidates = np.flatnonzero(flat < limit)
+        if not candidates.size:
+            return np.inf
         order = candidates[np.argsort(flat[candidates], kind="stable")]
         a_links = self._robot_features.links
         a = self._pose_robot(robot_index)
         best = np.inf
         for index, lower in zip(order.tolist(), flat[order].tolist()):
-            if lower - _AABB_SLACK >= min(best, max_range):
+            if lower - _BOUND_SLACK >= min(best, max_range):
                 break
             i, j = divmod(index, width)
             body, link = divmod(j, n_links)
-            for point in p.getClosestPoints(a, bodies[body][0](), max_range, linkIndexA=a_links[i],
+            for point in p.getClosestPoints(a, bodies[body](), max_range, linkIndexA=a_links[i],
                                             linkIndexB=links[link], physicsClientId=self.client):
                 if point[8] < best:
                     best = point[8]

@@ -18,7 +18,7 @@ from cbf_gym.config import WorldConfig
 from cbf_gym.core.obstacles import ObstacleSet
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 from cbf_gym.shield.tracking import HumanTracker, TrackedWorld
-from envs.humans import KEYPOINT_NAMES, link_aabbs
+from envs.humans import KEYPOINT_NAMES
 from envs.mobile_cbf_v0 import parallel_env
 from envs.world import WorldSnapshot
 
@@ -49,18 +49,17 @@ def _fresh_keypoints(human) -> np.ndarray:
 
 
 def test_kept_poses_equal_pybullet_read_afresh(env):
-    """Second episode (poses kept from the first): link boxes equal fresh PyBullet readings, and the keypoints
-    (the humanoid's own forward kinematics, float64) PyBullet's link frames (float32 internals) to 1e-6 m."""
+    """Second episode (poses kept from the first): the keypoints (the humanoid's own forward kinematics, float64)
+    equal PyBullet's link frames read afresh (float32 internals) to 1e-6 m."""
     rng = np.random.default_rng(0)
     for episode in range(2):
         env.reset(seed=episode)
         for _ in range(15):
             env.step(_random_actions(env, rng))
             for human in env.world.humans:
-                kept, boxes = human.keypoints(), human.link_aabbs()
+                kept = human.keypoints()
                 np.testing.assert_allclose(kept, _fresh_keypoints(human), rtol=0, atol=1e-6)
-                assert np.array_equal(boxes, link_aabbs(human.client, human.body, human.collision_links))
-                assert not kept.flags.writeable and not boxes.flags.writeable
+                assert not kept.flags.writeable
             if not env.agents:
                 break
 
