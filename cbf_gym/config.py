@@ -292,6 +292,10 @@ class WorldConfig:
     human_scale: float = 0.25  # humanoid.urdf globalScaling (spec)
     max_humans_obs: int = 8  # humans in the observation, padded (spec: "a documented maximum")
     collision_margin: float = 0.0  # m, ground truth below this is a collision
+    # m, ground truth (PyBullet's getClosestPoints) is searched up to this; farther reads as inf. train.py's envs
+    # use d_min: what training reads of it is the collision (below collision_margin), and every distance below
+    # D_min stays exact (docs/design.md, "Training at RL speed")
+    truth_range: float = 3.0
     # every scripted human walks at its scenario speed times this (1: the scenario's; the paper scenario's
     # humans walk at 1.0 m/s, the paper's "about 1 m/s"; a knob of the robustness study, docs/reproduction.md)
     human_speed_scale: float = 1.0
@@ -334,6 +338,9 @@ class WorldConfig:
         _require(self.max_steps > 0, "max_steps", self.max_steps, "must be > 0")
         _require(self.d_min >= 0, "d_min", self.d_min, "must be >= 0")
         _require(self.goal_tolerance > 0, "goal_tolerance", self.goal_tolerance, "must be > 0")
+        _require(isinstance(self.truth_range, (int, float)) and math.isfinite(self.truth_range)
+                 and self.truth_range > 0 and self.truth_range >= self.collision_margin, "truth_range",
+                 self.truth_range, "must be a finite number > 0 and >= collision_margin (m)")
         _require(isinstance(self.human_feet, bool), "human_feet", self.human_feet, "must be True or False")
         _require(isinstance(self.entry_margin, (int, float)) and math.isfinite(self.entry_margin)
                  and self.entry_margin >= 0, "entry_margin", self.entry_margin, "must be a finite number >= 0 (m)")

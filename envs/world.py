@@ -40,10 +40,8 @@ from cbf_gym.scenarios import Scenario
 from envs.humans import KEYPOINT_NAMES, SPEC_KEYPOINTS, MocapHuman, pose_walkers, skeleton_segments
 from envs.shape_bounds import LinkFeatures, link_features, link_pair_bounds
 
-__all__ = ["World", "WorldSnapshot", "HumanContact", "GROUND_TRUTH_RANGE"]
+__all__ = ["World", "WorldSnapshot", "HumanContact"]
 
-#: Ground-truth distances are searched up to this range (m); farther reads as inf.
-GROUND_TRUTH_RANGE = 3.0
 #: Slack (m) of the lower bounds in :meth:`World.ground_truth`: a link pair whose bound is this much
 #: farther than the best distance so far is not queried (GJK's tolerance is far below it, so the
 #: pruning never drops the minimum).
@@ -531,10 +529,11 @@ class World:
                              robot_config=self.robot_config, human_ids=self.human_ids.copy())
 
     # -- ground truth ---------------------------------------------------------
-    def ground_truth(self, robot_index: int, max_range: float = GROUND_TRUTH_RANGE) -> tuple[float, float]:
+    def ground_truth(self, robot_index: int, max_range: float | None = None) -> tuple[float, float]:
         """(min distance to any human, min distance to any other robot) between collision shapes (m).
 
-        Negative values are penetrations; ``inf`` means nothing within ``max_range``.
+        Negative values are penetrations; ``inf`` means nothing within ``max_range`` (default: the world's
+        ``truth_range``).
 
         The value is the minimum over every (robot link, other link) pair of what
         ``getClosestPoints(robot, other, max_range)`` reports, found by branch and
@@ -549,6 +548,7 @@ class World:
         whole-body query; a body is posed in PyBullet only when one of its pairs
         is queried, and a step with nothing within reach costs no PyBullet call.
         """
+        max_range = self.config.truth_range if max_range is None else float(max_range)
         cutoff = max_range + _BOUND_SLACK
         keypoints = self.states[robot_index].keypoints
         to_human = to_robot = np.inf
@@ -597,7 +597,7 @@ class World:
                     best = point[8]
         return best
 
-    def human_contact(self, robot_index: int, max_range: float = GROUND_TRUTH_RANGE) -> HumanContact | None:
+    def human_contact(self, robot_index: int, max_range: float | None = None) -> HumanContact | None:
         """The closest points between robot ``robot_index`` and any human, or None if none within ``max_range``.
 
         Whole-body ``getClosestPoints`` between the robot and each humanoid (the query that
@@ -606,6 +606,7 @@ class World:
         is its displacement over the last step (:class:`HumanContact`): the point is fixed in its link's frame
         at this step, and the link is posed at the previous step's q to find where that point was.
         """
+        max_range = self.config.truth_range if max_range is None else float(max_range)
         if not self.humans:
             return None
         body = self._pose_robot(robot_index)

@@ -245,3 +245,10 @@ def test_human_feet_option_shows_the_shields_the_feet_and_leaves_the_observation
     assert seen[False][1:3] == (16, 13 * seen[False][3]) and seen[True][1:3] == (18, 15 * seen[True][3])
     with pytest.raises(ValueError, match="human_feet"):
         WorldConfig(human_feet=1)
+
+
+@pytest.mark.parametrize("fields", [{"truth_range": 0.0}, {"truth_range": float("inf")},
+                                    {"truth_range": 0.1, "collision_margin": 0.2}])
+def test_invalid_truth_range_names_the_field(fields):
+    with pytest.raises(ValueError, match="truth_range"):
+        WorldConfig(**fields)

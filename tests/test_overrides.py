@@ -155,6 +155,9 @@ def test_train_parses_the_overrides_into_its_world_shield_and_record():
                              "--set", "shield.gamma=0.4", "--out", "/tmp/unused"])
     world = world_config(args)
     assert world.max_steps == 60 and world.dt == 0.2  # --set wins over the flag
+    assert world.truth_range == world.d_min  # training's ground truth: contacts and distances below D_min
+    kept = train.parse_args(["--set", "world.truth_range=3.0", "--out", "/tmp/unused"])
+    assert world_config(kept).truth_range == 3.0
     assert env_kwargs(args)["robot_config"].wheel_radius == 0.2
     assert overrides(args).section("shield") == {"gamma": 0.4}
     assert overrides(args).record()["preset"] == "paper-fit"

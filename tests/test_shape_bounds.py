@@ -18,17 +18,18 @@ from cbf_gym.config import WorldConfig
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 from envs.mobile_cbf_v0 import parallel_env
 from envs.shape_bounds import link_pair_bounds
-from envs.world import GROUND_TRUTH_RANGE
+
+TRUTH_RANGE = WorldConfig().truth_range
 
 
-def _through_env(max_steps: int = 60):
+def _through_env(max_steps: int = 60, **world_fields):
     """Two robots, two humans walking through them (contacts and penetrations happen)."""
     robots = (RobotSpec(start=(0.0, 0.0, 0.0), target=(0.0, 0.97, 0.0, 2.0, 1.0, 1.0)),
               RobotSpec(start=(0.0, 1.6, 0.0), target=(0.0, 0.97, 0.0, -2.0, 3.0, 1.0)))
     humans = (HumanSpec(waypoints=((-2.5, 0.0), (2.5, 0.0))),
               HumanSpec(waypoints=((2.0, 1.2), (-2.0, 1.2)), speed=1.3))
     return parallel_env(scenario=Scenario("through", robots, humans),
-                        world_config=WorldConfig(max_steps=max_steps, collision_margin=-np.inf))
+                        world_config=WorldConfig(max_steps=max_steps, collision_margin=-np.inf, **world_fields))
 
 
 def _check_bounds(world, slack_checked: list) -> None:
@@ -44,10 +45,10 @@ def _check_bounds(world, slack_checked: list) -> None:
         for bounds, other_bodies, features in groups:
             n_links = len(features.links)
             for (a, col), bound in np.ndenumerate(bounds):
-                if not bound < GROUND_TRUTH_RANGE:
+                if not bound < TRUTH_RANGE:
                     continue
                 other, link = divmod(col, n_links)
-                points = p.getClosestPoints(body, other_bodies[other], GROUND_TRUTH_RANGE + 1.0,
+                points = p.getClosestPoints(body, other_bodies[other], TRUTH_RANGE + 1.0,
                                             linkIndexA=rf.links[a], linkIndexB=features.links[link],
                                             physicsClientId=world.client)
                 reported = min((pt[8] for pt in points), default=np.inf)
@@ -113,12 +114,16 @@ def test_bounds_hold_on_random_poses():
     assert len(gaps) > 500 and min(gaps) < 0.3
 
 
-def test_gated_ground_truth_is_the_whole_body_query():
-    env = _through_env(max_steps=80)
+@pytest.mark.parametrize("truth_range", [TRUTH_RANGE, WorldConfig().d_min])
+def test_gated_ground_truth_is_the_whole_body_query(truth_range):
+    """Every step of an episode driven through the humans: the branch and bound equals whole-body queries up
+    to the world's truth range, the evaluation's 3 m and training's D_min (every contact and every distance
+    below D_min exact, nothing farther than the range reported)."""
+    env = _through_env(max_steps=80, truth_range=truth_range)
     world = env.world
 
     def whole_body(a: int, b: int) -> float:
-        return min((pt[8] for pt in p.getClosestPoints(a, b, GROUND_TRUTH_RANGE, physicsClientId=world.client)),
+        return min((pt[8] for pt in p.getClosestPoints(a, b, truth_range, physicsClientId=world.client)),
                    default=np.inf)
 
     rng = np.random.default_rng(2)

@@ -616,3 +616,35 @@ def test_residual_base_needs_the_residual_and_a_known_agent(capsys):
         with pytest.raises(SystemExit):
             train.parse_args(flags)
         assert message in capsys.readouterr().err
+
+
+def test_training_ground_truth_to_d_min_leaves_the_learning_problem_as_it_was():
+    """300 steps of a random scene through train.py's env (default shield, paper co-robot), ground truth searched
+    to D_min (training's) and to 3 m (evaluation's): the same observations, rewards, terminations, costs, applied
+    actions and shield reports, and the same ground truth wherever it is below D_min."""
+    runs = []
+    for extra in ([], ["--set", "world.truth_range=3.0"]):
+        args = train.parse_args(["--scenario", "random", "--out", "/tmp/unused", *extra])
+        env = train.make_env(args, [7, 8, 9], None)()
+        rng = np.random.default_rng(0)
+        obs, _ = env.reset(seed=3)
+        steps = [obs]
+        for _ in range(300):
+            obs, reward, terminated, truncated, info = env.step(rng.uniform(-1, 1, 11).astype(np.float32))
+            steps.append((obs, reward, terminated, truncated, info["cost"], info["applied_action"],
+                          info["shield"], info["min_distance_truth"]))
+            if terminated or truncated:
+                steps.append(env.reset()[0])
+        env.close()
+        runs.append(steps)
+    d_min = WorldConfig().d_min
+    near = 0
+    for a, b in zip(*runs):
+        if isinstance(a, np.ndarray):
+            assert np.array_equal(a, b)
+            continue
+        for x, y in zip(a[:7], b[:7]):
+            assert np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y
+        assert a[7] == (b[7] if b[7] < d_min else np.inf)
+        near += b[7] < d_min
+    assert near > 0  # the comparison saw distances below D_min

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -223,12 +223,17 @@ def overrides(args) -> Overrides:
 
 
 def world_config(args) -> WorldConfig:
-    """The task's flags, then the ``world`` section of ``--set`` / ``--preset``."""
+    """The task's flags, then the ``world`` section of ``--set`` / ``--preset``; ground truth searched up to
+    D_min unless ``--set world.truth_range`` says otherwise (training reads of it only the collision: the same
+    observations, rewards and costs, without the exact distances of everything within 3 m)."""
     reward = RewardConfig(progress=args.reward_progress, success=args.reward_success,
                           collision=args.reward_collision, cost=args.reward_cost, time=args.reward_time,
                           precision=args.reward_precision)
-    return overrides(args).apply("world", WorldConfig(max_steps=args.max_steps, goal_tolerance=args.goal_tolerance,
-                                                      reward=reward))
+    ov = overrides(args)
+    world = ov.apply("world", WorldConfig(max_steps=args.max_steps, goal_tolerance=args.goal_tolerance, reward=reward))
+    if "truth_range" not in ov.section("world"):
+        world = replace(world, truth_range=max(world.d_min, world.collision_margin, 1e-3))
+    return world
 
 
 def env_kwargs(args) -> dict[str, Any]:
