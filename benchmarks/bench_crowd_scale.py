@@ -27,13 +27,16 @@ import numpy as np
 from benchmarks.bench_scaling import scaling_scenario
 from benchmarks.common import machine, native_output_silenced, summary, write_json
 from cbf_gym.config import RobotConfig, WorldConfig
+from cbf_gym.scenarios import HumanSpec, Scenario
 
 HUMANS = (3, 8, 16, 32)
+#: Humans beyond every robot's detection distance in :func:`far_humans`.
+FAR = 32
 #: The parts of a shielded step: (label, file suffix, function name) of the functions whose cumulative time is it.
 PARTS = (
     ("world step (robots, humans)", "envs/world.py", "step"),
     ("ground truth", "envs/world.py", "ground_truth"),
-    ("segment distances, goal", "envs/mobile_cbf_v0.py", "_measure"),
+    ("measurements (distances, goal, ground truth)", "envs/mobile_cbf_v0.py", "_measure"),
     ("observations", "envs/mobile_cbf_v0.py", "_observe"),
     ("shield: prediction", "cbf_gym/lookahead/prediction.py", "update"),
     ("shield: search", "cbf_gym/lookahead/search.py", "search_reference"),
@@ -43,13 +46,22 @@ PARTS = (
 )
 
 
-def _env(n_humans: int, shielded: bool, steps: int):
+def _env(n_humans: int, shielded: bool, steps: int, far: int = 0, **world_fields):
+    """The scaling scene with ``n_humans``, bare or through the default shield; ``world_fields`` over the world;
+    ``far`` more humans shuttling 15-25 m from the arena's centre (beyond every robot's detection distance)."""
     from envs.mobile_cbf_v0 import parallel_env
     from shields import ParallelSafetyShield
 
-    world = WorldConfig(collision_margin=-math.inf, max_steps=10 * steps + 100)
+    world = WorldConfig(collision_margin=-math.inf, max_steps=10 * steps + 100, **world_fields)
+    scenario = scaling_scenario(2, n_humans)
+    if far:
+        rng = np.random.default_rng(1)
+        away = tuple(HumanSpec(waypoints=(tuple(a), tuple(a + (0.0, 3.0))), speed=1.0,
+                               phase=float(rng.uniform(0.0, 5.0)))
+                     for a in np.column_stack([rng.uniform(15.0, 25.0, far), rng.uniform(-5.0, 5.0, far)]))
+        scenario = Scenario(f"{scenario.name}_far{far}", scenario.robots, scenario.humans + away)
     with native_output_silenced():
-        env = parallel_env(scenario=scaling_scenario(2, n_humans), world_config=world)
+        env = parallel_env(scenario=scenario, world_config=world)
     return ParallelSafetyShield(env) if shielded else env
 
 
@@ -79,6 +91,31 @@ def timed(blocks: int, block: int) -> dict[str, dict]:
     for env in envs.values():
         env.close()
     return {f"{h} humans, {'shielded' if s else 'bare'}": summary(times[(h, s)]) for h, s in configs}
+
+
+def far_humans(blocks: int, block: int, far: int = FAR) -> dict[str, float]:
+    """us per far human per step: the shielded step with 3 humans, and with ``far`` more beyond every robot's
+    detection distance (scripted), interleaved blocks; the difference over ``far``."""
+    configs = (0, far)
+    envs = {f: _env(3, True, blocks * block, far=f) for f in configs}
+    actions = _actions(blocks * block + 10)
+    times: dict[int, list[float]] = {f: [] for f in configs}
+    for env in envs.values():
+        env.reset(seed=0)
+    for b in range(blocks):
+        for f in (configs if b % 2 == 0 else configs[::-1]):
+            env = envs[f]
+            for _ in range(block):
+                k = len(times[f])
+                act = {a: actions[k, j] for j, a in enumerate(env.possible_agents)}
+                start = time.perf_counter()
+                env.step(act)
+                times[f].append(time.perf_counter() - start)
+    for env in envs.values():
+        env.close()
+    near, with_far = (summary(times[f])["median_us"] for f in configs)
+    return {"3 humans, shielded (us)": near, f"3 + {far} far humans, shielded (us)": with_far,
+            "us per far human per step": (with_far - near) / far}
 
 
 def parts(n_humans: int, steps: int) -> dict[str, float]:
@@ -115,12 +152,17 @@ def main() -> None:
         kind = name.split(", ")[1]
         row["ratio_to_3_humans"] = row["median_us"] / base[kind]
         print(f"{name:24s} {row['median_us']:10.0f} {row['ratio_to_3_humans']:11.2f}")
+    far = far_humans(blocks, block)
+    print("\nhumans beyond every robot's detection distance (scripted; target at most 20 us each per step):")
+    for name, value in far.items():
+        print(f"  {name:40s} {value:10.1f}")
     breakdown = {h: parts(h, steps // 2) for h in HUMANS}
     print("\nwhere the shielded step's time goes (us per env step, profiled, so inflated):")
-    print(f"{'part':32s}" + "".join(f"{h:>9d}h" for h in HUMANS))
+    print(f"{'part':46s}" + "".join(f"{h:>9d}h" for h in HUMANS))
     for label in breakdown[HUMANS[0]]:
-        print(f"{label:32s}" + "".join(f"{breakdown[h][label]:10.0f}" for h in HUMANS))
+        print(f"{label:46s}" + "".join(f"{breakdown[h][label]:10.0f}" for h in HUMANS))
     path = write_json("bench_crowd_scale", {"machine": machine(), "blocks": blocks, "block": block, "steps": rows,
+                                            "far_humans": far,
                                             "parts_us_per_step": {str(h): v for h, v in breakdown.items()},
                                             "seconds": time.time() - started})
     print(f"wrote {path}")

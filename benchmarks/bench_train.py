@@ -1,68 +1,152 @@
-"""Training throughput: the env pipeline of ``train.py`` with and without the shield, and SB3's own cost per step.
+"""Training throughput end to end: SB3's ``time/fps`` of ``train.py`` runs, and where a training step's time goes.
 
-Side by side in one run:
+    python -m benchmarks.bench_train                      # this checkout
+    python -m benchmarks.bench_train --against /tmp/base  # side by side with another checkout (the commit before)
 
-1. **Env steps per second** of one training env exactly as ``train.py`` builds
-   it (``make_env``: MobileCBF-v0 -> shield -> stats -> actions in [-1, 1] ->
-   Monitor), random actions, resets included, for the shield off and in
-   :data:`shields.DEFAULT_MODE`, with the co-robot standing still
-   (``--co-agent none``) and driven by the paper controller. Timed in
-   interleaved blocks (the order rotates), so a slow spell of the shared
-   machine hits every configuration alike.
-2. **SB3's cost per env step** (ms): PPO (rollout bookkeeping and the update,
-   amortised over ``--n-steps``) and SAC (one gradient step per env step), on a
-   constant-time fake env with MobileCBF's spaces, the nets and batch sizes of
-   ``train.py``'s defaults, one torch thread.
+1. **End to end.** ``train.py --algo ppo --scenario random --timesteps T --n-envs 2 --n-steps 1024 --seed 0``
+   (today's defaults otherwise; evaluation and checkpoints off, so the figure is training alone), in three
+   configurations: the default shield with one learner and the paper controller on the co-robot (``shielded``),
+   the same without a shield (``bare``, ``--shield none``), and both robots learning one shared policy through
+   the default shield (``multi-agent``, two robot steps per env step). Each run is a fresh process in the
+   checkout it measures (``--against`` adds a second checkout: every configuration runs in both, alternately,
+   ``--repeats`` times); the figure is SB3's ``time/fps`` at the run's end (``progress.csv``): robot steps per
+   second of wall time, PPO updates included. Default T = 51,200 robot steps (50 rollouts of 1024 x 2).
+2. **Where the time goes.** One in-process run of the ``shielded`` configuration with ``--vec-env dummy``
+   (the two envs stepped in this process), every part's own time (its callees' excluded) by wrapping the
+   functions that do it: the world's step (robots' kinematics), the humans' poses, ground truth, the
+   observation, the rest of the env's step (distances, rewards, infos), the learner's shield, the co-robot's
+   agent (and its QP), the wrappers with the policy pipeline, SB3's rollout loop (policy forward, buffer,
+   VecNormalize) and the PPO update; per robot step of the learner (ms). Plus **vector-env transport**: SB3's
+   ``SubprocVecEnv`` against ``DummyVecEnv`` on a constant-time env with MobileCBF's spaces and an ``info``
+   like the training env's, per vector step.
 
-Prints steps/s and ratios, and the predicted training steps/s
-(1 / (env time + SB3 time)); writes ``benchmarks/results/bench_train.json``.
-Run: ``python -m benchmarks.bench_train``.
+Writes ``benchmarks/results/bench_train.json``. The end-to-end runs take about 3 x (T / fps) per checkout.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import functools
+import os
+import subprocess
+import sys
+import tempfile
 import time
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
-from benchmarks.common import machine, native_output_silenced, write_json
+from benchmarks.common import ROOT, machine, native_output_silenced, write_json
+
+#: The issue's command; evaluation and checkpoints off (training throughput alone).
+COMMAND = ["--algo", "ppo", "--scenario", "random", "--n-envs", "2", "--n-steps", "1024", "--seed", "0",
+           "--eval-freq", "0", "--checkpoint-freq", "0", "--no-progress"]
+CONFIGS = {"shielded": [], "bare": ["--shield", "none"], "multi-agent": ["--multi-agent"]}
 
 
-def env_steps_per_second(blocks: int, block: int, max_steps: int) -> dict[str, float]:
+def train_fps(tree: str, extra: list[str], timesteps: int) -> dict[str, float]:
+    """SB3's last ``time/fps`` of one ``train.py`` run in checkout ``tree`` (a fresh process), and its wall."""
+    with tempfile.TemporaryDirectory() as out:
+        argv = [sys.executable, "train.py", *COMMAND, *extra, "--timesteps", str(timesteps), "--out", out]
+        env = {**os.environ, "PYTHONPATH": tree}
+        start = time.perf_counter()
+        done = subprocess.run(argv, cwd=tree, env=env, capture_output=True, text=True)
+        wall = time.perf_counter() - start
+        if done.returncode:
+            raise RuntimeError(f"{' '.join(argv)} in {tree} failed:\n{done.stderr[-3000:]}")
+        with open(Path(out) / "progress.csv") as f:
+            rows = list(csv.DictReader(f))
+    last = rows[-1]
+    return {"fps": float(last["time/fps"]), "timesteps": int(last["time/total_timesteps"]),
+            "process_wall_s": wall}
+
+
+class PartTimer:
+    """Each wrapped function's own time (callees that are wrapped too excluded), summed per label."""
+
+    def __init__(self) -> None:
+        self.totals: dict[str, float] = defaultdict(float)
+        self.calls: dict[str, int] = defaultdict(int)
+        self._stack: list[float] = []
+        self._undo: list[tuple[Any, str, Any]] = []
+
+    def wrap(self, owner: Any, name: str, label: str) -> None:
+        original = owner.__dict__[name]
+        timer = self
+
+        @functools.wraps(original)
+        def timed(*args, **kwargs):
+            timer._stack.append(0.0)
+            start = time.perf_counter()
+            try:
+                return original(*args, **kwargs)
+            finally:
+                elapsed = time.perf_counter() - start
+                timer.totals[label] += elapsed - timer._stack.pop()
+                timer.calls[label] += 1
+                if timer._stack:
+                    timer._stack[-1] += elapsed
+
+        setattr(owner, name, timed)
+        self._undo.append((owner, name, original))
+
+    def restore(self) -> None:
+        for owner, name, original in reversed(self._undo):
+            setattr(owner, name, original)
+        self._undo.clear()
+
+
+def parts(timesteps: int) -> dict[str, Any]:
+    """The ``shielded`` configuration in process (``--vec-env dummy``): ms per learner robot step per part."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.monitor import Monitor
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
     import train
-    from cbf_gym.rl.config import train_seeds
-    from shields import DEFAULT_MODE
+    from cbf_gym.rl import wrappers
+    from envs.gym_env import MobileCBFEnv
+    from envs.mobile_cbf_v0 import MobileCBFParallelEnv
+    from envs.world import World
+    from shields.safety_shield import SafetyShield
 
-    configs = {f"shield {shield}, co-agent {co}": (shield, co) for co in ("none", "paper")
-               for shield in ("none", DEFAULT_MODE)}
-    envs, rngs = {}, {}
-    with native_output_silenced():
-        for name, (shield, co) in configs.items():
-            args = train.parse_args(["--shield", shield, "--co-agent", co, "--max-steps", str(max_steps)])
-            envs[name] = train.make_env(args, train_seeds(args), None)()
-            envs[name].reset(seed=0)
-            rngs[name] = np.random.default_rng(0)
-    elapsed = {name: 0.0 for name in configs}
-    names = list(configs)
-    with native_output_silenced():
-        for b in range(blocks):
-            for name in names[b % len(names):] + names[:b % len(names)]:
-                env, rng = envs[name], rngs[name]
-                start = time.perf_counter()
-                for _ in range(block):
-                    _, _, terminated, truncated, _ = env.step(rng.uniform(-1, 1, 11).astype(np.float32))
-                    if terminated or truncated:
-                        env.reset()
-                elapsed[name] += time.perf_counter() - start
-    for env in envs.values():
-        env.close()
-    return {name: blocks * block / t for name, t in elapsed.items()}
+    timer = PartTimer()
+    for owner, name, label in (
+            (World, "step", "world step (robots' kinematics)"),
+            (World, "_observe_humans", "humans' poses"),
+            (World, "ground_truth", "ground truth"),
+            (MobileCBFParallelEnv, "_observe", "observation"),
+            (MobileCBFParallelEnv, "step", "env step, rest (distances, rewards, infos)"),
+            (MobileCBFEnv, "step", "co-robot's agent (and its QP)"),
+            (SafetyShield, "step", "learner's shield"),
+            (wrappers.InterventionPenalty, "step", "wrappers, policy pipeline"),
+            (wrappers.PolicyWrapper, "step", "wrappers, policy pipeline"),
+            (wrappers.EpisodeStats, "step", "wrappers, policy pipeline"),
+            (Monitor, "step", "wrappers, policy pipeline"),
+            (DummyVecEnv, "step_wait", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
+            (VecNormalize, "step_wait", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
+            (OnPolicyAlgorithm, "collect_rollouts", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
+            (PPO, "train", "PPO update")):
+        timer.wrap(owner, name, label)
+    try:
+        with tempfile.TemporaryDirectory() as out, native_output_silenced():
+            start = time.perf_counter()
+            config = train.main([*COMMAND, "--vec-env", "dummy", "--timesteps", str(timesteps), "--out", out])
+            wall = time.perf_counter() - start
+    finally:
+        timer.restore()
+    steps = config["env_steps"]
+    per_step = {label: 1e3 * t / steps for label, t in sorted(timer.totals.items(), key=lambda kv: -kv[1])}
+    per_step["other (setup, resets, callbacks)"] = 1e3 * wall / steps - sum(per_step.values())
+    return {"robot_steps": steps, "wall_s": wall, "ms_per_robot_step": per_step}
 
 
 class FakeEnv(gym.Env):
-    """MobileCBF's spaces (459 observations, 11 actions in [-1, 1]); nearly free steps."""
+    """MobileCBF's spaces (459 observations, 11 actions in [-1, 1]), a training env's ``info``; nearly free steps."""
 
     observation_space = gym.spaces.Box(-np.inf, np.inf, (459,), np.float32)
     action_space = gym.spaces.Box(-1.0, 1.0, (11,), np.float32)
@@ -74,63 +158,79 @@ class FakeEnv(gym.Env):
 
     def step(self, action):
         self.t += 1
-        return self.np_random.standard_normal(459).astype(np.float32), 0.0, False, self.t >= 150, {}
+        info = {"cost": 0.0, "distances": np.ones(4), "min_distance": 1.0, "min_distance_truth": 1.0,
+                "min_distance_robot_truth": 1.0, "goal_distance": 1.0, "reached": False, "collision": False,
+                "action_clipped": False, "robot_index": 0,
+                "shield": {"intervened": False, "correction": 0.0, "active_rows": 0, "rows": 10, "slack": 0.0,
+                           "status": "ok", "invalid_action": False, "action_clipped": False, "lost_tracks": 0,
+                           "unknown_humans": 0, "max_track_age": 0.0, "min_distance_model": 1.0,
+                           "search_steered": False, "search_shortfall": 0.0, "protective_stop": False},
+                "safe_action": np.zeros(11), "applied_action": np.zeros(11)}
+        return self.np_random.standard_normal(459).astype(np.float32), 0.0, False, self.t >= 300, info
 
 
-def sb3_ms_per_step(ppo_steps: int, sac_steps: int) -> dict[str, float]:
-    import torch
-    from stable_baselines3 import PPO, SAC
+def transport_ms(steps: int) -> dict[str, float]:
+    """ms per vector step of two :class:`FakeEnv` in ``SubprocVecEnv`` (spawned) and ``DummyVecEnv``."""
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
 
-    import train
-
-    torch.set_num_threads(1)
-    a = train.parse_args([])
-    net = [int(x) for x in a.net.split(",")]
-    fake = FakeEnv()
-    start = time.perf_counter()
-    fake.reset(seed=0)
-    for _ in range(2000):
-        fake.step(None)
-    fake_ms = (time.perf_counter() - start) / 2000 * 1e3
-    models = {
-        "ppo": (PPO("MlpPolicy", FakeEnv(), n_steps=a.n_steps, batch_size=a.batch_size, n_epochs=a.n_epochs,
-                    policy_kwargs=dict(net_arch=dict(pi=net, vf=net)), device="cpu", seed=0), ppo_steps),
-        "sac": (SAC("MlpPolicy", FakeEnv(), batch_size=a.batch_size, learning_starts=0, buffer_size=10_000,
-                    policy_kwargs=dict(net_arch=net), device="cpu", seed=0), sac_steps),
-    }
     out = {}
-    for name, (model, steps) in models.items():
+    actions = np.zeros((2, 11), np.float32)
+    for name, make in (("subproc", lambda fns: SubprocVecEnv(fns, start_method="spawn")), ("dummy", DummyVecEnv)):
+        venv = make([FakeEnv, FakeEnv])
+        venv.reset()
+        for _ in range(100):
+            venv.step(actions)
         start = time.perf_counter()
-        model.learn(steps)
-        out[name] = (time.perf_counter() - start) / steps * 1e3 - fake_ms
+        for _ in range(steps):
+            venv.step(actions)
+        out[name] = 1e3 * (time.perf_counter() - start) / steps
+        venv.close()
+    out["transport"] = out["subproc"] - out["dummy"]
     return out
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--blocks", type=int, default=12, help="interleaved blocks per env configuration")
-    p.add_argument("--block", type=int, default=100, help="env steps per block")
-    p.add_argument("--max-steps", type=int, default=150, help="episode limit of the envs")
-    p.add_argument("--ppo-steps", type=int, default=4096, help="PPO env steps timed (two updates by default)")
-    p.add_argument("--sac-steps", type=int, default=500, help="SAC env steps timed")
-    p.add_argument("--out", default=None, help="JSON path (default benchmarks/results/bench_train.json)")
-    args = p.parse_args()
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--timesteps", type=int, default=51_200, help="robot steps per end-to-end run")
+    parser.add_argument("--against", default=None, help="another checkout to run side by side (the commit before)")
+    parser.add_argument("--repeats", type=int, default=1, help="end-to-end runs per configuration and checkout")
+    parser.add_argument("--configs", default=",".join(CONFIGS), help=f"subset of {','.join(CONFIGS)}")
+    parser.add_argument("--parts-steps", type=int, default=8192, help="learner robot steps of the in-process run")
+    parser.add_argument("--out", default=None, help="JSON path (default benchmarks/results/bench_train.json)")
+    args = parser.parse_args()
+    configs = args.configs.split(",")
+    unknown = sorted(set(configs) - set(CONFIGS))
+    if unknown:
+        parser.error(f"--configs: unknown {unknown}; known: {list(CONFIGS)}")
+    trees = {"this": ROOT, **({"against": os.path.abspath(args.against)} if args.against else {})}
 
-    env = env_steps_per_second(args.blocks, args.block, args.max_steps)
-    base = next(iter(env.values()))
-    print(f"{'training env (train.make_env)':45s} {'steps/s':>8s} {'ms/step':>8s} {'ratio':>6s}")
-    for name, sps in env.items():
-        print(f"{name:45s} {sps:8.1f} {1e3 / sps:8.2f} {base / sps:6.2f}")
-    sb3 = sb3_ms_per_step(args.ppo_steps, args.sac_steps)
-    print(f"\nSB3 cost per env step (fake env, one torch thread): "
-          + ", ".join(f"{k.upper()} {v:.2f} ms" for k, v in sb3.items()))
-    predicted = {f"{algo}, {name}": 1e3 / (1e3 / sps + ms) for algo, ms in sb3.items() for name, sps in env.items()}
-    print("\npredicted training steps/s (one env):")
-    for name, sps in predicted.items():
-        print(f"  {name:55s} {sps:7.1f}")
-    path = write_json("bench_train", {"machine": machine(), "args": vars(args), "env_steps_per_second": env,
-                                      "sb3_ms_per_env_step": sb3, "predicted_training_steps_per_second": predicted},
-                      args.out)
+    runs: dict[str, dict[str, list[dict[str, float]]]] = {c: {t: [] for t in trees} for c in configs}
+    for r in range(args.repeats):
+        for c in configs:
+            order = list(trees) if (r + configs.index(c)) % 2 == 0 else list(trees)[::-1]
+            for t in order:
+                result = train_fps(trees[t], CONFIGS[c], args.timesteps)
+                runs[c][t].append(result)
+                print(f"{c:12s} {t:8s} time/fps {result['fps']:7.0f}  ({result['timesteps']} robot steps)",
+                      flush=True)
+    end_to_end = {c: {t: float(np.median([x["fps"] for x in runs[c][t]])) for t in trees} for c in configs}
+    print(f"\n{'configuration':12s} " + " ".join(f"{t:>10s}" for t in trees)
+          + ("  this / against" if args.against else ""))
+    for c in configs:
+        ratio = f"  {end_to_end[c]['this'] / end_to_end[c]['against']:15.2f}" if args.against else ""
+        print(f"{c:12s} " + " ".join(f"{end_to_end[c][t]:10.0f}" for t in trees) + ratio)
+
+    breakdown = parts(args.parts_steps)
+    print(f"\nwhere a shielded training step goes (in process, --vec-env dummy, "
+          f"{breakdown['robot_steps']} robot steps; ms per learner robot step):")
+    for label, ms in breakdown["ms_per_robot_step"].items():
+        print(f"  {label:58s} {ms:6.3f}")
+    transport = transport_ms(2000)
+    print(f"  {'vector-env transport (SubprocVecEnv - DummyVecEnv, per vector step)':58s} "
+          f"{transport['transport']:6.3f}")
+    path = write_json("bench_train", {"machine": machine(), "args": vars(args), "command": COMMAND,
+                                      "trees": trees, "runs": runs, "time_fps": end_to_end, "parts": breakdown,
+                                      "transport_ms_per_vector_step": transport}, args.out)
     print(f"\nwrote {path}")
 
 
