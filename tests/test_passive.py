@@ -13,7 +13,7 @@ import pytest
 
 from cbf_gym.config import RobotConfig, ShieldConfig, WorldConfig
 from cbf_gym.core.geometry import segment_distance
-from cbf_gym.core.kinematics import SEGMENT_ENDPOINTS, MobileManipulator, segment_point_jacobian
+from cbf_gym.core.kinematics import SEGMENT_ENDPOINTS, MobileManipulator, mecanum_jacobian, segment_point_jacobian
 from cbf_gym.core.obstacles import BODY_HUMAN, ObstacleSet
 from cbf_gym.shield.filter import SafetyFilter
 
@@ -66,3 +66,31 @@ def test_passive_rows_leave_a_feasible_step_alone():
     a = SafetyFilter(ShieldConfig(mode="threat", passive=False), ROBOT, WORLD)(state, obstacles, nu_ref)
     b = SafetyFilter(ShieldConfig(mode="threat", passive=True), ROBOT, WORLD)(state, obstacles, nu_ref)
     np.testing.assert_array_equal(a.action, b.action)
+
+
+def _shin_at_the_front_right_corner(sweep: float):
+    """A shin 0.1 m in front of the platform's front face, 0.1 m inside its right side (y = -0.3), moving
+    towards -y at ``sweep`` m/s; the platform at the origin facing +x."""
+    state = MobileManipulator(ROBOT).forward(np.zeros(10))
+    c = np.array([[0.5, -0.2, 0.0]])
+    v = np.array([[0.0, -sweep, 0.0]])
+    return state, ObstacleSet(c, c + [0.0, 0.0, 0.5], v, v.copy(), np.array([0]), np.array([BODY_HUMAN]))
+
+
+@pytest.mark.parametrize("sweep, strafe_allowed", [(3.0, False), (0.0, True)])
+def test_a_limb_that_can_reach_a_side_face_within_the_step_closes_that_face(sweep, strafe_allowed):
+    """The pair's normal is the front face's (x): strafing towards -y is tangent to it. A shin sweeping at
+    3 m/s reaches the right face within the 0.1 s step (the swinging feet of the robot-caused contacts of
+    docs/safety.md), so the never-relaxed rows forbid any platform point moving out through it; a standing
+    shin 0.1 m short of that face's plane leaves the strafe to the other rows. Backing away and the safe
+    stop meet the rows either way, and the shield's answer keeps them."""
+    state, obstacles = _shin_at_the_front_right_corner(sweep)
+    twist_to_wheels = np.linalg.pinv(mecanum_jacobian(ROBOT))
+    strafe, back = np.zeros(11), np.zeros(11)
+    strafe[:4] = twist_to_wheels @ np.array([0.0, -0.5, 0.0])
+    back[:4] = twist_to_wheels @ np.array([-0.5, 0.0, 0.0])
+    shield = SafetyFilter(ShieldConfig(mode="per_body_margin", passive=True), ROBOT, WORLD)
+    hard = shield.constraints(state, obstacles, strafe).hard
+    assert bool(np.all(hard.G @ strafe <= 1e-12)) == strafe_allowed
+    for action in (back, np.zeros(11), shield(state, obstacles, strafe).action):
+        assert np.all(hard.G @ action <= 1e-9)

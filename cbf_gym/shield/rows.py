@@ -137,9 +137,10 @@ def passive_rows(step: StepRows) -> LinearConstraint | None:
     (the platform's 4 corners, with :math:`n` in the floor plane; a link's 2 ends). A rigid body's velocity
     is affine in the point, so its component along a fixed :math:`n` is largest at a vertex of the body's
     hull: no point of the object (the platform box at any height, the arm's base on it, any point of a
-    link's segment) then moves towards the human, not only the closest point of the segment model. The safe
-    stop meets these rows, so even a relaxed answer only lets a faster human close the gap. Small (pairs
-    within :math:`D_{min}`), built with numpy on both paths.
+    link's segment) then moves towards the human, not only the closest point of the segment model. The
+    platform also gets the rows of every side face such a human can reach within the step
+    (:func:`_platform_faces`). The safe stop meets these rows, so even a relaxed answer only lets a faster
+    human close the gap. Small (pairs within :math:`D_{min}`), built with numpy on both paths.
     """
     pairs = step.pairs
     if pairs is None or not step.config.passive:
@@ -160,11 +161,42 @@ def passive_rows(step: StepRows) -> LinearConstraint | None:
     normal[flat, 2] = 0.0
     normal[flat, :2] /= np.maximum(horizontal, 1e-12)[:, None]
     keypoints, normal = keypoints[keep], normal[keep]
+    faces = _platform_faces(step, n[i == _PLATFORM])
+    if faces.shape[0]:  # each face's outward normal n_f at the 4 corners: -(-n_f)^T J_k nu <= 0
+        keypoints = np.concatenate([keypoints, np.tile(_OBJECT_KEYPOINTS[_PLATFORM], (faces.shape[0], 1))])
+        normal = np.concatenate([normal, -faces])
     if not normal.shape[0]:
         return None
     jac = step.state.keypoint_jacobians[keypoints]  # (R, 4, 3, 11)
     G = -np.einsum("ri,rkij->rkj", normal, jac).reshape(-1, jac.shape[-1])
     return LinearConstraint.trusted(G, np.zeros(G.shape[0]))
+
+
+def _platform_faces(step: StepRows, segments: np.ndarray) -> np.ndarray:
+    r"""Outward unit normals (F, 3), in the floor plane, of the platform's side faces that the human
+    ``segments`` (indices of obstacle segments within :math:`D_{min}` of the platform) can reach in one step.
+
+    A face is reached when an endpoint of one of them lies in the face's outward half-plane or within its
+    one-step reach :math:`\|v\| \Delta t` of it: :math:`(x - a_f) \cdot n_f > -\|v\| \Delta t` for the
+    endpoint :math:`x` with velocity :math:`v` and a corner :math:`a_f` of face :math:`f`. The pair's normal
+    is the closest points' at the decision; a foot or shin swinging at 2-5 m/s sweeps round a corner onto the
+    next face within one 0.1 s step, where motion tangent to the pair's normal closes on it (the four
+    robot-caused contacts of ``docs/safety.md``, "Passive rows"). No platform point then moves out through a
+    face a close human can reach; the safe stop meets these rows too.
+    """
+    if not segments.size:
+        return np.zeros((0, 3))
+    obstacles = step.obstacles
+    corners = step.state.keypoints[_OBJECT_KEYPOINTS[_PLATFORM], :2]  # (4, 2), in order round the outline
+    points = np.concatenate([obstacles.c[segments, :2], obstacles.d[segments, :2]])
+    reach = step.dt * np.concatenate([np.linalg.norm(obstacles.vc[segments], axis=1),
+                                      np.linalg.norm(obstacles.vd[segments], axis=1)])
+    edge = np.roll(corners, -1, axis=0) - corners  # face f from corner f to corner f + 1
+    outward = np.column_stack([edge[:, 1], -edge[:, 0]]) / np.linalg.norm(edge, axis=1)[:, None]
+    outward *= np.where(np.einsum("fi,fi->f", outward, corners.mean(axis=0) - corners) > 0, -1.0, 1.0)[:, None]
+    reached = ((points[None] - corners[:, None]) @ outward[:, :, None])[..., 0] > -reach[None]  # (4, P)
+    faces = outward[reached.any(axis=1)]
+    return np.column_stack([faces, np.zeros(faces.shape[0])])
 
 
 def dclf_row(step: StepRows) -> LinearConstraint | None:
