@@ -37,7 +37,7 @@ def _one_robot(human: HumanSpec) -> Scenario:
 def test_steps_to_goal_counts_actions():
     """Entry i of the arrays is the state after i + 1 actions: reaching at entry 0 is step 1."""
     kw = dict(dt=0.1, d_min=0.5, goal_tolerance=0.05, min_distance=np.ones(3), min_distance_truth=np.ones(3),
-              collision=np.zeros(3, bool), platform_xy=np.zeros((3, 2)), robot_speed=np.zeros(3),
+              collision=np.zeros(3, bool), robot_speed=np.zeros(3),
               step_time=np.zeros(3))
     assert episode_metrics(goal_distance=np.array([0.01, 0.5, 0.5]), **kw)["steps_to_goal"] == 1
     row = episode_metrics(goal_distance=np.array([0.5, 0.3, 0.01]), **kw)

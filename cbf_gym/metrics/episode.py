@@ -85,7 +85,7 @@ def protective_separation(v_r: np.ndarray, cfg: ISOConfig = ISOConfig()) -> np.n
 
 def episode_metrics(*, dt: float, d_min: float, goal_distance: np.ndarray, goal_tolerance: float,
                     min_distance: np.ndarray, min_distance_truth: np.ndarray, collision: np.ndarray,
-                    platform_xy: np.ndarray, robot_speed: np.ndarray, step_time: np.ndarray,
+                    robot_speed: np.ndarray, step_time: np.ndarray,
                     intervened: np.ndarray | None = None, correction: np.ndarray | None = None,
                     qp_status: list[str] | None = None, iso: ISOConfig = ISOConfig()) -> dict:
     """Metrics of one robot over one episode; every array has one entry per step, after each action.
@@ -98,7 +98,6 @@ def episode_metrics(*, dt: float, d_min: float, goal_distance: np.ndarray, goal_
     reached = bool(reached_at.size)
     steps_to_goal = int(reached_at[0]) + 1 if reached else None  # entry i is step i + 1
     steps = int(min_distance.size)
-    path = float(np.linalg.norm(np.diff(np.asarray(platform_xy), axis=0), axis=1).sum()) if steps > 1 else 0.0
     sp = protective_separation(robot_speed, iso)
     step_ms = np.asarray(step_time, dtype=float) * 1e3
     out = {
@@ -106,7 +105,6 @@ def episode_metrics(*, dt: float, d_min: float, goal_distance: np.ndarray, goal_
         "steps_to_goal": steps_to_goal,
         "seconds_to_goal": steps_to_goal * dt if reached else None,
         "final_goal_distance": float(goal_distance[-1]) if goal_distance.size else None,
-        "path_length": path,
         "min_distance": float(np.min(min_distance)) if steps else float("inf"),
         "min_distance_truth": float(np.min(min_distance_truth)) if steps else float("inf"),
         "violation_steps": int(np.count_nonzero(np.asarray(min_distance) < d_min)),

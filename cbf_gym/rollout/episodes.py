@@ -202,7 +202,7 @@ def run_episode(agent_name: str, scenario: str, seed: int, max_steps: int | None
                 dt=config.dt, d_min=config.d_min, goal_distance=np.asarray(tr["goal_distance"]),
                 goal_tolerance=config.goal_tolerance, min_distance=np.asarray(tr["min_distance"]),
                 min_distance_truth=np.asarray(tr["min_distance_truth"]), collision=np.asarray(tr["collision"]),
-                platform_xy=np.asarray(tr["platform_xy"]).reshape(-1, 2), robot_speed=np.asarray(tr["robot_speed"]),
+                robot_speed=np.asarray(tr["robot_speed"]),
                 step_time=np.asarray(tr["step_time"]), intervened=tr["intervened"] or None,
                 correction=np.asarray(tr["correction"]) if tr["correction"] else None, qp_status=tr["status"])
             robot_truth = np.asarray(tr["robot_distance_truth"])
