@@ -74,7 +74,7 @@ duration is shorter than our 30 s episode.
 The models differ in how far they give way: HL, ORCA and HRVO humans who see
 a standing robot keep their discs apart (centres 0.80 m apart head-on, the
 0.3 + 0.5 m of the discs); navground's social force is soft, and its humans
-pass with their centre 0.43 m from the robot's (``tests/test_crowd.py``).
+pass with their centre 0.43 m from the robot's (``tests/envs/test_crowd.py``).
 
 Units: metres, seconds, radians; world frame, z up, floor plane (x, y).
 """

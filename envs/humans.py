@@ -512,7 +512,7 @@ class HumanoidKinematics:
     spherical, 2 revolute), the joint's slot among the pose's spherical or revolute values and a revolute
     joint's axis. Per keypoint: its link and its offset in that link's frame (the head top, the toes).
     :meth:`keypoints_many` is then pure forward kinematics in float64 (:func:`humanoid_keypoints`): PyBullet's own
-    link frames agree to about 1e-7 m (its float32 internals; ``tests/test_humans.py`` checks them against each
+    link frames agree to about 1e-7 m (its float32 internals; ``tests/envs/test_humans.py`` checks them against each
     other on random poses), so the world reads a human's keypoints without posing its body, and poses the
     body only when a ground-truth query or a frame needs it.
     """

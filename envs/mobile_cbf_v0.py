@@ -61,7 +61,7 @@ limits, and neither wins silently.
 The segment-model distances and the observations of all robots are each one
 compiled call per step (``cbf_gym.kernels.robot.object_distances``,
 ``_observations``); ``parallel_env(compiled=False)`` runs the numpy reference
-instead (``tests/test_env_kernels.py`` checks that they agree: bit for bit here).
+instead (``tests/envs/test_env_kernels.py`` checks that they agree: bit for bit here).
 
 Rendering, ``render_mode="human"``: PyBullet's GUI window shows a second
 world (:attr:`MobileCBFParallelEnv.display`, its client ``display.client``),

@@ -38,7 +38,7 @@ PyBullet call:
   evaluates eq. (gate) for all link pairs of a robot against N bodies in one
   compiled call.
 
-``tests/test_shape_bounds.py`` checks eq. (gate) against ``getClosestPoints``
+``tests/envs/test_shape_bounds.py`` checks eq. (gate) against ``getClosestPoints``
 on recorded episodes and random poses, and the gated ground truth against
 the whole-body query.
 """

@@ -28,7 +28,7 @@ velocity, one tilt axis), and just off that pose the smallest one passes
 near zero again and again. With :math:`\lambda = 10^{-3}` the component along
 it is huge and changes sign from step to step; after the uniform scaling the
 platform chatters back and forth and robot 0 never reaches its target. With
-:math:`\lambda = 0.1` both paper robots reach theirs (tests/test_nominal.py).
+:math:`\lambda = 0.1` both paper robots reach theirs (tests/core/test_nominal.py).
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ The paper's Fig. 5, steps 1-2, for one robot and one control step, on arrays:
 
 :func:`with_margin` moves the pairs of lost tracks to their worst case (a human may be up to its margin
 closer than last seen). Both run as compiled kernels (:mod:`cbf_gym.kernels.rows`) with ``compiled=True``;
-the numpy code here is the readable reference they are tested against (``tests/test_kernels.py``).
+the numpy code here is the readable reference they are tested against (``tests/kernels/test_kernels.py``).
 """
 
 from __future__ import annotations

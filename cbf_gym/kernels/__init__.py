@@ -1,7 +1,7 @@
 """The compiled (numba) twins of the hot path, one module per kernel family.
 
 Each kernel is tested against an independent oracle (exact rational arithmetic, brute force, a general
-solver, PyBullet) and against the readable numpy code it replaces (``tests/test_kernels.py`` and its
+solver, PyBullet) and against the readable numpy code it replaces (``tests/kernels/test_kernels.py`` and its
 siblings). Nothing here imports the rest of the package but the plain-data tables (:mod:`cbf_gym.modes`).
 
 - :mod:`~cbf_gym.kernels.segment`: segment-segment distance (eqs. 14-24), shared by the others;

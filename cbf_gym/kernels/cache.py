@@ -10,7 +10,7 @@ track such dependencies, not merged).
 :func:`njit_cached` is ``njit(signature, cache=True)`` whose cache stamp also
 holds a SHA-256 of every file in ``depends``: an edit there recompiles the
 kernel at its next import, and loading an unchanged cache costs one hash of
-each file. ``tests/test_segment_kernel.py`` edits a callee between two
+each file. ``tests/kernels/test_segment_kernel.py`` edits a callee between two
 processes and checks that the second one sees the edit.
 
 It uses two numba internals (``Dispatcher._cache`` and the

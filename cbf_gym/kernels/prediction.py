@@ -1,6 +1,6 @@
 r"""Compiled step of :meth:`cbf_gym.lookahead.prediction.HumanPredictor.update` (numba), the one implementation: the
 filtered body velocity and turn rate of each human and its cylinder (centre, radius, top), in one loop over
-the humans instead of ~40 numpy calls on arrays of a few numbers. ``tests/test_predictive.py`` checks the
+the humans instead of ~40 numpy calls on arrays of a few numbers. ``tests/lookahead/test_prediction.py`` checks the
 predictor's behaviour (filtering, turns, lost tracks) and, in ``test_predictor_matches_its_definition``,
 every field against a plain-Python evaluation of the formulas of the class docstring. Compiled for one
 signature at import, cached on disk.

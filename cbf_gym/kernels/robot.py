@@ -24,7 +24,7 @@ top three rows are multiplied; the structure of :math:`G` (its arm block is the
 identity, its rows 0-2 the only ones in the wheel columns) is used instead of a
 dense product. The terms dropped are exact zeros, so the sums are those of a
 dense product evaluated left to right; the reference's BLAS products may sum
-in another order, so the two agree to rounding (``tests/test_robot_kernels.py``
+in another order, so the two agree to rounding (``tests/kernels/test_robot_kernels.py``
 checks 1e-12), not bit for bit.
 
 :func:`object_distances` is the env's segment-model measurement (each robot
@@ -32,7 +32,7 @@ object's distance to the nearest human segment, ``envs.mobile_cbf_v0``): the
 operations of :func:`cbf_gym.core.geometry.segment_distance` in its order
 (:func:`cbf_gym.kernels.segment.segment_closest`), so it agrees with it bit
 for bit where numpy's 3-vector dot fuses multiply-adds
-(``tests/test_env_kernels.py``), to rounding elsewhere.
+(``tests/envs/test_env_kernels.py``), to rounding elsewhere.
 
 Each kernel is compiled for one signature (float64 arrays of any layout,
 read-only accepted) and cached on disk (``cache=True``), like
@@ -57,7 +57,7 @@ from cbf_gym.kernels.segment import _dot3, segment_closest
 __all__ = ["forward_kinematics", "object_distances", "N_Q", "N_NU", "N_KEYPOINTS", "KEYPOINT_DEPENDS_ON",
            "KEYPOINT_FRAMES"]
 
-# Constants of cbf_gym.core.kinematics (checked equal in tests/test_robot_kernels.py).
+# Constants of cbf_gym.core.kinematics (checked equal in tests/kernels/test_robot_kernels.py).
 N_Q = 10
 N_NU = 11
 N_KEYPOINTS = 8

@@ -18,7 +18,7 @@ arithmetic in compiled loops, one call per stage:
 - :func:`dcbf_rows`: the rows :math:`G \nu \le h` of eqs. 36-37, blended
   (eqs. 32, 35) or tightened per row (:class:`cbf_gym.core.barriers.TightenedBarrier`).
 
-The numpy modules stay the readable reference, and ``tests/test_kernels.py``
+The numpy modules stay the readable reference, and ``tests/kernels/test_kernels.py``
 checks these against them on random and degenerate scenes. Every
 floating-point operation is the reference's, in the reference's order, so
 the results agree bit for bit on a machine whose BLAS ``ddot`` fuses
@@ -67,7 +67,7 @@ _BLENDED = BARRIER_CODES["blended"]
 _THREAT_DECAY, _THREAT_MARGIN = MARGIN_CODES["threat_decay"], MARGIN_CODES["threat_margin"]
 _BODY_HUMAN = 0  # cbf_gym.core.obstacles.BODY_HUMAN: the columns a mode without human velocity takes as static
 
-# Constants of the reference modules (checked equal in tests/test_kernels.py).
+# Constants of the reference modules (checked equal in tests/kernels/test_kernels.py).
 ZERO_LENGTH_SQ = _segment_kernel.ZERO_LENGTH_SQ  # the segment distance's (eqs. 14-24), for the tests
 PARALLEL_SIN_SQ = _segment_kernel.PARALLEL_SIN_SQ
 TOUCH_DISTANCE = 1e-12  # cbf_gym.core.threat.TOUCH_DISTANCE

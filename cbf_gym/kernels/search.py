@@ -1,7 +1,7 @@
 r"""Compiled core of :func:`cbf_gym.lookahead.search.search_reference` (numba), the one implementation, run every
 step: the humans' predicted axes (:func:`predict_axes`, also :meth:`cbf_gym.lookahead.prediction.HumanPrediction.at`),
 the check of the reference's own path, the max-min layers, the choice of the end and the back-tracking
-(:func:`search`). ``tests/test_spacetime.py`` checks the layers against an enumeration of every lattice path
+(:func:`search`). ``tests/lookahead/test_spacetime.py`` checks the layers against an enumeration of every lattice path
 with clearances from a sampled footprint, and the search's choices against their definitions. Compiled for
 one signature each at import, cached on disk.
 """

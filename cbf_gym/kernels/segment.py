@@ -17,7 +17,7 @@ order: with :math:`u = B - A`, :math:`v = D - C`, :math:`r = A - C`,
 (squared length at most :data:`ZERO_LENGTH_SQ`) getting parameter 0. Where
 numpy's 3-vector ``vecdot`` fuses multiply-adds (OpenBLAS's ``ddot`` here),
 :func:`_dot3` does the same, and the kernel agrees with the reference bit for
-bit; elsewhere to rounding. ``tests/test_segment_kernel.py`` checks it against
+bit; elsewhere to rounding. ``tests/kernels/test_segment_kernel.py`` checks it against
 exact rational arithmetic, ``scipy.optimize`` and a brute-force grid.
 
 Its callers are :func:`cbf_gym.kernels.rows.pair_geometry` (the shield),
@@ -38,7 +38,7 @@ from numba.extending import intrinsic
 
 __all__ = ["ZERO_LENGTH_SQ", "PARALLEL_SIN_SQ", "segment_closest", "segment_distance", "segment_distances"]
 
-# The constants of cbf_gym.core.geometry (checked equal in tests/test_segment_kernel.py); numba freezes
+# The constants of cbf_gym.core.geometry (checked equal in tests/kernels/test_segment_kernel.py); numba freezes
 # globals into its cache, so they are repeated here rather than read from the numpy module.
 ZERO_LENGTH_SQ = 1e-30  # cbf_gym.core.geometry.ZERO_LENGTH_SQ
 PARALLEL_SIN_SQ = 1e-13  # cbf_gym.core.geometry.PARALLEL_SIN_SQ

@@ -459,7 +459,7 @@ _START_SPACING = 1.5  # m, between random robot starts (> 2 * ROBOT_CLEARANCE_RA
 _HUMAN_START_CLEARANCE = 1.2  # m, a human's t = 0 position this far from every robot start (centre)
 #: How far a humanoid's collision shapes reach horizontally from its path position (m), per clip, over
 #: every phase of the gait (measured with PyBullet: walk 0.480 m, run 0.768 m at the world's
-#: ``human_scale`` 0.25; rounded up; ``tests/test_scenarios.py`` re-measures them).
+#: ``human_scale`` 0.25; rounded up; ``tests/scenarios/test_scenarios.py`` re-measures them).
 HUMAN_REACH = {"walk": 0.50, "run": 0.80}
 #: Margin (m) beyond D_min between every human's and every robot's whole body at t = 0 of a random scenario.
 HUMAN_START_MARGIN = 0.1

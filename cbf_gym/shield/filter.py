@@ -19,7 +19,7 @@ a mode's name. The robot velocity in the threat index is the velocity the refere
 
 Pair geometry, selection and the DCBF rows run as compiled kernels (:mod:`cbf_gym.kernels.rows`, numba)
 unless ``SafetyFilter(..., compiled=False)``; the numpy functions are the readable reference they are tested
-against (the same numbers, ``tests/test_kernels.py``).
+against (the same numbers, ``tests/kernels/test_kernels.py``).
 """
 
 from __future__ import annotations

@@ -98,7 +98,7 @@ def dcbf_rows(step: StepRows) -> LinearConstraint | None:
     """The mode's DCBF rows of the selected pairs (eqs. 36-37; blended, eqs. 32, 35; or tightened per row).
 
     Compiled (:func:`cbf_gym.kernels.rows.dcbf_rows`) or the numpy reference (the barriers of
-    :mod:`cbf_gym.core.barriers`), the same numbers (``tests/test_kernels.py``).
+    :mod:`cbf_gym.core.barriers`), the same numbers (``tests/kernels/test_kernels.py``).
     """
     rows, pairs = step.rows, step.pairs
     if pairs is None or rows.size == 0:

@@ -2,7 +2,7 @@
 
 ``MobileManipulator(compiled=False)`` is the reference; the kernel sums in
 its own order, so the two agree to rounding (1e-12, scaled by the platform's
-distance from the origin), not bit for bit. ``tests/test_kinematics.py`` runs
+distance from the origin), not bit for bit. ``tests/core/test_kinematics.py`` runs
 its PyBullet and finite-difference checks on both.
 """
 
@@ -118,7 +118,7 @@ def test_bad_input_raises_the_same_errors(compiled: bool) -> None:
 
 def test_kernels_share_one_segment_distance_and_its_helpers():
     """The shield kernels, the robot kernels and the shape bounds call one compiled segment distance (and one
-    ``_dot3``), and each caller's disk cache is keyed on its file too (``tests/test_segment_kernel.py``)."""
+    ``_dot3``), and each caller's disk cache is keyed on its file too (``tests/kernels/test_segment_kernel.py``)."""
     from cbf_gym.kernels import rows as _kernels
     from cbf_gym.kernels import robot as _robot_kernels
     from cbf_gym.kernels import segment as _segment_kernel

@@ -67,7 +67,7 @@ def test_every_controller_runs_through_heavy_dropout(name):
 
 @pytest.mark.parametrize("name", _model_names())
 def test_every_committed_model_runs_through_heavy_dropout(name):
-    """The learned policies (the ones that need the shield most) under the sensor faults of tests/test_faults.py."""
+    """The learned policies (the ones that need the shield most) under the sensor faults of tests/shield/test_faults.py."""
     env = SensorFaults(parallel_env(scenario="paper", world_config=WorldConfig(max_steps=12)), **FAULTS)
     agents = {a: make_agent(name, robot_index=i) for i, a in enumerate(env.possible_agents)}
     _run_agents(env, agents, 12)

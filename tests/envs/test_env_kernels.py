@@ -4,7 +4,7 @@
 :func:`cbf_gym.core.geometry.segment_distance` and observes with
 ``_observe_numpy``, the readable reference. The distance kernel does the
 reference's operations in its order, so where numpy's 3-vector dot fuses
-multiply-adds (``tests/test_kernels.py``) the two agree bit for bit; the
+multiply-adds (``tests/kernels/test_kernels.py``) the two agree bit for bit; the
 observation kernel sums in its own order in float64, and the float32
 observations agree bit for bit on the episodes here, and to float32
 rounding in general.
@@ -86,7 +86,7 @@ def test_object_distances_match_segment_distance() -> None:
 def test_object_distances_match_an_exact_brute_force() -> None:
     """Every (robot segment, obstacle segment) pair's exact minimum (rational arithmetic, ``tests/oracles.py``),
     then the minimum over obstacles and each object's member segments: independent of the numpy twin."""
-    from oracles import exact_distances
+    from tests.oracles import exact_distances
 
     rng = np.random.default_rng(8)
     for _ in range(3):

@@ -19,7 +19,7 @@ from cbf_gym.rl.pipeline import PolicyPipeline  # noqa: E402
 from cbf_gym.rl.wrappers import PolicyWrapper  # noqa: E402
 from envs.mobile_cbf_v0 import parallel_env  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 LIMITS = RobotConfig().action_limits
 
 

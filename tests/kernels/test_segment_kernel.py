@@ -22,10 +22,10 @@ import pytest
 
 from cbf_gym.kernels import segment as sk
 from cbf_gym.core import geometry
-from oracles import exact_distances, grid_distance_sq, scipy_distance_sq
-from test_geometry import KINDS, problem_scale, random_pairs
+from tests.oracles import exact_distances, grid_distance_sq, scipy_distance_sq
+from tests.core.test_geometry import KINDS, problem_scale, random_pairs
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 
 @pytest.fixture(scope="module")

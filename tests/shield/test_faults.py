@@ -22,7 +22,7 @@ from shields import ParallelSafetyShield, SafetyShield
 LIMITS = RobotConfig().action_limits
 D_MIN = WorldConfig().d_min
 SHORT = WorldConfig(max_steps=30)
-MARGIN = 0.05  # m, the linearisation margin of tests/test_adversarial.py
+MARGIN = 0.05  # m, the linearisation margin of tests/agents/test_adversarial.py
 
 
 def standing_human() -> Scenario:
@@ -176,7 +176,7 @@ def test_lost_track_is_never_free_space(mode):
     assert ages == sorted(ages) and ages[-1] > 4.0
     truth = min(info["min_distance"] for info in trace)
     # The true (segment-model) distance stays well above D_min: the held human plus its growing margin
-    # stop the robot farther off than a fresh track would (0.5 m, tests/test_adversarial.py).
+    # stop the robot farther off than a fresh track would (0.5 m, tests/agents/test_adversarial.py).
     assert truth > D_MIN + 0.3
     assert all(info["shield"]["status"] in ("ok", "relaxed") for info in trace)
     if mode == "default":

@@ -10,7 +10,7 @@ parameters of parallel pairs, whose minimiser is not unique; the normals of
 touching pairs, divided by 1e-12; tie-broken rows; QP actions) rounding can
 flip them, so those tests are bit-exact only and skip on an unfused numpy;
 ``test_pair_geometry_against_exact_distances_and_the_spec_threat_index``
-and ``tests/test_segment_kernel.py`` check the kernels against independent
+and ``tests/kernels/test_segment_kernel.py`` check the kernels against independent
 oracles everywhere. The scenes are random and degenerate on
 purpose: zero-length, parallel, collinear, duplicated and touching segments,
 obstacles at relative rest, lost-track margins (larger than the distance
@@ -212,7 +212,7 @@ def _spec_threat_index(p, q, v_robot, v_obstacle, d_min, dt, k_max):
 def test_pair_geometry_against_exact_distances_and_the_spec_threat_index():
     """The compiled pairs checked without the numpy twin: each object's distance is the exact minimum over its
     member segments (rational arithmetic), P and Q lie on the segments at s and t, and k is the spec's formula."""
-    from oracles import exact_distances
+    from tests.oracles import exact_distances
 
     checked = 0
     for state, obstacles, nu_ref in _scenes(12, seed=21):

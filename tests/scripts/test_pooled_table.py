@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 _SPEC = importlib.util.spec_from_file_location(
-    "pooled_table", Path(__file__).resolve().parent.parent / "experiments" / "pooled_table.py")
+    "pooled_table", Path(__file__).resolve().parents[2] / "experiments" / "pooled_table.py")
 pooled_table = importlib.util.module_from_spec(_SPEC)
 _SPEC.loader.exec_module(pooled_table)
 

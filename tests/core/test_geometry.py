@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from cbf_gym.core.geometry import PARALLEL_SIN_SQ, SegmentDistance, segment_distance
-from oracles import scipy_distance_sq
+from tests.oracles import scipy_distance_sq
 
 KINDS = ("generic", "a_point", "c_point", "both_points", "parallel", "antiparallel", "collinear",
          "near_parallel", "crossing", "identical", "shared_endpoint")

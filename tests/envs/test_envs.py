@@ -1,6 +1,6 @@
 """The world and the envs: Gymnasium's and SB3's checkers, determinism, ground truth, leaks.
 
-PettingZoo's own battery (API, seeding, max_cycles, rendering) is in ``tests/test_pettingzoo_battery.py``.
+PettingZoo's own battery (API, seeding, max_cycles, rendering) is in ``tests/envs/test_pettingzoo_battery.py``.
 """
 
 from __future__ import annotations

@@ -103,7 +103,7 @@ def test_get_scenario_forms() -> None:
         get_scenario("paper", n_robots=3)
     assert get_scenario("random", seed=3, n_robots=3) == make_random_scenario(3, n_robots=3)
     for name in SCENARIO_NAMES:
-        if name == "replay":  # needs track files: tests/test_replay_scenario.py
+        if name == "replay":  # needs track files: tests/scenarios/test_replay_scenario.py
             continue
         scenario = get_scenario(name, seed=0)
         assert len(scenario.robots) >= 1 and scenario.name.startswith(name)

@@ -2,7 +2,7 @@
 
 PyBullet (``getLinkState``, ``calculateJacobian``) of the generated URDF is
 the reference for poses and Jacobians, of both the compiled kernel and the
-numpy reference (``tests/test_robot_kernels.py`` compares the two to
+numpy reference (``tests/kernels/test_robot_kernels.py`` compares the two to
 rounding); PyBullet reports link states in single precision, hence
 tolerances of 1e-6 m with positions kept within a few metres of the origin.
 """
