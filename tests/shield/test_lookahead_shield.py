@@ -17,6 +17,7 @@ from cbf_gym.lookahead.prediction import HumanPredictor
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 from cbf_gym.shield import SafetyFilter, Shield
 from envs.humans import KEYPOINT_NAMES, SKELETON_SEGMENTS
+from tests.lookahead.test_prediction import _OFFSETS  # a standing skeleton's keypoints around its pelvis
 
 ROBOT = RobotConfig()
 LIMITS = ROBOT.action_limits
@@ -25,13 +26,6 @@ DT, D_MIN = WORLD.dt, WORLD.d_min
 K = len(KEYPOINT_NAMES)
 _A = np.array([a for a, _ in SKELETON_SEGMENTS])
 _B = np.array([b for _, b in SKELETON_SEGMENTS])
-# A standing skeleton (18 keypoints) around its pelvis: offsets (m) within 0.25 m horizontally.
-_OFFSETS = np.array([[0, 0, 0], [0, 0, 0.3], [0, 0, 0.5], [0, 0, 0.75],
-                     [0, 0.2, 0.45], [0.05, 0.25, 0.2], [0.1, 0.25, 0.0],
-                     [0, -0.2, 0.45], [-0.05, -0.25, 0.2], [-0.1, -0.25, 0.0],
-                     [0, 0.1, 0], [0.1, 0.1, -0.45], [0.15, 0.1, -0.9],
-                     [0, -0.1, 0], [-0.1, -0.1, -0.45], [-0.15, -0.1, -0.9],
-                     [0.24, 0.1, -0.92], [-0.06, -0.1, -0.92]], dtype=float)
 
 
 def skeleton(pelvis_xy, height: float = 0.95) -> np.ndarray:
