@@ -294,7 +294,7 @@ class WorldConfig:
     collision_margin: float = 0.0  # m, ground truth below this is a collision
     # m, ground truth (PyBullet's getClosestPoints) is searched up to this; farther reads as inf. train.py's envs
     # use d_min: what training reads of it is the collision (below collision_margin), and every distance below
-    # D_min stays exact (docs/design.md, "Training at RL speed")
+    # D_min stays exact (docs/design.md, "Changes of behaviour on 2026-12-20")
     truth_range: float = 3.0
     # every scripted human walks at its scenario speed times this (1: the scenario's; the paper scenario's
     # humans walk at 1.0 m/s, the paper's "about 1 m/s"; a knob of the robustness study, docs/reproduction.md)
