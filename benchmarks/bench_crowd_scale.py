@@ -25,7 +25,7 @@ import time
 import numpy as np
 
 from benchmarks.bench_scaling import scaling_scenario
-from benchmarks.common import machine, native_output_silenced, summary, write_json
+from benchmarks.common import interleaved_env_steps, machine, native_output_silenced, summary, write_json
 from cbf_gym.config import RobotConfig, WorldConfig
 from cbf_gym.scenarios import HumanSpec, Scenario
 
@@ -73,23 +73,7 @@ def timed(blocks: int, block: int) -> dict[str, dict]:
     """Median us per env step of every (H, bare/shielded), interleaved blocks of ``block`` steps."""
     configs = [(h, s) for h in HUMANS for s in (False, True)]
     envs = {c: _env(*c, steps=blocks * block) for c in configs}
-    actions = _actions(blocks * block + 10)
-    times: dict[tuple, list[float]] = {c: [] for c in configs}
-    done = {c: 0 for c in configs}
-    for env in envs.values():
-        env.reset(seed=0)
-    for b in range(blocks):
-        for c in configs[b % len(configs):] + configs[:b % len(configs)]:
-            env = envs[c]
-            for _ in range(block):
-                k = done[c]
-                act = {a: actions[k, j] for j, a in enumerate(env.possible_agents)}
-                start = time.perf_counter()
-                env.step(act)
-                times[c].append(time.perf_counter() - start)
-                done[c] += 1
-    for env in envs.values():
-        env.close()
+    times = interleaved_env_steps(envs, _actions(blocks * block + 10), blocks, block)
     return {f"{h} humans, {'shielded' if s else 'bare'}": summary(times[(h, s)]) for h, s in configs}
 
 
@@ -98,21 +82,7 @@ def far_humans(blocks: int, block: int, far: int = FAR) -> dict[str, float]:
     detection distance (scripted), interleaved blocks; the difference over ``far``."""
     configs = (0, far)
     envs = {f: _env(3, True, blocks * block, far=f) for f in configs}
-    actions = _actions(blocks * block + 10)
-    times: dict[int, list[float]] = {f: [] for f in configs}
-    for env in envs.values():
-        env.reset(seed=0)
-    for b in range(blocks):
-        for f in (configs if b % 2 == 0 else configs[::-1]):
-            env = envs[f]
-            for _ in range(block):
-                k = len(times[f])
-                act = {a: actions[k, j] for j, a in enumerate(env.possible_agents)}
-                start = time.perf_counter()
-                env.step(act)
-                times[f].append(time.perf_counter() - start)
-    for env in envs.values():
-        env.close()
+    times = interleaved_env_steps(envs, _actions(blocks * block + 10), blocks, block)
     near, with_far = (summary(times[f])["median_us"] for f in configs)
     return {"3 humans, shielded (us)": near, f"3 + {far} far humans, shielded (us)": with_far,
             "us per far human per step": (with_far - near) / far}

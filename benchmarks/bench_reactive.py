@@ -16,7 +16,7 @@ import argparse
 import time
 
 from benchmarks.bench_crowd_scale import _actions, _env
-from benchmarks.common import machine, summary, write_json
+from benchmarks.common import interleaved_env_steps, machine, summary, write_json
 
 HUMANS = (3, 16)
 MOTIONS = {"scripted": {}, "reactive": {"human_motion": "reactive", "robot_visibility": 1.0}}
@@ -29,24 +29,8 @@ def main() -> None:
     blocks, block = (4, 25) if args.quick else (10, 50)
     configs = [(h, s, m) for h in HUMANS for s in (False, True) for m in MOTIONS]
     envs = {c: _env(c[0], c[1], blocks * block, **MOTIONS[c[2]]) for c in configs}
-    actions = _actions(blocks * block + 10)
-    times = {c: [] for c in configs}
-    done = {c: 0 for c in configs}
-    for env in envs.values():
-        env.reset(seed=0)
     started = time.time()
-    for b in range(blocks):
-        for c in configs[b % len(configs):] + configs[:b % len(configs)]:
-            env = envs[c]
-            for _ in range(block):
-                k = done[c]
-                act = {a: actions[k, j] for j, a in enumerate(env.possible_agents)}
-                start = time.perf_counter()
-                env.step(act)
-                times[c].append(time.perf_counter() - start)
-                done[c] += 1
-    for env in envs.values():
-        env.close()
+    times = interleaved_env_steps(envs, _actions(blocks * block + 10), blocks, block)
     rows = {f"{h} humans, {'shielded' if s else 'bare'}, {m}": summary(times[(h, s, m)]) for h, s, m in configs}
     print(f"{'configuration':34s} {'median us':>10s} {'reactive / scripted':>20s}")
     for h, s, m in configs:

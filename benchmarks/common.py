@@ -113,6 +113,30 @@ class RobotStep:
     step: int
 
 
+def interleaved_env_steps(envs: dict[Any, Any], actions: np.ndarray, blocks: int, block: int) -> dict[Any, list[float]]:
+    """Wall time (s) of every step of every env in ``envs``, over ``blocks`` rounds of ``block`` steps each.
+
+    The order of the envs rotates from round to round, so a slow spell of the shared machine hits every one
+    alike. Each env is reset with seed 0 first and closed after; its step k takes ``actions[k]`` (one row per
+    robot, in ``possible_agents``' order).
+    """
+    keys = list(envs)
+    times: dict[Any, list[float]] = {key: [] for key in keys}
+    for env in envs.values():
+        env.reset(seed=0)
+    for b in range(blocks):
+        for key in keys[b % len(keys):] + keys[:b % len(keys)]:
+            env, out = envs[key], times[key]
+            for _ in range(block):
+                act = {a: actions[len(out), j] for j, a in enumerate(env.possible_agents)}
+                start = time.perf_counter()
+                env.step(act)
+                out.append(time.perf_counter() - start)
+    for env in envs.values():
+        env.close()
+    return times
+
+
 def record_paper_episode(max_steps: int | None = None,
                          on_step: Callable[[Any, RobotStep], None] | None = None,
                          scenario: Any = "paper") -> list[RobotStep]:
