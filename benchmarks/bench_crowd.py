@@ -5,7 +5,7 @@ For every human model (``hl``, ``orca``, ``hrvo``, ``social_force``) and crowd s
 interleaved passes (``benchmarks.common.interleaved``), one call being one control step of all the humans:
 
 - ``crowd``: :meth:`envs.crowd.ReactiveCrowd.step`, every human seeing both robots (``robot_visibility=1``,
-  the most neighbours: the issue's "three humans with two robot neighbours"), regular behaviours;
+  the most neighbours: three humans with two robot neighbours), regular behaviours;
 - ``crowd_mix``: the same with ``human_behaviour="threatening:1,scared:1,regular"`` (reactions on; HL only);
 - ``navground``: the floor: the same navground behaviours stepped by the shortest loop (state, neighbours,
   ``compute_cmd``, integrate), each human shuttling between its start and its mirror image (so it keeps

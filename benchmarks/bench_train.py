@@ -42,7 +42,7 @@ import numpy as np
 
 from benchmarks.common import ROOT, machine, native_output_silenced, write_json
 
-#: The issue's command; evaluation and checkpoints off (training throughput alone).
+#: The training command measured (PPO, random scenario, 2 envs x 1024 steps); evaluation and checkpoints off.
 COMMAND = ["--algo", "ppo", "--scenario", "random", "--n-envs", "2", "--n-steps", "1024", "--seed", "0",
            "--eval-freq", "0", "--checkpoint-freq", "0", "--no-progress"]
 CONFIGS = {"shielded": [], "bare": ["--shield", "none"], "multi-agent": ["--multi-agent"]}

@@ -91,7 +91,7 @@ def study_design() -> list[dict[str, Any]]:
             + factorial(fit, "gamma", "dt", "paper-fit") + factorial(fit, "wheel_radius", "human_speed", "paper-fit"))
 
 
-#: The preset's search grid, around the issue's probe (r 0.15 m, dt 0.2 s, gamma 0.5, K_s 2), humans at the
+#: The preset's search grid, around the first probe point (r 0.15 m, dt 0.2 s, gamma 0.5, K_s 2), humans at the
 #: paper's 1 m/s. A first pass (dt 0.1-0.2 x gamma 0.2-0.5 x D_min 0.5-0.7 at r 0.15, K_s 2) found D colliding or
 #: arriving before D&V everywhere; this is the wider second pass.
 FIT_GRID = {"wheel_radius": (0.125, 0.15, 0.2), "dt": (0.15, 0.2), "gamma": (0.3, 0.5, 0.7), "k_s": (1.0, 2.0, 3.0),

@@ -51,7 +51,8 @@ def norms(xy: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------- seeing the robot or not
 
 def test_an_hl_human_walking_head_on_passes_a_standing_robot_only_when_it_sees_it():
-    # The experiment: HL at 1.3 m/s straight at the robot's centre; it found 0.07 m hidden, 0.80 m shown.
+    # Tried on bare navground before the crowd existed: HL at 1.3 m/s straight at the robot's centre passed it at
+    # 0.07 m hidden, 0.80 m shown.
     for visibility, check in ((0.0, lambda d: d < 0.1), (1.0, lambda d: d >= RADII - 0.01)):
         positions, *_ = walk(reactive(robot_visibility=visibility, human_speed=1.3), [[-6.0, 0.0]], [[6.0, 0.0]], 120)
         closest = norms(positions[:, 0]).min()
