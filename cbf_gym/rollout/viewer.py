@@ -52,8 +52,9 @@ __all__ = ["KEYS", "KeyReader", "Viewer", "parse_args", "main"]
 KEYS = {ord(" "): "pause", ord("n"): "step", p.B3G_RIGHT_ARROW: "step", ord("r"): "restart", ord("q"): "quit",
         27: "quit"}
 _HELP = "space: pause/run   n: step   r: restart   q: quit"
-#: Seconds a running episode may fall behind and still catch up (steps back to back until on time again).
-CATCH_UP = 0.5
+#: Seconds a running episode may fall behind and still catch up (steps back to back until on time again): on
+#: software OpenGL the GUI has slow spells of a few steps; 0.5 s lost 0.4-0.8 s an episode (bench_view.py).
+CATCH_UP = 2.0
 #: Seconds between two reads of the keyboard while waiting for the next step. Each read waits for the GUI
 #: thread (a frame, while it renders); a tap is kept however long between reads (:class:`KeyReader`).
 POLL = 0.04
