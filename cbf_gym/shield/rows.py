@@ -161,7 +161,7 @@ def passive_rows(step: StepRows) -> LinearConstraint | None:
     normal[flat, 2] = 0.0
     normal[flat, :2] /= np.maximum(horizontal, 1e-12)[:, None]
     keypoints, normal = keypoints[keep], normal[keep]
-    faces = _platform_faces(step, n[i == _PLATFORM])
+    faces = _platform_faces(step, n[flat])
     if faces.shape[0]:  # each face's outward normal n_f at the 4 corners: -(-n_f)^T J_k nu <= 0
         keypoints = np.concatenate([keypoints, np.tile(_OBJECT_KEYPOINTS[_PLATFORM], (faces.shape[0], 1))])
         normal = np.concatenate([normal, -faces])
