@@ -40,7 +40,7 @@ from cbf_gym.rl import callbacks as cb
 from cbf_gym.rl import config as rc
 from cbf_gym.rl import io, wrappers
 from cbf_gym.rl.pipeline import PolicyPipeline
-from cbf_gym.rl.vec_env import SharedPolicyVecEnv
+from cbf_gym.rl.vec_env import IN_PROCESS, HybridVecEnv, SharedPolicyVecEnv
 from cbf_gym.scenarios import SCENARIO_NAMES, SEEDED, TRAIN_SEEDS
 from envs.egocentric import OBSERVATIONS
 
@@ -55,7 +55,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    f"{', '.join(rc.SHIELDS)} ('default': the product's, 'none': unshielded)")
     g.add_argument("--timesteps", type=int, default=300_000, help="env steps (robot steps with --multi-agent)")
     g.add_argument("--n-envs", type=int, default=1, help="parallel training envs")
-    g.add_argument("--vec-env", default="subproc", choices=("subproc", "dummy"), help="VecEnv when --n-envs > 1")
+    g.add_argument("--vec-env", default="hybrid", choices=tuple(IN_PROCESS), help="with --n-envs > 1: 'hybrid' "
+                   "steps the first env in this process and each other in a worker, side by side; 'subproc' every env "
+                   "in a worker; 'dummy' all here, one after the other (cbf_gym.rl.vec_env)")
     g.add_argument("--seed", type=int, default=0, help="seed of the model and the envs")
     g.add_argument("--scenario", default="random", help=f"one of {', '.join(SCENARIO_NAMES)}; the seeded families "
                    f"({', '.join(SEEDED)}) train on TRAIN_SEEDS {TRAIN_SEEDS.start}-{TRAIN_SEEDS.stop - 1}")
@@ -63,7 +65,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="--scenario replay: a recording in the four-column format (frame id x y; repeatable)")
     g.add_argument("--co-agent", default="paper", help="agent driving the other robots ('none': they stand still)")
     g.add_argument("--multi-agent", action="store_true", help="one policy shared by all robots (PettingZoo env; "
-                   "--co-agent and --vec-env do not apply)")
+                   "--co-agent does not apply)")
     g = p.add_argument_group("task (WorldConfig, RewardConfig)")
     g.add_argument("--max-steps", type=int, default=world.max_steps, help="episode limit (steps)")
     g.add_argument("--goal-tolerance", type=float, default=world.goal_tolerance, help="success radius (m)")
@@ -204,15 +206,14 @@ def make_parallel_env(args: argparse.Namespace, seeds: list[int]):
 
 def make_vec_env(args: argparse.Namespace, n: int, seeds: list[int], monitor_dir: str | None,
                  evaluation: bool = False) -> VecEnv:
-    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
-
+    in_process = IN_PROCESS[args.vec_env](n) if n > 1 else 1
     if args.multi_agent:
         return SharedPolicyVecEnv([functools.partial(make_parallel_env, args, seeds) for _ in range(n)],
                                   intervention_penalty=args.intervention_penalty, pipeline=policy_pipeline(args),
                                   cycle_seeds=seeds if evaluation and args.scenario in SEEDED else None,
-                                  monitor_dir=monitor_dir)
+                                  monitor_dir=monitor_dir, in_process=in_process)
     fns = [make_env(args, seeds, f"{monitor_dir}/{k}" if monitor_dir else None, cycle=evaluation) for k in range(n)]
-    return (SubprocVecEnv(fns, start_method="spawn") if args.vec_env == "subproc" and n > 1 else DummyVecEnv(fns))
+    return HybridVecEnv(fns, in_process=in_process)
 
 
 def fit_observation_statistics(args: argparse.Namespace, steps: int) -> io.FixedRunningMeanStd:

@@ -62,7 +62,8 @@ def supersuit_vec_env(scenario, n: int, max_steps: int, shield: str):
 def ours_vec_env(scenario, n: int, max_steps: int, shield: str):
     from cbf_gym.rl.vec_env import SharedPolicyVecEnv
 
-    return SharedPolicyVecEnv([lambda: _parallel(scenario, max_steps, shield) for _ in range(n)])
+    # every env in this process, as SuperSuit's concat_vec_envs_v1 steps them
+    return SharedPolicyVecEnv([lambda: _parallel(scenario, max_steps, shield) for _ in range(n)], in_process=n)
 
 
 def semantics(make, steps: int = 6) -> list[dict]:

@@ -1,23 +1,152 @@
-"""One policy shared by all robots of PettingZoo envs, as one SB3 VecEnv (parameter sharing).
+"""SB3 VecEnvs that use every core: :class:`HybridVecEnv` (single-agent envs) and
+:class:`SharedPolicyVecEnv` (one policy shared by all robots of PettingZoo envs, parameter sharing).
 
-Why not SuperSuit's ``black_death_v3`` + ``pettingzoo_env_to_vec_env_v1``: ``docs/design.md``
-("Parameter sharing") and ``benchmarks/bench_supersuit.py``.
+Both step their first ``in_process`` envs in this process and each other env in a worker process of its
+own (:mod:`cbf_gym.rl.workers`), all at once: ``in_process=1`` (the default) keeps this process's core
+busy during the step, ``0`` is SB3's ``SubprocVecEnv``, ``len(env_fns)`` its ``DummyVecEnv``. The
+transitions do not depend on it. Why not SuperSuit's ``black_death_v3`` + ``pettingzoo_env_to_vec_env_v1``
+for parameter sharing: ``docs/design.md`` ("Parameter sharing") and ``benchmarks/bench_supersuit.py``.
 """
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 from cbf_gym.rl.pipeline import PolicyPipeline
+from cbf_gym.rl.workers import hosts
 from cbf_gym.rl.wrappers import INFO_KEYWORDS, intervention_penalty, light_info
 
-__all__ = ["SharedPolicyVecEnv"]
+__all__ = ["IN_PROCESS", "HybridVecEnv", "SharedPolicyVecEnv"]
+
+#: ``train.py --vec-env``: how many of ``n`` envs a vector env steps in this process.
+IN_PROCESS: dict[str, Callable[[int], int]] = {"hybrid": lambda n: 1, "subproc": lambda n: 0, "dummy": lambda n: n}
+
+
+def _stack(obs: list, space: spaces.Space):
+    if isinstance(space, spaces.Dict):
+        return {k: np.stack([o[k] for o in obs]) for k in space.spaces}
+    if isinstance(space, spaces.Tuple):
+        return tuple(np.stack([o[i] for o in obs]) for i in range(len(space.spaces)))
+    return np.stack(obs)
+
+
+class _GymSlot:
+    """One Gymnasium env as a VecEnv slot, with SB3's step semantics: a finished episode's last
+    observation goes to ``info["terminal_observation"]`` and the env restarts at once."""
+
+    def __init__(self, env_fn: Callable[[], gym.Env]) -> None:
+        self.env = env_fn()
+
+    def spaces(self) -> tuple[spaces.Space, spaces.Space]:
+        return self.env.observation_space, self.env.action_space
+
+    def reset(self, seed: int | None, options: dict | None):
+        return self.env.reset(seed=seed, **({"options": options} if options else {}))
+
+    def step(self, action: np.ndarray):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        done = terminated or truncated
+        info["TimeLimit.truncated"] = truncated and not terminated
+        reset_info = None
+        if done:
+            info["terminal_observation"] = obs
+            obs, reset_info = self.env.reset()
+        return obs, reward, done, info, reset_info
+
+    def get_attr(self, name: str) -> Any:
+        return self.env.get_wrapper_attr(name)
+
+    def set_attr(self, name: str, value: Any) -> None:
+        setattr(self.env, name, value)
+
+    def env_method(self, name: str, args: tuple, kwargs: dict) -> Any:
+        return self.env.get_wrapper_attr(name)(*args, **kwargs)
+
+    def is_wrapped(self, wrapper_class: type) -> bool:
+        from stable_baselines3.common.env_util import is_wrapped
+
+        return is_wrapped(self.env, wrapper_class)
+
+    def render(self) -> Any:
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class HybridVecEnv(VecEnv):
+    """SB3's vector env semantics (auto-reset, ``terminal_observation``, ``TimeLimit.truncated``, seeds and
+    options at the next reset), the first ``in_process`` envs stepped here and the others in workers.
+
+    Args:
+        env_fns: one factory per env (picklable with cloudpickle when it goes to a worker).
+        in_process: envs stepped in this process (default 1: on two cores, two envs step side by side).
+    """
+
+    def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], in_process: int = 1) -> None:
+        self.hosts = hosts([functools.partial(_GymSlot, fn) for fn in env_fns], min(in_process, len(env_fns)))
+        super().__init__(len(env_fns), *self.hosts[0].call("spaces"))
+
+    def reset(self):
+        for h, seed, options in zip(self.hosts, self._seeds, self._options):
+            h.call_async("reset", seed, options or None)
+        obs = []
+        for i, h in enumerate(self.hosts):
+            o, self.reset_infos[i] = h.result()
+            obs.append(o)
+        self._reset_seeds()
+        self._reset_options()
+        return _stack(obs, self.observation_space)
+
+    def step_async(self, actions: np.ndarray) -> None:
+        for h, a in zip(self.hosts, actions):
+            h.call_async("step", a)
+
+    def step_wait(self):
+        obs, rewards, dones, infos = [], [], [], []
+        for i, h in enumerate(self.hosts):
+            o, reward, done, info, reset_info = h.result()
+            if reset_info is not None:
+                self.reset_infos[i] = reset_info
+            obs.append(o)
+            rewards.append(reward)
+            dones.append(done)
+            infos.append(info)
+        # as SubprocVecEnv returns them (DummyVecEnv casts the rewards to float32)
+        return _stack(obs, self.observation_space), np.stack(rewards), np.stack(dones), infos
+
+    def close(self) -> None:
+        for h in self.hosts:
+            h.close()
+
+    def _each(self, method: str, indices, *args: Any) -> list[Any]:
+        chosen = [self.hosts[i] for i in self._get_indices(indices)]
+        for h in chosen:
+            h.call_async(method, *args)
+        return [h.result() for h in chosen]
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return self._each("get_attr", indices, attr_name)
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        self._each("set_attr", indices, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        return self._each("env_method", indices, method_name, method_args, method_kwargs)
+
+    def env_is_wrapped(self, wrapper_class: type, indices=None) -> list[bool]:
+        return self._each("is_wrapped", indices, wrapper_class)
+
+    def get_images(self) -> list[Any]:
+        return self._each("render", None)
 
 
 class SharedPolicyVecEnv(VecEnv):
@@ -43,25 +172,22 @@ class SharedPolicyVecEnv(VecEnv):
             as it is and the actions mapped to the joint limits.
         cycle_seeds: evaluation: every reset plays the next of these scenario seeds.
         monitor_dir: episode rows go to ``<monitor_dir>/0.monitor.csv``.
+        in_process: PettingZoo envs stepped in this process, the others in a worker each (default 1).
     """
 
     def __init__(self, env_fns: Sequence[Callable[[], Any]], *, intervention_penalty: float = 0.0,
                  pipeline: Callable[[], PolicyPipeline] = PolicyPipeline,
-                 cycle_seeds: Sequence[int] | None = None, monitor_dir: str | None = None) -> None:
+                 cycle_seeds: Sequence[int] | None = None, monitor_dir: str | None = None,
+                 in_process: int = 1) -> None:
         from stable_baselines3.common.monitor import ResultsWriter
 
-        self.envs = [fn() for fn in env_fns]
-        base = self.envs[0].unwrapped
-        self.names = list(base.possible_agents)
+        self.hosts = hosts([functools.partial(_RobotSlots, fn, pipeline, intervention_penalty) for fn in env_fns],
+                           min(in_process, len(env_fns)))
+        self.names, obs_space, n_actions = self.hosts[0].call("spaces")
         self.r = len(self.names)
-        self.coef = intervention_penalty
         self.cycle = list(cycle_seeds) if cycle_seeds else None
         self.k = 0
-        # One pipeline per slot (robot j of env e): with a residual's threat features it tracks that env's humans.
-        self.pipelines = [pipeline() for _ in range(len(self.envs) * self.r)]
-        obs_space = self.pipelines[0].observation_space(base.observation_space(self.names[0]))
-        n_actions = base.action_space(self.names[0]).shape
-        super().__init__(len(self.envs) * self.r, obs_space, spaces.Box(-1.0, 1.0, n_actions, np.float32))
+        super().__init__(len(env_fns) * self.r, obs_space, spaces.Box(-1.0, 1.0, n_actions, np.float32))
         self._obs = np.zeros((self.num_envs,) + obs_space.shape, np.float32)
         self._alive = np.zeros(self.num_envs, dtype=bool)
         self._ret = np.zeros(self.num_envs)
@@ -71,96 +197,100 @@ class SharedPolicyVecEnv(VecEnv):
         self.writer = (ResultsWriter(f"{monitor_dir}/0", header={"t_start": self._start}, extra_keys=INFO_KEYWORDS)
                        if monitor_dir else None)
 
-    def _reset_env(self, e: int, seed: int | None = None) -> None:
-        options = None
-        if self.cycle is not None:
-            options = {"scenario_seed": self.cycle[self.k % len(self.cycle)]}
-            self.k += 1
-        obs, infos = self.envs[e].reset(seed=seed, options=options)
-        for j, a in enumerate(self.names):
-            slot = e * self.r + j
-            self.pipelines[slot].reset()
-            self._obs[slot] = self._observe(slot, obs[a], infos[a])
-            self._alive[slot] = True
-            self.reset_infos[slot] = light_info(infos[a])
-            self._ret[slot] = self._len[slot] = self._cost[slot] = 0
+    @property
+    def pipelines(self) -> list[PolicyPipeline]:
+        """The pipelines of the slots stepped in this process (slot order)."""
+        return [p for h in self.hosts if hasattr(h, "obj") for p in h.obj.pipelines]
 
-    def _observe(self, slot: int, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
-        return self.pipelines[slot].observe(obs, info["world"], info["robot_index"])
-
-    def _action(self, slot: int) -> np.ndarray:
-        return self.pipelines[slot].action(self._actions[slot])
+    def _reset_envs(self, envs: Sequence[int], seeds: Sequence[int | None]) -> None:
+        for e, seed in zip(envs, seeds):
+            options = None
+            if self.cycle is not None:
+                options = {"scenario_seed": self.cycle[self.k % len(self.cycle)]}
+                self.k += 1
+            self.hosts[e].call_async("reset", seed, options)
+        for e in envs:
+            obs, infos = self.hosts[e].result()
+            slots = slice(e * self.r, (e + 1) * self.r)
+            self._obs[slots] = obs
+            self._alive[slots] = True
+            self.reset_infos[slots] = infos
+            self._ret[slots] = self._len[slots] = self._cost[slots] = 0
 
     def reset(self) -> np.ndarray:
-        for e in range(len(self.envs)):
-            self._reset_env(e, self._seeds[e * self.r])
+        self._reset_envs(range(len(self.hosts)), [self._seeds[e * self.r] for e in range(len(self.hosts))])
         self._reset_seeds()
         self._reset_options()
         return self._obs.copy()
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.clip(np.asarray(actions, dtype=np.float32), -1.0, 1.0)
+        actions = np.clip(np.asarray(actions, dtype=np.float32), -1.0, 1.0)
+        for e, h in enumerate(self.hosts):
+            slots = slice(e * self.r, (e + 1) * self.r)
+            h.call_async("step", actions[slots], self._alive[slots].copy())
 
     def step_wait(self):
         rewards = np.zeros(self.num_envs, np.float32)
         dones = np.zeros(self.num_envs, dtype=bool)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        for e, env in enumerate(self.envs):
-            slots = range(e * self.r, (e + 1) * self.r)
-            actions = {a: self._action(s) for a, s in zip(self.names, slots) if self._alive[s]}
-            obs, rew, term, trunc, inf = env.step(actions)
-            for a, s in zip(self.names, slots):
-                if a not in obs:  # black death
+        over = []
+        for e, h in enumerate(self.hosts):
+            stepped, obs, rew, term, trunc, inf, env_over = h.result()
+            for j in range(self.r):
+                s = e * self.r + j
+                if not stepped[j]:  # black death
                     continue
-                reward = intervention_penalty(rew[a], inf[a], self.coef)
-                rewards[s] = reward
-                self._ret[s] += reward
+                rewards[s] = rew[j]
+                self._ret[s] += rew[j]
                 self._len[s] += 1
-                self._cost[s] += inf[a]["cost"]
-                infos[s] = light_info(inf[a])
-                self._obs[s] = self._observe(s, obs[a], inf[a])
-                if term[a] or trunc[a]:
+                self._cost[s] += inf[j]["cost"]
+                infos[s] = inf[j]
+                self._obs[s] = obs[j]
+                if term[j] or trunc[j]:
                     dones[s] = True
                     self._alive[s] = False
                     episode = {"r": round(float(self._ret[s]), 6), "l": int(self._len[s]),
                                "t": round(time.time() - self._start, 6)}
-                    stats = {"is_success": bool(inf[a]["reached"]), "episode_cost": float(self._cost[s]),
-                             "final_goal_distance": float(inf[a]["goal_distance"])}
+                    stats = {"is_success": bool(inf[j]["reached"]), "episode_cost": float(self._cost[s]),
+                             "final_goal_distance": float(inf[j]["goal_distance"])}
                     infos[s].update(stats, episode=episode, terminal_observation=self._obs[s].copy())
-                    infos[s]["TimeLimit.truncated"] = bool(trunc[a] and not term[a])
+                    infos[s]["TimeLimit.truncated"] = bool(trunc[j] and not term[j])
                     if self.writer is not None:
                         self.writer.write_row({**episode, **stats})
                     self._obs[s] = 0.0
-            if not env.agents:  # the env's episode is over: close the black-death pseudo-episodes, restart
-                for s in slots:
+            if env_over:  # the env's episode is over: close the black-death pseudo-episodes, restart
+                for s in range(e * self.r, (e + 1) * self.r):
                     if not dones[s]:
                         dones[s] = True
                         infos[s] = {"terminal_observation": np.zeros_like(self._obs[s]),
                                     "TimeLimit.truncated": False}
-                self._reset_env(e)
+                over.append(e)
+        if over:
+            self._reset_envs(over, [None] * len(over))
         return self._obs.copy(), rewards, dones, infos
 
     def close(self) -> None:
-        for env in self.envs:
-            env.close()
+        for h in self.hosts:
+            h.close()
         if self.writer is not None:
             self.writer.close()
 
     # VecEnv's attribute access, by slot (a slot's env is slot // R)
-    def _envs_of(self, indices) -> list:
-        return [self.envs[s // self.r] for s in self._get_indices(indices)]
+    def _each(self, method: str, indices, *args: Any) -> list[Any]:
+        chosen = [self.hosts[s // self.r] for s in self._get_indices(indices)]
+        for h in dict.fromkeys(chosen):
+            h.call_async(method, *args)
+        values = {h: h.result() for h in dict.fromkeys(chosen)}
+        return [values[h] for h in chosen]
 
     def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [getattr(env.unwrapped, attr_name) for env in self._envs_of(indices)]
+        return self._each("get_attr", indices, attr_name)
 
     def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        for env in self._envs_of(indices):
-            setattr(env.unwrapped, attr_name, value)
+        self._each("set_attr", indices, attr_name, value)
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
-        # the wrapper's method if it has one (like SB3's get_wrapper_attr), else the env's
-        return [getattr(env if hasattr(env, method_name) else env.unwrapped, method_name)(*method_args, **method_kwargs)
-                for env in self._envs_of(indices)]
+        return self._each("env_method", indices, method_name, method_args, method_kwargs)
 
     def env_is_wrapped(self, wrapper_class: type, indices=None) -> list[bool]:
         # Episode statistics are Monitor-style (info["episode"] at real episode ends only), so SB3's
@@ -168,3 +298,62 @@ class SharedPolicyVecEnv(VecEnv):
         from stable_baselines3.common.monitor import Monitor
 
         return [wrapper_class is Monitor] * len(self._get_indices(indices))
+
+
+class _RobotSlots:
+    """One PettingZoo env and a policy pipeline per robot: the env's ``R`` slots of a :class:`SharedPolicyVecEnv`.
+
+    It steps the robots still alive and hands back, per robot, the policy's input, the reward (with the
+    intervention penalty) and a light ``info``; the episode bookkeeping stays with the vector env.
+    """
+
+    def __init__(self, env_fn: Callable[[], Any], pipeline: Callable[[], PolicyPipeline], coef: float) -> None:
+        self.env = env_fn()
+        self.names = list(self.env.unwrapped.possible_agents)
+        # One pipeline per slot (robot j of env e): with a residual's threat features it tracks that env's humans.
+        self.pipelines = [pipeline() for _ in self.names]
+        self.coef = coef
+
+    def spaces(self):
+        base = self.env.unwrapped
+        return (self.names, self.pipelines[0].observation_space(base.observation_space(self.names[0])),
+                base.action_space(self.names[0]).shape)
+
+    def _observe(self, j: int, obs: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        return self.pipelines[j].observe(obs, info["world"], info["robot_index"])
+
+    def reset(self, seed: int | None, options: dict | None):
+        obs, infos = self.env.reset(seed=seed, options=options)
+        for p in self.pipelines:
+            p.reset()
+        return (np.stack([self._observe(j, obs[a], infos[a]) for j, a in enumerate(self.names)]),
+                [light_info(infos[a]) for a in self.names])
+
+    def step(self, actions: np.ndarray, alive: np.ndarray):
+        act = {a: self.pipelines[j].action(actions[j]) for j, a in enumerate(self.names) if alive[j]}
+        obs, rew, term, trunc, inf = self.env.step(act)
+        stepped = [a in obs for a in self.names]
+        out = [None] * len(self.names)
+        rewards = [0.0] * len(self.names)
+        infos: list[dict[str, Any] | None] = [None] * len(self.names)
+        for j, a in enumerate(self.names):
+            if stepped[j]:
+                rewards[j] = intervention_penalty(rew[a], inf[a], self.coef)
+                infos[j] = light_info(inf[a])
+                out[j] = self._observe(j, obs[a], inf[a])
+        return (stepped, out, rewards, [term.get(a, False) for a in self.names],
+                [trunc.get(a, False) for a in self.names], infos, not self.env.agents)
+
+    def get_attr(self, name: str) -> Any:
+        return getattr(self.env.unwrapped, name)
+
+    def set_attr(self, name: str, value: Any) -> None:
+        setattr(self.env.unwrapped, name, value)
+
+    def env_method(self, name: str, args: tuple, kwargs: dict) -> Any:
+        # the wrapper's method if it has one (like SB3's get_wrapper_attr), else the env's
+        env = self.env if hasattr(self.env, name) else self.env.unwrapped
+        return getattr(env, name)(*args, **kwargs)
+
+    def close(self) -> None:
+        self.env.close()
