@@ -17,8 +17,11 @@
    observation, the rest of the env's step (distances, rewards, infos), the learner's shield, the co-robot's
    agent (and its QP), the wrappers with the policy pipeline, SB3's rollout loop (policy forward, buffer,
    VecNormalize) and the PPO update; per robot step of the learner (ms). Plus **vector-env transport**: SB3's
-   ``SubprocVecEnv`` against ``DummyVecEnv`` on a constant-time env with MobileCBF's spaces and an ``info``
-   like the training env's, per vector step.
+   ``SubprocVecEnv`` and our ``HybridVecEnv`` (train.py's default) against ``DummyVecEnv`` on a constant-time
+   env with MobileCBF's spaces and an ``info`` like the training env's, per vector step.
+
+On a shared VM the hypervisor takes CPU time from the guest at will (``steal``, printed per run): read the
+ratios of runs side by side, not the figures.
 
 Writes ``benchmarks/results/bench_train.json``. The end-to-end runs take about 3 x (T / fps) per checkout.
 """
@@ -40,7 +43,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from benchmarks.common import ROOT, machine, native_output_silenced, write_json
+from benchmarks.common import ROOT, cpu_times, machine, native_output_silenced, steal_share, write_json
 
 #: The training command measured (PPO, random scenario, 2 envs x 1024 steps); evaluation and checkpoints off.
 COMMAND = ["--algo", "ppo", "--scenario", "random", "--n-envs", "2", "--n-steps", "1024", "--seed", "0",
@@ -105,10 +108,11 @@ def parts(timesteps: int) -> dict[str, Any]:
     from stable_baselines3 import PPO
     from stable_baselines3.common.monitor import Monitor
     from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
-    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    from stable_baselines3.common.vec_env import VecNormalize
 
     import train
     from cbf_gym.rl import wrappers
+    from cbf_gym.rl.vec_env import HybridVecEnv
     from envs.gym_env import MobileCBFEnv
     from envs.mobile_cbf_v0 import MobileCBFParallelEnv
     from envs.world import World
@@ -127,7 +131,7 @@ def parts(timesteps: int) -> dict[str, Any]:
             (wrappers.PolicyWrapper, "step", "wrappers, policy pipeline"),
             (wrappers.EpisodeStats, "step", "wrappers, policy pipeline"),
             (Monitor, "step", "wrappers, policy pipeline"),
-            (DummyVecEnv, "step_wait", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
+            (HybridVecEnv, "step_wait", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
             (VecNormalize, "step_wait", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
             (OnPolicyAlgorithm, "collect_rollouts", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
             (PPO, "train", "PPO update")):
@@ -170,12 +174,16 @@ class FakeEnv(gym.Env):
 
 
 def transport_ms(steps: int) -> dict[str, float]:
-    """ms per vector step of two :class:`FakeEnv` in ``SubprocVecEnv`` (spawned) and ``DummyVecEnv``."""
+    """ms per vector step of two :class:`FakeEnv` in SB3's ``SubprocVecEnv`` (spawned) and ``DummyVecEnv``,
+    and in ``HybridVecEnv`` (the first here, the second in a worker: train.py's default)."""
     from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv
+
+    from cbf_gym.rl.vec_env import HybridVecEnv
 
     out = {}
     actions = np.zeros((2, 11), np.float32)
-    for name, make in (("subproc", lambda fns: SubprocVecEnv(fns, start_method="spawn")), ("dummy", DummyVecEnv)):
+    for name, make in (("subproc", lambda fns: SubprocVecEnv(fns, start_method="spawn")), ("dummy", DummyVecEnv),
+                       ("hybrid", HybridVecEnv)):
         venv = make([FakeEnv, FakeEnv])
         venv.reset()
         for _ in range(100):
@@ -186,6 +194,7 @@ def transport_ms(steps: int) -> dict[str, float]:
         out[name] = 1e3 * (time.perf_counter() - start) / steps
         venv.close()
     out["transport"] = out["subproc"] - out["dummy"]
+    out["transport_hybrid"] = out["hybrid"] - out["dummy"]
     return out
 
 
@@ -205,14 +214,20 @@ def main() -> None:
     trees = {"this": ROOT, **({"against": os.path.abspath(args.against)} if args.against else {})}
 
     runs: dict[str, dict[str, list[dict[str, float]]]] = {c: {t: [] for t in trees} for c in configs}
+    before = cpu_times()
     for r in range(args.repeats):
         for c in configs:
             order = list(trees) if (r + configs.index(c)) % 2 == 0 else list(trees)[::-1]
             for t in order:
+                start = cpu_times()
                 result = train_fps(trees[t], CONFIGS[c], args.timesteps)
+                result["steal"] = steal_share(start, cpu_times())
                 runs[c][t].append(result)
-                print(f"{c:12s} {t:8s} time/fps {result['fps']:7.0f}  ({result['timesteps']} robot steps)",
+                print(f"{c:12s} {t:8s} time/fps {result['fps']:7.0f}  ({result['timesteps']} robot steps, "
+                      f"steal {result['steal'] or 0:.0%})",
                       flush=True)
+    steal = steal_share(before, cpu_times())
+    print(f"CPU time stolen by the hypervisor during these runs: {steal:.0%}" if steal is not None else "")
     end_to_end = {c: {t: float(np.median([x["fps"] for x in runs[c][t]])) for t in trees} for c in configs}
     print(f"\n{'configuration':12s} " + " ".join(f"{t:>10s}" for t in trees)
           + ("  this / against" if args.against else ""))
@@ -228,8 +243,10 @@ def main() -> None:
     transport = transport_ms(2000)
     print(f"  {'vector-env transport (SubprocVecEnv - DummyVecEnv, per vector step)':58s} "
           f"{transport['transport']:6.3f}")
+    print(f"  {'vector-env transport (HybridVecEnv - DummyVecEnv, per vector step)':58s} "
+          f"{transport['transport_hybrid']:6.3f}")
     path = write_json("bench_train", {"machine": machine(), "args": vars(args), "command": COMMAND,
-                                      "trees": trees, "runs": runs, "time_fps": end_to_end, "parts": breakdown,
+                                      "trees": trees, "runs": runs, "steal_share": steal, "time_fps": end_to_end, "parts": breakdown,
                                       "transport_ms_per_vector_step": transport}, args.out)
     print(f"\nwrote {path}")
 

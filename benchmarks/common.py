@@ -57,6 +57,26 @@ def machine() -> dict[str, Any]:
     return info
 
 
+def cpu_times() -> list[int]:
+    """The machine's CPU time counters (``/proc/stat``: user nice system idle iowait irq softirq steal), or []."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(x) for x in f.readline().split()[1:9]]
+    except (OSError, ValueError):
+        return []
+
+
+def steal_share(before: list[int], after: list[int]) -> float | None:
+    """Share of the CPU time between two :func:`cpu_times` that the hypervisor gave to other guests (steal).
+
+    On a shared VM it moves every wall-clock figure: read the ratios measured side by side, not the figures.
+    """
+    if not before or not after:
+        return None
+    delta = [b - a for a, b in zip(before, after)]
+    return delta[7] / max(sum(delta), 1)
+
+
 def summary(seconds: Sequence[float]) -> dict[str, float]:
     """Median, p99, mean and min of per-call times, in microseconds."""
     us = np.asarray(seconds, dtype=float) * 1e6

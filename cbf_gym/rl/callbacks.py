@@ -42,7 +42,9 @@ class ShieldAudit(BaseCallback):
             self.status[report["status"]] = self.status.get(report["status"], 0) + 1
             self.intervened += bool(report["intervened"])
             self.correction += report["correction"]
-            self.unsafe_applied += not np.allclose(info["applied_action"], info["safe_action"], atol=1e-6)
+            applied, safe = info["applied_action"], info["safe_action"]
+            # np.allclose(applied, safe, atol=1e-6), at a tenth of its cost per step
+            self.unsafe_applied += not bool((np.abs(applied - safe) <= 1e-6 + 1e-5 * np.abs(safe)).all())
             self._window += (1, bool(report["intervened"]), report["status"] != "ok", float(info.get("cost", 0)))
         return True
 
