@@ -16,8 +16,11 @@ or a validator.
 - :mod:`cbf_gym.rl.residual`: the residual controller and the shield's threat features (part of the pipeline);
 - :mod:`cbf_gym.rl.wrappers`: Gymnasium wrappers of a training env (the pipeline, intervention penalty,
   episode statistics, cycled evaluation scenarios);
-- :mod:`cbf_gym.rl.vec_env`: :class:`~cbf_gym.rl.vec_env.SharedPolicyVecEnv`, one policy shared by
-  all robots of PettingZoo envs (parameter sharing), one pipeline per robot;
+- :mod:`cbf_gym.rl.workers`: objects hosted in worker processes or in this one behind one call interface;
+- :mod:`cbf_gym.rl.vec_env`: the vector envs of training, which step their first env in this process and
+  the others in workers: :class:`~cbf_gym.rl.vec_env.HybridVecEnv` (single-agent) and
+  :class:`~cbf_gym.rl.vec_env.SharedPolicyVecEnv`, one policy shared by all robots of PettingZoo envs
+  (parameter sharing), one pipeline per robot;
 - :mod:`cbf_gym.rl.callbacks`: SB3 callbacks (shield audit and its TensorBoard scalars, safety
   evaluation, checkpoints, human curriculum, progress bar);
 - :mod:`cbf_gym.rl.io`: models, observation statistics, monitor files and the learning curve;

@@ -12,13 +12,29 @@ cores, two envs take one env step and one round trip per vector step, where SB3'
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import time
 import traceback
 from collections.abc import Callable
 from typing import Any
 
 from stable_baselines3.common.vec_env.base_vec_env import CloudpickleWrapper
 
-__all__ = ["InProcess", "Worker", "hosts"]
+__all__ = ["InProcess", "Worker", "hosts", "SPIN_S"]
+
+#: How long a process polls its pipe before it blocks on it (s), where every process has a core of its own.
+#: A blocked process takes 0.4-0.5 ms to wake on this VM (``docs/benchmarks.md``, "Vector envs"); one
+#: that polls sees the message at once. A vector step's gaps (the policy's forward pass, the other
+#: env's step) are shorter than this, so only long pauses (a PPO update) end in a blocking wait.
+SPIN_S = 0.005
+
+
+def _wait(conn, spin: float) -> None:
+    """Polls ``conn`` for up to ``spin`` s (then the caller's ``recv`` blocks)."""
+    if spin > 0.0:
+        deadline = time.perf_counter() + spin
+        while not conn.poll() and time.perf_counter() < deadline:
+            pass
 
 
 class InProcess:
@@ -46,7 +62,7 @@ class InProcess:
         self.obj.close()
 
 
-def _serve(conn, factory: CloudpickleWrapper) -> None:
+def _serve(conn, factory: CloudpickleWrapper, spin: float = 0.0) -> None:
     """A worker's loop: build the object, then answer ``(method, args)`` with ``(ok, value)``."""
     try:
         obj = factory.var()
@@ -56,6 +72,7 @@ def _serve(conn, factory: CloudpickleWrapper) -> None:
     conn.send((True, None))
     while True:
         try:
+            _wait(conn, spin)
             method, args = conn.recv()
         except (EOFError, KeyboardInterrupt):
             break
@@ -74,13 +91,15 @@ class Worker:
     """Hosts ``factory()`` in a worker process (``spawn``: no state forked from a torch process).
 
     A call the object raises on comes back as a ``RuntimeError`` carrying the worker's traceback; a
-    worker that died raises one naming its exit code.
+    worker that died raises one naming its exit code. ``spin``: how long both ends poll before they
+    block (s; :data:`SPIN_S` where every process has a core).
     """
 
-    def __init__(self, factory: Callable[[], Any]) -> None:
+    def __init__(self, factory: Callable[[], Any], spin: float = 0.0) -> None:
         ctx = mp.get_context("spawn")
         self.conn, child = ctx.Pipe()
-        self.process = ctx.Process(target=_serve, args=(child, CloudpickleWrapper(factory)), daemon=True)
+        self.spin = float(spin)
+        self.process = ctx.Process(target=_serve, args=(child, CloudpickleWrapper(factory), self.spin), daemon=True)
         self.process.start()
         child.close()
         self._started = False
@@ -104,6 +123,7 @@ class Worker:
 
     def _receive(self, what: str) -> Any:
         try:
+            _wait(self.conn, self.spin)
             ok, value = self.conn.recv()
         except EOFError:
             self.process.join(1.0)
@@ -126,14 +146,19 @@ class Worker:
             self.process.terminate()
 
 
-def hosts(factories: list[Callable[[], Any]], in_process: int) -> list[InProcess | Worker]:
+def hosts(factories: list[Callable[[], Any]], in_process: int, spin: float | None = None) -> list[InProcess | Worker]:
     """Hosts of ``factories``: the first ``in_process`` here, the others in one worker process each.
 
     The workers are started first, so they build their objects while this process builds its own.
+    ``spin`` (s) defaults to :data:`SPIN_S` when this process and the workers fit the machine's cores, else 0
+    (a polling process would take a core from one that works).
     """
     if not 0 <= in_process <= len(factories):
         raise ValueError(f"in_process must be in [0, {len(factories)}] (the number of envs), got {in_process}")
-    workers = [Worker(f) for f in factories[in_process:]]
+    n_workers = len(factories) - in_process
+    if spin is None:
+        spin = SPIN_S if n_workers + 1 <= (os.cpu_count() or 1) else 0.0
+    workers = [Worker(f, spin) for f in factories[in_process:]]
     try:
         local = [InProcess(f) for f in factories[:in_process]]
         for w in workers:
