@@ -82,7 +82,32 @@ class _GymSlot:
         self.env.close()
 
 
-class HybridVecEnv(VecEnv):
+class _HostedEnvs:
+    """VecEnv attribute access through the hosts: each call once per host, the answers per slot."""
+
+    hosts: list
+
+    def _host(self, slot: int):
+        return self.hosts[slot]
+
+    def _each(self, method: str, indices, *args: Any) -> list[Any]:
+        chosen = [self._host(s) for s in self._get_indices(indices)]
+        for h in dict.fromkeys(chosen):
+            h.call_async(method, *args)
+        values = {h: h.result() for h in dict.fromkeys(chosen)}
+        return [values[h] for h in chosen]
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return self._each("get_attr", indices, attr_name)
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        self._each("set_attr", indices, attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        return self._each("env_method", indices, method_name, method_args, method_kwargs)
+
+
+class HybridVecEnv(_HostedEnvs, VecEnv):
     """SB3's vector env semantics (auto-reset, ``terminal_observation``, ``TimeLimit.truncated``, seeds and
     options at the next reset), the first ``in_process`` envs stepped here and the others in workers.
 
@@ -127,21 +152,6 @@ class HybridVecEnv(VecEnv):
         for h in self.hosts:
             h.close()
 
-    def _each(self, method: str, indices, *args: Any) -> list[Any]:
-        chosen = [self.hosts[i] for i in self._get_indices(indices)]
-        for h in chosen:
-            h.call_async(method, *args)
-        return [h.result() for h in chosen]
-
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return self._each("get_attr", indices, attr_name)
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        self._each("set_attr", indices, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
-        return self._each("env_method", indices, method_name, method_args, method_kwargs)
-
     def env_is_wrapped(self, wrapper_class: type, indices=None) -> list[bool]:
         return self._each("is_wrapped", indices, wrapper_class)
 
@@ -149,7 +159,7 @@ class HybridVecEnv(VecEnv):
         return self._each("render", None)
 
 
-class SharedPolicyVecEnv(VecEnv):
+class SharedPolicyVecEnv(_HostedEnvs, VecEnv):
     """Parameter sharing: robot ``j`` of PettingZoo env ``e`` is slot ``e * R + j`` of one SB3 VecEnv.
 
     SB3 steps every slot every time. A robot that finishes before the others
@@ -275,22 +285,8 @@ class SharedPolicyVecEnv(VecEnv):
         if self.writer is not None:
             self.writer.close()
 
-    # VecEnv's attribute access, by slot (a slot's env is slot // R)
-    def _each(self, method: str, indices, *args: Any) -> list[Any]:
-        chosen = [self.hosts[s // self.r] for s in self._get_indices(indices)]
-        for h in dict.fromkeys(chosen):
-            h.call_async(method, *args)
-        values = {h: h.result() for h in dict.fromkeys(chosen)}
-        return [values[h] for h in chosen]
-
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return self._each("get_attr", indices, attr_name)
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        self._each("set_attr", indices, attr_name, value)
-
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
-        return self._each("env_method", indices, method_name, method_args, method_kwargs)
+    def _host(self, slot: int):  # a slot's env is slot // R
+        return self.hosts[slot // self.r]
 
     def env_is_wrapped(self, wrapper_class: type, indices=None) -> list[bool]:
         # Episode statistics are Monitor-style (info["episode"] at real episode ends only), so SB3's
