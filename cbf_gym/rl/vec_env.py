@@ -30,14 +30,6 @@ __all__ = ["IN_PROCESS", "HybridVecEnv", "SharedPolicyVecEnv"]
 IN_PROCESS: dict[str, Callable[[int], int]] = {"hybrid": lambda n: 1, "subproc": lambda n: 0, "dummy": lambda n: n}
 
 
-def _stack(obs: list, space: spaces.Space):
-    if isinstance(space, spaces.Dict):
-        return {k: np.stack([o[k] for o in obs]) for k in space.spaces}
-    if isinstance(space, spaces.Tuple):
-        return tuple(np.stack([o[i] for o in obs]) for i in range(len(space.spaces)))
-    return np.stack(obs)
-
-
 class _GymSlot:
     """One Gymnasium env as a VecEnv slot, with SB3's step semantics: a finished episode's last
     observation goes to ``info["terminal_observation"]`` and the env restarts at once."""
@@ -112,13 +104,17 @@ class HybridVecEnv(_HostedEnvs, VecEnv):
     options at the next reset), the first ``in_process`` envs stepped here and the others in workers.
 
     Args:
-        env_fns: one factory per env (picklable with cloudpickle when it goes to a worker).
+        env_fns: one factory per env (picklable with cloudpickle when it goes to a worker), Box observations.
         in_process: envs stepped in this process (default 1: on two cores, two envs step side by side).
     """
 
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], in_process: int = 1) -> None:
         self.hosts = hosts([functools.partial(_GymSlot, fn) for fn in env_fns], min(in_process, len(env_fns)))
-        super().__init__(len(env_fns), *self.hosts[0].call("spaces"))
+        observation_space, action_space = self.hosts[0].call("spaces")
+        if not isinstance(observation_space, spaces.Box):
+            self.close()
+            raise ValueError(f"HybridVecEnv stacks Box observations; got {observation_space}")
+        super().__init__(len(env_fns), observation_space, action_space)
 
     def reset(self):
         for h, seed, options in zip(self.hosts, self._seeds, self._options):
@@ -129,7 +125,7 @@ class HybridVecEnv(_HostedEnvs, VecEnv):
             obs.append(o)
         self._reset_seeds()
         self._reset_options()
-        return _stack(obs, self.observation_space)
+        return np.stack(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
         for h, a in zip(self.hosts, actions):
@@ -146,7 +142,7 @@ class HybridVecEnv(_HostedEnvs, VecEnv):
             dones.append(done)
             infos.append(info)
         # as SubprocVecEnv returns them (DummyVecEnv casts the rewards to float32)
-        return _stack(obs, self.observation_space), np.stack(rewards), np.stack(dones), infos
+        return np.stack(obs), np.stack(rewards), np.stack(dones), infos
 
     def close(self) -> None:
         for h in self.hosts:
