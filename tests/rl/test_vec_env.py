@@ -154,3 +154,12 @@ def test_in_process_out_of_range_is_refused():
     with pytest.raises(ValueError, match="in_process"):
         HybridVecEnv([Failing], in_process=-1)
 
+
+
+class DictObservations(Failing):
+    observation_space = gym.spaces.Dict({"x": gym.spaces.Box(-1.0, 1.0, (2,), np.float32)})
+
+
+def test_observations_other_than_a_box_are_refused():
+    with pytest.raises(ValueError, match="Box observations"):
+        HybridVecEnv([DictObservations], in_process=1)
