@@ -21,7 +21,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 
 from cbf_gym.rl.pipeline import PolicyPipeline
-from cbf_gym.rl.workers import hosts
+from cbf_gym.rl.workers import InProcess, hosts
 from cbf_gym.rl.wrappers import INFO_KEYWORDS, intervention_penalty, light_info
 
 __all__ = ["IN_PROCESS", "HybridVecEnv", "SharedPolicyVecEnv"]
@@ -109,7 +109,7 @@ class HybridVecEnv(_HostedEnvs, VecEnv):
     """
 
     def __init__(self, env_fns: Sequence[Callable[[], gym.Env]], in_process: int = 1) -> None:
-        self.hosts = hosts([functools.partial(_GymSlot, fn) for fn in env_fns], min(in_process, len(env_fns)))
+        self.hosts = hosts([functools.partial(_GymSlot, fn) for fn in env_fns], in_process)
         observation_space, action_space = self.hosts[0].call("spaces")
         if not isinstance(observation_space, spaces.Box):
             self.close()
@@ -187,8 +187,8 @@ class SharedPolicyVecEnv(_HostedEnvs, VecEnv):
                  in_process: int = 1) -> None:
         from stable_baselines3.common.monitor import ResultsWriter
 
-        self.hosts = hosts([functools.partial(_RobotSlots, fn, pipeline, intervention_penalty) for fn in env_fns],
-                           min(in_process, len(env_fns)))
+        slots = [functools.partial(_RobotSlots, fn, pipeline, intervention_penalty) for fn in env_fns]
+        self.hosts = hosts(slots, in_process)
         self.names, obs_space, n_actions = self.hosts[0].call("spaces")
         self.r = len(self.names)
         self.cycle = list(cycle_seeds) if cycle_seeds else None
@@ -206,7 +206,7 @@ class SharedPolicyVecEnv(_HostedEnvs, VecEnv):
     @property
     def pipelines(self) -> list[PolicyPipeline]:
         """The pipelines of the slots stepped in this process (slot order)."""
-        return [p for h in self.hosts if hasattr(h, "obj") for p in h.obj.pipelines]
+        return [p for h in self.hosts if isinstance(h, InProcess) for p in h.obj.pipelines]
 
     def _reset_envs(self, envs: Sequence[int], seeds: Sequence[int | None]) -> None:
         for e, seed in zip(envs, seeds):

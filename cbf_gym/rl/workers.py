@@ -44,9 +44,6 @@ class InProcess:
         self.obj = factory()
         self._call: tuple[str, tuple] | None = None
 
-    def start(self) -> None:
-        """Nothing to wait for (the interface of :class:`Worker`)."""
-
     def call_async(self, method: str, *args: Any) -> None:
         self._call = (method, args)
 
