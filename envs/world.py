@@ -24,6 +24,7 @@ bodies) is left out of that episode (:attr:`World.suppressed_entries`).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -32,8 +33,8 @@ import pybullet as p
 import pybullet_data
 
 from cbf_gym.config import RobotConfig, WorldConfig
-from cbf_gym.core.kinematics import (SEGMENT_ENDPOINTS, MobileManipulator, RobotState, integrate, load_robot,
-                                set_robot_state)
+from cbf_gym.core.kinematics import (N_KEYPOINTS, SEGMENT_ENDPOINTS, MobileManipulator, RobotState, integrate,
+                                     load_robot, set_robot_state)
 from cbf_gym.core.nominal import target_pose
 from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.scenarios import Scenario
@@ -165,25 +166,24 @@ class WorldSnapshot:
                                    vel[:, seg_a].reshape(-1, 3), vel[:, seg_b].reshape(-1, 3),
                                    np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN), margin, rate)
 
-    def _robot_segments(self, j: int) -> ObstacleSet:
-        """The 7 segments of robot ``j`` with their velocities (cached)."""
-        def build() -> ObstacleSet:
-            state = self.robots[j]
-            kv = state.keypoint_jacobians @ self.robot_velocity[j]
-            kp = state.keypoints
-            n = _R_A.size
-            return ObstacleSet.trusted(kp[_R_A], kp[_R_B], kv[_R_A], kv[_R_B], np.zeros(n, dtype=int),
-                                       np.full(n, BODY_ROBOT))
-        return self._cached(("robot", j), build)
-
     def robot_obstacles(self, robot_index: int) -> ObstacleSet:
-        """The 7 segments of every robot other than ``robot_index``, with their velocities (cached)."""
-        return self._cached(("others", robot_index), lambda: ObstacleSet.concatenate(
-            [self._robot_segments(j) for j in range(len(self.robots)) if j != robot_index]))
+        """The 7 segments of every robot other than ``robot_index``, with their velocities, a body each (cached)."""
+        return self._cached(("others", robot_index), lambda: self._other_robots(robot_index))
+
+    def _other_robots(self, robot_index: int) -> ObstacleSet:
+        others = [j for j in range(len(self.robots)) if j != robot_index]
+        if not others:
+            return ObstacleSet.empty()
+        states = [self.robots[j] for j in others]
+        kp = np.concatenate([s.keypoints for s in states])  # (8 R', 3): one gather per array below
+        kv = np.concatenate([s.keypoint_jacobians @ self.robot_velocity[j] for s, j in zip(states, others)])
+        a, b, body = _robot_segment_index(len(others))
+        return ObstacleSet.trusted(kp[a], kp[b], kv[a], kv[b], body, np.full(body.size, BODY_ROBOT))
 
     def obstacles(self, robot_index: int, include_robots: bool = True,
                   lost_track_speed: float = 0.0) -> ObstacleSet:
-        """Everything robot ``robot_index`` must keep away from (``lost_track_speed``: :meth:`human_obstacles`).
+        """Everything robot ``robot_index`` must keep away from (``lost_track_speed``: :meth:`human_obstacles`):
+        the humans' segments, then the other robots' (bodies numbered after the humans').
 
         Built once per snapshot and arguments (read-only arrays, shared).
         """
@@ -192,6 +192,18 @@ class WorldSnapshot:
             return humans
         return self._cached(("all", robot_index, id(humans)),
                             lambda: ObstacleSet.concatenate([humans, self.robot_obstacles(robot_index)]))
+
+
+@functools.lru_cache(maxsize=None)
+def _robot_segment_index(n_robots: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rows of the 7 segments' endpoints (a, b) of ``n_robots`` robots' stacked keypoints (8 per robot), and the
+    body (robot) of each segment."""
+    offset = np.repeat(np.arange(n_robots) * N_KEYPOINTS, _R_A.size)
+    out = (np.tile(_R_A, n_robots) + offset, np.tile(_R_B, n_robots) + offset,
+           np.repeat(np.arange(n_robots), _R_A.size))
+    for arr in out:
+        arr.setflags(write=False)
+    return out
 
 
 @dataclass(frozen=True, eq=False)
