@@ -37,11 +37,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["ShieldMode", "MODES", "SHIELD_MODES", "DEFAULT_MODE", "PAIR_CODES", "BARRIER_CODES", "MARGIN_CODES",
-           "shield_mode"]
+__all__ = ["ShieldMode", "MODES", "SHIELD_MODES", "DEFAULT_MODE", "PAIR_CODES", "CUTOFF_PAIRS", "BARRIER_CODES",
+           "MARGIN_CODES", "shield_mode"]
 
 #: Integer codes the compiled kernels read (numba sees ints, not strings).
 PAIR_CODES = {"closest": 0, "closest_threatened": 1, "near": 2, "per_body": 3}
+#: The pair selections that keep only pairs (``near``) or bodies (``per_body``) within
+#: ``ShieldConfig.detection_distance``; the others keep each object's closest pairs at any distance.
+CUTOFF_PAIRS = ("near", "per_body")
 BARRIER_CODES = {"distance": 0, "blended": 1}
 MARGIN_CODES = {"none": 0, "threat_decay": 1, "threat_margin": 2}
 

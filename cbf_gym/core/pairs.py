@@ -58,7 +58,7 @@ class PairGeometry:
 
 
 def pair_geometry(state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray, d_min: float, dt: float,
-                  k_max: float, *, compiled: bool = False) -> PairGeometry:
+                  k_max: float, *, compiled: bool = False, reach: float = np.inf) -> PairGeometry:
     """Distances and threat indices of all (object, obstacle segment) pairs, batched.
 
     The numpy reference: one call of the segment kernel for all 7 x M segment
@@ -68,6 +68,14 @@ def pair_geometry(state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray,
     threat index without re-validating arrays built here. ``compiled=True``
     computes the same in one call of :func:`cbf_gym.kernels.rows.pair_geometry`.
     Raises ``ValueError`` if an obstacle coordinate is not finite.
+
+    ``reach`` (m; default ``inf``, every pair) leaves out the bodies that are provably at least that far,
+    margin included: a body whose lower bound (:func:`cbf_gym.kernels.rows.body_bounds`: its segments'
+    distance to a ball round the robot's keypoints, less their lost-track margins) is at least ``reach``
+    and at least the smallest distance of the pairs computed gets distance ``inf`` and zeros (no threat).
+    Bodies within reach are computed first, then the others nearest bound first, so the smallest distance
+    over all pairs stays exact; a pair selection that keeps only bodies closer than ``reach`` (``near``,
+    ``per_body``: the detection distance) selects the same rows.
     """
     keypoint_velocity = state.keypoint_jacobians @ nu_ref  # (8, 3)
     if compiled:
@@ -75,7 +83,8 @@ def pair_geometry(state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray,
         return PairGeometry(*compiled_kernels().pair_geometry(
             np.asarray(state.keypoints, f64), keypoint_velocity, np.asarray(obstacles.c, f64),
             np.asarray(obstacles.d, f64), np.asarray(obstacles.vc, f64), np.asarray(obstacles.vd, f64),
-            float(d_min), float(dt), float(k_max)))
+            np.asarray(obstacles.body, np.int64), np.asarray(obstacles.margin, f64), float(d_min), float(dt),
+            float(k_max), float(reach)))
     m = obstacles.size
     kp = state.keypoints
     seg = segment_distance(kp[_SEG_A3], kp[_SEG_B3], obstacles.c[None], obstacles.d[None], check=False)
@@ -94,7 +103,38 @@ def pair_geometry(state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray,
     v_robot = (1.0 - s)[..., None] * va + s[..., None] * vb
     v_obstacle = obstacles.velocity_at(slice(None), t)  # every segment, broadcast against t (4, M)
     k = threat_index(p, q, v_robot, v_obstacle, d_min, dt, k_max=k_max, check=False).k
-    return PairGeometry(distance, best, s, t, p, q, normal, v_robot, v_obstacle, k)
+    pairs = PairGeometry(distance, best, s, t, p, q, normal, v_robot, v_obstacle, k)
+    return _out_of_reach(pairs, state, obstacles, reach) if reach < np.inf and m else pairs
+
+
+def _out_of_reach(pairs: PairGeometry, state: RobotState, obstacles: ObstacleSet, reach: float) -> PairGeometry:
+    """The numpy reference of ``reach`` (:func:`pair_geometry`): every pair computed, then the bodies the
+    kernel leaves out set to distance ``inf`` and zeros, chosen by the same rule."""
+    kp = np.asarray(state.keypoints, dtype=float)
+    centre = kp.mean(axis=0)
+    radius = np.linalg.norm(kp - centre, axis=1).max()
+    seg = segment_distance(centre[None], centre[None], obstacles.c, obstacles.d, check=False)
+    lower = seg.distance - radius - obstacles.margin - compiled_kernels().REACH_SLACK
+    bodies = np.unique(obstacles.body)
+    bound = np.array([lower[obstacles.body == b].min() for b in bodies])
+    within = ~(bound >= reach)
+    best = pairs.distance[:, np.isin(obstacles.body, bodies[within])].min(initial=np.inf)
+    out = [b for b in np.argsort(bound, kind="stable") if not within[b]]
+    dropped = []
+    for b in out:
+        if bound[b] < best:
+            best = min(best, pairs.distance[:, obstacles.body == bodies[b]].min())
+        else:
+            dropped.append(bodies[b])
+    cols = np.isin(obstacles.body, dropped)
+    if not cols.any():
+        return pairs
+    fields = {}
+    for name in PairGeometry.__dataclass_fields__:
+        value = getattr(pairs, name).copy()
+        value[:, cols] = np.inf if name == "distance" else 0
+        fields[name] = value
+    return PairGeometry(**fields)
 
 
 def with_margin(pairs: PairGeometry, obstacles: ObstacleSet, d_min: float, dt: float, k_max: float, *,

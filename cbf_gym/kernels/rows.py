@@ -10,7 +10,8 @@ arithmetic in compiled loops, one call per stage:
   :func:`cbf_gym.core.geometry.segment_distance`), the reduction to the 4 robot
   objects (:data:`cbf_gym.core.kinematics.OBJECT_SEGMENTS`), the closest points,
   normals and point velocities, and the threat index of every pair (eqs.
-  25-27, :func:`cbf_gym.core.threat.threat_index`);
+  25-27, :func:`cbf_gym.core.threat.threat_index`), leaving out the bodies
+  provably out of reach (:func:`body_bounds`);
 - :func:`with_margin`: the worst case of lost tracks
   (:func:`cbf_gym.shield.filter.with_margin`);
 - :func:`select_rows`: the pairs that get a DCBF row in each shield mode
@@ -57,7 +58,7 @@ from cbf_gym.kernels.segment import _dot3, segment_closest
 from cbf_gym import modes as _modes
 from cbf_gym.modes import BARRIER_CODES, MARGIN_CODES, PAIR_CODES
 
-__all__ = ["pair_geometry", "with_margin", "select_rows", "dcbf_rows"]
+__all__ = ["pair_geometry", "body_bounds", "with_margin", "select_rows", "dcbf_rows"]
 
 # The codes of a mode's entry (cbf_gym.modes.MODES): its pair selection, barrier and margin. The kernels
 # branch on these, never on a mode's name, so the numpy reference and this path read the same entry.
@@ -73,6 +74,8 @@ PARALLEL_SIN_SQ = _segment_kernel.PARALLEL_SIN_SQ
 TOUCH_DISTANCE = 1e-12  # cbf_gym.core.threat.TOUCH_DISTANCE
 V_TOL = 1e-9  # cbf_gym.core.threat.threat_index's default v_tol (m/s)
 NORMAL_FLOOR = 1e-12  # cbf_gym.shield.filter.pair_geometry: normal = (p - q) / max(d, 1e-12)
+#: Slack (m) of :func:`body_bounds`, far above the rounding of the bound's few operations.
+REACH_SLACK = 1e-9
 SEGMENT_ENDPOINTS = np.array([[0, 1], [1, 2], [2, 3], [3, 0], [4, 5], [5, 6], [6, 7]], dtype=np.int64)
 OBJECT_SEGMENTS = np.array([[0, 1, 2, 3], [4, 4, 4, 4], [5, 5, 5, 5], [6, 6, 6, 6]], dtype=np.int64)
 _TINY = float(np.finfo(np.float64).tiny)
@@ -125,8 +128,130 @@ def _threat(px, py, pz, qx, qy, qz, vrx, vry, vrz, vhx, vhy, vhz, d_min, dt, k_m
     return k_max if k > k_max else k
 
 
-@njit_cached((_F2, _F2, _F2, _F2, _F2, _F2, _f, _f, _f), depends=_DEPENDS)
-def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max):
+@njit(inline="always")
+def _robot_sphere(keypoints):
+    """Centroid of the robot's keypoints and the largest keypoint distance from it: every point of its 7
+    segments (convex combinations of two keypoints) lies in this ball."""
+    n_kp = keypoints.shape[0]
+    cx = cy = cz = 0.0
+    for a in range(n_kp):
+        cx += keypoints[a, 0]
+        cy += keypoints[a, 1]
+        cz += keypoints[a, 2]
+    cx, cy, cz = cx / n_kp, cy / n_kp, cz / n_kp
+    radius = 0.0
+    for a in range(n_kp):
+        r = math.sqrt((keypoints[a, 0] - cx) ** 2 + (keypoints[a, 1] - cy) ** 2 + (keypoints[a, 2] - cz) ** 2)
+        if r > radius:
+            radius = r
+    return cx, cy, cz, radius
+
+
+@njit(inline="always")
+def _body_groups(body):
+    """The obstacle segments grouped by body: ``columns`` (M,) sorted by body (stable: increasing within each),
+    and ``starts`` (B + 1,), group g being ``columns[starts[g]:starts[g + 1]]``, bodies in increasing order."""
+    m = body.shape[0]
+    columns = np.argsort(body, kind="mergesort")
+    starts = np.empty(m + 1, np.int64)
+    g = 0
+    for w in range(m):
+        if w == 0 or body[columns[w]] != body[columns[w - 1]]:
+            starts[g] = w
+            g += 1
+    starts[g] = m
+    return columns, starts[:g + 1]
+
+
+@njit(inline="always")
+def _pair_column(n, keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max, u, alpha, seg, out):
+    """Obstacle segment ``n``'s pairs with the 4 robot objects into column ``n`` of ``out``; returns the
+    smallest of the 4 distances and whether all 4 are finite."""
+    distance, segment, s_out, t_out, p_out, q_out, normal, v_robot, v_obstacle, k = out
+    n_obj, width = OBJECT_SEGMENTS.shape
+    finite = True
+    cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
+    vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz
+    eps = _dot3(vx, vy, vz, vx, vy, vz)
+    for j in range(_SEG_A.shape[0]):  # eqs. 14-24 for robot segment j
+        a = _SEG_A[j]
+        seg[0, j], seg[1, j], seg[2, j] = segment_closest(
+            keypoints[a, 0], keypoints[a, 1], keypoints[a, 2], u[j, 0], u[j, 1], u[j, 2], alpha[j],
+            cx, cy, cz, vx, vy, vz, eps)
+    nearest = np.inf
+    for i in range(n_obj):  # the object's member of the smallest distance (np.argmin: first NaN, else first min)
+        best = OBJECT_SEGMENTS[i, 0]
+        if not math.isnan(seg[2, best]):
+            for w in range(1, width):
+                j = OBJECT_SEGMENTS[i, w]
+                if math.isnan(seg[2, j]):
+                    best = j
+                    break
+                if seg[2, j] < seg[2, best]:
+                    best = j
+        s, t, dist = seg[0, best], seg[1, best], seg[2, best]
+        if not math.isfinite(dist):
+            finite = False
+        elif dist < nearest:
+            nearest = dist
+        a, b = _SEG_A[best], _SEG_B[best]
+        distance[i, n], segment[i, n], s_out[i, n], t_out[i, n] = dist, best, s, t
+        for x in range(3):
+            p_out[i, n, x] = s * u[best, x] + keypoints[a, x]
+            q_out[i, n, x] = t * (d[n, x] - c[n, x]) + c[n, x]
+        floor = dist if dist > NORMAL_FLOOR or math.isnan(dist) else NORMAL_FLOOR
+        for x in range(3):
+            normal[i, n, x] = (p_out[i, n, x] - q_out[i, n, x]) / floor
+            v_robot[i, n, x] = (1.0 - s) * keypoint_velocity[a, x] + s * keypoint_velocity[b, x]
+            v_obstacle[i, n, x] = (1.0 - t) * vc[n, x] + t * vd[n, x]
+        k[i, n] = _threat(p_out[i, n, 0], p_out[i, n, 1], p_out[i, n, 2],
+                          q_out[i, n, 0], q_out[i, n, 1], q_out[i, n, 2],
+                          v_robot[i, n, 0], v_robot[i, n, 1], v_robot[i, n, 2],
+                          v_obstacle[i, n, 0], v_obstacle[i, n, 1], v_obstacle[i, n, 2], d_min, dt, k_max)
+    return nearest, finite
+
+
+@njit(inline="always")
+def _out_of_reach(n, out):
+    """Column ``n`` of a body out of reach: distance inf, everything else 0 (no threat, no row)."""
+    distance, segment, s_out, t_out, p_out, q_out, normal, v_robot, v_obstacle, k = out
+    for i in range(distance.shape[0]):
+        distance[i, n], segment[i, n], s_out[i, n], t_out[i, n], k[i, n] = np.inf, 0, 0.0, 0.0, 0.0
+        for x in range(3):
+            p_out[i, n, x] = q_out[i, n, x] = normal[i, n, x] = v_robot[i, n, x] = v_obstacle[i, n, x] = 0.0
+
+
+@njit_cached((_F2, _F2, _F2, _I1, _F1), depends=_DEPENDS)
+def body_bounds(keypoints, c, d, body, margin):
+    r"""A lower bound of each obstacle body's distance to the robot's segments, less its margin (m), shape
+    (max(body) + 1,) (``inf`` for a number without segments, NaN for a body with a non-finite point).
+
+    Segment :math:`n`'s bound is its distance to the centroid of the robot's keypoints, less the largest
+    keypoint distance from the centroid (every robot segment lies in that ball), less its margin :math:`m_n`
+    and :data:`REACH_SLACK`; a body's is the smallest of its segments'.
+    """
+    n_body = 0
+    for n in range(body.shape[0]):
+        n_body = max(n_body, body[n] + 1)
+    bound = np.full(n_body, np.inf)
+    ox, oy, oz, radius = _robot_sphere(keypoints)
+    for n in range(c.shape[0]):
+        cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
+        vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz
+        eps = _dot3(vx, vy, vz, vx, vy, vz)
+        t = _dot3(vx, vy, vz, ox - cx, oy - cy, oz - cz) / eps if eps > 0.0 else 0.0
+        t = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+        dx, dy, dz = cx + t * vx - ox, cy + t * vy - oy, cz + t * vz - oz
+        lower = math.sqrt(dx * dx + dy * dy + dz * dz) - radius - margin[n] - REACH_SLACK
+        b = body[n]
+        if math.isnan(lower) or lower < bound[b]:  # NaN sticks: no later segment replaces it
+            if not math.isnan(bound[b]):
+                bound[b] = lower
+    return bound
+
+
+@njit_cached((_F2, _F2, _F2, _F2, _F2, _F2, _I1, _F1, _f, _f, _f, _f), depends=_DEPENDS)
+def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_min, dt, k_max, reach):
     r"""All (robot object, obstacle segment) pairs of one step: distances, closest points, velocities, threat.
 
     For every obstacle segment :math:`n` and robot segment :math:`j`, the
@@ -137,12 +262,19 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max):
     :math:`V_r(P) = (1 - s) V_A + s V_B` and :math:`V_h(Q) = (1 - t) V_C + t V_D`,
     and the threat index (eqs. 25-27).
 
+    A body out of reach is left out (:func:`cbf_gym.core.pairs.pair_geometry`, ``reach``): its pairs get
+    distance ``inf`` and zeros. Bodies within reach are computed first, then the others in the order of
+    their bounds while a bound is below the smallest distance so far, so the smallest distance is exact.
+
     Args:
         keypoints: Robot keypoints (8, 3) (m).
         keypoint_velocity: Their velocities under the reference action (8, 3) (m/s).
         c, d: Obstacle segments' endpoints (M, 3) (m).
         vc, vd: Their velocities (M, 3) (m/s).
+        body: Body number of every obstacle segment (M,), ints >= 0.
+        margin: Lost-track margin of every obstacle segment (M,) (m).
         d_min, dt, k_max: :math:`D_{min}` (m), the control period (s), the cap of :math:`k`.
+        reach: Bodies whose bound is at least this far are out of reach (m); ``inf``: every pair.
 
     Returns:
         ``(distance, segment, s, t, p, q, normal, v_robot, v_obstacle, k)``, the
@@ -152,12 +284,10 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max):
         ValueError: an object's distance is NaN or inf (a non-finite obstacle coordinate).
     """
     m = c.shape[0]
-    n_obj, width = OBJECT_SEGMENTS.shape
-    distance = np.empty((n_obj, m))
-    segment = np.empty((n_obj, m), dtype=np.int64)
-    s_out, t_out = np.empty((n_obj, m)), np.empty((n_obj, m))
-    p_out, q_out, normal = np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3))
-    v_robot, v_obstacle, k = np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3)), np.empty((n_obj, m))
+    n_obj = OBJECT_SEGMENTS.shape[0]
+    out = (np.empty((n_obj, m)), np.empty((n_obj, m), dtype=np.int64), np.empty((n_obj, m)), np.empty((n_obj, m)),
+           np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3)),
+           np.empty((n_obj, m, 3)), np.empty((n_obj, m)))
     n_seg = _SEG_A.shape[0]
     u = np.empty((n_seg, 3))  # u = B - A of the robot segments, and alpha = u.u
     alpha = np.empty(n_seg)
@@ -165,47 +295,41 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max):
         for x in range(3):
             u[j, x] = keypoints[_SEG_B[j], x] - keypoints[_SEG_A[j], x]
         alpha[j] = _dot3(u[j, 0], u[j, 1], u[j, 2], u[j, 0], u[j, 1], u[j, 2])
-    seg_d, seg_s, seg_t = np.empty(n_seg), np.empty(n_seg), np.empty(n_seg)
+    seg = np.empty((3, n_seg))  # per robot segment: s, t, distance of the current obstacle segment
     finite = True
-    for n in range(m):
-        cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
-        vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz
-        eps = _dot3(vx, vy, vz, vx, vy, vz)
-        for j in range(n_seg):  # eqs. 14-24 for robot segment j
-            a = _SEG_A[j]
-            seg_s[j], seg_t[j], seg_d[j] = segment_closest(
-                keypoints[a, 0], keypoints[a, 1], keypoints[a, 2], u[j, 0], u[j, 1], u[j, 2], alpha[j],
-                cx, cy, cz, vx, vy, vz, eps)
-        for i in range(n_obj):  # the object's member of the smallest distance (np.argmin: first NaN, else first min)
-            best = OBJECT_SEGMENTS[i, 0]
-            if not math.isnan(seg_d[best]):
-                for w in range(1, width):
-                    j = OBJECT_SEGMENTS[i, w]
-                    if math.isnan(seg_d[j]):
-                        best = j
-                        break
-                    if seg_d[j] < seg_d[best]:
-                        best = j
-            dist, s, t = seg_d[best], seg_s[best], seg_t[best]
-            if not math.isfinite(dist):
-                finite = False
-            a, b = _SEG_A[best], _SEG_B[best]
-            distance[i, n], segment[i, n], s_out[i, n], t_out[i, n] = dist, best, s, t
-            for x in range(3):
-                p_out[i, n, x] = s * u[best, x] + keypoints[a, x]
-                q_out[i, n, x] = t * (d[n, x] - c[n, x]) + c[n, x]
-            floor = dist if dist > NORMAL_FLOOR or math.isnan(dist) else NORMAL_FLOOR
-            for x in range(3):
-                normal[i, n, x] = (p_out[i, n, x] - q_out[i, n, x]) / floor
-                v_robot[i, n, x] = (1.0 - s) * keypoint_velocity[a, x] + s * keypoint_velocity[b, x]
-                v_obstacle[i, n, x] = (1.0 - t) * vc[n, x] + t * vd[n, x]
-            k[i, n] = _threat(p_out[i, n, 0], p_out[i, n, 1], p_out[i, n, 2],
-                              q_out[i, n, 0], q_out[i, n, 1], q_out[i, n, 2],
-                              v_robot[i, n, 0], v_robot[i, n, 1], v_robot[i, n, 2],
-                              v_obstacle[i, n, 0], v_obstacle[i, n, 1], v_obstacle[i, n, 2], d_min, dt, k_max)
+    if not reach < np.inf or m == 0:
+        for n in range(m):
+            finite &= _pair_column(n, keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max, u, alpha, seg,
+                                   out)[1]
+    else:
+        bound = body_bounds(keypoints, c, d, body, margin)
+        columns, starts = _body_groups(body)
+        n_groups = starts.size - 1
+        group_bound = np.empty(n_groups)
+        best = np.inf  # the smallest distance of the pairs computed so far
+        for g in range(n_groups):  # the bodies within reach (a NaN bound is not >= reach: computed, and it raises)
+            group_bound[g] = bound[body[columns[starts[g]]]]
+            if not group_bound[g] >= reach:
+                for w in range(starts[g], starts[g + 1]):
+                    nearest, ok = _pair_column(columns[w], keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt,
+                                               k_max, u, alpha, seg, out)
+                    finite &= ok
+                    best = min(best, nearest)
+        for g in np.argsort(group_bound):  # the others, nearest bound first, while one may hold the smallest distance
+            if not group_bound[g] >= reach:
+                continue
+            within = group_bound[g] < best
+            for w in range(starts[g], starts[g + 1]):
+                if within:
+                    nearest, ok = _pair_column(columns[w], keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt,
+                                               k_max, u, alpha, seg, out)
+                    finite &= ok
+                    best = min(best, nearest)
+                else:
+                    _out_of_reach(columns[w], out)
     if not finite:
         raise ValueError("pair_geometry: an obstacle segment contains NaN or inf")
-    return distance, segment, s_out, t_out, p_out, q_out, normal, v_robot, v_obstacle, k
+    return out
 
 
 @njit_cached((_F3, _F3, _F3, _F3, _F3, _F2, _F1, _F1, _f, _f, _f), depends=_DEPENDS)
@@ -276,26 +400,22 @@ def select_rows(distance, k, body, pairs, detection_distance):
                     r += 1
         return rows[:r].copy()
     if pairs == _PER_BODY:
-        bodies = np.unique(body)
-        rows = np.empty((2 * n_obj * bodies.size, 2), dtype=np.int64)
-        columns = np.empty(m, dtype=np.int64)
-        closest, threatened = np.empty(bodies.size, np.int64), np.empty(bodies.size, np.int64)
-        near = np.empty(bodies.size, np.bool_)
+        columns, starts = _body_groups(body)
+        n_bodies = starts.size - 1
+        rows = np.empty((2 * n_obj * n_bodies, 2), dtype=np.int64)
+        closest, threatened = np.empty(n_bodies, np.int64), np.empty(n_bodies, np.int64)
+        near = np.empty(n_bodies, np.bool_)
         r = 0
         for i in range(n_obj):
-            for g in range(bodies.size):
-                count = 0
-                for n in range(m):
-                    if body[n] == bodies[g]:
-                        columns[count] = n
-                        count += 1
-                closest[g], threatened[g] = _closest_and_threatened(distance, k, i, columns, count)
+            for g in range(n_bodies):
+                closest[g], threatened[g] = _closest_and_threatened(distance, k, i, columns[starts[g]:],
+                                                                    starts[g + 1] - starts[g])
                 near[g] = distance[i, closest[g]] < detection_distance
-            for g in range(bodies.size):
+            for g in range(n_bodies):
                 if near[g]:
                     rows[r, 0], rows[r, 1] = i, closest[g]
                     r += 1
-            for g in range(bodies.size):
+            for g in range(n_bodies):
                 if near[g] and threatened[g] != closest[g]:
                     rows[r, 0], rows[r, 1] = i, threatened[g]
                     r += 1

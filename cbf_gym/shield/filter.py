@@ -41,7 +41,7 @@ from cbf_gym.core.pairs import N_OBJECTS, PairGeometry, pair_geometry, with_marg
 from cbf_gym.core.qp import QPResult, solve_safety_qp
 from cbf_gym.lookahead.prediction import HumanPrediction
 from cbf_gym.lookahead.search import SearchResult, search_reference
-from cbf_gym.modes import shield_mode
+from cbf_gym.modes import CUTOFF_PAIRS, shield_mode
 from cbf_gym.shield.rows import ROW_FAMILIES, RowFamily, StepRows
 from cbf_gym.shield.selection import select_rows
 
@@ -72,7 +72,9 @@ class FilterResult:
     projected (the look-ahead's, when it steered). ``rows`` (R, 2) holds the (object, obstacle segment) pair
     of every DCBF row (for ``blend``, the closest pair of the object), ``object_distance`` (4,) the
     segment-model distance of each robot object to the nearest obstacle, ``k_bar`` (4,) the largest threat
-    index per object. ``correction`` is :math:`\|W(\nu - \nu_{ref})\|`. ``pairs`` is the step's
+    index per object. With a detection distance (``near``, ``per_body*``) the bodies beyond it are not computed
+    (:attr:`SafetyFilter.reach`): ``min_distance`` stays exact, but an object whose nearest body was left
+    out reads ``inf`` in ``object_distance``, and their pairs' threat is 0. ``correction`` is :math:`\|W(\nu - \nu_{ref})\|`. ``pairs`` is the step's
     :class:`~cbf_gym.core.pairs.PairGeometry` as the rows saw it (after any lost-track margin), so
     ``pairs.p[i, n]``, ``pairs.q[i, n]`` and ``pairs.k[i, n]`` of a row ``(i, n)`` are its points and threat
     index (what the video overlays draw); ``None`` when there were no obstacles. In a look-ahead mode
@@ -183,6 +185,11 @@ class SafetyFilter:
         self.speed_bound = np.maximum(self.limits, self.limits.astype(np.float32))
         self.compiled = bool(compiled)
         self.families = tuple(families)
+        #: Bodies provably this far (m) cannot get a row: the pair selections with a detection distance keep
+        #: only closer bodies, and the passive rows pairs closer than D_min; their pairs are not computed
+        #: (:func:`~cbf_gym.core.pairs.pair_geometry`'s ``reach``). ``inf`` for the selections without one.
+        self.reach = max(float(self.config.detection_distance), self.d_min) if self.mode.pairs in CUTOFF_PAIRS \
+            else np.inf
 
     # -- 1. the reference ------------------------------------------------------------------------------------
     def reference(self, state: RobotState, nu_ref: np.ndarray, prediction: HumanPrediction | None
@@ -206,7 +213,8 @@ class SafetyFilter:
         pairs, rows = None, np.zeros((0, 2), dtype=int)
         object_distance, k_bar = np.full(N_OBJECTS, np.inf), np.zeros(N_OBJECTS)
         if obstacles.size:
-            pairs = pair_geometry(state, obstacles, reference, self.d_min, self.dt, cfg.k_max, compiled=self.compiled)
+            pairs = pair_geometry(state, obstacles, reference, self.d_min, self.dt, cfg.k_max, compiled=self.compiled,
+                                  reach=self.reach)
             object_distance = pairs.distance.min(axis=1)  # the segment model, before any lost-track margin
             if obstacles.has_margin:
                 pairs = with_margin(pairs, obstacles, self.d_min, self.dt, cfg.k_max, compiled=self.compiled)

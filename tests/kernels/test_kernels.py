@@ -187,6 +187,85 @@ def test_pair_geometry_threat_edge_parameters(d_min):
                             pair_geometry(state, obstacles, nu_ref, d_min, DT, 10.0))
 
 
+@exact
+@pytest.mark.parametrize("margins", [False, True])
+@pytest.mark.parametrize("reach", [0.5, 2.0])
+def test_pair_geometry_within_reach_matches_the_reference(margins, reach):
+    left_out = 0
+    for state, obstacles, nu_ref in _scenes(150, seed=11 + margins, margins=margins, spread=(0.4, 1.5, 3.0, 6.0)):
+        want = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX, reach=reach)
+        _assert_pairs_equal(pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX, compiled=True, reach=reach),
+                            want)
+        left_out += int(np.isinf(want.distance).all(axis=0).sum())
+    assert left_out > 20  # the rule did leave bodies out
+
+
+@pytest.mark.parametrize("margins", [False, True])
+def test_body_bounds_are_lower_bounds_of_the_brute_force_distances(margins):
+    """Every segment pair, by the general segment distance: no body is closer than its bound plus its margin."""
+    for state, obstacles, _ in _scenes(150, seed=41 + margins, margins=margins, spread=(0.05, 0.4, 1.5, 6.0)):
+        bound = K.body_bounds(state.keypoints, obstacles.c, obstacles.d, obstacles.body, obstacles.margin)
+        a, b = state.segments()
+        brute = geometry.segment_distance(a[:, None], b[:, None], obstacles.c[None], obstacles.d[None]).distance
+        for body in np.unique(obstacles.body):
+            cols = obstacles.body == body
+            assert bound[body] <= (brute[:, cols] - obstacles.margin[cols]).min()
+        assert bound.size == obstacles.body.max() + 1
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("margins", [False, True])
+def test_bodies_out_of_reach_are_provably_out_of_reach(compiled, margins):
+    """Brute force: every pair of a body left out is at least ``reach`` away less its margin, and no closer than
+    the smallest distance; the pairs computed are those of the whole computation, and so is that minimum."""
+    reach = 2.0
+    left_out = 0
+    for state, obstacles, nu_ref in _scenes(150, seed=21 + margins, margins=margins, spread=(0.4, 1.5, 3.0, 6.0)):
+        full = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX, compiled=compiled)
+        got = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX, compiled=compiled, reach=reach)
+        out = np.isinf(got.distance).all(axis=0)
+        kept = ~out
+        assert np.isfinite(full.distance).all()
+        for name in PairGeometry.__dataclass_fields__:
+            np.testing.assert_array_equal(getattr(got, name)[:, kept], getattr(full, name)[:, kept], err_msg=name)
+        assert got.distance.min() == full.distance.min()
+        if out.any():
+            left_out += int(out.sum())
+            np.testing.assert_array_equal(got.k[:, out], 0.0)
+            assert (full.distance[:, out] >= reach - obstacles.margin[out]).all()
+            assert full.distance[:, out].min() >= full.distance.min()
+            for b in np.unique(obstacles.body[out]):  # a body is left out whole
+                assert out[obstacles.body == b].all()
+    assert left_out > 20
+
+
+@pytest.mark.parametrize("mode", [m for m in SHIELD_MODES if MODES[m].pairs in ("near", "per_body")])
+@pytest.mark.parametrize("margins", [False, True])
+def test_filter_within_reach_decides_as_the_whole_computation(mode, margins):
+    """The filter of a mode with a detection distance leaves far bodies out (``SafetyFilter.reach``) and decides
+    the same as the same filter computing every pair: the same rows, action, status and smallest distance."""
+    cfg = ShieldConfig(mode=mode, use_dclf=True)
+    filt = SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT))
+    whole = SafetyFilter(cfg, ROBOT, WorldConfig(dt=DT))
+    whole.reach = np.inf
+    assert filt.reach == cfg.detection_distance
+    rng = np.random.default_rng(3)
+    left_out = rows = 0
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for state, obstacles, nu_ref in _scenes(60, seed=31 + margins, margins=margins, spread=(0.4, 1.5, 3.0, 6.0)):
+            target = state.ee_pose.copy()
+            target[:3, 3] += rng.normal(scale=0.4, size=3)
+            got = filt(state, obstacles, nu_ref, target, _prediction(cfg))
+            want = whole(state, obstacles, nu_ref, target, _prediction(cfg))
+            np.testing.assert_array_equal(got.rows, want.rows)
+            np.testing.assert_array_equal(got.action, want.action)
+            assert got.status == want.status and got.min_distance == want.min_distance
+            left_out += int(np.isinf(got.pairs.distance).all(axis=0).sum())
+            rows += got.rows.shape[0]
+    assert left_out > 20 and rows > 50
+
+
 def test_with_margin_matches_the_reference():
     for state, obstacles, nu_ref in _scenes(100, seed=1, margins=True):
         pairs = pair_geometry(state, obstacles, nu_ref, D_MIN, DT, K_MAX)
