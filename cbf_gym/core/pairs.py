@@ -72,10 +72,9 @@ def pair_geometry(state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray,
     ``reach`` (m; default ``inf``, every pair) leaves out the bodies that are provably at least that far,
     margin included: a body whose lower bound (:func:`cbf_gym.kernels.rows.body_bounds`: its segments'
     distance to a ball round the robot's keypoints, less their lost-track margins) is at least ``reach``
-    and at least the smallest distance of the pairs computed gets distance ``inf`` and zeros (no threat).
-    Bodies within reach are computed first, then the others nearest bound first, so the smallest distance
-    over all pairs stays exact; a pair selection that keeps only bodies closer than ``reach`` (``near``,
-    ``per_body``: the detection distance) selects the same rows.
+    and at least an upper bound of the smallest distance gets distance ``inf`` and zeros (no threat). So the
+    smallest distance over all pairs stays exact, and a pair selection that keeps only bodies closer than
+    ``reach`` (``near``, ``per_body``: the detection distance) selects the same rows.
     """
     keypoint_velocity = state.keypoint_jacobians @ nu_ref  # (8, 3)
     if compiled:
@@ -109,30 +108,24 @@ def pair_geometry(state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray,
 
 def _out_of_reach(pairs: PairGeometry, state: RobotState, obstacles: ObstacleSet, reach: float) -> PairGeometry:
     """The numpy reference of ``reach`` (:func:`pair_geometry`): every pair computed, then the bodies the
-    kernel leaves out set to distance ``inf`` and zeros, chosen by the same rule."""
+    kernel leaves out (:func:`cbf_gym.kernels.rows._within_reach`'s rule) set to distance ``inf`` and zeros."""
     kp = np.asarray(state.keypoints, dtype=float)
     centre = kp.mean(axis=0)
     radius = np.linalg.norm(kp - centre, axis=1).max()
-    seg = segment_distance(centre[None], centre[None], obstacles.c, obstacles.d, check=False)
-    lower = seg.distance - radius - obstacles.margin - compiled_kernels().REACH_SLACK
-    bodies = np.unique(obstacles.body)
-    bound = np.array([lower[obstacles.body == b].min() for b in bodies])
-    within = ~(bound >= reach)
-    best = pairs.distance[:, np.isin(obstacles.body, bodies[within])].min(initial=np.inf)
-    out = [b for b in np.argsort(bound, kind="stable") if not within[b]]
-    dropped = []
-    for b in out:
-        if bound[b] < best:
-            best = min(best, pairs.distance[:, obstacles.body == bodies[b]].min())
-        else:
-            dropped.append(bodies[b])
-    cols = np.isin(obstacles.body, dropped)
-    if not cols.any():
+    to_centre = segment_distance(centre[None], centre[None], obstacles.c, obstacles.d, check=False).distance
+    lower = to_centre - radius - obstacles.margin - compiled_kernels().REACH_SLACK
+    upper = (np.linalg.norm(obstacles.c - centre, axis=1) + radius).min()  # >= the smallest distance
+    out = np.zeros(obstacles.body.size, dtype=bool)
+    for body in np.unique(obstacles.body):
+        cols = obstacles.body == body
+        bound = lower[cols].min()
+        out[cols] = bound >= reach and bound >= upper
+    if not out.any():
         return pairs
     fields = {}
     for name in PairGeometry.__dataclass_fields__:
         value = getattr(pairs, name).copy()
-        value[:, cols] = np.inf if name == "distance" else 0
+        value[:, out] = np.inf if name == "distance" else 0
         fields[name] = value
     return PairGeometry(**fields)
 

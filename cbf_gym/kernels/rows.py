@@ -163,64 +163,6 @@ def _body_groups(body):
     return columns, starts[:g + 1]
 
 
-@njit(inline="always")
-def _pair_column(n, keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max, u, alpha, seg, out):
-    """Obstacle segment ``n``'s pairs with the 4 robot objects into column ``n`` of ``out``; returns the
-    smallest of the 4 distances and whether all 4 are finite."""
-    distance, segment, s_out, t_out, p_out, q_out, normal, v_robot, v_obstacle, k = out
-    n_obj, width = OBJECT_SEGMENTS.shape
-    finite = True
-    cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
-    vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz
-    eps = _dot3(vx, vy, vz, vx, vy, vz)
-    for j in range(_SEG_A.shape[0]):  # eqs. 14-24 for robot segment j
-        a = _SEG_A[j]
-        seg[0, j], seg[1, j], seg[2, j] = segment_closest(
-            keypoints[a, 0], keypoints[a, 1], keypoints[a, 2], u[j, 0], u[j, 1], u[j, 2], alpha[j],
-            cx, cy, cz, vx, vy, vz, eps)
-    nearest = np.inf
-    for i in range(n_obj):  # the object's member of the smallest distance (np.argmin: first NaN, else first min)
-        best = OBJECT_SEGMENTS[i, 0]
-        if not math.isnan(seg[2, best]):
-            for w in range(1, width):
-                j = OBJECT_SEGMENTS[i, w]
-                if math.isnan(seg[2, j]):
-                    best = j
-                    break
-                if seg[2, j] < seg[2, best]:
-                    best = j
-        s, t, dist = seg[0, best], seg[1, best], seg[2, best]
-        if not math.isfinite(dist):
-            finite = False
-        elif dist < nearest:
-            nearest = dist
-        a, b = _SEG_A[best], _SEG_B[best]
-        distance[i, n], segment[i, n], s_out[i, n], t_out[i, n] = dist, best, s, t
-        for x in range(3):
-            p_out[i, n, x] = s * u[best, x] + keypoints[a, x]
-            q_out[i, n, x] = t * (d[n, x] - c[n, x]) + c[n, x]
-        floor = dist if dist > NORMAL_FLOOR or math.isnan(dist) else NORMAL_FLOOR
-        for x in range(3):
-            normal[i, n, x] = (p_out[i, n, x] - q_out[i, n, x]) / floor
-            v_robot[i, n, x] = (1.0 - s) * keypoint_velocity[a, x] + s * keypoint_velocity[b, x]
-            v_obstacle[i, n, x] = (1.0 - t) * vc[n, x] + t * vd[n, x]
-        k[i, n] = _threat(p_out[i, n, 0], p_out[i, n, 1], p_out[i, n, 2],
-                          q_out[i, n, 0], q_out[i, n, 1], q_out[i, n, 2],
-                          v_robot[i, n, 0], v_robot[i, n, 1], v_robot[i, n, 2],
-                          v_obstacle[i, n, 0], v_obstacle[i, n, 1], v_obstacle[i, n, 2], d_min, dt, k_max)
-    return nearest, finite
-
-
-@njit(inline="always")
-def _out_of_reach(n, out):
-    """Column ``n`` of a body out of reach: distance inf, everything else 0 (no threat, no row)."""
-    distance, segment, s_out, t_out, p_out, q_out, normal, v_robot, v_obstacle, k = out
-    for i in range(distance.shape[0]):
-        distance[i, n], segment[i, n], s_out[i, n], t_out[i, n], k[i, n] = np.inf, 0, 0.0, 0.0, 0.0
-        for x in range(3):
-            p_out[i, n, x] = q_out[i, n, x] = normal[i, n, x] = v_robot[i, n, x] = v_obstacle[i, n, x] = 0.0
-
-
 @njit_cached((_F2, _F2, _F2, _I1, _F1), depends=_DEPENDS)
 def body_bounds(keypoints, c, d, body, margin):
     r"""A lower bound of each obstacle body's distance to the robot's segments, less its margin (m), shape
@@ -250,6 +192,26 @@ def body_bounds(keypoints, c, d, body, margin):
     return bound
 
 
+@njit(inline="always")
+def _within_reach(keypoints, c, d, body, margin, reach):
+    """Per body number: whether :func:`pair_geometry` computes its pairs (``reach`` finite).
+
+    A body is left out when its bound (:func:`body_bounds`) is at least ``reach`` and at least an upper bound
+    of the smallest distance of all pairs: :math:`\min_n \|C_n - o\| + r`, with :math:`o`, :math:`r` the
+    ball round the robot's keypoints (a keypoint, on the robot, lies within :math:`r` of :math:`o`). So no
+    pair left out is closer than the closest pair, and none is within ``reach``. A NaN bound is computed.
+    """
+    bound = body_bounds(keypoints, c, d, body, margin)
+    compute = np.ones(bound.size, dtype=np.bool_)
+    ox, oy, oz, radius = _robot_sphere(keypoints)
+    upper = np.inf
+    for n in range(c.shape[0]):
+        upper = min(upper, math.sqrt((c[n, 0] - ox) ** 2 + (c[n, 1] - oy) ** 2 + (c[n, 2] - oz) ** 2) + radius)
+    for b in range(bound.size):
+        compute[b] = not (bound[b] >= reach and bound[b] >= upper)
+    return compute
+
+
 @njit_cached((_F2, _F2, _F2, _F2, _F2, _F2, _I1, _F1, _f, _f, _f, _f), depends=_DEPENDS)
 def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_min, dt, k_max, reach):
     r"""All (robot object, obstacle segment) pairs of one step: distances, closest points, velocities, threat.
@@ -262,9 +224,8 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_mi
     :math:`V_r(P) = (1 - s) V_A + s V_B` and :math:`V_h(Q) = (1 - t) V_C + t V_D`,
     and the threat index (eqs. 25-27).
 
-    A body out of reach is left out (:func:`cbf_gym.core.pairs.pair_geometry`, ``reach``): its pairs get
-    distance ``inf`` and zeros. Bodies within reach are computed first, then the others in the order of
-    their bounds while a bound is below the smallest distance so far, so the smallest distance is exact.
+    A body out of reach is left out (:func:`_within_reach`, ``reach``): its pairs get distance ``inf`` and
+    zeros; it is no closer than the closest pair, so the smallest distance is exact.
 
     Args:
         keypoints: Robot keypoints (8, 3) (m).
@@ -284,10 +245,12 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_mi
         ValueError: an object's distance is NaN or inf (a non-finite obstacle coordinate).
     """
     m = c.shape[0]
-    n_obj = OBJECT_SEGMENTS.shape[0]
-    out = (np.empty((n_obj, m)), np.empty((n_obj, m), dtype=np.int64), np.empty((n_obj, m)), np.empty((n_obj, m)),
-           np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3)),
-           np.empty((n_obj, m, 3)), np.empty((n_obj, m)))
+    n_obj, width = OBJECT_SEGMENTS.shape
+    distance = np.empty((n_obj, m))
+    segment = np.empty((n_obj, m), dtype=np.int64)
+    s_out, t_out = np.empty((n_obj, m)), np.empty((n_obj, m))
+    p_out, q_out, normal = np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3))
+    v_robot, v_obstacle, k = np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3)), np.empty((n_obj, m))
     n_seg = _SEG_A.shape[0]
     u = np.empty((n_seg, 3))  # u = B - A of the robot segments, and alpha = u.u
     alpha = np.empty(n_seg)
@@ -295,41 +258,55 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_mi
         for x in range(3):
             u[j, x] = keypoints[_SEG_B[j], x] - keypoints[_SEG_A[j], x]
         alpha[j] = _dot3(u[j, 0], u[j, 1], u[j, 2], u[j, 0], u[j, 1], u[j, 2])
-    seg = np.empty((3, n_seg))  # per robot segment: s, t, distance of the current obstacle segment
+    seg_d, seg_s, seg_t = np.empty(n_seg), np.empty(n_seg), np.empty(n_seg)
     finite = True
-    if not reach < np.inf or m == 0:
-        for n in range(m):
-            finite &= _pair_column(n, keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt, k_max, u, alpha, seg,
-                                   out)[1]
-    else:
-        bound = body_bounds(keypoints, c, d, body, margin)
-        columns, starts = _body_groups(body)
-        n_groups = starts.size - 1
-        group_bound = np.empty(n_groups)
-        best = np.inf  # the smallest distance of the pairs computed so far
-        for g in range(n_groups):  # the bodies within reach (a NaN bound is not >= reach: computed, and it raises)
-            group_bound[g] = bound[body[columns[starts[g]]]]
-            if not group_bound[g] >= reach:
-                for w in range(starts[g], starts[g + 1]):
-                    nearest, ok = _pair_column(columns[w], keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt,
-                                               k_max, u, alpha, seg, out)
-                    finite &= ok
-                    best = min(best, nearest)
-        for g in np.argsort(group_bound):  # the others, nearest bound first, while one may hold the smallest distance
-            if not group_bound[g] >= reach:
-                continue
-            within = group_bound[g] < best
-            for w in range(starts[g], starts[g + 1]):
-                if within:
-                    nearest, ok = _pair_column(columns[w], keypoints, keypoint_velocity, c, d, vc, vd, d_min, dt,
-                                               k_max, u, alpha, seg, out)
-                    finite &= ok
-                    best = min(best, nearest)
-                else:
-                    _out_of_reach(columns[w], out)
+    limited = reach < np.inf
+    compute = _within_reach(keypoints, c, d, body, margin, reach) if limited else np.ones(1, dtype=np.bool_)
+    for n in range(m):
+        if limited and not compute[body[n]]:
+            for i in range(n_obj):  # out of reach: distance inf, everything else 0 (no threat, no row)
+                distance[i, n], segment[i, n], s_out[i, n], t_out[i, n], k[i, n] = np.inf, 0, 0.0, 0.0, 0.0
+                for x in range(3):
+                    p_out[i, n, x] = q_out[i, n, x] = normal[i, n, x] = v_robot[i, n, x] = v_obstacle[i, n, x] = 0.0
+            continue
+        cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
+        vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz
+        eps = _dot3(vx, vy, vz, vx, vy, vz)
+        for j in range(n_seg):  # eqs. 14-24 for robot segment j
+            a = _SEG_A[j]
+            seg_s[j], seg_t[j], seg_d[j] = segment_closest(
+                keypoints[a, 0], keypoints[a, 1], keypoints[a, 2], u[j, 0], u[j, 1], u[j, 2], alpha[j],
+                cx, cy, cz, vx, vy, vz, eps)
+        for i in range(n_obj):  # the object's member of the smallest distance (np.argmin: first NaN, else first min)
+            best = OBJECT_SEGMENTS[i, 0]
+            if not math.isnan(seg_d[best]):
+                for w in range(1, width):
+                    j = OBJECT_SEGMENTS[i, w]
+                    if math.isnan(seg_d[j]):
+                        best = j
+                        break
+                    if seg_d[j] < seg_d[best]:
+                        best = j
+            dist, s, t = seg_d[best], seg_s[best], seg_t[best]
+            if not math.isfinite(dist):
+                finite = False
+            a, b = _SEG_A[best], _SEG_B[best]
+            distance[i, n], segment[i, n], s_out[i, n], t_out[i, n] = dist, best, s, t
+            for x in range(3):
+                p_out[i, n, x] = s * u[best, x] + keypoints[a, x]
+                q_out[i, n, x] = t * (d[n, x] - c[n, x]) + c[n, x]
+            floor = dist if dist > NORMAL_FLOOR or math.isnan(dist) else NORMAL_FLOOR
+            for x in range(3):
+                normal[i, n, x] = (p_out[i, n, x] - q_out[i, n, x]) / floor
+                v_robot[i, n, x] = (1.0 - s) * keypoint_velocity[a, x] + s * keypoint_velocity[b, x]
+                v_obstacle[i, n, x] = (1.0 - t) * vc[n, x] + t * vd[n, x]
+            k[i, n] = _threat(p_out[i, n, 0], p_out[i, n, 1], p_out[i, n, 2],
+                              q_out[i, n, 0], q_out[i, n, 1], q_out[i, n, 2],
+                              v_robot[i, n, 0], v_robot[i, n, 1], v_robot[i, n, 2],
+                              v_obstacle[i, n, 0], v_obstacle[i, n, 1], v_obstacle[i, n, 2], d_min, dt, k_max)
     if not finite:
         raise ValueError("pair_geometry: an obstacle segment contains NaN or inf")
-    return out
+    return distance, segment, s_out, t_out, p_out, q_out, normal, v_robot, v_obstacle, k
 
 
 @njit_cached((_F3, _F3, _F3, _F3, _F3, _F2, _F1, _F1, _f, _f, _f), depends=_DEPENDS)
