@@ -183,13 +183,13 @@ class HumanPredictor:
         ages = np.zeros(kp.shape[:2]) if age is None else np.asarray(age, dtype=float)
         if ages.shape != kp.shape[:2]:
             raise ValueError(f"age must have the shape (H, K) of the keypoints {kp.shape[:2]}, got {ages.shape}")
+        same_ids = (ids is None and self._ids is None) or (ids is not None and self._ids is not None
+                                                           and np.array_equal(ids, self._ids))
         if ids is not None:
             ids = np.asarray(ids, dtype=np.int64)
-            if ids.shape != (h,) or np.unique(ids).size != h:
+            if ids.shape != (h,) or (not same_ids and np.unique(ids).size != h):  # the last update's were checked
                 raise ValueError(f"ids must be ({h},) distinct identities, got {ids!r}")
-        if self._last is not None and self._time == time and self._last.size == h and (
-                (ids is None and self._ids is None) or (ids is not None and self._ids is not None
-                                                        and np.array_equal(ids, self._ids))):
+        if self._last is not None and self._time == time and self._last.size == h and same_ids:
             return self._last
         cfg = self.config
         *state, new = self._state(h, ids)
