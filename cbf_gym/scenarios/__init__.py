@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 from cbf_gym.scenarios.scripted import (ARENA_HALF_SIZE, CLIPS, HUMAN_REACH, HUMAN_START_MARGIN, LOOP_MODES,
                                         MAX_RANDOM_HUMANS, ROBOT_CLEARANCE_RADIUS, TEST_SEEDS, TRAIN_SEEDS,
-                                        HumanPath, HumanSpec, RobotSpec, Scenario, crossing_scenario,
+                                        HumanPath, HumanSpec, PathSet, RobotSpec, Scenario, crossing_scenario,
                                         dense_scenario, footprint_distance, make_random_scenario, orbit_waypoints,
                                         paper_scenario)
 from cbf_gym.scenarios.circle import make_circle_crossing_scenario
@@ -23,7 +23,7 @@ from cbf_gym.scenarios.pedestrians import ReplayHuman, ReplayPath
 from cbf_gym.scenarios.replay import ReplayInfo, cached_recording, make_replay_scenario
 from cbf_gym.scenarios.tracks import PedestrianTrack, Recording, read_tracks
 
-__all__ = ["RobotSpec", "HumanSpec", "Scenario", "HumanPath", "LOOP_MODES", "CLIPS", "ROBOT_CLEARANCE_RADIUS",
+__all__ = ["RobotSpec", "HumanSpec", "Scenario", "HumanPath", "PathSet", "LOOP_MODES", "CLIPS", "ROBOT_CLEARANCE_RADIUS",
            "HUMAN_REACH", "HUMAN_START_MARGIN", "ARENA_HALF_SIZE", "TRAIN_SEEDS", "TEST_SEEDS", "MAX_RANDOM_HUMANS",
            "SCENARIO_NAMES", "paper_scenario", "crossing_scenario", "dense_scenario", "make_random_scenario",
            "footprint_distance", "orbit_waypoints", "get_scenario", "ReplayHuman", "ReplayPath", "PedestrianTrack",

@@ -25,7 +25,6 @@ Units: metres, seconds, radians. World frame z up, floor at z = 0.
 
 from __future__ import annotations
 
-import bisect
 import math
 from dataclasses import dataclass
 from typing import Any, Sequence
@@ -33,6 +32,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from cbf_gym.config import RobotConfig, WorldConfig
+from cbf_gym.kernels.paths import path_states
 from cbf_gym.scenarios.pedestrians import ReplayHuman
 
 __all__ = [
@@ -40,6 +40,7 @@ __all__ = [
     "HumanSpec",
     "Scenario",
     "HumanPath",
+    "PathSet",
     "LOOP_MODES",
     "CLIPS",
     "ROBOT_CLEARANCE_RADIUS",
@@ -245,11 +246,8 @@ class HumanPath:
         turn = _wrap(self._leg_heading - np.roll(self._leg_heading, 1))
         self._leg_turn = np.where(np.abs(turn) > np.pi - 1e-9, np.pi, turn)
         self._leg_half = 0.5 * np.minimum(self._leg_length, np.roll(self._leg_length, 1))  # widest turn window / 2
-        # Plain-float copies for the scalar fast path of :meth:`state` (one human, one time, every step).
-        self._scalar = dict(cumulative=self._cumulative.tolist(), vertices=self._vertices.tolist(),
-                            directions=self._directions.tolist(), leg_start=self._leg_start.tolist(),
-                            leg_heading=self._leg_heading.tolist(), leg_turn=self._leg_turn.tolist(),
-                            leg_half=self._leg_half.tolist())
+        # The path packed as :func:`~cbf_gym.kernels.paths.path_states` reads it, for :meth:`state` at one time.
+        self._packed = _pack((self,))
 
     #: A scripted human is there from the episode's first step to its last.
     start, end = -math.inf, math.inf
@@ -324,41 +322,58 @@ class HumanPath:
         ``heading`` is :meth:`heading` with ``turn_distance`` (m): the tangent's
         direction when 0.
         """
-        if np.ndim(t) == 0:
-            return self._scalar_state(float(t), float(turn_distance))
+        if np.ndim(t) == 0:  # one time: the compiled state of this path alone (as PathSet.states)
+            position, heading, distance = path_states(float(t), _ONE_ROW, np.array([float(turn_distance)]),
+                                                      *self._packed)
+            return position[0], heading[0], distance[0]
         distance = self.distance(t)
         position, tangent = self._evaluate(distance)
         if turn_distance > 0.0:
             return position, self.heading(distance, turn_distance), distance
         return position, np.arctan2(tangent[..., 1], tangent[..., 0]), distance
 
-    def _scalar_state(self, t: float, turn_distance: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """:meth:`state` for one time, in plain floats (the same arithmetic, without numpy's cost on scalars; ``docs/benchmarks.md``)."""
-        c = self._scalar
-        distance = self.spec.phase + self.spec.speed * t
-        s = distance % self.period
-        along_path, sign = s, 1.0
-        if self.spec.loop == "pingpong" and s >= self.length:
-            along_path, sign = self.period - s, -1.0
-        edge = min(max(bisect.bisect_right(c["cumulative"], along_path) - 1, 0), len(c["directions"]) - 1)
-        along = along_path - c["cumulative"][edge]
-        (vx, vy), (dx, dy) = c["vertices"][edge], c["directions"][edge]
-        position = np.array([vx + along * dx, vy + along * dy])
-        if turn_distance <= 0.0:
-            return position, np.float64(math.atan2(sign * dy, sign * dx)), np.float64(distance)
-        starts, legs = c["leg_start"], len(c["leg_heading"])
-        leg = min(max(bisect.bisect_right(starts, s) - 1, 0), legs - 1)
-        heading = c["leg_heading"][leg]
-        half = min(0.5 * turn_distance, c["leg_half"][leg])
-        after = s - starts[leg]
-        following = (leg + 1) % legs
-        half_next = min(0.5 * turn_distance, c["leg_half"][following])
-        before = starts[leg + 1] - s
-        if after < half:
-            heading -= (0.5 - after / (2.0 * half)) * c["leg_turn"][leg]
-        elif before < half_next:
-            heading += (0.5 - before / (2.0 * half_next)) * c["leg_turn"][following]
-        return position, np.float64(math.pi - (math.pi - heading) % (2.0 * math.pi)), np.float64(distance)
+
+_ONE_ROW = np.zeros(1, dtype=np.int64)
+
+
+def _pack(paths: Sequence[HumanPath]) -> tuple[np.ndarray, ...]:
+    """``paths`` packed end to end as :func:`~cbf_gym.kernels.paths.path_states` reads them (its docstring says
+    the layout): per path its phase, speed, period, length and loop, then its vertex rows and its leg rows."""
+    def padded(a: np.ndarray) -> np.ndarray:  # one padding row, so that vertices and directions share offsets
+        return np.concatenate([a, np.zeros((1,) + a.shape[1:])])
+
+    v0 = np.cumsum([0] + [len(p._vertices) for p in paths]).astype(np.int64)
+    l0 = np.cumsum([0] + [len(p._leg_start) for p in paths]).astype(np.int64)
+    arrays = (np.array([p.spec.phase for p in paths]), np.array([p.spec.speed for p in paths]),
+              np.array([p.period for p in paths]), np.array([p.length for p in paths]),
+              np.array([p.spec.loop == "pingpong" for p in paths]),
+              v0, np.concatenate([p._cumulative for p in paths]), np.concatenate([p._vertices for p in paths]),
+              np.concatenate([padded(p._directions) for p in paths]),
+              l0, np.concatenate([p._leg_start for p in paths]),
+              *(np.concatenate([padded(getattr(p, name)) for p in paths])
+                for name in ("_leg_heading", "_leg_turn", "_leg_half")))
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
+
+
+class PathSet:
+    """Scripted paths evaluated together: :meth:`states` of any of them at one time in one compiled call.
+
+    What the world asks of its scripted humans every step (:class:`envs.humans.HumanPoses`), without a
+    Python call per human. Built once per world (the paths are fixed for its life).
+    """
+
+    def __init__(self, paths: Sequence[HumanPath]) -> None:
+        self.paths = tuple(paths)
+        self._packed = _pack(self.paths)
+        #: The walking speed of each path (m/s), constant along it.
+        self.speed = self._packed[1]
+
+    def states(self, t: float, rows: np.ndarray, turn_distance: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(position (H, 2) m, heading (H,) rad, distance walked (H,) m) of paths ``rows`` (int64 indices) at ``t``
+        (s), each as :meth:`HumanPath.state` with ``turn_distance[h]`` (m) gives it."""
+        return path_states(float(t), rows, turn_distance, *self._packed)
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
