@@ -342,16 +342,19 @@ def _pack(paths: Sequence[HumanPath]) -> tuple[np.ndarray, ...]:
     def padded(a: np.ndarray) -> np.ndarray:  # one padding row, so that vertices and directions share offsets
         return np.concatenate([a, np.zeros((1,) + a.shape[1:])])
 
+    def joined(name: str, pad: bool = False, width: tuple[int, ...] = ()) -> np.ndarray:  # no paths: no rows
+        return np.concatenate([np.zeros((0,) + width)] + [padded(getattr(p, name)) if pad else getattr(p, name)
+                                                          for p in paths])
+
     v0 = np.cumsum([0] + [len(p._vertices) for p in paths]).astype(np.int64)
     l0 = np.cumsum([0] + [len(p._leg_start) for p in paths]).astype(np.int64)
-    arrays = (np.array([p.spec.phase for p in paths]), np.array([p.spec.speed for p in paths]),
-              np.array([p.period for p in paths]), np.array([p.length for p in paths]),
-              np.array([p.spec.loop == "pingpong" for p in paths]),
-              v0, np.concatenate([p._cumulative for p in paths]), np.concatenate([p._vertices for p in paths]),
-              np.concatenate([padded(p._directions) for p in paths]),
-              l0, np.concatenate([p._leg_start for p in paths]),
-              *(np.concatenate([padded(getattr(p, name)) for p in paths])
-                for name in ("_leg_heading", "_leg_turn", "_leg_half")))
+    arrays = (np.array([p.spec.phase for p in paths], dtype=float),
+              np.array([p.spec.speed for p in paths], dtype=float),
+              np.array([p.period for p in paths], dtype=float), np.array([p.length for p in paths], dtype=float),
+              np.array([p.spec.loop == "pingpong" for p in paths], dtype=bool),
+              v0, joined("_cumulative"), joined("_vertices", width=(2,)), joined("_directions", True, (2,)),
+              l0, joined("_leg_start"), joined("_leg_heading", True), joined("_leg_turn", True),
+              joined("_leg_half", True))
     for a in arrays:
         a.setflags(write=False)
     return arrays
