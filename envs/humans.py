@@ -41,7 +41,7 @@ import pybullet as p
 import pybullet_data
 from numba import njit
 
-from cbf_gym.scenarios import HumanSpec, ReplayHuman
+from cbf_gym.scenarios import HumanPath, HumanSpec, PathSet, ReplayHuman
 
 __all__ = [
     "CLIP_SCALE",
@@ -55,7 +55,7 @@ __all__ = [
     "MocapClip",
     "MocapHuman",
     "humanoid_urdf",
-    "pose_walkers",
+    "HumanPoses",
 ]
 
 #: ``globalScaling`` of humanoid.urdf that the clips' root positions are in metres for.
@@ -309,15 +309,21 @@ class MocapClip:
         rest = self.standing
         return np.concatenate([rest.root_rotation[None], rest.spherical]), rest.root_offset
 
+    @functools.cached_property
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """The clip packed as :func:`walker_poses` reads it: frame times, each interval's quaternions at its ends
+        and their slerp angle, the root offset and revolute values, the standing pose's quaternions and offset."""
+        rest_quats, rest_offset = self._rest
+        return (self.times, self._q_start, self._q_end, self._omega, self._sin_omega, self._linear, rest_quats,
+                rest_offset)
+
     def poses(self, phase: np.ndarray, heading: np.ndarray, x: np.ndarray, y: np.ndarray, stride: np.ndarray,
               length_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Base (H, 3), orientation (H, 4), spherical (H, S, 4) and revolute (H, R) values of H walkers
         (:func:`walker_poses`, the one implementation): at ``(x, y)`` facing ``heading`` (rad) at gait
         ``phase`` (cycles) with the stride scaled by ``stride`` (1: the clip's; 0: standing)."""
-        rest_quats, rest_offset = self._rest
         return walker_poses(*(np.ascontiguousarray(a, dtype=float) for a in (phase, heading, x, y, stride)),
-                            self.times, self._q_start, self._q_end, self._omega, self._sin_omega, self._linear,
-                            rest_quats, rest_offset, float(length_scale))
+                            *self.arrays, float(length_scale))
 
     def sample(self, phase: float, stride: float = 1.0) -> ClipPose:
         """The pose at gait ``phase`` (cycles; wrapped to [0, 1)) in the walker frame: slerp of quaternions,
@@ -492,15 +498,28 @@ def walker_poses(phase, heading, x, y, stride, times, q_start, q_end, omega, sin
 
 
 @njit(cache=True)
-def humanoid_keypoints_many(parents, offset_pos, offset_quat, kind, slot, axis, keypoint_links, keypoint_offsets,
-                            base, orientation, spherical, revolute):
-    """:func:`humanoid_keypoints` of H poses at once, (H, K, 3)."""
-    n = base.shape[0]
-    out = np.empty((n, keypoint_links.shape[0], 3))
-    for h in range(n):
-        out[h] = humanoid_keypoints(parents, offset_pos, offset_quat, kind, slot, axis, keypoint_links,
-                                    keypoint_offsets, base[h], orientation[h], spherical[h], revolute[h])
-    return out
+def posed_walkers(at, phase, heading, x, y, stride, times, q_start, q_end, omega, sin_omega, linear, rest_quats,
+                  rest_offset, length_scale, parents, offset_pos, offset_quat, kind, slot, axis, keypoint_links,
+                  keypoint_offsets, joints, keypoints):
+    """Pose H walkers of one clip and scale into rows ``at`` (H,) of ``joints`` and ``keypoints``, in one call.
+
+    :func:`walker_poses` (the walkers' arguments and the clip's packed arrays), then each pose's keypoints
+    (:func:`humanoid_keypoints`, the humanoid's link tree). Row ``at[h]`` of ``joints`` (N, 7 + 4 S + R) gets
+    walker ``h``'s base (3) m, orientation (4) xyzw, spherical (S x 4) xyzw and revolute (R) rad values, of
+    ``keypoints`` (N, K, 3) its keypoints (m).
+    """
+    base, orientation, spherical, revolute = walker_poses(phase, heading, x, y, stride, times, q_start, q_end, omega,
+                                                          sin_omega, linear, rest_quats, rest_offset, length_scale)
+    n_spherical = spherical.shape[1]
+    for h in range(at.shape[0]):
+        r = at[h]
+        joints[r, 0:3] = base[h]
+        joints[r, 3:7] = orientation[h]
+        for q in range(n_spherical):
+            joints[r, 7 + 4 * q:11 + 4 * q] = spherical[h, q]
+        joints[r, 7 + 4 * n_spherical:] = revolute[h]
+        keypoints[r] = humanoid_keypoints(parents, offset_pos, offset_quat, kind, slot, axis, keypoint_links,
+                                          keypoint_offsets, base[h], orientation[h], spherical[h], revolute[h])
 
 
 @dataclass(frozen=True, eq=False)
@@ -511,7 +530,7 @@ class HumanoidKinematics:
     from its parent's at rest (read off PyBullet once, with every joint at rest), its joint (0 fixed, 1
     spherical, 2 revolute), the joint's slot among the pose's spherical or revolute values and a revolute
     joint's axis. Per keypoint: its link and its offset in that link's frame (the head top, the toes).
-    :meth:`keypoints_many` is then pure forward kinematics in float64 (:func:`humanoid_keypoints`): PyBullet's own
+    :func:`humanoid_keypoints` is then pure forward kinematics in float64 (:func:`humanoid_keypoints`): PyBullet's own
     link frames agree to about 1e-7 m (its float32 internals; ``tests/envs/test_humans.py`` checks them against each
     other on random poses), so the world reads a human's keypoints without posing its body, and poses the
     body only when a ground-truth query or a frame needs it.
@@ -559,13 +578,10 @@ class HumanoidKinematics:
             a.setflags(write=False)
         return cls(*arrays)
 
-    def keypoints_many(self, base: np.ndarray, orientation: np.ndarray, spherical: np.ndarray,
-                       revolute: np.ndarray) -> np.ndarray:
-        """World keypoints (H, K, 3) of H poses (base (H, 3), orientation (H, 4) xyzw, joint values (H, S, 4) and
-        (H, R)), float64."""
-        return humanoid_keypoints_many(self.parents, self.offset_pos, self.offset_quat, self.kind, self.slot,
-                                       self.axis, self.keypoint_links, self.keypoint_offsets, base, orientation,
-                                       spherical, revolute)
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """The tree's arrays in the order :func:`humanoid_keypoints` and :func:`posed_walkers` read them."""
+        return (self.parents, self.offset_pos, self.offset_quat, self.kind, self.slot, self.axis, self.keypoint_links,
+                self.keypoint_offsets)
 
 
 #: The humanoid's kinematics per (scale, feet), measured once per process.
@@ -574,66 +590,156 @@ _KINEMATICS: dict[tuple[float, bool], HumanoidKinematics] = {}
 
 # --------------------------------------------------------------------------- the human
 
-#: Poses a :class:`MocapHuman` keeps for revisited times (see :meth:`MocapHuman.update`).
-_MEMO_SIZE = 4096
+class HumanPoses:
+    """The current poses of some humans (a world's, or one human's own), posed together.
 
+    :meth:`pose` is the one implementation of posing: one compiled call for the scripted paths of every
+    human posed (:class:`~cbf_gym.scenarios.PathSet`; a recorded pedestrian's path is asked one by one),
+    then one :func:`posed_walkers` call per clip and scale. Human ``n`` of :attr:`humans` reads its pose at
+    row ``n``. Each call writes new arrays (read-only) and leaves the old ones as they were, so a keypoint
+    array handed out before (:meth:`MocapHuman.keypoints`) keeps its values. :attr:`stamp` says which call
+    posed each human last: a human's PyBullet body is moved to its pose only when read
+    (:attr:`MocapHuman.body`), with no work per human and step before that.
 
-class _Pose:
-    """One pose of a :class:`MocapHuman`: path state, base pose and joint values, and what was read from it."""
-
-    __slots__ = ("position", "heading", "distance", "base", "orientation", "spherical", "revolute", "keypoints")
-
-    def __init__(self, position: np.ndarray, heading: float, distance: float, base: np.ndarray,
-                 orientation: np.ndarray, spherical: np.ndarray, revolute: np.ndarray, keypoints: np.ndarray) -> None:
-        self.position, self.heading, self.distance = position, heading, distance
-        self.base, self.orientation, self.spherical, self.revolute = base, orientation, spherical, revolute
-        keypoints.setflags(write=False)
-        self.keypoints = keypoints  # (K, 3), read-only
-
-
-def pose_walkers(humans: list[MocapHuman], t: float, walkers: tuple[np.ndarray, ...] | None = None) -> None:
-    """Pose ``humans`` at time ``t`` (s): each along its path (:meth:`MocapHuman.update`), or, with ``walkers``
-    = (position (H, 2) m, heading (H,) rad, distance walked (H,) m, speed (H,) m/s), there
-    (:meth:`MocapHuman.pose_at`).
-
-    The one implementation of posing: the humans who need a new pose are posed together, one
-    :func:`walker_poses` and one :func:`humanoid_keypoints_many` call per clip and scale. Path poses are
-    functions of ``t`` alone and are kept for the next visit of ``t``; poses given by ``walkers`` are not.
+    Attributes:
+        keypoints: (N, K, 3) m, world positions of :data:`KEYPOINT_NAMES` (K = 16; 18 with the feet).
+        state: (N, 12 + 4 S + R), per human the time (s), position (2, m), heading (rad) and distance walked (m)
+            of its pose, then its base (3, m), orientation (4, xyzw), spherical (S x 4, xyzw) and revolute (R,
+            rad) joint values; :attr:`time` ... :attr:`revolute` are views of it.
     """
-    t = float(t)
-    todo: dict[tuple, list[tuple[int, MocapHuman, np.ndarray, float, float, float]]] = {}
-    for n, human in enumerate(humans):
-        if human._body is None:
-            raise RuntimeError("this human was removed")
-        if walkers is None:
-            pose = human._memo.get(t)
-            if pose is not None:
-                human._set_pose(t, pose)
-                continue
-            position, heading, distance = human.path.state(t, human.turn_distance)
-            speed = human.path.speed(t)
+
+    def __init__(self, humans: list[MocapHuman]) -> None:
+        """Take over ``humans`` (all with the same keypoints) and the poses they have (none for a new human)."""
+        self.humans = list(humans)
+        n = len(self.humans)
+        shapes = {(h.kinematics.keypoint_links.shape[0], h.clip.spherical.shape[1], h.clip.revolute.shape[1])
+                  for h in self.humans}
+        if len(shapes) != 1:
+            raise ValueError(f"humans posed together need the same keypoints and joints, got {sorted(shapes)}")
+        ((k, self._n_spherical, n_revolute),) = shapes
+        self.state = np.zeros((n, 12 + 4 * self._n_spherical + n_revolute))
+        self.keypoints = np.zeros((n, k, 3))
+        self.stamp = np.zeros(n, dtype=np.int64)
+        self._calls = 0
+        scripted = [j for j, h in enumerate(self.humans) if isinstance(h.path, HumanPath)]
+        self._paths = PathSet([self.humans[j].path for j in scripted])
+        self._path_row = np.full(n, -1, dtype=np.int64)  # each human's row in _paths (-1: a recorded pedestrian)
+        self._path_row[scripted] = np.arange(len(scripted))
+        self._all_scripted = len(scripted) == n
+        self._turn_distance = np.array([h.turn_distance for h in self.humans])
+        groups: dict[tuple, int] = {}
+        self._group = np.array([groups.setdefault((id(h.clip), h._length_scale, id(h.kinematics)), len(groups))
+                                for h in self.humans], dtype=np.int64)
+        # Per clip and scale: its distance per cycle (m) and what posed_walkers reads of the clip and the humanoid.
+        self._groups = []
+        for g in range(len(groups)):
+            first = self.humans[int(np.argmax(self._group == g))]
+            self._groups.append((first.distance_per_cycle, first.clip.arrays + (first._length_scale,),
+                                 first.kinematics.arrays()))
+        for row, human in enumerate(self.humans):
+            old = getattr(human, "_poses", None)
+            if old is not None:
+                self.state[row], self.keypoints[row] = old.state[human._row], old.keypoints[human._row]
+            human._poses, human._row, human._applied = self, row, -1  # the body is posed again when read
+        self.state.setflags(write=False)
+        self.keypoints.setflags(write=False)
+
+    @property
+    def time(self) -> np.ndarray:
+        """(N,) s."""
+        return self.state[:, 0]
+
+    @property
+    def position(self) -> np.ndarray:
+        """(N, 2) m, on the floor."""
+        return self.state[:, 1:3]
+
+    @property
+    def heading(self) -> np.ndarray:
+        """(N,) rad."""
+        return self.state[:, 3]
+
+    @property
+    def distance(self) -> np.ndarray:
+        """(N,) m walked."""
+        return self.state[:, 4]
+
+    @property
+    def base(self) -> np.ndarray:
+        """(N, 3) m."""
+        return self.state[:, 5:8]
+
+    @property
+    def orientation(self) -> np.ndarray:
+        """(N, 4) xyzw."""
+        return self.state[:, 8:12]
+
+    @property
+    def spherical(self) -> np.ndarray:
+        """(N, S, 4) xyzw."""
+        return self.state[:, 12:12 + 4 * self._n_spherical].reshape(len(self.humans), self._n_spherical, 4)
+
+    @property
+    def revolute(self) -> np.ndarray:
+        """(N, R) rad."""
+        return self.state[:, 12 + 4 * self._n_spherical:]
+
+    def pose(self, rows: np.ndarray | list[int], t: float, walkers: tuple[np.ndarray, ...] | None = None) -> None:
+        """Pose humans ``rows`` (indices into :attr:`humans`, each once) at time ``t`` (s): each along its path, or,
+        with ``walkers`` = (position (H, 2) m, heading (H,) rad, distance walked (H,) m, speed (H,) m/s), there
+        (a reactive human, :mod:`envs.crowd`). The gait phase is the distance walked over the clip's distance
+        per cycle, the stride the speed over :data:`STRIDE_SPEED`."""
+        rows = np.asarray(rows, dtype=np.int64)
+        t = float(t)
+        if walkers is not None:
+            position, heading, distance, speed = (np.asarray(w, dtype=float) for w in walkers)
+        elif self._all_scripted:
+            path_rows = self._path_row[rows]
+            position, heading, distance = self._paths.states(t, path_rows, self._turn_distance[rows])
+            speed = self._paths.speed[path_rows]
         else:
-            position, heading, distance, speed = (w[n] for w in walkers)
-        key = (id(human.clip), human._length_scale, id(human.kinematics))
-        todo.setdefault(key, []).append((n, human, np.asarray(position, dtype=float), float(heading),
-                                         float(distance), float(speed)))
-    for group in todo.values():
-        first = group[0][1]
-        position = np.array([g[2][:2] for g in group])
-        heading = np.array([g[3] for g in group])
-        distance = np.array([g[4] for g in group])
-        phase = distance / first.distance_per_cycle
-        stride = np.array([g[5] for g in group]) / STRIDE_SPEED
-        base, orientation, spherical, revolute = first.clip.poses(phase, heading, position[:, 0], position[:, 1],
-                                                                  stride, first._length_scale)
-        keypoints = first.kinematics.keypoints_many(base, orientation, spherical, revolute)
-        for k, (_, human, pos, head, dist, _) in enumerate(group):
-            pose = _Pose(pos, head, dist, base[k], orientation[k], spherical[k], revolute[k], keypoints[k])
-            if walkers is None:
-                if len(human._memo) >= _MEMO_SIZE:
-                    human._memo.clear()
-                human._memo[t] = pose
-            human._set_pose(t, pose)
+            position, heading, distance, speed = self._path_states(rows, t)
+        every = rows.size == len(self.humans)  # (rows are distinct)
+        state = np.empty_like(self.state) if every else self.state.copy()
+        keypoints = np.empty_like(self.keypoints) if every else self.keypoints.copy()
+        state[rows, 0] = t
+        state[rows, 1:3] = position
+        state[rows, 3] = heading
+        state[rows, 4] = distance
+        stride = speed / STRIDE_SPEED
+        group = self._group[rows]
+        for g, (per_cycle, clip, kinematics) in enumerate(self._groups):
+            if len(self._groups) == 1:
+                at, phase, h, x, y, s = rows, distance / per_cycle, heading, position[:, 0], position[:, 1], stride
+            else:
+                members = np.flatnonzero(group == g)
+                if not members.size:
+                    continue
+                at, phase, h = rows[members], distance[members] / per_cycle, heading[members]
+                x, y, s = position[members, 0], position[members, 1], stride[members]
+            posed_walkers(at, phase, h, np.ascontiguousarray(x), np.ascontiguousarray(y), s, *clip, *kinematics,
+                          state[:, 5:], keypoints)
+        state.setflags(write=False)
+        keypoints.setflags(write=False)
+        self.state, self.keypoints = state, keypoints
+        self._calls += 1
+        self.stamp[rows] = self._calls
+
+    def _path_states(self, rows: np.ndarray, t: float) -> tuple[np.ndarray, ...]:
+        """(position, heading, distance, speed) of humans ``rows`` at ``t`` along their paths, scripted or recorded."""
+        position, heading = np.empty((rows.size, 2)), np.empty(rows.size)
+        distance, speed = np.empty(rows.size), np.empty(rows.size)
+        path_rows = self._path_row[rows]
+        scripted = np.flatnonzero(path_rows >= 0)
+        if scripted.size:
+            position[scripted], heading[scripted], distance[scripted] = self._paths.states(
+                t, path_rows[scripted], self._turn_distance[rows[scripted]])
+            speed[scripted] = self._paths.speed[path_rows[scripted]]
+        for n in np.flatnonzero(path_rows < 0).tolist():
+            human = self.humans[rows[n]]
+            position[n], heading[n], distance[n] = human.path.state(t, human.turn_distance)
+            speed[n] = human.path.speed(t)
+        return position, heading, distance, speed
 
 
 class MocapHuman:
@@ -648,7 +754,8 @@ class MocapHuman:
     walker frame of the clip is turned to the path's tangent, gradually over
     ``turn_distance`` m around corners and turnarounds. Do not rely on
     ``stepSimulation`` leaving a human in place (its links would sag under
-    gravity): the world re-poses every human with :meth:`update` each step.
+    gravity): the world re-poses every human each step (all of them together,
+    :class:`HumanPoses`; a lone human with :meth:`update`).
 
     At ``scale = 0.25`` the humanoid stands 1.62 m with all joints at zero
     (sole to the top of the head); walking, the top of its head is at
@@ -674,9 +781,6 @@ class MocapHuman:
         urdf = humanoid_urdf()
         self._body: int | None = p.loadURDF(urdf, [0.0, 0.0, 0.0], useFixedBase=True, globalScaling=self.scale,
                                             flags=p.URDF_MAINTAIN_LINK_ORDER, physicsClientId=self.client)
-        self._memo: dict[float, _Pose] = {}
-        self._pose: _Pose | None = None
-        self._posed = True
         links = {p.getJointInfo(self._body, j, physicsClientId=self.client)[12].decode(): j
                  for j in range(p.getNumJoints(self._body, physicsClientId=self.client))}
         self._joint_indices = [links[n] for n in self.clip.spherical_joints + self.clip.revolute_joints]
@@ -702,10 +806,8 @@ class MocapHuman:
         if rgba is not None:
             for link in range(-1, len(links)):
                 p.changeVisualShape(self._body, link, rgbaColor=rgba, physicsClientId=self.client)
-        self.time = 0.0
-        self.position = np.zeros(2)
-        self.heading = 0.0
-        self.distance = 0.0
+        self._poses: HumanPoses | None = None
+        HumanPoses([self])  # its own poses until a world poses it with the others
         self.update(0.0)
 
     def _head_top_offset(self, neck: int) -> list[float]:
@@ -728,6 +830,26 @@ class MocapHuman:
         return (np.asarray(centre) + 0.5 * (length - width) * _X).tolist()
 
     @property
+    def time(self) -> float:
+        """Time (s) of the current pose."""
+        return float(self._poses.time[self._row])
+
+    @property
+    def position(self) -> np.ndarray:
+        """Position (2,) m on the floor at the current pose (read-only)."""
+        return self._poses.position[self._row]
+
+    @property
+    def heading(self) -> float:
+        """Heading (rad) of the body at the current pose."""
+        return float(self._poses.heading[self._row])
+
+    @property
+    def distance(self) -> float:
+        """Distance walked (m) at the current pose."""
+        return float(self._poses.distance[self._row])
+
+    @property
     def phase(self) -> float:
         """Gait phase at the last :meth:`update` (cycles, in [0, 1))."""
         return (self.distance / self.distance_per_cycle) % 1.0
@@ -745,34 +867,36 @@ class MocapHuman:
             self._apply_pose()
         return self._body
 
+    @property
+    def _posed(self) -> bool:
+        """Whether the PyBullet body is at the current pose (set False after moving it elsewhere)."""
+        return self._applied == self._poses.stamp[self._row]
+
+    @_posed.setter
+    def _posed(self, value: bool) -> None:
+        self._applied = int(self._poses.stamp[self._row]) if value else -1
+
     def update(self, t: float) -> None:
-        """Pose the humanoid at time ``t`` (s) of its path (any real t; the path is periodic).
-
-        The pose at ``t`` is a function of ``t`` alone, so it is kept (with its
-        keypoints, once read) for the next visit of the same
-        ``t``: every episode of a world replays the times 0, dt, 2 dt, ... The
-        store holds up to :data:`_MEMO_SIZE` poses (~1.3 KB each) and starts
-        afresh when full.
-        """
-        pose_walkers([self], t)
-
-    def _set_pose(self, t: float, pose: _Pose) -> None:
-        self._pose, self._posed = pose, False
-        self.time, self.position, self.heading, self.distance = t, pose.position, pose.heading, pose.distance
+        """Pose the humanoid at time ``t`` (s) of its path (any real t; the path is periodic)."""
+        if self._body is None:
+            raise RuntimeError("this human was removed")
+        self._poses.pose([self._row], t)
 
     def pose_at(self, t: float, position: np.ndarray, heading: float, distance: float, speed: float) -> None:
         """Pose the humanoid as a walker driven from outside (a reactive human, :mod:`envs.crowd`): at
         ``position`` (m) facing ``heading`` (rad), its clip's phase from ``distance`` walked (m), its stride from
         ``speed`` (m/s); ``t`` (s) is recorded as the time of the pose (not memoised: the pose is not a function
         of t)."""
-        pose_walkers([self], t, (np.asarray(position, dtype=float)[None], np.array([heading]),
-                                 np.array([distance]), np.array([speed])))
+        if self._body is None:
+            raise RuntimeError("this human was removed")
+        self._poses.pose([self._row], t, (np.asarray(position, dtype=float)[None], np.array([heading]),
+                                          np.array([distance]), np.array([speed])))
 
     def _apply_pose(self) -> None:
         """Move the PyBullet body to the pose of the last :meth:`update`."""
-        pose = self._pose
-        values = pose.spherical.tolist() + [[a] for a in pose.revolute.tolist()]
-        p.resetBasePositionAndOrientation(self._body, pose.base.tolist(), pose.orientation.tolist(),
+        poses, row = self._poses, self._row
+        values = poses.spherical[row].tolist() + [[a] for a in poses.revolute[row].tolist()]
+        p.resetBasePositionAndOrientation(self._body, poses.base[row].tolist(), poses.orientation[row].tolist(),
                                           physicsClientId=self.client)
         p.resetJointStatesMultiDof(self._body, self._joint_indices, values, physicsClientId=self.client)
         self._posed = True
@@ -780,12 +904,13 @@ class MocapHuman:
     def keypoints(self) -> np.ndarray:
         """World positions (K, 3) m of :data:`KEYPOINT_NAMES` at the current pose (K = 16; 18 with the feet).
 
-        The humanoid's forward kinematics (:class:`HumanoidKinematics`) at posing (:func:`pose_walkers`),
-        without posing the PyBullet body; the array is kept and read-only (copy it to modify it).
+        The humanoid's forward kinematics (:class:`HumanoidKinematics`) at posing (:meth:`HumanPoses.pose`),
+        without posing the PyBullet body; the array is read-only and keeps its values after the next pose (copy
+        it to modify it).
         """
         if self._body is None:
             raise RuntimeError("this human was removed")
-        return self._pose.keypoints
+        return self._poses.keypoints[self._row]
 
     def _read_keypoints(self) -> np.ndarray:
         """The keypoints (K, 3) of the PyBullet body as it is posed now (one ``getLinkStates``)."""
@@ -868,4 +993,3 @@ class MocapHuman:
         if self._body is not None:
             p.removeBody(self._body, physicsClientId=self.client)
             self._body = None
-            self._memo.clear()

@@ -37,7 +37,7 @@ from cbf_gym.core.kinematics import (SEGMENT_ENDPOINTS, MobileManipulator, Robot
 from cbf_gym.core.nominal import target_pose
 from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.scenarios import Scenario
-from envs.humans import KEYPOINT_NAMES, SPEC_KEYPOINTS, MocapHuman, pose_walkers, skeleton_segments
+from envs.humans import KEYPOINT_NAMES, SPEC_KEYPOINTS, HumanPoses, MocapHuman, skeleton_segments
 from envs.shape_bounds import LinkFeatures, link_features, link_pair_bounds
 
 __all__ = ["World", "WorldSnapshot", "HumanContact"]
@@ -298,6 +298,10 @@ class World:
         if np.unique(self.all_human_ids).size != self.all_human_ids.size:
             raise ValueError(f"scenario {scenario.name!r}: two humans share an identity")
         self._entering = np.array([np.isfinite(h.path.start) for h in self.all_humans], dtype=bool)
+        #: Whether a human may come or go (a recorded pedestrian); else every human is there at every step.
+        self._transient = any(np.isfinite(h.path.start) or np.isfinite(h.path.end) for h in self.all_humans)
+        #: The humans' poses, posed together every step (a human reads its own row).
+        self._poses = HumanPoses(self.all_humans) if self.all_humans else None
         #: Reactive humans (``WorldConfig.human_motion``): a navground crowd drives the scripted humans, who
         #: start where their paths start and head first for their paths' next waypoints (:mod:`envs.crowd`).
         self.reactive = self.config.human_motion == "reactive"
@@ -412,56 +416,67 @@ class World:
             self.crowd = ReactiveCrowd(self.config, starts, _episode_seed(seed, self.scenario.name), targets=targets,
                                        robot=self.robot_config)
             self._crowd_state = self.crowd.state()
+        self._human_now = None  # no previous step: every human present is seen afresh
         self._human_now = self._observe_humans(0.0)
         return self.snapshot()
 
     def _pose_humans(self, rows: list[int], t: float) -> None:
         """Pose humans ``rows`` (indices into :attr:`all_humans`) at ``t``, in one batch: along their paths, or
         where the crowd has put them (reactive humans)."""
-        humans = [self.all_humans[j] for j in rows]
         if self.crowd is None:
-            pose_walkers(humans, t)
+            self._poses.pose(rows, t)
             return
         state = self._crowd_state
-        pose_walkers(humans, t, (state.position[rows], state.heading[rows], state.distance[rows],
-                                 np.hypot(state.velocity[rows, 0], state.velocity[rows, 1])))
+        self._poses.pose(rows, t, (state.position[rows], state.heading[rows], state.distance[rows],
+                                   np.hypot(state.velocity[rows, 0], state.velocity[rows, 1])))
 
     def _observe_humans(self, t: float) -> np.ndarray:
         """Pose the humans present at ``t`` and return their keypoints (H, K, 3); keep the previous step's as
         :attr:`_human_prev` (for a human who just entered, its pose one period earlier on its path)."""
         k = len(KEYPOINT_NAMES) if self.config.human_feet else SPEC_KEYPOINTS
-        dt = self.config.dt
         was = self._present
-        now = np.array([h.path.present(t) for h in self.all_humans], dtype=bool) & ~self._suppressed
-        entered = np.flatnonzero(now & ~was & self._entering)
-        if entered.size:
-            now[entered[self._too_close(entered, t)]] = False
-        old_rows = {int(j): row for row, j in enumerate(np.flatnonzero(was))}
-        previous = getattr(self, "_human_now", None)
+        previous = self._human_now
+        if self._transient:
+            now = np.array([h.path.present(t) for h in self.all_humans], dtype=bool) & ~self._suppressed
+            entered = np.flatnonzero(now & ~was & self._entering)
+            if entered.size:
+                now[entered[self._too_close(entered, t)]] = False
+        else:
+            now = ~self._suppressed
+        if previous is not None and np.array_equal(now, was):  # the same humans as one step ago
+            rows = self._rows
+            self._human_prev = previous
+        else:
+            rows = self._seen(now, was, previous, t, k)
+        if not rows.size:
+            return np.zeros((0, k, 3))
+        self._pose_humans(rows, t)
+        keypoints = self._poses.keypoints
+        return keypoints if rows.size == keypoints.shape[0] else keypoints[rows]
+
+    def _seen(self, now: np.ndarray, was: np.ndarray, previous: np.ndarray | None, t: float, k: int) -> np.ndarray:
+        """The humans present change to ``now`` (or the episode starts): their rows (indices into
+        :attr:`all_humans`) and :attr:`_human_prev`; a human first seen gets its pose one period earlier on its
+        path, or, a reactive human (who starts at rest), its pose now; one who left is hidden."""
         rows = np.flatnonzero(now)
-        listed = rows.tolist()
-        if previous is None:
-            old_rows = {}
-        fresh = [j for j in listed if j not in old_rows]
-        if fresh:  # first seen now (or the episode starts): its pose one period earlier on its path, or, for a
-            # reactive human (who starts at rest), its pose now
+        old_rows = {} if previous is None else {int(j): row for row, j in enumerate(np.flatnonzero(was))}
+        fresh = [j for j in rows.tolist() if j not in old_rows]
+        if fresh:
             if self.crowd is None:
-                pose_walkers([self.all_humans[j] for j in fresh], t - dt)
+                self._poses.pose(fresh, t - self.config.dt)
             else:
                 self._pose_humans(fresh, t)
         prev = np.empty((rows.size, k, 3))
-        for row, j in enumerate(listed):
-            prev[row] = previous[old_rows[j]] if j in old_rows else self.all_humans[j].keypoints()
-        self._pose_humans(listed, t)
+        for row, j in enumerate(rows.tolist()):
+            prev[row] = previous[old_rows[j]] if j in old_rows else self._poses.keypoints[j]
         for j in np.flatnonzero(was & ~now).tolist():
             self.all_humans[j].hide()
         self._present = now
-        self.humans = [self.all_humans[j] for j in listed]
+        self._rows = rows
+        self.humans = [self.all_humans[j] for j in rows.tolist()]
         self.human_ids = self.all_human_ids[rows]
         self._human_prev = prev
-        if not rows.size:
-            return np.zeros((0, k, 3))
-        return np.stack([human.keypoints() for human in self.humans])
+        return rows
 
     def _too_close(self, humans: np.ndarray, t: float) -> np.ndarray:
         """Which of the entering ``humans`` (indices into :attr:`all_humans`) begin closer than

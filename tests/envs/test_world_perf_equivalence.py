@@ -1,7 +1,7 @@
 """The world's shortcuts (the env-throughput work, ``docs/benchmarks.md``) give what the direct computations give.
 
-The world poses PyBullet bodies only when something reads them, keeps each
-human's pose per time (episodes replay the same times), builds a snapshot's
+The world poses PyBullet bodies only when something reads them, poses its
+humans together (one compiled call per clip), builds a snapshot's
 obstacle sets once, and the shields' tracker skips its bookkeeping when
 everything was observed. Each test compares a shortcut with the direct route
 it replaces: PyBullet queried afresh, the checked ``ObstacleSet`` constructor,
@@ -48,9 +48,9 @@ def _fresh_keypoints(human) -> np.ndarray:
     return points
 
 
-def test_kept_poses_equal_pybullet_read_afresh(env):
-    """Second episode (poses kept from the first): the keypoints (the humanoid's own forward kinematics, float64)
-    equal PyBullet's link frames read afresh (float32 internals) to 1e-6 m."""
+def test_keypoints_equal_pybullet_read_afresh(env):
+    """Two episodes: the keypoints (the humanoid's own forward kinematics, float64) equal PyBullet's link frames
+    read afresh (float32 internals) to 1e-6 m."""
     rng = np.random.default_rng(0)
     for episode in range(2):
         env.reset(seed=episode)
@@ -103,27 +103,29 @@ def test_lazy_ground_truth_equals_the_whole_body_query():
         env.close()
 
 
-def test_kept_poses_do_not_change_episodes():
-    """An env whose humans forget their kept poses every step gives the same episode, bit for bit."""
-    rng = np.random.default_rng(3)
-    env_a = parallel_env(scenario="paper", world_config=WorldConfig(max_steps=30))
-    env_b = parallel_env(scenario="paper", world_config=WorldConfig(max_steps=30))
+def test_humans_posed_together_equal_each_posed_alone():
+    """The world poses its humans together (:class:`envs.humans.HumanPoses`, walk and run clips in one world);
+    each human's keypoints equal its pose computed alone: its path's state from numpy (:meth:`HumanPath.state` at
+    an array of times, the oracle of the compiled one), its clip's pose and the humanoid's forward kinematics."""
+    from envs.humans import STRIDE_SPEED, humanoid_keypoints
+
+    env = parallel_env(scenario="random", scenario_seeds=[3], world_config=WorldConfig(max_steps=30))
     try:
-        for episode in range(2):
-            obs_a, _ = env_a.reset(seed=episode)
-            obs_b, _ = env_b.reset(seed=episode)
-            while env_a.agents:
-                for human in env_b.world.humans:
-                    human._memo.clear()
-                actions = _random_actions(env_a, rng)
-                obs_a, rew_a, _, _, info_a = env_a.step(actions)
-                obs_b, rew_b, _, _, info_b = env_b.step(actions)
-                for a in obs_a:
-                    assert np.array_equal(obs_a[a], obs_b[a]) and rew_a[a] == rew_b[a]
-                    assert info_a[a]["min_distance_truth"] == info_b[a]["min_distance_truth"]
+        env.reset(seed=0)
+        world = env.world
+        assert len({h.clip.name for h in world.humans}) == 2  # both clips, posed in two groups
+        rng = np.random.default_rng(4)
+        for _ in range(25):
+            env.step(_random_actions(env, rng))
+            for human, got in zip(world.humans, env.world._human_now):
+                position, heading, distance = human.path.state(np.array([world.time]), human.turn_distance)
+                poses = human.clip.poses(distance / human.distance_per_cycle, heading, position[:, 0], position[:, 1],
+                                         np.array([human.spec.speed / STRIDE_SPEED]), human._length_scale)
+                alone = humanoid_keypoints(*human.kinematics.arrays(), *(a[0] for a in poses))
+                np.testing.assert_allclose(got, alone, rtol=0, atol=1e-12)
+                np.testing.assert_array_equal(got, human.keypoints())
     finally:
-        env_a.close()
-        env_b.close()
+        env.close()
 
 
 def test_snapshot_obstacles_equal_the_checked_construction(env):
