@@ -309,7 +309,7 @@ class MocapClip:
         rest = self.standing
         return np.concatenate([rest.root_rotation[None], rest.spherical]), rest.root_offset
 
-    @functools.cached_property
+    @property
     def arrays(self) -> tuple[np.ndarray, ...]:
         """The clip packed as :func:`walker_poses` reads it: frame times, each interval's quaternions at its ends
         and their slerp angle, the root offset and revolute values, the standing pose's quaternions and offset."""
@@ -498,26 +498,35 @@ def walker_poses(phase, heading, x, y, stride, times, q_start, q_end, omega, sin
 
 
 @njit(cache=True)
-def posed_walkers(at, phase, heading, x, y, stride, times, q_start, q_end, omega, sin_omega, linear, rest_quats,
-                  rest_offset, length_scale, parents, offset_pos, offset_quat, kind, slot, axis, keypoint_links,
-                  keypoint_offsets, joints, keypoints):
-    """Pose H walkers of one clip and scale into rows ``at`` (H,) of ``joints`` and ``keypoints``, in one call.
+def posed_walkers(t, at, members, position, heading, distance, speed, distance_per_cycle, stride_speed, times, q_start,
+                  q_end, omega, sin_omega, linear, rest_quats, rest_offset, length_scale, parents, offset_pos,
+                  offset_quat, kind, slot, axis, keypoint_links, keypoint_offsets, state, keypoints):
+    """Pose walkers ``members`` of one clip and scale at time ``t`` (s) into rows ``at`` of ``state`` and
+    ``keypoints`` (:class:`HumanPoses`' table and keypoints), in one call.
 
-    :func:`walker_poses` (the walkers' arguments and the clip's packed arrays), then each pose's keypoints
-    (:func:`humanoid_keypoints`, the humanoid's link tree). Row ``at[h]`` of ``joints`` (N, 7 + 4 S + R) gets
-    walker ``h``'s base (3) m, orientation (4) xyzw, spherical (S x 4) xyzw and revolute (R) rad values, of
-    ``keypoints`` (N, K, 3) its keypoints (m).
+    Walker ``members[h]`` is at ``position`` (m) facing ``heading`` (rad), has walked ``distance`` (m) at ``speed``
+    (m/s): its gait phase is ``distance / distance_per_cycle``, its stride ``speed / stride_speed``. Its pose is
+    :func:`walker_poses`' (the clip's packed arrays and ``length_scale``), its keypoints those of
+    :func:`humanoid_keypoints` (the humanoid's link tree).
     """
-    base, orientation, spherical, revolute = walker_poses(phase, heading, x, y, stride, times, q_start, q_end, omega,
+    m = members.shape[0]
+    phase, turned, x, y, stride = np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(m)
+    for h in range(m):
+        i = members[h]
+        phase[h] = distance[i] / distance_per_cycle
+        turned[h], x[h], y[h] = heading[i], position[i, 0], position[i, 1]
+        stride[h] = speed[i] / stride_speed
+    base, orientation, spherical, revolute = walker_poses(phase, turned, x, y, stride, times, q_start, q_end, omega,
                                                           sin_omega, linear, rest_quats, rest_offset, length_scale)
     n_spherical = spherical.shape[1]
-    for h in range(at.shape[0]):
-        r = at[h]
-        joints[r, 0:3] = base[h]
-        joints[r, 3:7] = orientation[h]
+    for h in range(m):
+        r, i = at[h], members[h]
+        state[r, 0], state[r, 1], state[r, 2], state[r, 3], state[r, 4] = t, x[h], y[h], turned[h], distance[i]
+        state[r, 5:8] = base[h]
+        state[r, 8:12] = orientation[h]
         for q in range(n_spherical):
-            joints[r, 7 + 4 * q:11 + 4 * q] = spherical[h, q]
-        joints[r, 7 + 4 * n_spherical:] = revolute[h]
+            state[r, 12 + 4 * q:16 + 4 * q] = spherical[h, q]
+        state[r, 12 + 4 * n_spherical:] = revolute[h]
         keypoints[r] = humanoid_keypoints(parents, offset_pos, offset_quat, kind, slot, axis, keypoint_links,
                                           keypoint_offsets, base[h], orientation[h], spherical[h], revolute[h])
 
@@ -530,7 +539,7 @@ class HumanoidKinematics:
     from its parent's at rest (read off PyBullet once, with every joint at rest), its joint (0 fixed, 1
     spherical, 2 revolute), the joint's slot among the pose's spherical or revolute values and a revolute
     joint's axis. Per keypoint: its link and its offset in that link's frame (the head top, the toes).
-    :func:`humanoid_keypoints` is then pure forward kinematics in float64 (:func:`humanoid_keypoints`): PyBullet's own
+    :func:`humanoid_keypoints` is then pure forward kinematics in float64: PyBullet's own
     link frames agree to about 1e-7 m (its float32 internals; ``tests/envs/test_humans.py`` checks them against each
     other on random poses), so the world reads a human's keypoints without posing its body, and poses the
     body only when a ground-truth query or a frame needs it.
@@ -578,6 +587,7 @@ class HumanoidKinematics:
             a.setflags(write=False)
         return cls(*arrays)
 
+    @property
     def arrays(self) -> tuple[np.ndarray, ...]:
         """The tree's arrays in the order :func:`humanoid_keypoints` and :func:`posed_walkers` read them."""
         return (self.parents, self.offset_pos, self.offset_quat, self.kind, self.slot, self.axis, self.keypoint_links,
@@ -627,15 +637,18 @@ class HumanPoses:
         self._path_row[scripted] = np.arange(len(scripted))
         self._all_scripted = len(scripted) == n
         self._turn_distance = np.array([h.turn_distance for h in self.humans])
+        # A scripted human's speed (m/s) is constant along its path; a recorded pedestrian's is asked each time.
+        self._speed = np.array([h.path.speed(0.0) if isinstance(h.path, HumanPath) else np.nan for h in self.humans])
         groups: dict[tuple, int] = {}
         self._group = np.array([groups.setdefault((id(h.clip), h._length_scale, id(h.kinematics)), len(groups))
                                 for h in self.humans], dtype=np.int64)
-        # Per clip and scale: its distance per cycle (m) and what posed_walkers reads of the clip and the humanoid.
+        # Per clip and scale: its humans, and what posed_walkers reads of the clip and the humanoid.
         self._groups = []
         for g in range(len(groups)):
-            first = self.humans[int(np.argmax(self._group == g))]
-            self._groups.append((first.distance_per_cycle, first.clip.arrays + (first._length_scale,),
-                                 first.kinematics.arrays()))
+            members = np.flatnonzero(self._group == g)
+            first = self.humans[int(members[0])]
+            self._groups.append((members, (first.distance_per_cycle, STRIDE_SPEED, *first.clip.arrays,
+                                           first._length_scale, *first.kinematics.arrays)))
         for row, human in enumerate(self.humans):
             old = getattr(human, "_poses", None)
             if old is not None:
@@ -691,34 +704,24 @@ class HumanPoses:
         per cycle, the stride the speed over :data:`STRIDE_SPEED`."""
         rows = np.asarray(rows, dtype=np.int64)
         t = float(t)
+        every = rows.size == len(self.humans)  # (rows are distinct): rows is arange(N), the rows of _paths too
         if walkers is not None:
-            position, heading, distance, speed = (np.asarray(w, dtype=float) for w in walkers)
-        elif self._all_scripted:
-            path_rows = self._path_row[rows]
-            position, heading, distance = self._paths.states(t, path_rows, self._turn_distance[rows])
-            speed = self._paths.speed[path_rows]
+            position, heading, distance, speed = (np.ascontiguousarray(w, dtype=float) for w in walkers)
+        elif every and self._all_scripted:
+            position, heading, distance = self._paths.states(t, self._path_row, self._turn_distance)
+            speed = self._speed
         else:
             position, heading, distance, speed = self._path_states(rows, t)
-        every = rows.size == len(self.humans)  # (rows are distinct)
         state = np.empty_like(self.state) if every else self.state.copy()
         keypoints = np.empty_like(self.keypoints) if every else self.keypoints.copy()
-        state[rows, 0] = t
-        state[rows, 1:3] = position
-        state[rows, 3] = heading
-        state[rows, 4] = distance
-        stride = speed / STRIDE_SPEED
-        group = self._group[rows]
-        for g, (per_cycle, clip, kinematics) in enumerate(self._groups):
-            if len(self._groups) == 1:
-                at, phase, h, x, y, s = rows, distance / per_cycle, heading, position[:, 0], position[:, 1], stride
-            else:
+        group = None if every else self._group[rows]
+        for g, (members, constants) in enumerate(self._groups):
+            if group is not None:  # rows' entries of this group
                 members = np.flatnonzero(group == g)
                 if not members.size:
                     continue
-                at, phase, h = rows[members], distance[members] / per_cycle, heading[members]
-                x, y, s = position[members, 0], position[members, 1], stride[members]
-            posed_walkers(at, phase, h, np.ascontiguousarray(x), np.ascontiguousarray(y), s, *clip, *kinematics,
-                          state[:, 5:], keypoints)
+            posed_walkers(t, rows[members] if group is not None else members, members, position, heading, distance,
+                          speed, *constants, state, keypoints)
         state.setflags(write=False)
         keypoints.setflags(write=False)
         self.state, self.keypoints = state, keypoints
@@ -734,7 +737,7 @@ class HumanPoses:
         if scripted.size:
             position[scripted], heading[scripted], distance[scripted] = self._paths.states(
                 t, path_rows[scripted], self._turn_distance[rows[scripted]])
-            speed[scripted] = self._paths.speed[path_rows[scripted]]
+            speed[scripted] = self._speed[rows[scripted]]
         for n in np.flatnonzero(path_rows < 0).tolist():
             human = self.humans[rows[n]]
             position[n], heading[n], distance[n] = human.path.state(t, human.turn_distance)

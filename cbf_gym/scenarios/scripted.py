@@ -370,8 +370,6 @@ class PathSet:
     def __init__(self, paths: Sequence[HumanPath]) -> None:
         self.paths = tuple(paths)
         self._packed = _pack(self.paths)
-        #: The walking speed of each path (m/s), constant along it.
-        self.speed = self._packed[1]
 
     def states(self, t: float, rows: np.ndarray, turn_distance: np.ndarray) -> tuple[np.ndarray, ...]:
         """(position (H, 2) m, heading (H,) rad, distance walked (H,) m) of paths ``rows`` (int64 indices) at ``t``

@@ -121,7 +121,7 @@ def test_humans_posed_together_equal_each_posed_alone():
                 position, heading, distance = human.path.state(np.array([world.time]), human.turn_distance)
                 poses = human.clip.poses(distance / human.distance_per_cycle, heading, position[:, 0], position[:, 1],
                                          np.array([human.spec.speed / STRIDE_SPEED]), human._length_scale)
-                alone = humanoid_keypoints(*human.kinematics.arrays(), *(a[0] for a in poses))
+                alone = humanoid_keypoints(*human.kinematics.arrays, *(a[0] for a in poses))
                 np.testing.assert_allclose(got, alone, rtol=0, atol=1e-12)
                 np.testing.assert_array_equal(got, human.keypoints())
     finally:
