@@ -698,13 +698,13 @@ class HumanPoses:
         return self.state[:, 12 + 4 * self._n_spherical:]
 
     def pose(self, rows: np.ndarray | list[int], t: float, walkers: tuple[np.ndarray, ...] | None = None) -> None:
-        """Pose humans ``rows`` (indices into :attr:`humans`, each once) at time ``t`` (s): each along its path, or,
+        """Pose humans ``rows`` (indices into :attr:`humans`, ascending) at time ``t`` (s): each along its path, or,
         with ``walkers`` = (position (H, 2) m, heading (H,) rad, distance walked (H,) m, speed (H,) m/s), there
         (a reactive human, :mod:`envs.crowd`). The gait phase is the distance walked over the clip's distance
         per cycle, the stride the speed over :data:`STRIDE_SPEED`."""
         rows = np.asarray(rows, dtype=np.int64)
         t = float(t)
-        every = rows.size == len(self.humans)  # (rows are distinct): rows is arange(N), the rows of _paths too
+        every = rows.size == len(self.humans)  # rows is then arange(N) (ascending), the rows of _paths too
         if walkers is not None:
             position, heading, distance, speed = (np.ascontiguousarray(w, dtype=float) for w in walkers)
         elif every and self._all_scripted:
