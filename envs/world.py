@@ -436,18 +436,21 @@ class World:
         k = len(KEYPOINT_NAMES) if self.config.human_feet else SPEC_KEYPOINTS
         was = self._present
         previous = self._human_now
-        if self._transient:
-            now = np.array([h.path.present(t) for h in self.all_humans], dtype=bool) & ~self._suppressed
-            entered = np.flatnonzero(now & ~was & self._entering)
-            if entered.size:
-                now[entered[self._too_close(entered, t)]] = False
-        else:
-            now = ~self._suppressed
-        if previous is not None and np.array_equal(now, was):  # the same humans as one step ago
+        if previous is not None and not self._transient:  # every human is there at every step
             rows = self._rows
             self._human_prev = previous
         else:
-            rows = self._seen(now, was, previous, t, k)
+            now = ~self._suppressed
+            if self._transient:
+                now &= np.array([h.path.present(t) for h in self.all_humans], dtype=bool)
+                entered = np.flatnonzero(now & ~was & self._entering)
+                if entered.size:
+                    now[entered[self._too_close(entered, t)]] = False
+            if previous is not None and np.array_equal(now, was):  # the same humans as one step ago
+                rows = self._rows
+                self._human_prev = previous
+            else:
+                rows = self._seen(now, was, previous, t, k)
         if not rows.size:
             return np.zeros((0, k, 3))
         self._pose_humans(rows, t)
