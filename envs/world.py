@@ -32,10 +32,11 @@ import pybullet as p
 import pybullet_data
 
 from cbf_gym.config import RobotConfig, WorldConfig
-from cbf_gym.core.kinematics import (SEGMENT_ENDPOINTS, MobileManipulator, RobotState, integrate, load_robot,
+from cbf_gym.core.kinematics import (N_NU, SEGMENT_ENDPOINTS, MobileManipulator, RobotState, load_robot, mecanum_jacobian,
                                 set_robot_state)
 from cbf_gym.core.nominal import target_pose
 from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
+from cbf_gym.kernels.robot import integrate_robots
 from cbf_gym.scenarios import Scenario
 from envs.humans import KEYPOINT_NAMES, SPEC_KEYPOINTS, MocapHuman, pose_walkers, skeleton_segments
 from envs.shape_bounds import LinkFeatures, link_features, link_pair_bounds
@@ -260,6 +261,9 @@ class World:
         self.robot_config = robot or RobotConfig()
         self.scenario = scenario
         self.model = MobileManipulator(self.robot_config)
+        # The arguments of the kinematics step (cbf_gym.kernels.robot.integrate_robots), once per world.
+        self._mecanum = mecanum_jacobian(self.robot_config)
+        self._arm_limits = self.robot_config.arm_position_limits
         self.client = p.connect(p.GUI if gui else p.DIRECT)
         self.gui = bool(gui)
         self._closed = False
@@ -501,9 +505,11 @@ class World:
     def step(self, actions: np.ndarray) -> WorldSnapshot:
         """Apply joint-velocity actions (R, 11), already within limits, for one period."""
         dt = self.config.dt
-        self.nu = np.asarray(actions, dtype=float).reshape(self.n_robots, -1).copy()
+        self.nu = np.array(actions, dtype=float).reshape(self.n_robots, -1)
+        if self.nu.shape[1] != N_NU or not np.isfinite(self.nu).all():
+            raise ValueError(f"actions must be finite, shape ({self.n_robots}, {N_NU}); got {np.shape(actions)}")
         previous = self.q_previous = self.q
-        self.q = np.stack([integrate(q, nu, dt, self.robot_config) for q, nu in zip(self.q, self.nu)])
+        self.q = integrate_robots(self.q, self.nu, dt, self._mecanum, self._arm_limits)  # integrate(), all robots
         self.step_count += 1
         self.time = self.step_count * dt
         if self.crowd is not None:  # the humans react to the robots as they were, while both move

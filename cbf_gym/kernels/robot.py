@@ -54,7 +54,7 @@ from cbf_gym.kernels import segment as _segment_kernel
 from cbf_gym.kernels.cache import njit_cached
 from cbf_gym.kernels.segment import _dot3, segment_closest
 
-__all__ = ["forward_kinematics", "object_distances", "N_Q", "N_NU", "N_KEYPOINTS", "KEYPOINT_DEPENDS_ON",
+__all__ = ["forward_kinematics", "integrate_robots", "object_distances", "N_Q", "N_NU", "N_KEYPOINTS", "KEYPOINT_DEPENDS_ON",
            "KEYPOINT_FRAMES"]
 
 # Constants of cbf_gym.core.kinematics (checked equal in tests/kernels/test_robot_kernels.py).
@@ -186,6 +186,46 @@ def forward_kinematics(q, origins, ok, ok2, op, tip, axes, revolute, corners, jc
             ee_jac[r, k] = ee[0, r] * kp_jac[7, 0, k] + ee[1, r] * kp_jac[7, 1, k] + ee[2, r] * kp_jac[7, 2, k]
             ee_jac[3 + r, k] = ee[0, r] * w_nu[0, k] + ee[1, r] * w_nu[1, k] + ee[2, r] * w_nu[2, k]
     return keypoints, kp_jac, ee, ee_jac
+
+
+# -- time stepping (the world's step) ------------------------------------------------------------------
+@njit(types.float64[:, ::1](_F2, _F2, types.float64, _F2, _F1), cache=True)
+def integrate_robots(q, nu, dt, jc, limit):
+    r"""One control period of every robot's kinematics (eqs. 1, 3), ``nu`` held: the next q, shape (R, 10).
+
+    The arithmetic of :func:`cbf_gym.core.kinematics.integrate` (``method="exact"``, the reference it is
+    tested against) for R robots in one call: the platform moves along the SE(2) arc of its body twist
+    :math:`J_c u` (the straight-line limit when :math:`|\omega \delta_t| \le 10^{-9}`), the heading wraps
+    to :math:`[-\pi, \pi)`, the arm joints are clipped to :math:`\pm` ``limit``. No validation: the world
+    passes finite actions within the limits.
+
+    Args:
+        q: Generalised coordinates, (R, 10).
+        nu: Actions (u, w), (R, 11) (rad/s).
+        dt: Period (s).
+        jc: Mecanum Jacobian :math:`J_c` (eq. 2), (3, 4).
+        limit: Arm joint position limits, (7,) (rad).
+    """
+    n_robots = q.shape[0]
+    out = np.empty((n_robots, N_Q))
+    for i in range(n_robots):
+        vx = jc[0, 0] * nu[i, 0] + jc[0, 1] * nu[i, 1] + jc[0, 2] * nu[i, 2] + jc[0, 3] * nu[i, 3]
+        vy = jc[1, 0] * nu[i, 0] + jc[1, 1] * nu[i, 1] + jc[1, 2] * nu[i, 2] + jc[1, 3] * nu[i, 3]
+        w = jc[2, 0] * nu[i, 0] + jc[2, 1] * nu[i, 1] + jc[2, 2] * nu[i, 2] + jc[2, 3] * nu[i, 3]
+        phi = w * dt
+        if abs(phi) > 1e-9:
+            a, b = math.sin(phi) / phi, (1.0 - math.cos(phi)) / phi
+        else:  # the arc's limit (a, b) -> (1, phi / 2)
+            a, b = 1.0, 0.5 * phi
+        bx, by = (a * vx - b * vy) * dt, (b * vx + a * vy) * dt  # body-frame displacement
+        c, s = math.cos(q[i, 2]), math.sin(q[i, 2])
+        out[i, 0] = q[i, 0] + (c * bx - s * by)
+        out[i, 1] = q[i, 1] + (s * bx + c * by)
+        # Python's float %: the sign of the divisor (numba follows it), so the heading lands in [-pi, pi).
+        out[i, 2] = (q[i, 2] + phi + math.pi) % (2.0 * math.pi) - math.pi
+        for k in range(N_Q - 3):
+            out[i, 3 + k] = min(max(q[i, 3 + k] + nu[i, 4 + k] * dt, -limit[k]), limit[k])
+    return out
 
 
 # -- segment model distances (the env's measurement) ---------------------------------------------------

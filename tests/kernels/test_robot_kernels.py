@@ -131,3 +131,21 @@ def test_kernels_share_one_segment_distance_and_its_helpers():
                    shape_bounds._link_pair_bounds):
         stamp = kernel._cache._impl.locator.get_source_stamp()
         assert hashlib.sha256(open(_segment_kernel.__file__, "rb").read()).digest() in stamp[1], kernel
+
+
+def test_integrate_robots_matches_integrate() -> None:
+    """The world's compiled kinematics step against :func:`cbf_gym.core.kinematics.integrate` (the numpy
+    reference), robot by robot: random actions within the limits, arm joints pushed past their limits (the
+    clip), headings at +-pi (the wrap) and actions without rotation (the straight-line limit)."""
+    rng = np.random.default_rng(3)
+    n = 300
+    q = _configurations(rng, n)
+    nu = rng.uniform(-1, 1, (q.shape[0], 11)) * CFG.action_limits
+    nu[:20, :4] = rng.uniform(-1, 1, (20, 1)) * CFG.action_limits[:4]  # equal wheel speeds: no rotation
+    nu[20:40, 4:] = np.sign(nu[20:40, 4:]) * CFG.action_limits[4:]  # full speed into the limits
+    got = rk.integrate_robots(q, nu, 0.1, kin.mecanum_jacobian(CFG), LIMITS)
+    want = np.stack([kin.integrate(qi, ni, 0.1, CFG) for qi, ni in zip(q, nu)])
+    assert got.shape == want.shape == (q.shape[0], 10)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * (1.0 + np.abs(q[:, :2]).max()))
+    assert np.all((got[:, 2] >= -np.pi) & (got[:, 2] < np.pi))
+    assert np.array_equal(got[:, 3:], want[:, 3:])  # the arm: one addition and a clip, the same bits
