@@ -502,9 +502,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         self._observations = None  # computed for every robot at the first _observe of the step
         self._goal_distance = np.array([np.linalg.norm(s.ee_pose[:3, 3] - t[:3, 3])
                                         for s, t in zip(snap.robots, snap.targets)])
-        truth = [self.world.ground_truth(i) for i in range(n)]
-        self._truth_human = np.array([t[0] for t in truth])
-        self._truth_robot = np.array([t[1] for t in truth])
+        self._truth_human, self._truth_robot = self.world.ground_truths()
         margin = self.world_config.collision_margin
         self._collision = (self._truth_human <= margin) | (self._truth_robot <= margin)
         self._cost = (self._object_distance.min(axis=1) < self.world_config.d_min).astype(float)

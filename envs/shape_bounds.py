@@ -36,7 +36,9 @@ PyBullet call:
   A bound at or below 0 says nothing about a penetration depth and is
   reported as ``-inf`` (the pair is always queried). :func:`link_pair_bounds`
   evaluates eq. (gate) for all link pairs of a robot against N bodies in one
-  compiled call.
+  compiled call; :func:`ordered_link_pairs` does it for every robot of a step
+  and lists, robot by robot, the pairs within reach in the order the search
+  queries them.
 
 ``tests/envs/test_shape_bounds.py`` checks eq. (gate) against ``getClosestPoints``
 on recorded episodes and random poses, and the gated ground truth against
@@ -58,7 +60,7 @@ from cbf_gym.kernels import segment as _segment_kernel
 from cbf_gym.kernels.cache import njit_cached
 from cbf_gym.kernels.segment import segment_distance
 
-__all__ = ["LinkFeatures", "link_features", "link_pair_bounds", "GRID_STEP",
+__all__ = ["LinkFeatures", "link_features", "link_pair_bounds", "ordered_link_pairs", "GRID_STEP",
            "RIGID_TOLERANCE"]
 
 #: Cell edge (m) of the grid that bounds a link's deviation (adds at most sqrt(3)/2 of it to the bound).
@@ -294,3 +296,73 @@ def link_pair_bounds(keypoints_a: np.ndarray, a: LinkFeatures, keypoints_b: np.n
     out = np.empty((a.deviation.size, keypoints_b.shape[0] * b.deviation.size))
     return _link_pair_bounds(keypoints_a, a.features, a.offsets, a.members, a.deviation, a.radius, keypoints_b,
                              b.features, b.offsets, b.members, b.deviation, b.radius, float(cutoff), out)
+
+
+@njit_cached(depends=(_segment_kernel,))
+def _ordered_link_pairs(robots, kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, off_b, mem_b, dev_b, rad_b,
+                        same, cutoff):
+    la, lb, n_b = dev_a.size, dev_b.size, kp_b.shape[0]
+    n_other = n_b - 1 if same else n_b
+    others = np.empty((n_other, kp_b.shape[1], 3))  # bodies b but robot i itself (same type)
+    body = np.empty(n_other, dtype=np.int64)
+    bounds = np.empty((la, n_other * lb))
+    width = n_other * lb
+    start = np.empty(robots.size + 1, dtype=np.int64)
+    pairs = np.empty((robots.size * la * width, 3), dtype=np.int64)
+    lower = np.empty(robots.size * la * width)
+    flat = np.empty(la * width, dtype=np.int64)
+    n = 0
+    for k in range(robots.size):
+        i = robots[k]
+        start[k] = n
+        m = 0
+        for j in range(n_b):
+            if not (same and j == i):
+                others[m] = kp_b[j]
+                body[m] = j
+                m += 1
+        _link_pair_bounds(kp_a[i], feat_a, off_a, mem_a, dev_a, rad_a, others, feat_b, off_b, mem_b, dev_b, rad_b,
+                          cutoff, bounds)
+        count = 0
+        for x in range(la):
+            for y in range(width):
+                if bounds[x, y] < cutoff:
+                    flat[count] = x * width + y
+                    count += 1
+        values = np.empty(count)
+        for c in range(count):
+            values[c] = bounds[flat[c] // width, flat[c] % width]
+        order = np.argsort(values, kind="mergesort")  # stable: ties in the order of the link pairs
+        for c in range(count):
+            x, y = flat[order[c]] // width, flat[order[c]] % width
+            pairs[n, 0], pairs[n, 1], pairs[n, 2] = x, body[y // lb], y % lb
+            lower[n] = values[order[c]]
+            n += 1
+    start[robots.size] = n
+    return start, pairs[:n], lower[:n]
+
+
+def ordered_link_pairs(robots: np.ndarray, keypoints_a: np.ndarray, a: LinkFeatures, keypoints_b: np.ndarray,
+                       b: LinkFeatures, same: bool, cutoff: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The link pairs within reach of each robot in ``robots``, in the order of their bounds, one compiled call.
+
+    For robot ``i`` (keypoints ``keypoints_a[i]``), eq. (gate) against the N bodies ``keypoints_b``
+    (:func:`link_pair_bounds`; with ``same``, the bodies are the robots themselves and robot ``i`` is left
+    out), keeping the pairs whose bound is below ``cutoff`` (m), sorted by bound (stable: ties in the order
+    of :func:`link_pair_bounds`' columns). :meth:`envs.world.World.ground_truth` queries them in this order.
+
+    Args:
+        robots: Indices into ``keypoints_a`` of the robots to list, (Q,) int64.
+        keypoints_a: Keypoints of every body a, (R, Ka, 3) (m); ``a`` their features (La links).
+        keypoints_b: Keypoints of the N bodies b, (N, Kb, 3) (m); ``b`` their features (Lb links).
+        same: Whether the bodies b are the bodies a (a robot is not paired with itself).
+        cutoff: Bound (m) from which a pair is out of reach.
+
+    Returns:
+        ``(start, pairs, bounds)``: robot ``robots[k]``'s pairs are rows ``start[k]:start[k + 1]`` of
+        ``pairs`` (n, 3) (index of the link in ``a.links``, body index into ``keypoints_b``, index of the link in
+        ``b.links``) and of ``bounds`` (n,) (m; ``-inf`` where a contact is possible).
+    """
+    return _ordered_link_pairs(robots, keypoints_a, a.features, a.offsets, a.members, a.deviation, a.radius,
+                               keypoints_b, b.features, b.offsets, b.members, b.deviation, b.radius, bool(same),
+                               float(cutoff))

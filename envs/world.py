@@ -39,7 +39,7 @@ from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.kernels.robot import integrate_robots
 from cbf_gym.scenarios import Scenario
 from envs.humans import KEYPOINT_NAMES, SPEC_KEYPOINTS, MocapHuman, pose_walkers, skeleton_segments
-from envs.shape_bounds import LinkFeatures, link_features, link_pair_bounds
+from envs.shape_bounds import LinkFeatures, link_features, ordered_link_pairs
 
 __all__ = ["World", "WorldSnapshot", "HumanContact"]
 
@@ -539,7 +539,13 @@ class World:
         """(min distance to any human, min distance to any other robot) between collision shapes (m).
 
         Negative values are penetrations; ``inf`` means nothing within ``max_range`` (default: the world's
-        ``truth_range``).
+        ``truth_range``). One robot of :meth:`ground_truths`, which computes them all in one pass.
+        """
+        to_human, to_robot = self._ground_truth(np.array([robot_index], dtype=np.int64), max_range)
+        return float(to_human[0]), float(to_robot[0])
+
+    def ground_truths(self, max_range: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Every robot's :meth:`ground_truth`: (distances to the humans (R,), to the other robots (R,)) (m).
 
         The value is the minimum over every (robot link, other link) pair of what
         ``getClosestPoints(robot, other, max_range)`` reports, found by branch and
@@ -553,54 +559,57 @@ class World:
         No skipped pair could be closer, so the result is the one of the
         whole-body query; a body is posed in PyBullet only when one of its pairs
         is queried, and a step with nothing within reach costs no PyBullet call.
+        The bounds of every robot against the humans, and against the other
+        robots, are each one compiled call (:func:`envs.shape_bounds.ordered_link_pairs`).
         """
+        return self._ground_truth(np.arange(self.n_robots, dtype=np.int64), max_range)
+
+    def _ground_truth(self, robots: np.ndarray, max_range: float | None) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`ground_truths` of ``robots`` (indices, (Q,) int64)."""
         max_range = self.config.truth_range if max_range is None else float(max_range)
         cutoff = max_range + _BOUND_SLACK
-        keypoints = self.states[robot_index].keypoints
-        to_human = to_robot = np.inf
+        keypoints = np.stack([state.keypoints for state in self.states])
+        to_human, to_robot = np.full(robots.size, np.inf), np.full(robots.size, np.inf)
         if self.humans:
-            bounds = link_pair_bounds(keypoints, self._robot_features, self._human_now, self._human_features, cutoff)
-            to_human = self._search(robot_index, bounds, [lambda h=h: h.body for h in self.humans],
-                                    self._human_features.links, max_range)
-        others = [j for j in range(self.n_robots) if j != robot_index]
-        if others:
-            bounds = link_pair_bounds(keypoints, self._robot_features,
-                                      np.stack([self.states[j].keypoints for j in others]), self._robot_features,
-                                      cutoff)
-            to_robot = self._search(robot_index, bounds, [lambda j=j: self._pose_robot(j) for j in others],
-                                    self._robot_features.links, max_range)
+            found = ordered_link_pairs(robots, keypoints, self._robot_features, self._human_now,
+                                       self._human_features, False, cutoff)
+            to_human = self._search(robots, found, lambda n: self.humans[n].body, self._human_features.links,
+                                    max_range)
+        if self.n_robots > 1:
+            found = ordered_link_pairs(robots, keypoints, self._robot_features, keypoints, self._robot_features,
+                                       True, cutoff)
+            to_robot = self._search(robots, found, self._pose_robot, self._robot_features.links, max_range)
         return to_human, to_robot
 
-    def _search(self, robot_index: int, bounds: np.ndarray,
-                bodies: list[Callable[[], int]], links: tuple[int, ...], max_range: float) -> float:
-        """The smallest ``getClosestPoints`` distance of the robot to ``bodies``, by branch and bound.
+    def _search(self, robots: np.ndarray, found: tuple[np.ndarray, np.ndarray, np.ndarray],
+                body: Callable[[int], int], links: tuple[int, ...], max_range: float) -> np.ndarray:
+        """The smallest ``getClosestPoints`` distance of each of ``robots`` to the bodies, by branch and bound.
 
-        ``bounds`` (La, N * Lb) are the link pairs' lower bounds (:func:`envs.shape_bounds.link_pair_bounds`),
-        ``links`` the Lb links of each body; ``bodies[n]`` poses body ``n`` and returns its id. Pairs are
-        queried in the order of their bounds. (Raising the bounds to the links' AABB distances first cost one
+        ``found`` are each robot's link pairs within reach in the order of their bounds
+        (:func:`envs.shape_bounds.ordered_link_pairs`), ``links`` the links of each body; ``body(n)`` poses
+        body ``n`` and returns its id. (Raising the bounds to the links' AABB distances first cost one
         ``getAABB`` per link of every body within reach and did not pay for itself: the same distances,
         slower; docs/design.md.)
         """
-        limit = max_range + _BOUND_SLACK
-        n_links = len(links)
-        width = bounds.shape[1]
-        flat = bounds.ravel()
-        candidates = np.flatnonzero(flat < limit)
-        if not candidates.size:
-            return np.inf
-        order = candidates[np.argsort(flat[candidates], kind="stable")]
+        start, pairs, bounds = found
+        best = np.full(robots.size, np.inf)
+        if not bounds.size:
+            return best
+        start, pairs, bounds = start.tolist(), pairs.tolist(), bounds.tolist()
         a_links = self._robot_features.links
-        a = self._pose_robot(robot_index)
-        best = np.inf
-        for index, lower in zip(order.tolist(), flat[order].tolist()):
-            if lower - _BOUND_SLACK >= min(best, max_range):
-                break
-            i, j = divmod(index, width)
-            body, link = divmod(j, n_links)
-            for point in p.getClosestPoints(a, bodies[body](), max_range, linkIndexA=a_links[i],
-                                            linkIndexB=links[link], physicsClientId=self.client):
-                if point[8] < best:
-                    best = point[8]
+        for k, i in enumerate(robots.tolist()):
+            if start[k] == start[k + 1]:
+                continue
+            a = self._pose_robot(i)
+            nearest = np.inf
+            for (link_a, other, link_b), lower in zip(pairs[start[k]:start[k + 1]], bounds[start[k]:start[k + 1]]):
+                if lower - _BOUND_SLACK >= min(nearest, max_range):
+                    break
+                for point in p.getClosestPoints(a, body(other), max_range, linkIndexA=a_links[link_a],
+                                                linkIndexB=links[link_b], physicsClientId=self.client):
+                    if point[8] < nearest:
+                        nearest = point[8]
+            best[k] = nearest
         return best
 
     def human_contact(self, robot_index: int, max_range: float | None = None) -> HumanContact | None:

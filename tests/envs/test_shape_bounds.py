@@ -17,7 +17,7 @@ import pytest
 from cbf_gym.config import WorldConfig
 from cbf_gym.scenarios import HumanSpec, RobotSpec, Scenario
 from envs.mobile_cbf_v0 import parallel_env
-from envs.shape_bounds import link_pair_bounds
+from envs.shape_bounds import link_pair_bounds, ordered_link_pairs
 
 TRUTH_RANGE = WorldConfig().truth_range
 
@@ -156,3 +156,46 @@ def test_far_bodies_are_cut_off(cutoff):
         assert np.all(bounds > 45.0) if cutoff == np.inf else np.all(bounds == np.inf)
     finally:
         env.close()
+
+
+def _ordered_by_numpy(bounds: np.ndarray, bodies: list[int], n_links: int, cutoff: float):
+    """The reference of ordered_link_pairs for one robot: the pairs below ``cutoff``, stable-sorted by bound."""
+    flat = bounds.ravel()
+    keep = np.flatnonzero(flat < cutoff)
+    order = keep[np.argsort(flat[keep], kind="stable")]
+    link_a, column = np.divmod(order, bounds.shape[1])
+    other, link_b = np.divmod(column, n_links)
+    return np.stack([link_a, np.asarray(bodies, dtype=np.int64)[other], link_b], axis=1).reshape(-1, 3), flat[order]
+
+
+@pytest.mark.parametrize("cutoff", [TRUTH_RANGE + 0.01, 0.3, np.inf])
+def test_ordered_link_pairs_match_the_bounds_sorted_by_numpy(cutoff):
+    """The compiled listing against :func:`link_pair_bounds` without a cutoff (nothing cut off), filtered and
+    sorted by numpy, robot by robot, on an episode through the humans; the robots listed against three
+    robots (the two and a copy of robot 0 moved by 0.4 m), each left out of its own list."""
+    env = _through_env(max_steps=40)
+    world = env.world
+    rf, hf = world._robot_features, world._human_features
+    rng = np.random.default_rng(5)
+    listed = 0
+    try:
+        env.reset(seed=0)
+        while env.agents:
+            env.step({a: rng.uniform(-1, 1, 11) * env.limits for a in env.agents})
+            kp = np.stack([s.keypoints for s in world.states])
+            robots_kp = np.concatenate([kp, kp[:1] + np.array([0.4, 0.0, 0.0])])
+            for query in (np.array([0, 1]), np.array([1]), np.array([2, 0])):
+                for others, features, same in ((world._human_now, hf, False), (robots_kp, rf, True)):
+                    start, pairs, bounds = ordered_link_pairs(query, robots_kp, rf, others, features, same, cutoff)
+                    assert start[0] == 0 and start[-1] == len(pairs) == len(bounds)
+                    for k, i in enumerate(query):
+                        bodies = [j for j in range(len(others)) if not (same and j == i)]
+                        want_pairs, want_bounds = _ordered_by_numpy(
+                            link_pair_bounds(robots_kp[i], rf, others[bodies], features, np.inf), bodies,
+                            len(features.links), cutoff)
+                        np.testing.assert_array_equal(pairs[start[k]:start[k + 1]], want_pairs)
+                        np.testing.assert_array_equal(bounds[start[k]:start[k + 1]], want_bounds)
+                        listed += len(want_pairs)
+    finally:
+        env.close()
+    assert listed > 100

@@ -128,7 +128,7 @@ def test_kernels_share_one_segment_distance_and_its_helpers():
     assert shape_bounds.segment_distance is _segment_kernel.segment_distance
     assert _kernels._dot3 is _robot_kernels._dot3 is _segment_kernel._dot3
     for kernel in (_kernels.pair_geometry, _kernels.with_margin, _kernels.dcbf_rows, _robot_kernels.object_distances,
-                   shape_bounds._link_pair_bounds):
+                   shape_bounds._link_pair_bounds, shape_bounds._ordered_link_pairs):
         stamp = kernel._cache._impl.locator.get_source_stamp()
         assert hashlib.sha256(open(_segment_kernel.__file__, "rb").read()).digest() in stamp[1], kernel
 
