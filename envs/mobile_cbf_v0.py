@@ -100,11 +100,14 @@ from typing import Any
 import gymnasium
 import numpy as np
 from gymnasium import spaces
-from numba import njit, types
+from numba import types
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from cbf_gym.kernels import se3 as _se3_kernel
+from cbf_gym.kernels.cache import njit_cached
 from cbf_gym.kernels.robot import object_distances
+from cbf_gym.kernels.se3 import matrix_to_rotvec as _rotvec_kernel
 from cbf_gym.config import RobotConfig, WorldConfig
 from cbf_gym.core.geometry import segment_distance
 from cbf_gym.core.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS
@@ -126,16 +129,17 @@ _PELVIS = 0
 _F1, _F2, _F3, _F4 = (types.Array(types.float64, n, "A", readonly=True) for n in (1, 2, 3, 4))
 
 
-@njit(types.float32[:, ::1](_F2, _F3, _F3, _F2, _F1, _F2, _F4, _F3, _F2, _F2, _F1, _F1, types.int64,
-                            types.float64), cache=True)
-def _observations(q, ee, targets, rot_err, goal_distance, robot_velocity, platform_jacobians, human_keypoints,
+@njit_cached(types.float32[:, ::1](_F2, _F3, _F3, _F1, _F2, _F4, _F3, _F2, _F2, _F1, _F1, types.int64,
+                                   types.float64), depends=(_se3_kernel,))
+def _observations(q, ee, targets, goal_distance, robot_velocity, platform_jacobians, human_keypoints,
                   human_velocity, object_distance, limits, arm_limits, max_humans, cap):
     """Every robot's observation (the layout of the module docstring) in one compiled call, shape (R, n).
 
     The arithmetic of :meth:`MobileCBFParallelEnv._observe_numpy` (the reference, tested against) in
-    float64, summed in its own order (agreement to rounding before the cast to float32). ``rot_err`` is
-    :func:`cbf_gym.core.se3.matrix_to_rotvec` of each robot's rotation error, ``platform_jacobians`` the
-    keypoint Jacobians of the 4 platform corners (R, 4, 3, 11), ``human_velocity`` the pelvis velocities.
+    float64, summed in its own order (agreement to rounding before the cast to float32). The rotation error
+    is :func:`cbf_gym.kernels.se3.matrix_to_rotvec` of :math:`R_e^T R_d` (flange, target),
+    ``platform_jacobians`` the keypoint Jacobians of the 4 platform corners (R, 4, 3, 11),
+    ``human_velocity`` the pelvis velocities.
     """
     n_robots, n_nu = robot_velocity.shape
     n_arm = arm_limits.shape[0]
@@ -145,6 +149,7 @@ def _observations(q, ee, targets, rot_err, goal_distance, robot_velocity, platfo
     size = own + 10 * (n_robots - 1) + human_size * max_humans + object_distance.shape[1]
     out = np.zeros((n_robots, size), dtype=np.float32)
     vel = np.empty((n_robots, 3))  # world velocity of each platform: mean corner Jacobian @ nu
+    rot = np.empty((3, 3))  # R_e^T R_d of one robot
     for j in range(n_robots):
         for r in range(3):
             acc = 0.0
@@ -163,7 +168,11 @@ def _observations(q, ee, targets, rot_err, goal_distance, robot_velocity, platfo
         ex, ey, ez = targets[i, 0, 3] - ee[i, 0, 3], targets[i, 1, 3] - ee[i, 1, 3], targets[i, 2, 3] - ee[i, 2, 3]
         w = n_arm + 4
         o[w], o[w + 1], o[w + 2] = c * ex + s * ey, -s * ex + c * ey, ez
-        o[w + 3], o[w + 4], o[w + 5] = rot_err[i, 0], rot_err[i, 1], rot_err[i, 2]
+        for r in range(3):
+            for k in range(3):
+                rot[r, k] = ee[i, 0, r] * targets[i, 0, k] + ee[i, 1, r] * targets[i, 1, k] \
+                    + ee[i, 2, r] * targets[i, 2, k]
+        o[w + 3], o[w + 4], o[w + 5] = _rotvec_kernel(rot)
         o[w + 6] = goal_distance[i]
         for k in range(n_nu):
             o[w + 7 + k] = robot_velocity[i, k] / limits[k]
@@ -537,10 +546,9 @@ class MobileCBFParallelEnv(ParallelEnv):
     def _compiled_observations(self, humans: np.ndarray) -> np.ndarray:
         """Every robot's observation (R, n) with the humans of rows ``humans`` of the snapshot, one compiled call."""
         snap = self._snapshot
-        rot_err = np.stack([matrix_to_rotvec(s.ee_pose[:3, :3].T @ t[:3, :3]) for s, t in zip(snap.robots, snap.targets)])
         return _observations(
             np.stack([s.q for s in snap.robots]), np.stack([s.ee_pose for s in snap.robots]), snap.targets,
-            rot_err, self._goal_distance, snap.robot_velocity, np.stack([s.keypoint_jacobians[:4] for s in snap.robots]),
+            self._goal_distance, snap.robot_velocity, np.stack([s.keypoint_jacobians[:4] for s in snap.robots]),
             np.ascontiguousarray(snap.human_keypoints[humans, :N_KEYPOINTS]),
             np.ascontiguousarray(snap.human_velocity[humans, _PELVIS]).reshape(-1, 3), self._object_distance,
             self.limits, self._arm_position_limits, self.max_humans, DISTANCE_CAP)

@@ -6,7 +6,9 @@ siblings). Nothing here imports the rest of the package but the plain-data table
 
 - :mod:`~cbf_gym.kernels.segment`: segment-segment distance (eqs. 14-24), shared by the others;
 - :mod:`~cbf_gym.kernels.rows`: pair geometry, threat index, row selection and DCBF rows of one robot step;
-- :mod:`~cbf_gym.kernels.robot`: forward kinematics, Jacobians and object distances of the robots;
+- :mod:`~cbf_gym.kernels.robot`: forward kinematics, Jacobians, the kinematics step and object distances of
+  the robots;
+- :mod:`~cbf_gym.kernels.se3`: the rotation logarithm, inlined into the env's observation kernel;
 - :mod:`~cbf_gym.kernels.prediction`: the humans' predictor update and the route memory's replay;
 - :mod:`~cbf_gym.kernels.search`: the look-ahead's predicted axes and its space-time search;
 - :mod:`~cbf_gym.kernels.cache`: numba's disk cache, keyed on the kernels' callees too.
