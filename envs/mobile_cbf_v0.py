@@ -219,14 +219,12 @@ def _with_step_limit(world_config: WorldConfig | None, max_cycles: int | None) -
 
 
 def _validate_action(agent: str, action: Any, size: int) -> np.ndarray:
+    """``action`` as an array of real numbers of shape ``(size,)`` (finiteness: checked for all agents at once)."""
     arr = np.asarray(action)
     if arr.dtype.kind not in "fiu":
         raise ValueError(f"action of {agent}: dtype {arr.dtype} is not a real number type")
     if arr.shape != (size,):
         raise ValueError(f"action of {agent}: expected shape ({size},), got {arr.shape}")
-    arr = arr.astype(float)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"action of {agent} contains NaN or inf: {arr}")
     return arr
 
 
@@ -281,6 +279,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         self.n_robots = len(first.robots)
         self.render_camera = parse_camera(render_camera, self.n_robots)
         self.possible_agents = [f"robot_{i}" for i in range(self.n_robots)]
+        self._agent_index = {agent: i for i, agent in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         self.limits = self.robot_config.action_limits
         self._arm_position_limits = self.robot_config.arm_position_limits
@@ -362,23 +361,27 @@ class MobileCBFParallelEnv(ParallelEnv):
         self._require_open("step")
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset()")
-        nu = np.zeros((self.n_robots, self.limits.size))
-        clipped = np.zeros(self.n_robots, dtype=bool)
+        nu = np.zeros((self.n_robots, self.limits.size))  # a finished agent's robot stands still
         for agent in self.agents:
             if agent not in actions:
                 raise ValueError(f"no action for live agent {agent}")
+        acting = []
         for agent, action in actions.items():
-            if agent not in self.possible_agents:
+            i = self._agent_index.get(agent)
+            if i is None:
                 raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
-            i = self.possible_agents.index(agent)
             if self._done[i]:
                 continue
-            arr = _validate_action(agent, action, self.limits.size)
-            bounded = np.clip(arr, -self.limits, self.limits)
-            # Flagged when outside the (float32) action Box: a float32 action at the Box's bound may round
-            # past the float64 limit by ~1e-7 relative; it is clipped to the limit but is a valid action.
-            clipped[i] = bool(np.any(np.abs(arr) > self._box_limit))
-            nu[i] = bounded
+            nu[i] = _validate_action(agent, action, self.limits.size)
+            acting.append((agent, i))
+        finite = np.isfinite(nu).all(axis=1)
+        if not finite.all():
+            agent, i = next((agent, i) for agent, i in acting if not finite[i])
+            raise ValueError(f"action of {agent} contains NaN or inf: {nu[i]}")
+        # Flagged when outside the (float32) action Box: a float32 action at the Box's bound may round
+        # past the float64 limit by ~1e-7 relative; it is clipped to the limit but is a valid action.
+        clipped = (np.abs(nu) > self._box_limit).any(axis=1)
+        nu = np.minimum(np.maximum(nu, -self.limits), self.limits)  # np.clip, without its wrapper
         self._snapshot = self.world.step(nu)
         if self.display is not None:  # kinematic and deterministic: the same state, posed in the GUI
             with rendering_paused(self.display.client):
@@ -388,7 +391,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         rewards, terminations, truncations, observations, infos = {}, {}, {}, {}, {}
         truncate = self.world.step_count >= cfg.max_steps
         for agent in list(self.agents):
-            i = self.possible_agents.index(agent)
+            i = self._agent_index[agent]
             reached = bool(self._goal_distance[i] < cfg.goal_tolerance)
             collision = bool(self._collision[i])
             r = cfg.reward
@@ -406,7 +409,7 @@ class MobileCBFParallelEnv(ParallelEnv):
             if terminations[agent] or truncations[agent]:
                 self._done[i] = True
         self._prev_goal = self._goal_distance.copy()
-        self.agents = [a for a in self.agents if not self._done[self.possible_agents.index(a)]]
+        self.agents = [a for a in self.agents if not self._done[self._agent_index[a]]]
         return observations, rewards, terminations, truncations, infos
 
     def render(self, *, overlays: bool | None = None, camera: str | None = None):
@@ -502,19 +505,20 @@ class MobileCBFParallelEnv(ParallelEnv):
     # -- measurements -------------------------------------------------------------
     def _measure(self) -> None:
         snap = self._snapshot
-        n = self.n_robots
         humans = snap.human_obstacles()
         keypoints = np.stack([state.keypoints for state in snap.robots])  # (R, 8, 3)
+        self._ee_poses = np.stack([state.ee_pose for state in snap.robots])  # (R, 4, 4), for the observations too
         # Every robot's segments against every human segment, in one compiled call (inf without humans).
         self._object_distance = object_distances(keypoints, humans.c, humans.d) if self.compiled else \
             _object_distances_numpy(keypoints, humans.c, humans.d)
         self._observations = None  # computed for every robot at the first _observe of the step
-        self._goal_distance = np.array([np.linalg.norm(s.ee_pose[:3, 3] - t[:3, 3])
-                                        for s, t in zip(snap.robots, snap.targets)])
+        error = self._ee_poses[:, :3, 3] - snap.targets[:, :3, 3]
+        self._goal_distance = np.sqrt(np.einsum("ij,ij->i", error, error))
         self._truth_human, self._truth_robot = self.world.ground_truths()
         margin = self.world_config.collision_margin
         self._collision = (self._truth_human <= margin) | (self._truth_robot <= margin)
-        self._cost = (self._object_distance.min(axis=1) < self.world_config.d_min).astype(float)
+        self._min_distance = self._object_distance.min(axis=1)
+        self._cost = (self._min_distance < self.world_config.d_min).astype(float)
 
     def _observe(self, i: int) -> np.ndarray:
         obs = self._observe_keypoints(i)
@@ -547,8 +551,8 @@ class MobileCBFParallelEnv(ParallelEnv):
         """Every robot's observation (R, n) with the humans of rows ``humans`` of the snapshot, one compiled call."""
         snap = self._snapshot
         return _observations(
-            np.stack([s.q for s in snap.robots]), np.stack([s.ee_pose for s in snap.robots]), snap.targets,
-            self._goal_distance, snap.robot_velocity, np.stack([s.keypoint_jacobians[:4] for s in snap.robots]),
+            np.stack([s.q for s in snap.robots]), self._ee_poses, snap.targets, self._goal_distance,
+            snap.robot_velocity, np.stack([s.keypoint_jacobians[:4] for s in snap.robots]),
             np.ascontiguousarray(snap.human_keypoints[humans, :N_KEYPOINTS]),
             np.ascontiguousarray(snap.human_velocity[humans, _PELVIS]).reshape(-1, 3), self._object_distance,
             self.limits, self._arm_position_limits, self.max_humans, DISTANCE_CAP)
@@ -594,7 +598,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         return {
             "cost": float(self._cost[i]),
             "distances": self._object_distance[i].copy(),
-            "min_distance": float(self._object_distance[i].min()),
+            "min_distance": float(self._min_distance[i]),
             "min_distance_truth": float(self._truth_human[i]),
             "min_distance_robot_truth": float(self._truth_robot[i]),
             "goal_distance": float(self._goal_distance[i]),
