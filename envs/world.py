@@ -490,15 +490,16 @@ class World:
     def _sync_robots(self, previous: np.ndarray | None = None) -> None:
         """Robot states at :attr:`q`; a robot whose q equals ``previous`` (it did not move) keeps its state,
         and its PyBullet pose."""
-        old = self.states if previous is not None else None
-        states = []
-        for j, q in enumerate(self.q):
-            if old is not None and np.array_equal(q, previous[j]):
-                states.append(old[j])
-                continue
-            states.append(self.model.forward(q))
-            self._robot_posed[j] = False  # posed in PyBullet when needed (robot_bodies)
-        self.states = tuple(states)
+        fresh = self.model.forward_many(self.q)  # every robot in one compiled call
+        if previous is None:
+            moved = [True] * self.n_robots
+            self.states = fresh
+        else:
+            moved = (self.q != previous).any(axis=1).tolist()  # np.array_equal, row by row
+            self.states = tuple(new if move else old for new, old, move in zip(fresh, self.states, moved))
+        for j, move in enumerate(moved):
+            if move:
+                self._robot_posed[j] = False  # posed in PyBullet when needed (robot_bodies)
         if self.gui:
             self.pose_bodies()  # the viewer shows the current step
 

@@ -591,9 +591,9 @@ class MobileManipulator:
         self._G[3:, 4:] = np.eye(7)
         self._G[2, :4] = self._jc[2]
         if self.compiled:
-            from cbf_gym.kernels.robot import forward_kinematics  # numba: imported when first needed
+            from cbf_gym.kernels.robot import forward_kinematics, forward_kinematics_many  # numba: when first needed
 
-            self._kernel = forward_kinematics
+            self._kernel, self._many_kernel = forward_kinematics, forward_kinematics_many
             self._kernel_args = tuple(np.ascontiguousarray(a, dtype=float) for a in (
                 self._O, self._OK, self._OK2, self._OP, self._tip, chain.axes, rev[:, 0], self._corners,
                 self._jc))
@@ -607,6 +607,20 @@ class MobileManipulator:
         ee_pos_jac = kp_jac[7]
         _readonly(q, keypoints, kp_jac, ee, ee_jac, ee_pos_jac)
         return RobotState(q, keypoints, kp_jac, ee, ee_jac, ee_pos_jac)
+
+    def forward_many(self, q: np.ndarray) -> tuple[RobotState, ...]:
+        """:meth:`forward` of every row of ``q`` (R, 10): one compiled call for all robots (the world's step).
+
+        The states' arrays are read-only views of stacked (R, ...) arrays, bit for bit those of :meth:`forward`.
+        """
+        q = np.array(q, dtype=float)
+        if q.ndim != 2 or q.shape[1] != N_Q or not np.isfinite(q).all():
+            raise ValueError(f"q must be finite, shape (R, {N_Q}); got {q.shape}")
+        if not self.compiled:
+            return tuple(self._forward_numpy(row.copy()) for row in q)
+        keypoints, kp_jac, ee, ee_jac = self._many_kernel(q, *self._kernel_args)
+        _readonly(q, keypoints, kp_jac, ee, ee_jac)
+        return tuple(RobotState(q[j], keypoints[j], kp_jac[j], ee[j], ee_jac[j], kp_jac[j, 7]) for j in range(len(q)))
 
     def _forward_numpy(self, q: np.ndarray) -> RobotState:
         """The numpy reference of :meth:`forward` (``q`` validated, a private copy)."""

@@ -54,7 +54,7 @@ from cbf_gym.kernels import segment as _segment_kernel
 from cbf_gym.kernels.cache import njit_cached
 from cbf_gym.kernels.segment import _dot3, segment_closest
 
-__all__ = ["forward_kinematics", "integrate_robots", "object_distances", "N_Q", "N_NU", "N_KEYPOINTS", "KEYPOINT_DEPENDS_ON",
+__all__ = ["forward_kinematics", "forward_kinematics_many", "integrate_robots", "object_distances", "N_Q", "N_NU", "N_KEYPOINTS", "KEYPOINT_DEPENDS_ON",
            "KEYPOINT_FRAMES"]
 
 # Constants of cbf_gym.core.kinematics (checked equal in tests/kernels/test_robot_kernels.py).
@@ -185,6 +185,28 @@ def forward_kinematics(q, origins, ok, ok2, op, tip, axes, revolute, corners, jc
         for k in range(N_NU):
             ee_jac[r, k] = ee[0, r] * kp_jac[7, 0, k] + ee[1, r] * kp_jac[7, 1, k] + ee[2, r] * kp_jac[7, 2, k]
             ee_jac[3 + r, k] = ee[0, r] * w_nu[0, k] + ee[1, r] * w_nu[1, k] + ee[2, r] * w_nu[2, k]
+    return keypoints, kp_jac, ee, ee_jac
+
+
+_OUT_MANY = types.Tuple((types.float64[:, :, ::1], types.float64[:, :, :, ::1], types.float64[:, :, ::1],
+                         types.float64[:, :, ::1]))
+
+
+@njit(_OUT_MANY(_F2, _F3, _F3, _F3, _F3, _F2, _F2, _F1, _F2, _F2), cache=True)
+def forward_kinematics_many(q, origins, ok, ok2, op, tip, axes, revolute, corners, jc):
+    """:func:`forward_kinematics` of every row of ``q`` (R, 10), stacked in one call (the world's step).
+
+    Returns:
+        ``(keypoints (R, 8, 3), keypoint_jacobians (R, 8, 3, 11), ee_pose (R, 4, 4), ee_jacobian (R, 6, 11))``.
+    """
+    n = q.shape[0]
+    keypoints = np.empty((n, N_KEYPOINTS, 3))
+    kp_jac = np.empty((n, N_KEYPOINTS, 3, N_NU))
+    ee = np.empty((n, 4, 4))
+    ee_jac = np.empty((n, 6, N_NU))
+    for i in range(n):
+        keypoints[i], kp_jac[i], ee[i], ee_jac[i] = forward_kinematics(q[i], origins, ok, ok2, op, tip, axes,
+                                                                       revolute, corners, jc)
     return keypoints, kp_jac, ee, ee_jac
 
 

@@ -149,3 +149,23 @@ def test_integrate_robots_matches_integrate() -> None:
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * (1.0 + np.abs(q[:, :2]).max()))
     assert np.all((got[:, 2] >= -np.pi) & (got[:, 2] < np.pi))
     assert np.array_equal(got[:, 3:], want[:, 3:])  # the arm: one addition and a clip, the same bits
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_forward_many_is_forward_row_by_row(compiled: bool) -> None:
+    """The world's batched forward kinematics: every state bit for bit the one :meth:`forward` gives for its row
+    (the compiled kernel runs :func:`~cbf_gym.kernels.robot.forward_kinematics` per row), read-only."""
+    model = MobileManipulator(CFG, compiled=compiled)
+    qs = _configurations(np.random.default_rng(9), 40)
+    states = model.forward_many(qs)
+    assert len(states) == len(qs)
+    for q, state in zip(qs, states):
+        want = model.forward(q)
+        for name in FIELDS:
+            got = getattr(state, name)
+            np.testing.assert_array_equal(got, getattr(want, name), err_msg=name)
+            assert not got.flags.writeable, name
+    with pytest.raises(ValueError, match="shape"):
+        model.forward_many(qs[:, :9])
+    with pytest.raises(ValueError, match="finite"):
+        model.forward_many(np.full((2, 10), np.nan))
