@@ -238,12 +238,38 @@ def _bounding_sphere(kp):
     """Centroid of keypoints ``kp`` (K, 3) and the largest distance of a keypoint from it."""
     c = np.zeros(3)
     for k in range(kp.shape[0]):
-        c += kp[k]
+        c[0] += kp[k, 0]
+        c[1] += kp[k, 1]
+        c[2] += kp[k, 2]
     c /= kp.shape[0]
     r = 0.0
     for k in range(kp.shape[0]):
-        r = max(r, math.sqrt(((kp[k] - c) ** 2).sum()))
+        dx, dy, dz = kp[k, 0] - c[0], kp[k, 1] - c[1], kp[k, 2] - c[2]
+        r = max(r, math.sqrt(dx * dx + dy * dy + dz * dz))
     return c, r
+
+
+@njit(cache=True)
+def _feature_balls(kp, feat):
+    """Midpoint (F, 3) and half length (F,) (m) of every feature segment: the segment lies in that ball."""
+    mid = np.empty((feat.shape[0], 3))
+    half = np.empty(feat.shape[0])
+    for f in range(feat.shape[0]):
+        i, j = feat[f, 0], feat[f, 1]
+        dx, dy, dz = kp[j, 0] - kp[i, 0], kp[j, 1] - kp[i, 1], kp[j, 2] - kp[i, 2]
+        mid[f, 0], mid[f, 1], mid[f, 2] = kp[i, 0] + 0.5 * dx, kp[i, 1] + 0.5 * dy, kp[i, 2] + 0.5 * dz
+        half[f] = 0.5 * math.sqrt(dx * dx + dy * dy + dz * dz)
+    return mid, half
+
+
+@njit(cache=True)
+def _largest_finite(values):
+    """The largest finite entry of ``values`` (0 if none): a link without features has an infinite deviation."""
+    top = 0.0
+    for v in values:
+        if math.isfinite(v):
+            top = max(top, v)
+    return top
 
 
 @njit_cached(depends=(_segment_kernel,))
@@ -252,16 +278,28 @@ def _link_pair_bounds(kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, of
     la, lb, fa, fb = dev_a.size, dev_b.size, feat_a.shape[0], feat_b.shape[0]
     # Bounding sphere of robot a's keypoints: every shape point is within (max keypoint radius + rad_a).
     ca, ra = _bounding_sphere(kp_a)
+    # Two features whose balls are this far apart put every link pair of theirs at least cutoff away (the
+    # largest deviations and two roundings, of the balls' gap and of the bound): their exact distance is not
+    # needed, the gap stands in for it.
+    far = cutoff + _largest_finite(dev_a) + _largest_finite(dev_b) + 2.0 * _ROUNDING
+    mid_a, half_a = _feature_balls(kp_a, feat_a)
     dist = np.empty((fa, fb))
     for n in range(kp_b.shape[0]):
         kp = kp_b[n]
         cb, rb = _bounding_sphere(kp)
-        if math.sqrt(((ca - cb) ** 2).sum()) - ra - rb - rad_a - rad_b - _ROUNDING >= cutoff:
+        gap = math.sqrt((ca[0] - cb[0]) ** 2 + (ca[1] - cb[1]) ** 2 + (ca[2] - cb[2]) ** 2) - ra - rb
+        if gap - rad_a - rad_b - _ROUNDING >= cutoff:
             out[:, n * lb:(n + 1) * lb] = np.inf  # the whole body is out of reach
             continue
+        mid_b, half_b = _feature_balls(kp, feat_b)
         for i in range(fa):
             a0, a1 = feat_a[i, 0], feat_a[i, 1]
             for j in range(fb):
+                dx, dy, dz = mid_a[i, 0] - mid_b[j, 0], mid_a[i, 1] - mid_b[j, 1], mid_a[i, 2] - mid_b[j, 2]
+                gap = math.sqrt(dx * dx + dy * dy + dz * dz) - half_a[i] - half_b[j]
+                if gap >= far:
+                    dist[i, j] = gap
+                    continue
                 b0, b1 = feat_b[j, 0], feat_b[j, 1]
                 dist[i, j] = segment_distance(kp_a[a0, 0], kp_a[a0, 1], kp_a[a0, 2], kp_a[a1, 0], kp_a[a1, 1],
                                               kp_a[a1, 2], kp[b0, 0], kp[b0, 1], kp[b0, 2], kp[b1, 0],
@@ -273,7 +311,7 @@ def _link_pair_bounds(kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, of
                     for v in range(off_b[y], off_b[y + 1]):
                         best = min(best, dist[mem_a[u], mem_b[v]])
                 bound = best - dev_a[x] - dev_b[y] - _ROUNDING
-                out[x, n * lb + y] = bound if bound > 0.0 else -np.inf
+                out[x, n * lb + y] = np.inf if bound >= cutoff else bound if bound > 0.0 else -np.inf
     return out
 
 
@@ -286,12 +324,15 @@ def link_pair_bounds(keypoints_a: np.ndarray, a: LinkFeatures, keypoints_b: np.n
         a: Its :class:`LinkFeatures` (La links).
         keypoints_b: Keypoints of the N other bodies, all of one type, shape (N, Kb, 3).
         b: Their :class:`LinkFeatures` (Lb links).
-        cutoff: Bodies whose bounding spheres are at least this far apart (m) get ``inf`` everywhere
-            without computing their features' distances.
+        cutoff: Bounds at least this large (m) are reported as ``inf``, and computed only as far as
+            needed: bodies whose bounding spheres are this far apart get ``inf`` everywhere without computing
+            their features' distances, and two features whose balls (midpoint, half length) are far enough
+            apart for every link pair of theirs to be out of reach get the balls' gap instead of their distance.
 
     Returns:
         Shape (La, N * Lb), column ``n * Lb + l`` for link ``l`` of body ``n``; ``-inf`` where the bound is
-        at most 0 (a penetration is possible, nothing bounds its depth), ``inf`` where out of reach.
+        at most 0 (a penetration is possible, nothing bounds its depth), ``inf`` where out of reach (a bound
+        of at least ``cutoff``).
     """
     out = np.empty((a.deviation.size, keypoints_b.shape[0] * b.deviation.size))
     return _link_pair_bounds(keypoints_a, a.features, a.offsets, a.members, a.deviation, a.radius, keypoints_b,

@@ -199,3 +199,31 @@ def test_ordered_link_pairs_match_the_bounds_sorted_by_numpy(cutoff):
     finally:
         env.close()
     assert listed > 100
+
+
+@pytest.mark.parametrize("cutoff", [0.3, 1.0])
+def test_a_cutoff_changes_no_bound_within_reach(cutoff):
+    """With a cutoff, the bounds below it are those computed without one (every feature distance exact) and
+    the others are inf: the far bodies and the far feature pairs skipped are out of reach."""
+    env = _through_env(max_steps=40)
+    world = env.world
+    rf, hf = world._robot_features, world._human_features
+    rng = np.random.default_rng(6)
+    within = beyond = 0
+    try:
+        env.reset(seed=0)
+        while env.agents:
+            env.step({a: rng.uniform(-1, 1, 11) * env.limits for a in env.agents})
+            for i in range(world.n_robots):
+                kp = world.states[i].keypoints
+                others = np.stack([s.keypoints for j, s in enumerate(world.states) if j != i])
+                for bodies, features in ((world._human_now, hf), (others, rf)):
+                    exact = link_pair_bounds(kp, rf, bodies, features, np.inf)
+                    cut = link_pair_bounds(kp, rf, bodies, features, cutoff)
+                    near = exact < cutoff
+                    np.testing.assert_array_equal(cut[near], exact[near])
+                    assert np.all(cut[~near] == np.inf)
+                    within, beyond = within + near.sum(), beyond + (~near & (exact < np.inf)).sum()
+    finally:
+        env.close()
+    assert within > 50 and beyond > 500, (within, beyond)
