@@ -115,6 +115,7 @@ from cbf_gym.scenarios import SEEDED, TRAIN_SEEDS, Scenario, get_scenario
 from cbf_gym.core.se3 import matrix_to_rotvec
 from envs.display import check_display
 from envs.egocentric import egocentric_observation, observation_size
+from envs.humans import skeleton_segments
 from envs.observation import DISTANCE_CAP, HUMAN, N_KEYPOINTS, N_OBJECTS, hide_humans
 from envs.overlays import CONTACT, Label, Overlay, contact_overlay, rendering_paused, shield_overlay
 from envs.rendering import parse_camera, parse_size, render_rgb
@@ -505,12 +506,16 @@ class MobileCBFParallelEnv(ParallelEnv):
     # -- measurements -------------------------------------------------------------
     def _measure(self) -> None:
         snap = self._snapshot
-        humans = snap.human_obstacles()
         keypoints = np.stack([state.keypoints for state in snap.robots])  # (R, 8, 3)
         self._ee_poses = np.stack([state.ee_pose for state in snap.robots])  # (R, 4, 4), for the observations too
-        # Every robot's segments against every human segment, in one compiled call (inf without humans).
-        self._object_distance = object_distances(keypoints, humans.c, humans.d) if self.compiled else \
-            _object_distances_numpy(keypoints, humans.c, humans.d)
+        # Every robot's segments against every human skeleton segment (the segments of
+        # WorldSnapshot.human_obstacles, without the velocities and margins that only shields read), in one
+        # compiled call (inf without humans).
+        human = snap.human_keypoints
+        segments = skeleton_segments(human.shape[1])
+        c, d = human[:, segments[:, 0]].reshape(-1, 3), human[:, segments[:, 1]].reshape(-1, 3)
+        self._object_distance = object_distances(keypoints, c, d) if self.compiled else \
+            _object_distances_numpy(keypoints, c, d)
         self._observations = None  # computed for every robot at the first _observe of the step
         error = self._ee_poses[:, :3, 3] - snap.targets[:, :3, 3]
         self._goal_distance = np.sqrt(np.einsum("ij,ij->i", error, error))
