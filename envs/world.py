@@ -570,7 +570,7 @@ class World:
         max_range = self.config.truth_range if max_range is None else float(max_range)
         cutoff = max_range + _BOUND_SLACK
         keypoints = np.stack([state.keypoints for state in self.states])
-        to_human, to_robot = np.full(robots.size, np.inf), np.full(robots.size, np.inf)
+        to_human = to_robot = [np.inf] * robots.size
         if self.humans:
             found = ordered_link_pairs(robots, keypoints, self._robot_features, self._human_now,
                                        self._human_features, False, cutoff)
@@ -580,10 +580,10 @@ class World:
             found = ordered_link_pairs(robots, keypoints, self._robot_features, keypoints, self._robot_features,
                                        True, cutoff)
             to_robot = self._search(robots, found, self._pose_robot, self._robot_features.links, max_range)
-        return to_human, to_robot
+        return np.array(to_human), np.array(to_robot)
 
     def _search(self, robots: np.ndarray, found: tuple[np.ndarray, np.ndarray, np.ndarray],
-                body: Callable[[int], int], links: tuple[int, ...], max_range: float) -> np.ndarray:
+                body: Callable[[int], int], links: tuple[int, ...], max_range: float) -> list[float]:
         """The smallest ``getClosestPoints`` distance of each of ``robots`` to the bodies, by branch and bound.
 
         ``found`` are each robot's link pairs within reach in the order of their bounds
@@ -593,7 +593,7 @@ class World:
         slower; docs/design.md.)
         """
         start, pairs, bounds = found
-        best = np.full(robots.size, np.inf)
+        best = [np.inf] * robots.size
         if not bounds.size:
             return best
         start, pairs, bounds = start.tolist(), pairs.tolist(), bounds.tolist()
