@@ -35,3 +35,14 @@ def test_matrix_to_rotvec_matches_the_reference():
         np.testing.assert_allclose(got, se3.matrix_to_rotvec(m), rtol=0, atol=1e-15, err_msg=str(m))
         got_t = np.array(se3_kernel.matrix_to_rotvec(m.T))  # a transposed view: any layout
         np.testing.assert_allclose(got_t, se3.matrix_to_rotvec(m.T.copy()), rtol=0, atol=1e-15)
+
+
+def test_the_observation_kernel_cache_is_keyed_on_this_file():
+    """The env's observation kernel inlines :func:`matrix_to_rotvec`: an edit here must recompile it
+    (:mod:`cbf_gym.kernels.cache`)."""
+    import hashlib
+
+    from envs.mobile_cbf_v0 import _observations
+
+    stamp = _observations._cache._impl.locator.get_source_stamp()
+    assert hashlib.sha256(open(se3_kernel.__file__, "rb").read()).digest() in stamp[1]
