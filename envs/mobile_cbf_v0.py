@@ -92,6 +92,7 @@ one process, each with its own PyBullet client.
 
 from __future__ import annotations
 
+import functools
 import math
 import weakref
 from dataclasses import replace
@@ -512,8 +513,9 @@ class MobileCBFParallelEnv(ParallelEnv):
         # WorldSnapshot.human_obstacles, without the velocities and margins that only shields read), in one
         # compiled call (inf without humans).
         human = snap.human_keypoints
-        segments = skeleton_segments(human.shape[1])
-        c, d = human[:, segments[:, 0]].reshape(-1, 3), human[:, segments[:, 1]].reshape(-1, 3)
+        ends = _skeleton_ends(*human.shape[:2])
+        points = human.reshape(-1, 3)
+        c, d = points.take(ends[0], axis=0), points.take(ends[1], axis=0)
         self._object_distance = object_distances(keypoints, c, d) if self.compiled else \
             _object_distances_numpy(keypoints, c, d)
         self._observations = None  # computed for every robot at the first _observe of the step
@@ -613,6 +615,16 @@ class MobileCBFParallelEnv(ParallelEnv):
             "robot_index": i,
             "world": self._snapshot,
         }
+
+
+@functools.lru_cache(maxsize=64)
+def _skeleton_ends(n_humans: int, n_keypoints: int) -> np.ndarray:
+    """Rows of the (H * K, 3) keypoints that are the skeleton segments' ends, shape (2, H * S): human by
+    human, segment by segment (the order of :meth:`envs.world.WorldSnapshot.human_obstacles`). Read-only."""
+    segments = skeleton_segments(n_keypoints)
+    ends = (np.arange(n_humans)[:, None, None] * n_keypoints + segments[None]).reshape(-1, 2).T.copy()
+    ends.setflags(write=False)
+    return ends
 
 
 def _object_distances_numpy(keypoints: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
