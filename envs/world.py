@@ -554,9 +554,10 @@ class World:
         keypoints, eq. (gate) of :mod:`envs.shape_bounds` (segments rigid in each
         link, minus how far the link's collision shape reaches from them), with no
         PyBullet call; pairs are queried one at a time (``linkIndexA``/``linkIndexB``)
-        in the order of their bounds, and the search stops at the first pair whose
-        bound exceeds the best distance so far (plus :data:`_BOUND_SLACK`) or
-        ``max_range``. Pairs that may touch (bound at most 0) are always queried.
+        in the order of their bounds, each only as far as the best distance so far
+        (PyBullet answers a farther pair sooner), and the search stops at the first
+        pair whose bound exceeds the best distance so far (plus :data:`_BOUND_SLACK`)
+        or ``max_range``. Pairs that may touch (bound at most 0) are always queried.
         No skipped pair could be closer, so the result is the one of the
         whole-body query; a body is posed in PyBullet only when one of its pairs
         is queried, and a step with nothing within reach costs no PyBullet call.
@@ -602,11 +603,14 @@ class World:
             if start[k] == start[k + 1]:
                 continue
             a = self._pose_robot(i)
-            nearest = np.inf
+            nearest = reach = np.inf
             for (link_a, other, link_b), lower in zip(pairs[start[k]:start[k + 1]], bounds[start[k]:start[k + 1]]):
-                if lower - _BOUND_SLACK >= min(nearest, max_range):
+                reach = min(nearest, max_range)
+                if lower - _BOUND_SLACK >= reach:
                     break
-                for point in p.getClosestPoints(a, body(other), max_range, linkIndexA=a_links[link_a],
+                # Asked only as far as the best so far (0 after a penetration: deeper ones are still reported):
+                # a pair no closer cannot lower the minimum, and PyBullet answers it faster (GJK stops early).
+                for point in p.getClosestPoints(a, body(other), max(reach, 0.0), linkIndexA=a_links[link_a],
                                                 linkIndexB=links[link_b], physicsClientId=self.client):
                     if point[8] < nearest:
                         nearest = point[8]
