@@ -599,6 +599,7 @@ class World:
             return best
         start, pairs, bounds = start.tolist(), pairs.tolist(), bounds.tolist()
         a_links = self._robot_features.links
+        ids: dict[int, int] = {}  # body n -> its PyBullet id, posed at its first query
         for k, i in enumerate(robots.tolist()):
             if start[k] == start[k + 1]:
                 continue
@@ -608,9 +609,12 @@ class World:
                 reach = min(nearest, max_range)
                 if lower - _BOUND_SLACK >= reach:
                     break
+                b = ids.get(other)
+                if b is None:
+                    b = ids[other] = body(other)
                 # Asked only as far as the best so far (0 after a penetration: deeper ones are still reported):
                 # a pair no closer cannot lower the minimum, and PyBullet answers it faster (GJK stops early).
-                for point in p.getClosestPoints(a, body(other), max(reach, 0.0), linkIndexA=a_links[link_a],
+                for point in p.getClosestPoints(a, b, max(reach, 0.0), linkIndexA=a_links[link_a],
                                                 linkIndexB=links[link_b], physicsClientId=self.client):
                     if point[8] < nearest:
                         nearest = point[8]
