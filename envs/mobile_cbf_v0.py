@@ -551,17 +551,17 @@ class MobileCBFParallelEnv(ParallelEnv):
         if snap.n_humans > self.max_humans:  # each robot its own nearest K: one call per robot
             return self._compiled_observations(self._observed_humans(i))[i].copy()
         if self._observations is None:
-            self._observations = self._compiled_observations(np.arange(snap.n_humans))
+            self._observations = self._compiled_observations(slice(None))
         return self._observations[i].copy()
 
-    def _compiled_observations(self, humans: np.ndarray) -> np.ndarray:
-        """Every robot's observation (R, n) with the humans of rows ``humans`` of the snapshot, one compiled call."""
+    def _compiled_observations(self, humans: np.ndarray | slice) -> np.ndarray:
+        """Every robot's observation (R, n) with the humans of rows ``humans`` of the snapshot (indices, or
+        ``slice(None)`` for all of them: views, no copies), one compiled call."""
         snap = self._snapshot
         return _observations(
             np.stack([s.q for s in snap.robots]), self._ee_poses, snap.targets, self._goal_distance,
             snap.robot_velocity, np.stack([s.keypoint_jacobians[:4] for s in snap.robots]),
-            np.ascontiguousarray(snap.human_keypoints[humans, :N_KEYPOINTS]),
-            np.ascontiguousarray(snap.human_velocity[humans, _PELVIS]).reshape(-1, 3), self._object_distance,
+            snap.human_keypoints[humans, :N_KEYPOINTS], snap.human_velocity[humans, _PELVIS], self._object_distance,
             self.limits, self._arm_position_limits, self.max_humans, DISTANCE_CAP)
 
     def _observe_numpy(self, i: int) -> np.ndarray:
