@@ -193,8 +193,8 @@ def breakdown(steps: int) -> dict[str, float]:
     world.step = timed("world step (humans, robot kinematics)", world.step)
     world.model.forward_many = timed("  of which robot forward kinematics (compiled)", world.model.forward_many)
     totals["shield: SafetyFilter (2 robots)"] = totals["world step (humans, robot kinematics)"] = 0.0
-    world.ground_truths = timed("ground truth (segment-model gate, getClosestPoints branch and bound; bodies posed here)",
-                                world.ground_truths)
+    world.ground_truths = timed(
+        "ground truth (segment-model gate, getClosestPoints branch and bound; bodies posed here)", world.ground_truths)
     base._measure = timed("measurements (segment model distances + ground truth)", base._measure)
     base._observe = timed("observations", base._observe)
     filt = runner.env.filter

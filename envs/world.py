@@ -32,8 +32,8 @@ import pybullet as p
 import pybullet_data
 
 from cbf_gym.config import RobotConfig, WorldConfig
-from cbf_gym.core.kinematics import (N_NU, SEGMENT_ENDPOINTS, MobileManipulator, RobotState, load_robot, mecanum_jacobian,
-                                set_robot_state)
+from cbf_gym.core.kinematics import (N_NU, SEGMENT_ENDPOINTS, MobileManipulator, RobotState, load_robot,
+                                     mecanum_jacobian, set_robot_state)
 from cbf_gym.core.nominal import target_pose
 from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.kernels.robot import integrate_robots

@@ -54,7 +54,8 @@ from cbf_gym.kernels import segment as _segment_kernel
 from cbf_gym.kernels.cache import njit_cached
 from cbf_gym.kernels.segment import _dot3, segment_closest
 
-__all__ = ["forward_kinematics", "forward_kinematics_many", "integrate_robots", "object_distances", "N_Q", "N_NU", "N_KEYPOINTS", "KEYPOINT_DEPENDS_ON",
+__all__ = ["forward_kinematics", "forward_kinematics_many", "integrate_robots", "object_distances", "N_Q", "N_NU",
+           "N_KEYPOINTS", "KEYPOINT_DEPENDS_ON",
            "KEYPOINT_FRAMES"]
 
 # Constants of cbf_gym.core.kinematics (checked equal in tests/kernels/test_robot_kernels.py).
