@@ -92,6 +92,7 @@ one process, each with its own PyBullet client.
 
 from __future__ import annotations
 
+import functools
 import math
 import weakref
 from dataclasses import replace
@@ -100,11 +101,14 @@ from typing import Any
 import gymnasium
 import numpy as np
 from gymnasium import spaces
-from numba import njit, types
+from numba import types
 from pettingzoo import ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
+from cbf_gym.kernels import se3 as _se3_kernel
+from cbf_gym.kernels.cache import njit_cached
 from cbf_gym.kernels.robot import object_distances
+from cbf_gym.kernels.se3 import matrix_to_rotvec as _rotvec_kernel
 from cbf_gym.config import RobotConfig, WorldConfig
 from cbf_gym.core.geometry import segment_distance
 from cbf_gym.core.kinematics import OBJECT_SEGMENTS, SEGMENT_ENDPOINTS
@@ -112,6 +116,7 @@ from cbf_gym.scenarios import SEEDED, TRAIN_SEEDS, Scenario, get_scenario
 from cbf_gym.core.se3 import matrix_to_rotvec
 from envs.display import check_display
 from envs.egocentric import egocentric_observation, observation_size
+from envs.humans import skeleton_segments
 from envs.observation import DISTANCE_CAP, HUMAN, N_KEYPOINTS, N_OBJECTS, hide_humans
 from envs.overlays import CONTACT, Label, Overlay, contact_overlay, rendering_paused, shield_overlay
 from envs.rendering import parse_camera, parse_size, render_rgb
@@ -126,16 +131,17 @@ _PELVIS = 0
 _F1, _F2, _F3, _F4 = (types.Array(types.float64, n, "A", readonly=True) for n in (1, 2, 3, 4))
 
 
-@njit(types.float32[:, ::1](_F2, _F3, _F3, _F2, _F1, _F2, _F4, _F3, _F2, _F2, _F1, _F1, types.int64,
-                            types.float64), cache=True)
-def _observations(q, ee, targets, rot_err, goal_distance, robot_velocity, platform_jacobians, human_keypoints,
+@njit_cached(types.float32[:, ::1](_F2, _F3, _F3, _F1, _F2, _F4, _F3, _F2, _F2, _F1, _F1, types.int64,
+                                   types.float64), depends=(_se3_kernel,))
+def _observations(q, ee, targets, goal_distance, robot_velocity, platform_jacobians, human_keypoints,
                   human_velocity, object_distance, limits, arm_limits, max_humans, cap):
     """Every robot's observation (the layout of the module docstring) in one compiled call, shape (R, n).
 
     The arithmetic of :meth:`MobileCBFParallelEnv._observe_numpy` (the reference, tested against) in
-    float64, summed in its own order (agreement to rounding before the cast to float32). ``rot_err`` is
-    :func:`cbf_gym.core.se3.matrix_to_rotvec` of each robot's rotation error, ``platform_jacobians`` the
-    keypoint Jacobians of the 4 platform corners (R, 4, 3, 11), ``human_velocity`` the pelvis velocities.
+    float64, summed in its own order (agreement to rounding before the cast to float32). The rotation error
+    is :func:`cbf_gym.kernels.se3.matrix_to_rotvec` of :math:`R_e^T R_d` (flange, target),
+    ``platform_jacobians`` the keypoint Jacobians of the 4 platform corners (R, 4, 3, 11),
+    ``human_velocity`` the pelvis velocities.
     """
     n_robots, n_nu = robot_velocity.shape
     n_arm = arm_limits.shape[0]
@@ -145,6 +151,7 @@ def _observations(q, ee, targets, rot_err, goal_distance, robot_velocity, platfo
     size = own + 10 * (n_robots - 1) + human_size * max_humans + object_distance.shape[1]
     out = np.zeros((n_robots, size), dtype=np.float32)
     vel = np.empty((n_robots, 3))  # world velocity of each platform: mean corner Jacobian @ nu
+    rot = np.empty((3, 3))  # R_e^T R_d of one robot
     for j in range(n_robots):
         for r in range(3):
             acc = 0.0
@@ -163,7 +170,11 @@ def _observations(q, ee, targets, rot_err, goal_distance, robot_velocity, platfo
         ex, ey, ez = targets[i, 0, 3] - ee[i, 0, 3], targets[i, 1, 3] - ee[i, 1, 3], targets[i, 2, 3] - ee[i, 2, 3]
         w = n_arm + 4
         o[w], o[w + 1], o[w + 2] = c * ex + s * ey, -s * ex + c * ey, ez
-        o[w + 3], o[w + 4], o[w + 5] = rot_err[i, 0], rot_err[i, 1], rot_err[i, 2]
+        for r in range(3):
+            for k in range(3):
+                rot[r, k] = ee[i, 0, r] * targets[i, 0, k] + ee[i, 1, r] * targets[i, 1, k] \
+                    + ee[i, 2, r] * targets[i, 2, k]
+        o[w + 3], o[w + 4], o[w + 5] = _rotvec_kernel(rot)
         o[w + 6] = goal_distance[i]
         for k in range(n_nu):
             o[w + 7 + k] = robot_velocity[i, k] / limits[k]
@@ -210,14 +221,12 @@ def _with_step_limit(world_config: WorldConfig | None, max_cycles: int | None) -
 
 
 def _validate_action(agent: str, action: Any, size: int) -> np.ndarray:
+    """``action`` as an array of real numbers of shape ``(size,)`` (finiteness: checked for all agents at once)."""
     arr = np.asarray(action)
     if arr.dtype.kind not in "fiu":
         raise ValueError(f"action of {agent}: dtype {arr.dtype} is not a real number type")
     if arr.shape != (size,):
         raise ValueError(f"action of {agent}: expected shape ({size},), got {arr.shape}")
-    arr = arr.astype(float)
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"action of {agent} contains NaN or inf: {arr}")
     return arr
 
 
@@ -272,6 +281,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         self.n_robots = len(first.robots)
         self.render_camera = parse_camera(render_camera, self.n_robots)
         self.possible_agents = [f"robot_{i}" for i in range(self.n_robots)]
+        self._agent_index = {agent: i for i, agent in enumerate(self.possible_agents)}
         self.agents: list[str] = []
         self.limits = self.robot_config.action_limits
         self._arm_position_limits = self.robot_config.arm_position_limits
@@ -353,23 +363,27 @@ class MobileCBFParallelEnv(ParallelEnv):
         self._require_open("step")
         if not self.agents:
             raise RuntimeError("step() called on a finished episode; call reset()")
-        nu = np.zeros((self.n_robots, self.limits.size))
-        clipped = np.zeros(self.n_robots, dtype=bool)
+        nu = np.zeros((self.n_robots, self.limits.size))  # a finished agent's robot stands still
         for agent in self.agents:
             if agent not in actions:
                 raise ValueError(f"no action for live agent {agent}")
+        acting = []
         for agent, action in actions.items():
-            if agent not in self.possible_agents:
+            i = self._agent_index.get(agent)
+            if i is None:
                 raise ValueError(f"unknown agent {agent!r}; agents are {self.possible_agents}")
-            i = self.possible_agents.index(agent)
             if self._done[i]:
                 continue
-            arr = _validate_action(agent, action, self.limits.size)
-            bounded = np.clip(arr, -self.limits, self.limits)
-            # Flagged when outside the (float32) action Box: a float32 action at the Box's bound may round
-            # past the float64 limit by ~1e-7 relative; it is clipped to the limit but is a valid action.
-            clipped[i] = bool(np.any(np.abs(arr) > self._box_limit))
-            nu[i] = bounded
+            nu[i] = _validate_action(agent, action, self.limits.size)
+            acting.append((agent, i))
+        finite = np.isfinite(nu).all(axis=1)
+        if not finite.all():
+            agent, i = next((agent, i) for agent, i in acting if not finite[i])
+            raise ValueError(f"action of {agent} contains NaN or inf: {nu[i]}")
+        # Flagged when outside the (float32) action Box: a float32 action at the Box's bound may round
+        # past the float64 limit by ~1e-7 relative; it is clipped to the limit but is a valid action.
+        clipped = (np.abs(nu) > self._box_limit).any(axis=1)
+        nu = np.minimum(np.maximum(nu, -self.limits), self.limits)  # np.clip, without its wrapper
         self._snapshot = self.world.step(nu)
         if self.display is not None:  # kinematic and deterministic: the same state, posed in the GUI
             with rendering_paused(self.display.client):
@@ -379,7 +393,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         rewards, terminations, truncations, observations, infos = {}, {}, {}, {}, {}
         truncate = self.world.step_count >= cfg.max_steps
         for agent in list(self.agents):
-            i = self.possible_agents.index(agent)
+            i = self._agent_index[agent]
             reached = bool(self._goal_distance[i] < cfg.goal_tolerance)
             collision = bool(self._collision[i])
             r = cfg.reward
@@ -397,7 +411,7 @@ class MobileCBFParallelEnv(ParallelEnv):
             if terminations[agent] or truncations[agent]:
                 self._done[i] = True
         self._prev_goal = self._goal_distance.copy()
-        self.agents = [a for a in self.agents if not self._done[self.possible_agents.index(a)]]
+        self.agents = [a for a in self.agents if not self._done[self._agent_index[a]]]
         return observations, rewards, terminations, truncations, infos
 
     def render(self, *, overlays: bool | None = None, camera: str | None = None):
@@ -493,21 +507,25 @@ class MobileCBFParallelEnv(ParallelEnv):
     # -- measurements -------------------------------------------------------------
     def _measure(self) -> None:
         snap = self._snapshot
-        n = self.n_robots
-        humans = snap.human_obstacles()
         keypoints = np.stack([state.keypoints for state in snap.robots])  # (R, 8, 3)
-        # Every robot's segments against every human segment, in one compiled call (inf without humans).
-        self._object_distance = object_distances(keypoints, humans.c, humans.d) if self.compiled else \
-            _object_distances_numpy(keypoints, humans.c, humans.d)
+        self._ee_poses = np.stack([state.ee_pose for state in snap.robots])  # (R, 4, 4), for the observations too
+        # Every robot's segments against every human skeleton segment (the segments of
+        # WorldSnapshot.human_obstacles, without the velocities and margins that only shields read), in one
+        # compiled call (inf without humans).
+        human = snap.human_keypoints
+        ends = _skeleton_ends(*human.shape[:2])
+        points = human.reshape(-1, 3)
+        c, d = points.take(ends[0], axis=0), points.take(ends[1], axis=0)
+        self._object_distance = object_distances(keypoints, c, d) if self.compiled else \
+            _object_distances_numpy(keypoints, c, d)
         self._observations = None  # computed for every robot at the first _observe of the step
-        self._goal_distance = np.array([np.linalg.norm(s.ee_pose[:3, 3] - t[:3, 3])
-                                        for s, t in zip(snap.robots, snap.targets)])
-        truth = [self.world.ground_truth(i) for i in range(n)]
-        self._truth_human = np.array([t[0] for t in truth])
-        self._truth_robot = np.array([t[1] for t in truth])
+        error = self._ee_poses[:, :3, 3] - snap.targets[:, :3, 3]
+        self._goal_distance = np.sqrt(np.einsum("ij,ij->i", error, error))
+        self._truth_human, self._truth_robot = self.world.ground_truths()
         margin = self.world_config.collision_margin
         self._collision = (self._truth_human <= margin) | (self._truth_robot <= margin)
-        self._cost = (self._object_distance.min(axis=1) < self.world_config.d_min).astype(float)
+        self._min_distance = self._object_distance.min(axis=1)
+        self._cost = (self._min_distance < self.world_config.d_min).astype(float)
 
     def _observe(self, i: int) -> np.ndarray:
         obs = self._observe_keypoints(i)
@@ -533,18 +551,17 @@ class MobileCBFParallelEnv(ParallelEnv):
         if snap.n_humans > self.max_humans:  # each robot its own nearest K: one call per robot
             return self._compiled_observations(self._observed_humans(i))[i].copy()
         if self._observations is None:
-            self._observations = self._compiled_observations(np.arange(snap.n_humans))
+            self._observations = self._compiled_observations(slice(None))
         return self._observations[i].copy()
 
-    def _compiled_observations(self, humans: np.ndarray) -> np.ndarray:
-        """Every robot's observation (R, n) with the humans of rows ``humans`` of the snapshot, one compiled call."""
+    def _compiled_observations(self, humans: np.ndarray | slice) -> np.ndarray:
+        """Every robot's observation (R, n) with the humans of rows ``humans`` of the snapshot (indices, or
+        ``slice(None)`` for all of them: views, no copies), one compiled call."""
         snap = self._snapshot
-        rot_err = np.stack([matrix_to_rotvec(s.ee_pose[:3, :3].T @ t[:3, :3]) for s, t in zip(snap.robots, snap.targets)])
         return _observations(
-            np.stack([s.q for s in snap.robots]), np.stack([s.ee_pose for s in snap.robots]), snap.targets,
-            rot_err, self._goal_distance, snap.robot_velocity, np.stack([s.keypoint_jacobians[:4] for s in snap.robots]),
-            np.ascontiguousarray(snap.human_keypoints[humans, :N_KEYPOINTS]),
-            np.ascontiguousarray(snap.human_velocity[humans, _PELVIS]).reshape(-1, 3), self._object_distance,
+            np.stack([s.q for s in snap.robots]), self._ee_poses, snap.targets, self._goal_distance,
+            snap.robot_velocity, np.stack([s.keypoint_jacobians[:4] for s in snap.robots]),
+            snap.human_keypoints[humans, :N_KEYPOINTS], snap.human_velocity[humans, _PELVIS], self._object_distance,
             self.limits, self._arm_position_limits, self.max_humans, DISTANCE_CAP)
 
     def _observe_numpy(self, i: int) -> np.ndarray:
@@ -588,7 +605,7 @@ class MobileCBFParallelEnv(ParallelEnv):
         return {
             "cost": float(self._cost[i]),
             "distances": self._object_distance[i].copy(),
-            "min_distance": float(self._object_distance[i].min()),
+            "min_distance": float(self._min_distance[i]),
             "min_distance_truth": float(self._truth_human[i]),
             "min_distance_robot_truth": float(self._truth_robot[i]),
             "goal_distance": float(self._goal_distance[i]),
@@ -598,6 +615,16 @@ class MobileCBFParallelEnv(ParallelEnv):
             "robot_index": i,
             "world": self._snapshot,
         }
+
+
+@functools.lru_cache(maxsize=64)
+def _skeleton_ends(n_humans: int, n_keypoints: int) -> np.ndarray:
+    """Rows of the (H * K, 3) keypoints that are the skeleton segments' ends, shape (2, H * S): human by
+    human, segment by segment (the order of :meth:`envs.world.WorldSnapshot.human_obstacles`). Read-only."""
+    segments = skeleton_segments(n_keypoints)
+    ends = (np.arange(n_humans)[:, None, None] * n_keypoints + segments[None]).reshape(-1, 2).T.copy()
+    ends.setflags(write=False)
+    return ends
 
 
 def _object_distances_numpy(keypoints: np.ndarray, c: np.ndarray, d: np.ndarray) -> np.ndarray:
