@@ -137,49 +137,62 @@ class WorldSnapshot:
 
         Built once per snapshot and speed (the arrays are read-only and shared).
         """
-        stale = lost_track_speed > 0 and bool(self.age.any())
-        return self._cached(("humans", float(lost_track_speed) if stale else 0.0),
-                            lambda: self._human_obstacles(lost_track_speed if stale else 0.0))
+        if self._stale(lost_track_speed):
+            return self._cached(("humans", float(lost_track_speed)), lambda: self._human_obstacles(lost_track_speed))
+        return self._cached(("humans", 0.0), lambda: self._gathered(None))
 
-    def _human_obstacles(self, lost_track_speed: float) -> ObstacleSet:
-        h = self.n_humans
-        if h == 0:
-            return ObstacleSet.empty()
+    def _stale(self, lost_track_speed: float) -> bool:
+        return lost_track_speed > 0 and bool(self.age.any())
+
+    def _check_humans(self) -> None:
         kp, vel = self.human_keypoints, self.human_velocity
         if not (np.isfinite(kp).all() and np.isfinite(vel).all()):
             bad = np.flatnonzero(~(np.isfinite(kp).all(axis=(1, 2)) & np.isfinite(vel).all(axis=(1, 2)))).tolist()
             raise ValueError(f"human_obstacles: humans {bad} have NaN or inf keypoints or velocities (a lost "
                              "track); hold them with cbf_gym.shield.tracking.HumanTracker (the shields do) instead of "
                              "reading them as free space")
+
+    def _human_obstacles(self, lost_track_speed: float) -> ObstacleSet:
+        """The humans' segments with the margins of their stale endpoints (a lost track)."""
+        self._check_humans()
+        kp, vel = self.human_keypoints, self.human_velocity
+        h = self.n_humans
         segments = skeleton_segments(kp.shape[1])  # the spec's 13, or 15 with the feet
         seg_a, seg_b = segments[:, 0], segments[:, 1]
         n_seg = seg_a.size
-        margin = rate = None
-        if lost_track_speed > 0:
-            age = np.maximum(self.age[:, seg_a], self.age[:, seg_b]).reshape(-1)
-            margin = lost_track_speed * age
-            rate = np.where(age > 0, float(lost_track_speed), 0.0)
-            if not (np.all(np.isfinite(margin)) and np.all(margin >= 0)):  # ages come from outside: check them
-                return ObstacleSet(kp[:, seg_a].reshape(-1, 3), kp[:, seg_b].reshape(-1, 3),
-                                   vel[:, seg_a].reshape(-1, 3), vel[:, seg_b].reshape(-1, 3),
-                                   np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN), margin, rate)
-        return ObstacleSet.trusted(kp[:, seg_a].reshape(-1, 3), kp[:, seg_b].reshape(-1, 3),
-                                   vel[:, seg_a].reshape(-1, 3), vel[:, seg_b].reshape(-1, 3),
-                                   np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN), margin, rate)
+        age = np.maximum(self.age[:, seg_a], self.age[:, seg_b]).reshape(-1)
+        margin = lost_track_speed * age
+        rate = np.where(age > 0, float(lost_track_speed), 0.0)
+        build = ObstacleSet.trusted
+        if not (np.all(np.isfinite(margin)) and np.all(margin >= 0)):  # ages come from outside: check them
+            build = ObstacleSet
+        return build(kp[:, seg_a].reshape(-1, 3), kp[:, seg_b].reshape(-1, 3), vel[:, seg_a].reshape(-1, 3),
+                     vel[:, seg_b].reshape(-1, 3), np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN),
+                     margin, rate)
+
+    def _gathered(self, robot_index: int | None, humans: bool = True) -> ObstacleSet:
+        """The humans' segments (no margins; none unless ``humans``), then, unless ``robot_index`` is None, the
+        other robots': one stack of points and one of velocities, each segment end one take of rows fixed per
+        layout (:func:`_layout`)."""
+        others = [] if robot_index is None else [j for j in range(len(self.robots)) if j != robot_index]
+        points, velocities = [], []
+        h = k = 0
+        if humans:
+            self._check_humans()
+            h, k = self.human_keypoints.shape[:2]
+            points, velocities = [self.human_keypoints.reshape(-1, 3)], [self.human_velocity.reshape(-1, 3)]
+        a, b, body, kind, zeros = _layout(h, k, len(others))
+        points += [self.robots[j].keypoints for j in others]
+        velocities += [self.robots[j].keypoint_jacobians @ self.robot_velocity[j] for j in others]
+        if not points:
+            return ObstacleSet.empty()
+        points = points[0] if len(points) == 1 else np.concatenate(points)
+        velocities = velocities[0] if len(velocities) == 1 else np.concatenate(velocities)
+        return ObstacleSet.trusted(points[a], points[b], velocities[a], velocities[b], body, kind, zeros, zeros)
 
     def robot_obstacles(self, robot_index: int) -> ObstacleSet:
         """The 7 segments of every robot other than ``robot_index``, with their velocities, a body each (cached)."""
-        return self._cached(("others", robot_index), lambda: self._other_robots(robot_index))
-
-    def _other_robots(self, robot_index: int) -> ObstacleSet:
-        others = [j for j in range(len(self.robots)) if j != robot_index]
-        if not others:
-            return ObstacleSet.empty()
-        states = [self.robots[j] for j in others]
-        kp = np.concatenate([s.keypoints for s in states])  # (8 R', 3): one gather per array below
-        kv = np.concatenate([s.keypoint_jacobians @ self.robot_velocity[j] for s, j in zip(states, others)])
-        a, b, body = _robot_segment_index(len(others))
-        return ObstacleSet.trusted(kp[a], kp[b], kv[a], kv[b], body, np.full(body.size, BODY_ROBOT))
+        return self._cached(("others", robot_index), lambda: self._gathered(robot_index, humans=False))
 
     def obstacles(self, robot_index: int, include_robots: bool = True,
                   lost_track_speed: float = 0.0) -> ObstacleSet:
@@ -188,20 +201,30 @@ class WorldSnapshot:
 
         Built once per snapshot and arguments (read-only arrays, shared).
         """
-        humans = self.human_obstacles(lost_track_speed)
         if not include_robots:
-            return humans
-        return self._cached(("all", robot_index, id(humans)),
-                            lambda: ObstacleSet.concatenate([humans, self.robot_obstacles(robot_index)]))
+            return self.human_obstacles(lost_track_speed)
+        if self._stale(lost_track_speed):
+            humans = self.human_obstacles(lost_track_speed)
+            return self._cached(("all", robot_index, float(lost_track_speed)),
+                                lambda: ObstacleSet.concatenate([humans, self.robot_obstacles(robot_index)]))
+        return self._cached(("all", robot_index, 0.0), lambda: self._gathered(robot_index))
 
 
 @functools.lru_cache(maxsize=None)
-def _robot_segment_index(n_robots: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rows of the 7 segments' endpoints (a, b) of ``n_robots`` robots' stacked keypoints (8 per robot), and the
-    body (robot) of each segment."""
-    offset = np.repeat(np.arange(n_robots) * N_KEYPOINTS, _R_A.size)
-    out = (np.tile(_R_A, n_robots) + offset, np.tile(_R_B, n_robots) + offset,
-           np.repeat(np.arange(n_robots), _R_A.size))
+def _layout(n_humans: int, n_keypoints: int, n_robots: int) -> tuple[np.ndarray, ...]:
+    """The obstacle set's layout of ``n_humans`` humans (``n_keypoints`` each) and ``n_robots`` other robots, over
+    the stacked points (the humans' keypoints, then each robot's 8): the rows of every segment's two ends (a, b),
+    its body (the humans', then each robot after them), its kind, and zeros for the margins. Read-only."""
+    segments = skeleton_segments(n_keypoints) if n_humans else np.zeros((0, 2), dtype=np.int64)
+    human_rows = (np.arange(n_humans)[:, None] * n_keypoints + segments[None, :, 0]).reshape(-1), \
+        (np.arange(n_humans)[:, None] * n_keypoints + segments[None, :, 1]).reshape(-1)
+    base = n_humans * n_keypoints + np.arange(n_robots)[:, None] * N_KEYPOINTS
+    robot_rows = (base + _R_A[None]).reshape(-1), (base + _R_B[None]).reshape(-1)
+    n_seg = segments.shape[0]
+    out = (np.concatenate([human_rows[0], robot_rows[0]]), np.concatenate([human_rows[1], robot_rows[1]]),
+           np.concatenate([np.repeat(np.arange(n_humans), n_seg), n_humans + np.repeat(np.arange(n_robots), _R_A.size)]),
+           np.concatenate([np.full(n_humans * n_seg, BODY_HUMAN), np.full(n_robots * _R_A.size, BODY_ROBOT)]),
+           np.zeros(n_seg * n_humans + _R_A.size * n_robots))
     for arr in out:
         arr.setflags(write=False)
     return out
