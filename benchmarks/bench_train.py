@@ -18,7 +18,9 @@
    agent (and its QP), the wrappers with the policy pipeline, SB3's rollout loop (policy forward, buffer,
    VecNormalize) and the PPO update; per robot step of the learner (ms). Plus **vector-env transport**: SB3's
    ``SubprocVecEnv`` and our ``HybridVecEnv`` (train.py's default) against ``DummyVecEnv`` on a constant-time
-   env with MobileCBF's spaces and an ``info`` like the training env's, per vector step.
+   env with MobileCBF's spaces and an ``info`` like the training env's, per vector step; and **SB3 alone**:
+   train.py's PPO on two such free envs (robot steps/s, the rollout loop and the update per vector step),
+   the ceiling of training on the machine whatever the env costs.
 
 On a shared VM the hypervisor takes CPU time from the guest at will (``steal``, printed per run): read the
 ratios of runs side by side, not the figures.
@@ -122,7 +124,7 @@ def parts(timesteps: int) -> dict[str, Any]:
     for owner, name, label in (
             (World, "step", "world step (robots' kinematics)"),
             (World, "_observe_humans", "humans' poses"),
-            (World, "ground_truth", "ground truth"),
+            (World, "ground_truths", "ground truth"),
             (MobileCBFParallelEnv, "_observe", "observation"),
             (MobileCBFParallelEnv, "step", "env step, rest (distances, rewards, infos)"),
             (MobileCBFEnv, "step", "co-robot's agent (and its QP)"),
@@ -171,6 +173,34 @@ class FakeEnv(gym.Env):
                            "search_steered": False, "search_shortfall": 0.0, "protective_stop": False},
                 "safe_action": np.zeros(11), "applied_action": np.zeros(11)}
         return self.np_random.standard_normal(459).astype(np.float32), 0.0, False, self.t >= 300, info
+
+
+def sb3_alone(timesteps: int) -> dict[str, float]:
+    """SB3 by itself: ``train.py``'s PPO (its :func:`train.build_model`, the same hyper-parameters) on two
+    :class:`FakeEnv` in ``DummyVecEnv`` + ``VecNormalize``, in this process: robot steps/s with free envs, and
+    ms per vector step of the rollout loop and of the update. The ceiling of training on this machine."""
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+    from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+    import train
+
+    args = train.parse_args(COMMAND)
+    venv = VecNormalize(DummyVecEnv([FakeEnv, FakeEnv]), norm_obs=args.normalize_obs,
+                        norm_reward=args.normalize_reward, gamma=args.gamma)  # as train.py wraps its envs
+    model = train.build_model(args, venv)
+    timer = PartTimer()
+    timer.wrap(OnPolicyAlgorithm, "collect_rollouts", "rollout loop")
+    timer.wrap(PPO, "train", "update")
+    try:
+        start = time.perf_counter()
+        model.learn(timesteps)
+        wall = time.perf_counter() - start
+    finally:
+        timer.restore()
+    vec_steps = timesteps / venv.num_envs
+    return {"robot_steps_per_s": timesteps / wall,
+            **{f"{k} (ms per vector step)": 1e3 * v / vec_steps for k, v in timer.totals.items()}}
 
 
 def transport_ms(steps: int) -> dict[str, float]:
@@ -240,6 +270,9 @@ def main() -> None:
           f"{breakdown['robot_steps']} robot steps; ms per learner robot step):")
     for label, ms in breakdown["ms_per_robot_step"].items():
         print(f"  {label:58s} {ms:6.3f}")
+    alone = sb3_alone(8192)
+    print(f"  SB3 alone, two free envs: {alone['robot_steps_per_s']:.0f} robot steps/s; per vector step "
+          + ", ".join(f"{k} {v:.3f}" for k, v in alone.items() if k != "robot_steps_per_s"))
     transport = transport_ms(2000)
     print(f"  {'vector-env transport (SubprocVecEnv - DummyVecEnv, per vector step)':58s} "
           f"{transport['transport']:6.3f}")
@@ -247,7 +280,7 @@ def main() -> None:
           f"{transport['transport_hybrid']:6.3f}")
     path = write_json("bench_train", {"machine": machine(), "args": vars(args), "command": COMMAND,
                                       "trees": trees, "runs": runs, "steal_share": steal, "time_fps": end_to_end, "parts": breakdown,
-                                      "transport_ms_per_vector_step": transport}, args.out)
+                                      "sb3_alone": alone, "transport_ms_per_vector_step": transport}, args.out)
     print(f"\nwrote {path}")
 
 

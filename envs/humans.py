@@ -596,6 +596,9 @@ class HumanoidKinematics:
 
 #: The humanoid's kinematics per (scale, feet), measured once per process.
 _KINEMATICS: dict[tuple[float, bool], HumanoidKinematics] = {}
+#: Per (scale, feet): the humanoid's links by name, the head-top and toe offsets and the links with a collision
+#: shape, read from the first body loaded (every humanoid of a scale has the same).
+_BODY_LAYOUTS: dict[tuple[float, bool], tuple] = {}
 
 
 # --------------------------------------------------------------------------- the human
@@ -767,7 +770,8 @@ class MocapHuman:
 
     def __init__(self, client_id: int, spec: HumanSpec | ReplayHuman, scale: float = 0.25, clip: MocapClip | None = None,
                  turn_distance: float = TURN_DISTANCE, rgba: tuple[float, float, float, float] | None = None,
-                 feet: bool = False) -> None:
+                 feet: bool = False, body: int | None = None) -> None:
+        # body: a humanoid of this scale already in the client (from release()) to reuse instead of loading one
         if not (math.isfinite(scale) and scale > 0):
             raise ValueError(f"scale={scale!r}: must be a positive finite number")
         if not (math.isfinite(turn_distance) and turn_distance >= 0):
@@ -781,17 +785,24 @@ class MocapHuman:
         self._length_scale = self.scale / CLIP_SCALE
         #: Horizontal distance of one gait cycle at this scale (m).
         self.distance_per_cycle = self.clip.distance_per_cycle * self._length_scale
-        urdf = humanoid_urdf()
-        self._body: int | None = p.loadURDF(urdf, [0.0, 0.0, 0.0], useFixedBase=True, globalScaling=self.scale,
-                                            flags=p.URDF_MAINTAIN_LINK_ORDER, physicsClientId=self.client)
-        links = {p.getJointInfo(self._body, j, physicsClientId=self.client)[12].decode(): j
-                 for j in range(p.getNumJoints(self._body, physicsClientId=self.client))}
+        if body is None:
+            body = p.loadURDF(humanoid_urdf(), [0.0, 0.0, 0.0], useFixedBase=True, globalScaling=self.scale,
+                              flags=p.URDF_MAINTAIN_LINK_ORDER, physicsClientId=self.client)
+        self._body: int | None = body
+        layout = (self.scale, bool(feet))  # what the body's links and shapes give, the same for every body
+        if layout not in _BODY_LAYOUTS:
+            links = {p.getJointInfo(body, j, physicsClientId=self.client)[12].decode(): j
+                     for j in range(p.getNumJoints(body, physicsClientId=self.client))}
+            _BODY_LAYOUTS[layout] = (links, self._head_top_offset(links["neck"]),
+                                     [self._toe_point(links[name]) for name in ("left_ankle", "right_ankle")]
+                                     if feet else [],
+                                     tuple(link for link in range(-1, len(links))
+                                           if p.getCollisionShapeData(body, link, physicsClientId=self.client)))
+        links, self._head_offset, self._toe_offset, collision_links = _BODY_LAYOUTS[layout]
         self._joint_indices = [links[n] for n in self.clip.spherical_joints + self.clip.revolute_joints]
         #: Whether :meth:`keypoints` includes the toes (and :meth:`segments` the feet).
         self.feet = bool(feet)
         self._keypoint_links = [links[n] for n in _KEYPOINT_LINKS[:None if self.feet else SPEC_KEYPOINTS]]
-        self._head_offset = self._head_top_offset(links["neck"])
-        self._toe_offset = [self._toe_point(links[name]) for name in ("left_ankle", "right_ankle")] if feet else []
         key = (self.scale, self.feet)
         if key not in _KINEMATICS:
             offsets = np.zeros((len(self._keypoint_links), 3))
@@ -804,8 +815,7 @@ class MocapHuman:
         #: The humanoid's forward kinematics: its keypoints without posing the PyBullet body.
         self.kinematics = _KINEMATICS[key]
         #: Links that carry a collision shape (for per-link ground-truth queries).
-        self.collision_links = tuple(link for link in range(-1, len(links))
-                                     if p.getCollisionShapeData(self._body, link, physicsClientId=self.client))
+        self.collision_links = collision_links
         if rgba is not None:
             for link in range(-1, len(links)):
                 p.changeVisualShape(self._body, link, rgbaColor=rgba, physicsClientId=self.client)
@@ -990,6 +1000,15 @@ class MocapHuman:
         if self._body is not None:
             p.resetBasePositionAndOrientation(self._body, _HIDDEN, _IDENTITY, physicsClientId=self.client)
             self._posed = False
+
+    def release(self) -> int | None:
+        """Hide the humanoid and hand its body over (``MocapHuman(..., body=...)`` of the same scale reuses it);
+        this human has no body after it. None if it had none."""
+        body = self._body
+        if body is not None:
+            self.hide()
+            self._body = None
+        return body
 
     def remove(self) -> None:
         """Remove the humanoid from its client (idempotent)."""

@@ -304,6 +304,7 @@ class World:
         self._closed = False
         p.setAdditionalSearchPath(pybullet_data.getDataPath(), physicsClientId=self.client)
         self.plane = p.loadURDF("plane.urdf", physicsClientId=self.client)
+        self._spare_humans: list[int] = []  # hidden humanoids of an earlier scenario, reused by the next
         self._build(scenario)
 
     # -- construction -------------------------------------------------------
@@ -330,8 +331,10 @@ class World:
         self._robot_posed = [True] * self.n_robots
         speed = self.config.human_speed_scale  # WorldConfig: every scripted human's speed times this
         #: Every human of the scenario, present now or not (:attr:`humans`: those present).
+        spare = self._spare_humans
         self.all_humans = [MocapHuman(self.client, _scaled(spec, speed), scale=self.config.human_scale,
-                                      feet=self.config.human_feet) for spec in scenario.humans]
+                                      feet=self.config.human_feet, body=spare.pop() if spare else None)
+                           for spec in scenario.humans]
         #: Each human's stable identity: a recorded pedestrian's id, else its index in the scenario.
         self.all_human_ids = np.array([getattr(spec, "id", k) for k, spec in enumerate(scenario.humans)], dtype=np.int64)
         if np.unique(self.all_human_ids).size != self.all_human_ids.size:
@@ -394,10 +397,10 @@ class World:
 
         Robot bodies are kept and re-posed, and only the missing ones loaded: PyBullet does not give back
         all the memory of a removed robot (about 1.5 MB per load and remove of this URDF, measured), which
-        over a training run's resets added up to gigabytes. Humanoids are removed and loaded (no such loss).
+        over a training run's resets added up to gigabytes. Humanoids are hidden and handed to the next
+        scenario's humans (:meth:`envs.humans.MocapHuman.release`): loading one took most of a reset.
         """
-        for human in self.all_humans:
-            human.remove()
+        self._spare_humans += [body for body in (human.release() for human in self.all_humans) if body is not None]
         keep = self._robot_ids[:len(scenario.robots)]
         for body in self._robot_ids[len(scenario.robots):]:
             p.removeBody(body, physicsClientId=self.client)

@@ -194,7 +194,7 @@ def body_bounds(keypoints, c, d, body, margin):
 
 @njit(inline="always")
 def _within_reach(keypoints, c, d, body, margin, reach):
-    """Per body number: whether :func:`pair_geometry` computes its pairs (``reach`` finite).
+    r"""Per body number: whether :func:`pair_geometry` computes its pairs (``reach`` finite).
 
     A body is left out when its bound (:func:`body_bounds`) is at least ``reach`` and at least an upper bound
     of the smallest distance of all pairs: :math:`\min_n \|C_n - o\| + r`, with :math:`o`, :math:`r` the

@@ -210,15 +210,23 @@ def _episode(env, seed: int, steps: int = 25) -> list:
 
 def test_rebuilt_worlds_keep_their_robot_bodies_and_equal_fresh_ones():
     """A new random scenario re-poses the robot bodies instead of reloading them (PyBullet keeps ~1.5 MB of
-    every removed robot), and the episode is bit for bit that of a world built for the scenario."""
+    every removed robot) and hands the humanoids on to its humans, and the episode is bit for bit that of a
+    world built for the scenario."""
     reused = parallel_env(scenario="random", scenario_seeds=[0])
     try:
         reused.reset(seed=0, options={"scenario_seed": 0})
         robots = list(reused.world.robot_bodies)
-        for seed in (5, 17, 10_002):
+        most = len(reused.scenario.humans)
+        humanoids = {h._body for h in reused.world.all_humans}
+        for seed in (5, 17, 10_002, 3):
             episode = _episode(reused, seed)
             assert reused.world.robot_bodies == robots  # the same bodies, re-posed
-            assert p.getNumBodies(physicsClientId=reused.world.client) == 2 + len(reused.scenario.humans) + 1
+            now = {h._body for h in reused.world.all_humans}
+            assert len(now) == len(reused.scenario.humans)
+            assert now <= humanoids or humanoids <= now  # the earlier humanoids reused, only the missing loaded
+            humanoids |= now
+            most = max(most, len(now))
+            assert p.getNumBodies(physicsClientId=reused.world.client) == 2 + most + 1
             fresh = parallel_env(scenario="random", scenario_seeds=[seed])
             try:
                 expected = _episode(fresh, seed)
