@@ -22,6 +22,7 @@ shield's ``shield/intervention_rate``, ``shield/relaxed_rate`` and ``shield/cost
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import importlib.util
 import time
@@ -267,6 +268,21 @@ def warm_start(args: argparse.Namespace, model, env: VecEnv) -> dict[str, Any]:
     return record
 
 
+@contextlib.contextmanager
+def unchecked_distributions():
+    """torch's check of every distribution's parameters and samples off (about a sixth of SB3's rollout loop
+    here); :class:`cbf_gym.rl.callbacks.FiniteActions` says it instead, and more plainly, when a diverged
+    policy sends NaN. The setting is torch's, process-wide: restored on the way out."""
+    import torch
+
+    previous = torch.distributions.Distribution._validate_args
+    torch.distributions.Distribution.set_default_validate_args(False)
+    try:
+        yield
+    finally:
+        torch.distributions.Distribution.set_default_validate_args(previous)
+
+
 def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = None) -> dict[str, Any]:
     """Train, save and plot; returns the saved config. ``callbacks``: extra SB3 callbacks (tests use them)."""
     args = parse_args(argv)
@@ -285,7 +301,7 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
         env = VecNormalize(env, norm_obs=args.normalize_obs, norm_reward=args.normalize_reward, gamma=args.gamma)
         if rc.fixed_observation_statistics(args):
             env.obs_rms = fit_observation_statistics(args, args.obs_stats_steps)
-    callbacks = [cb.ProgressCSV(out), *(callbacks or [])]
+    callbacks = [cb.ProgressCSV(out), cb.FiniteActions(), *(callbacks or [])]
     evaluation = None
     if args.eval_freq > 0:
         eval_env = make_vec_env(args, 1, rc.eval_seeds(args), None, evaluation=True)
@@ -330,7 +346,8 @@ def main(argv: list[str] | None = None, callbacks: list[BaseCallback] | None = N
     if args.bc_teacher:  # the clone alone is saved too, in out/bc
         cloning = warm_start(args, model, env)
         save(model, folder=out / "bc")
-    model.learn(total_timesteps=args.timesteps, callback=callbacks, progress_bar=sb3_bar, tb_log_name=args.algo)
+    with unchecked_distributions():
+        model.learn(total_timesteps=args.timesteps, callback=callbacks, progress_bar=sb3_bar, tb_log_name=args.algo)
     wall = time.perf_counter() - start
 
     config = save(model)

@@ -194,7 +194,8 @@ def sb3_alone(timesteps: int) -> dict[str, float]:
     timer.wrap(PPO, "train", "update")
     try:
         start = time.perf_counter()
-        model.learn(timesteps)
+        with train.unchecked_distributions():  # as train.py learns
+            model.learn(timesteps)
         wall = time.perf_counter() - start
     finally:
         timer.restore()

@@ -13,7 +13,23 @@ from stable_baselines3.common.vec_env import VecEnv
 
 from cbf_gym.scenarios import MAX_RANDOM_HUMANS
 
-__all__ = ["ShieldAudit", "SafetyEvalCallback", "Checkpoint", "HumanCurriculum", "TqdmProgress", "ProgressCSV"]
+__all__ = ["FiniteActions", "ShieldAudit", "SafetyEvalCallback", "Checkpoint", "HumanCurriculum", "TqdmProgress", "ProgressCSV"]
+
+
+class FiniteActions(BaseCallback):
+    """Stops training with a clear error when the policy's actions are not finite (its parameters diverged).
+
+    ``train.py`` turns torch's own check of every distribution off while it trains (``unchecked_distributions``,
+    a sixth of SB3's rollout loop); this check of the sampled actions costs one ``isfinite`` per vector step. The shield would have made the
+    NaN action a safe stop, so the step taken with it was safe; the ones after would train on nothing.
+    """
+
+    def _on_step(self) -> bool:
+        actions = self.locals["actions"]
+        if not np.isfinite(actions).all():
+            raise FloatingPointError(f"the policy's actions are not finite at step {self.num_timesteps}: its "
+                                     "parameters diverged (try a lower --learning-rate or --max-grad-norm)")
+        return True
 
 
 class ShieldAudit(BaseCallback):

@@ -648,3 +648,23 @@ def test_training_ground_truth_to_d_min_leaves_the_learning_problem_as_it_was():
         assert a[7] == (b[7] if b[7] < d_min else np.inf)
         near += b[7] < d_min
     assert near > 0  # the comparison saw distances below D_min
+
+
+class DivergedPolicy(BaseCallback):
+    """Sets every policy parameter to NaN after a few steps: a policy whose training diverged."""
+
+    def _on_step(self) -> bool:
+        if self.num_timesteps == 8:
+            import torch
+
+            with torch.no_grad():
+                for parameter in self.model.policy.parameters():
+                    parameter.fill_(float("nan"))
+        return True
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac"])
+def test_a_diverged_policy_stops_training_with_a_clear_error(tmp_path, algo):
+    # train.py turns torch's distribution checks off; the NaN actions are caught at the next step instead
+    with pytest.raises(FloatingPointError, match="actions are not finite.*diverged"):
+        _train(tmp_path, "--algo", algo, "--co-agent", "none", callbacks=[DivergedPolicy()])
