@@ -35,7 +35,7 @@ FAR = 32
 #: The parts of a shielded step: (label, file suffix, function name) of the functions whose cumulative time is it.
 PARTS = (
     ("world step (robots, humans)", "envs/world.py", "step"),
-    ("ground truth", "envs/world.py", "ground_truth"),
+    ("ground truth", "envs/world.py", "ground_truths"),
     ("measurements (distances, goal, ground truth)", "envs/mobile_cbf_v0.py", "_measure"),
     ("observations", "envs/mobile_cbf_v0.py", "_observe"),
     ("shield: prediction", "cbf_gym/lookahead/prediction.py", "update"),
