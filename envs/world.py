@@ -154,21 +154,15 @@ class WorldSnapshot:
 
     def _human_obstacles(self, lost_track_speed: float) -> ObstacleSet:
         """The humans' segments with the margins of their stale endpoints (a lost track)."""
-        self._check_humans()
-        kp, vel = self.human_keypoints, self.human_velocity
-        h = self.n_humans
-        segments = skeleton_segments(kp.shape[1])  # the spec's 13, or 15 with the feet
-        seg_a, seg_b = segments[:, 0], segments[:, 1]
-        n_seg = seg_a.size
-        age = np.maximum(self.age[:, seg_a], self.age[:, seg_b]).reshape(-1)
+        seg = self._gathered(None)
+        segments = skeleton_segments(self.human_keypoints.shape[1])  # the spec's 13, or 15 with the feet
+        age = np.maximum(self.age[:, segments[:, 0]], self.age[:, segments[:, 1]]).reshape(-1)
         margin = lost_track_speed * age
         rate = np.where(age > 0, float(lost_track_speed), 0.0)
         build = ObstacleSet.trusted
         if not (np.all(np.isfinite(margin)) and np.all(margin >= 0)):  # ages come from outside: check them
             build = ObstacleSet
-        return build(kp[:, seg_a].reshape(-1, 3), kp[:, seg_b].reshape(-1, 3), vel[:, seg_a].reshape(-1, 3),
-                     vel[:, seg_b].reshape(-1, 3), np.repeat(np.arange(h), n_seg), np.full(h * n_seg, BODY_HUMAN),
-                     margin, rate)
+        return build(seg.c, seg.d, seg.vc, seg.vd, seg.body, seg.kind, margin, rate)
 
     def _gathered(self, robot_index: int | None, humans: bool = True) -> ObstacleSet:
         """The humans' segments (no margins; none unless ``humans``), then, unless ``robot_index`` is None, the
