@@ -58,7 +58,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from cbf_gym.kernels import segment as _segment_kernel
 from cbf_gym.kernels.cache import njit_cached
-from cbf_gym.kernels.segment import segment_distance
+from cbf_gym.kernels.segment import bounding_ball, segment_distance
 
 __all__ = ["LinkFeatures", "link_features", "link_pair_bounds", "ordered_link_pairs", "GRID_STEP",
            "RIGID_TOLERANCE"]
@@ -234,22 +234,6 @@ def link_features(client: int, body: int, links: tuple[int, ...], keypoints: Cal
 # -- the compiled bound ---------------------------------------------------------------------------
 
 @njit(cache=True)
-def _bounding_sphere(kp):
-    """Centroid of keypoints ``kp`` (K, 3) and the largest distance of a keypoint from it."""
-    c = np.zeros(3)
-    for k in range(kp.shape[0]):
-        c[0] += kp[k, 0]
-        c[1] += kp[k, 1]
-        c[2] += kp[k, 2]
-    c /= kp.shape[0]
-    r = 0.0
-    for k in range(kp.shape[0]):
-        dx, dy, dz = kp[k, 0] - c[0], kp[k, 1] - c[1], kp[k, 2] - c[2]
-        r = max(r, math.sqrt(dx * dx + dy * dy + dz * dz))
-    return c, r
-
-
-@njit(cache=True)
 def _feature_balls(kp, feat):
     """Midpoint (F, 3) and half length (F,) (m) of every feature segment: the segment lies in that ball."""
     mid = np.empty((feat.shape[0], 3))
@@ -277,7 +261,7 @@ def _link_pair_bounds(kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, of
                       out):
     la, lb, fa, fb = dev_a.size, dev_b.size, feat_a.shape[0], feat_b.shape[0]
     # Bounding sphere of robot a's keypoints: every shape point is within (max keypoint radius + rad_a).
-    ca, ra = _bounding_sphere(kp_a)
+    ax, ay, az, ra = bounding_ball(kp_a)
     # Two features whose balls are this far apart put every link pair of theirs at least cutoff away (the
     # largest deviations and two roundings, of the balls' gap and of the bound): their exact distance is not
     # needed, the gap stands in for it.
@@ -286,8 +270,8 @@ def _link_pair_bounds(kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, of
     dist = np.empty((fa, fb))
     for n in range(kp_b.shape[0]):
         kp = kp_b[n]
-        cb, rb = _bounding_sphere(kp)
-        gap = math.sqrt((ca[0] - cb[0]) ** 2 + (ca[1] - cb[1]) ** 2 + (ca[2] - cb[2]) ** 2) - ra - rb
+        bx, by, bz, rb = bounding_ball(kp)
+        gap = math.sqrt((ax - bx) ** 2 + (ay - by) ** 2 + (az - bz) ** 2) - ra - rb
         if gap - rad_a - rad_b - _ROUNDING >= cutoff:
             out[:, n * lb:(n + 1) * lb] = np.inf  # the whole body is out of reach
             continue

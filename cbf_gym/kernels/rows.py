@@ -53,7 +53,7 @@ from numba import njit, types
 
 from cbf_gym.kernels import segment as _segment_kernel
 from cbf_gym.kernels.cache import njit_cached
-from cbf_gym.kernels.segment import _dot3, segment_closest
+from cbf_gym.kernels.segment import _dot3, bounding_ball, segment_closest
 
 from cbf_gym import modes as _modes
 from cbf_gym.modes import BARRIER_CODES, MARGIN_CODES, PAIR_CODES
@@ -129,25 +129,6 @@ def _threat(px, py, pz, qx, qy, qz, vrx, vry, vrz, vhx, vhy, vhz, d_min, dt, k_m
 
 
 @njit(inline="always")
-def _robot_sphere(keypoints):
-    """Centroid of the robot's keypoints and the largest keypoint distance from it: every point of its 7
-    segments (convex combinations of two keypoints) lies in this ball."""
-    n_kp = keypoints.shape[0]
-    cx = cy = cz = 0.0
-    for a in range(n_kp):
-        cx += keypoints[a, 0]
-        cy += keypoints[a, 1]
-        cz += keypoints[a, 2]
-    cx, cy, cz = cx / n_kp, cy / n_kp, cz / n_kp
-    radius = 0.0
-    for a in range(n_kp):
-        r = math.sqrt((keypoints[a, 0] - cx) ** 2 + (keypoints[a, 1] - cy) ** 2 + (keypoints[a, 2] - cz) ** 2)
-        if r > radius:
-            radius = r
-    return cx, cy, cz, radius
-
-
-@njit(inline="always")
 def _body_groups(body):
     """The obstacle segments grouped by body: ``columns`` (M,) sorted by body (stable: increasing within each),
     and ``starts`` (B + 1,), group g being ``columns[starts[g]:starts[g + 1]]``, bodies in increasing order."""
@@ -163,20 +144,13 @@ def _body_groups(body):
     return columns, starts[:g + 1]
 
 
-@njit_cached((_F2, _F2, _F2, _I1, _F1), depends=_DEPENDS)
-def body_bounds(keypoints, c, d, body, margin):
-    r"""A lower bound of each obstacle body's distance to the robot's segments, less its margin (m), shape
-    (max(body) + 1,) (``inf`` for a number without segments, NaN for a body with a non-finite point).
-
-    Segment :math:`n`'s bound is its distance to the centroid of the robot's keypoints, less the largest
-    keypoint distance from the centroid (every robot segment lies in that ball), less its margin :math:`m_n`
-    and :data:`REACH_SLACK`; a body's is the smallest of its segments'.
-    """
+@njit(inline="always")
+def _body_bounds(c, d, body, margin, ox, oy, oz, radius):
+    """:func:`body_bounds` round the ball of centre ``(ox, oy, oz)`` and ``radius``."""
     n_body = 0
     for n in range(body.shape[0]):
         n_body = max(n_body, body[n] + 1)
     bound = np.full(n_body, np.inf)
-    ox, oy, oz, radius = _robot_sphere(keypoints)
     for n in range(c.shape[0]):
         cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
         vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz
@@ -192,6 +166,20 @@ def body_bounds(keypoints, c, d, body, margin):
     return bound
 
 
+@njit_cached((_F2, _F2, _F2, _I1, _F1), depends=_DEPENDS)
+def body_bounds(keypoints, c, d, body, margin):
+    r"""A lower bound of each obstacle body's distance to the robot's segments, less its margin (m), shape
+    (max(body) + 1,) (``inf`` for a number without segments, NaN for a body with a non-finite point).
+
+    Segment :math:`n`'s bound is its distance to the centroid of the robot's keypoints, less the largest
+    keypoint distance from the centroid (every robot segment lies in that ball,
+    :func:`cbf_gym.kernels.segment.bounding_ball`), less its margin :math:`m_n` and :data:`REACH_SLACK`; a
+    body's is the smallest of its segments'.
+    """
+    ox, oy, oz, radius = bounding_ball(keypoints)
+    return _body_bounds(c, d, body, margin, ox, oy, oz, radius)
+
+
 @njit(inline="always")
 def _within_reach(keypoints, c, d, body, margin, reach):
     r"""Per body number: whether :func:`pair_geometry` computes its pairs (``reach`` finite).
@@ -201,9 +189,9 @@ def _within_reach(keypoints, c, d, body, margin, reach):
     ball round the robot's keypoints (a keypoint, on the robot, lies within :math:`r` of :math:`o`). So no
     pair left out is closer than the closest pair, and none is within ``reach``. A NaN bound is computed.
     """
-    bound = body_bounds(keypoints, c, d, body, margin)
+    ox, oy, oz, radius = bounding_ball(keypoints)
+    bound = _body_bounds(c, d, body, margin, ox, oy, oz, radius)
     compute = np.ones(bound.size, dtype=np.bool_)
-    ox, oy, oz, radius = _robot_sphere(keypoints)
     upper = np.inf
     for n in range(c.shape[0]):
         upper = min(upper, math.sqrt((c[n, 0] - ox) ** 2 + (c[n, 1] - oy) ** 2 + (c[n, 2] - oz) ** 2) + radius)

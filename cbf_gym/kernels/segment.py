@@ -36,7 +36,8 @@ from llvmlite import ir
 from numba import njit, types
 from numba.extending import intrinsic
 
-__all__ = ["ZERO_LENGTH_SQ", "PARALLEL_SIN_SQ", "segment_closest", "segment_distance", "segment_distances"]
+__all__ = ["ZERO_LENGTH_SQ", "PARALLEL_SIN_SQ", "bounding_ball", "segment_closest", "segment_distance",
+           "segment_distances"]
 
 # The constants of cbf_gym.core.geometry (checked equal in tests/kernels/test_segment_kernel.py); numba freezes
 # globals into its cache, so they are repeated here rather than read from the numpy module.
@@ -72,6 +73,23 @@ def _clip01(x):
     if x > 1.0:
         return 1.0
     return x
+
+
+@njit(inline="always")
+def bounding_ball(kp):
+    """Centroid ``(x, y, z)`` of points ``kp`` (K, 3) and the largest distance ``r`` of a point from it (m): every
+    convex combination of the points (a segment between two keypoints) lies in this ball."""
+    cx = cy = cz = 0.0
+    for k in range(kp.shape[0]):
+        cx += kp[k, 0]
+        cy += kp[k, 1]
+        cz += kp[k, 2]
+    cx, cy, cz = cx / kp.shape[0], cy / kp.shape[0], cz / kp.shape[0]
+    r = 0.0
+    for k in range(kp.shape[0]):
+        dx, dy, dz = kp[k, 0] - cx, kp[k, 1] - cy, kp[k, 2] - cz
+        r = max(r, math.sqrt(dx * dx + dy * dy + dz * dz))
+    return cx, cy, cz, r
 
 
 @njit(inline="always")
