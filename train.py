@@ -59,6 +59,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     g.add_argument("--vec-env", default="hybrid", choices=tuple(IN_PROCESS), help="with --n-envs > 1: 'hybrid' "
                    "steps the first env in this process and each other in a worker, side by side; 'subproc' every env "
                    "in a worker; 'dummy' all here, one after the other (cbf_gym.rl.vec_env)")
+    g.add_argument("--sampling", default="hosts", choices=("hosts", "sb3"), help="PPO on a single-agent vector "
+                   "env: 'hosts' samples each env's rollout where it steps, with a copy of the policy "
+                   "(cbf_gym.rl.sampling); 'sb3' runs SB3's loop here, the envs stepping between its forward passes")
     g.add_argument("--seed", type=int, default=0, help="seed of the model and the envs")
     g.add_argument("--scenario", default="random", help=f"one of {', '.join(SCENARIO_NAMES)}; the seeded families "
                    f"({', '.join(SEEDED)}) train on TRAIN_SEEDS {TRAIN_SEEDS.start}-{TRAIN_SEEDS.stop - 1}")
@@ -225,14 +228,17 @@ def fit_observation_statistics(args: argparse.Namespace, steps: int) -> io.Fixed
 def build_model(args: argparse.Namespace, env: VecEnv, tensorboard_log: str | None = None):
     from stable_baselines3 import PPO, SAC
 
+    from cbf_gym.rl.sampling import SampledPPO
+
     net = [int(x) for x in args.net.split(",")]
     common = dict(learning_rate=args.learning_rate, gamma=args.gamma, batch_size=args.batch_size, seed=args.seed,
                   verbose=args.verbose, device="cpu", tensorboard_log=tensorboard_log)
     if args.algo == "ppo":
-        return PPO("MlpPolicy", env, n_steps=args.n_steps, n_epochs=args.n_epochs, gae_lambda=args.gae_lambda,
-                   clip_range=args.clip_range, ent_coef=args.ent_coef, target_kl=args.target_kl or None,
-                   max_grad_norm=args.max_grad_norm,
-                   policy_kwargs=dict(net_arch=dict(pi=net, vf=net), log_std_init=args.log_std_init), **common)
+        algo = SampledPPO if args.sampling == "hosts" else PPO
+        return algo("MlpPolicy", env, n_steps=args.n_steps, n_epochs=args.n_epochs, gae_lambda=args.gae_lambda,
+                    clip_range=args.clip_range, ent_coef=args.ent_coef, target_kl=args.target_kl or None,
+                    max_grad_norm=args.max_grad_norm,
+                    policy_kwargs=dict(net_arch=dict(pi=net, vf=net), log_std_init=args.log_std_init), **common)
     ent_coef = args.sac_ent_coef if args.sac_ent_coef.startswith("auto") else float(args.sac_ent_coef)
     policy_kwargs = dict(net_arch=net, **({"log_std_init": args.log_std_init} if args.use_sde else {}))
     return SAC("MlpPolicy", env, buffer_size=args.buffer_size, learning_starts=args.learning_starts,

@@ -70,6 +70,10 @@ class _GymSlot:
     def render(self) -> Any:
         return self.env.render()
 
+    def run(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """``fn(self, *args)`` where this slot lives (``fn`` importable: it goes by name to a worker)."""
+        return fn(self, *args)
+
     def close(self) -> None:
         self.env.close()
 
@@ -150,6 +154,13 @@ class HybridVecEnv(_HostedEnvs, VecEnv):
 
     def env_is_wrapped(self, wrapper_class: type, indices=None) -> list[bool]:
         return self._each("is_wrapped", indices, wrapper_class)
+
+    def run_each(self, fn: Callable[..., Any], args: Sequence[tuple]) -> list[Any]:
+        """``fn(slot, *args[k])`` on every env's slot ``k`` at once (the workers start first, this process's
+        slots run while they work); the values in slot order. :mod:`cbf_gym.rl.sampling` runs its rollouts so."""
+        for h, a in zip(self.hosts, args, strict=True):
+            h.call_async("run", fn, *a)
+        return [h.result() for h in self.hosts]
 
     def get_images(self) -> list[Any]:
         return self._each("render", None)

@@ -1,0 +1,341 @@
+"""PPO's rollouts sampled where the envs are: every env host of a :class:`~cbf_gym.rl.vec_env.HybridVecEnv`
+(this process for the first env, a worker for each other) runs SB3's own ``collect_rollouts`` on its env
+with a copy of the policy and of ``VecNormalize``'s statistics, and sends back its column of the rollout.
+
+Why: in SB3's loop the policy's forward pass, ``VecNormalize`` and the buffer run in this process
+between two vector steps, while every worker waits; and each vector step waits for the slowest env.
+Here every host runs that loop for its own env at once, and the transport is one message each way per
+rollout (``docs/benchmarks.md``, "Training").
+
+What differs from SB3's loop, and why (``docs/design.md``, "Rollouts in the env hosts"):
+
+- each host draws its actions' noise from a torch generator of its own (seeded from the model's seed and
+  the env's index), not one generator for the batch: the hosts sample at the same time;
+- within a rollout, a host normalises with the statistics of the rollout's start updated with its own
+  env's observations and returns; at the rollout's end this process merges what every host saw into
+  ``VecNormalize``'s statistics, so that after each rollout they are SB3's, to rounding;
+- callbacks see every step with SB3's locals (``infos``, ``dones``, ``actions``, ``rewards``), in step
+  order, after the rollout: one that stops training stops it at the rollout's end, and
+  :class:`~cbf_gym.rl.callbacks.HumanCurriculum` changes the cap at rollout boundaries.
+
+The learning problem is SB3's: the same policy, values, log-probabilities, timeout bootstrap, GAE and PPO
+update; ``tests/rl/test_sampling.py`` checks a rollout against SB3's loop on ``SubprocVecEnv``.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import functools
+import math
+from collections import deque
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.vec_env import VecEnv, VecNormalize
+
+__all__ = ["SampledPPO", "SamplerSpec", "Rollout", "host_seed", "lean_forward"]
+
+
+def host_seed(seed: int | None, k: int) -> int:
+    """The seed of env ``k``'s torch generator, from the model's ``seed`` (None: fresh entropy)."""
+    return int(np.random.SeedSequence(None if seed is None else [seed, k]).generate_state(1)[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class SamplerSpec:
+    """What a host needs to run the model's rollout loop on its env (picklable)."""
+
+    policy_class: type
+    policy_kwargs: dict
+    n_steps: int
+    gamma: float
+    gae_lambda: float
+    seed: int
+    normalize: dict | None  # VecNormalize's settings, or None without it
+    torch_threads: int
+    validate_args: bool
+
+
+@dataclasses.dataclass
+class Rollout:
+    """One env's column of a rollout, as SB3's ``RolloutBuffer`` holds it (arrays ``(n_steps, 1, ...)``)."""
+
+    buffer: dict[str, np.ndarray]
+    steps: list[tuple[list[dict], np.ndarray, np.ndarray]]  # per step: infos, dones, rewards (SB3's locals)
+    last_obs: np.ndarray
+    last_episode_starts: np.ndarray
+    seen_obs: np.ndarray | None  # raw observations that updated the statistics
+    seen_returns: np.ndarray | None
+
+
+class _SlotVecEnv(VecEnv):
+    """One :class:`~cbf_gym.rl.vec_env._GymSlot` as a one-env VecEnv: the slot's step semantics, no copy."""
+
+    def __init__(self, slot) -> None:
+        self.slot = slot
+        self._action = None
+        super().__init__(1, *slot.spaces())
+
+    def reset(self):
+        obs, self.reset_infos[0] = self.slot.reset(None, None)
+        return obs[None]
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._action = actions[0]
+
+    def step_wait(self):
+        obs, reward, done, info, reset_info = self.slot.step(self._action)
+        if reset_info is not None:
+            self.reset_infos[0] = reset_info
+        return obs[None], np.array([reward]), np.array([done]), [info]
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [self.slot.get_attr(attr_name)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        self.slot.set_attr(attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        return [self.slot.env_method(method_name, method_args, method_kwargs)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices=None) -> list[bool]:
+        return [self.slot.is_wrapped(wrapper_class)]
+
+
+class _RecordingNormalize(VecNormalize):
+    """``VecNormalize`` that keeps what updated its statistics, for the learner's process to merge."""
+
+    def start(self) -> None:
+        self.seen_obs: list[np.ndarray] = []
+        self.seen_returns: list[np.ndarray] = []
+
+    def step_wait(self):
+        out = super().step_wait()
+        if self.training and self.norm_obs:
+            self.seen_obs.append(self.old_obs)
+        return out
+
+    def _update_reward(self, reward: np.ndarray) -> None:
+        super()._update_reward(reward)
+        self.seen_returns.append(self.returns.copy())
+
+
+class _StepRecorder(BaseCallback):
+    """Keeps each step's locals that the learner's callbacks read."""
+
+    def _on_rollout_start(self) -> None:
+        self.steps: list[tuple[list[dict], np.ndarray, np.ndarray]] = []
+
+    def _on_step(self) -> bool:
+        self.steps.append((self.locals["infos"], self.locals["dones"].copy(), self.locals["rewards"].copy()))
+        return True
+
+
+_ACTIVATIONS = {torch.nn.Tanh: torch.tanh, torch.nn.ReLU: torch.relu}
+
+
+def _layers(net: torch.nn.Module) -> list | None:
+    """``net`` (a ``Sequential`` of ``Linear`` and known activations) as a list of torch functions."""
+    out = []
+    for module in net.children() if isinstance(net, torch.nn.Sequential) else [net]:
+        if type(module) is torch.nn.Linear:
+            out.append(functools.partial(torch.nn.functional.linear, weight=module.weight, bias=module.bias))
+        elif type(module) in _ACTIVATIONS:
+            out.append(_ACTIVATIONS[type(module)])
+        else:
+            return None
+    return out
+
+
+def lean_forward(policy) -> Any | None:
+    """``policy.forward`` (actions, values, log-probabilities) as the same torch operations without the
+    modules' and the distribution's Python layers, for an MLP ``ActorCriticPolicy`` with a diagonal
+    Gaussian (SB3's ``MlpPolicy`` on a Box): bit for bit SB3's, the same draws from the generator, at
+    about 0.6 of its cost at batch 1 (``tests/rl/test_sampling.py``). None for any other policy."""
+    from stable_baselines3.common.distributions import DiagGaussianDistribution
+    from stable_baselines3.common.policies import ActorCriticPolicy
+    from stable_baselines3.common.torch_layers import FlattenExtractor
+
+    if (type(policy) is not ActorCriticPolicy or type(policy.features_extractor) is not FlattenExtractor
+            or not policy.share_features_extractor or policy.squash_output
+            or type(policy.action_dist) is not DiagGaussianDistribution or len(policy.action_space.shape) != 1):
+        return None
+    pi, vf = _layers(policy.mlp_extractor.policy_net), _layers(policy.mlp_extractor.value_net)
+    head, value = _layers(policy.action_net), _layers(policy.value_net)
+    if None in (pi, vf, head, value):
+        return None
+    log_std, half_log_2pi = policy.log_std, math.log(math.sqrt(2 * math.pi))
+
+    def forward(obs: torch.Tensor, deterministic: bool = False):
+        x = torch.flatten(obs.float(), 1)
+        latent_pi, latent_vf = x, x
+        for f in pi:
+            latent_pi = f(latent_pi)
+        for f in vf:
+            latent_vf = f(latent_vf)
+        for f in value:
+            latent_vf = f(latent_vf)
+        mean = latent_pi
+        for f in head:
+            mean = f(mean)
+        std = torch.ones_like(mean) * log_std.exp()  # DiagGaussianDistribution, then torch's Normal
+        actions = mean if deterministic else mean + torch.empty(mean.shape).normal_() * std
+        log_prob = (-((actions - mean) ** 2) / (2 * std**2) - std.log() - half_log_2pi).sum(dim=1)
+        return actions, latent_vf, log_prob
+
+    return forward
+
+
+class Sampler:
+    """The model's rollout loop on one slot's env, in the slot's process: a policy of the model's class,
+    ``VecNormalize`` with the learner's settings, a torch generator of its own."""
+
+    def __init__(self, slot, spec: SamplerSpec) -> None:
+        torch.set_num_threads(spec.torch_threads)
+        torch.distributions.Distribution.set_default_validate_args(spec.validate_args)
+        venv: VecEnv = _SlotVecEnv(slot)
+        if spec.normalize is not None:
+            venv = _RecordingNormalize(venv, **spec.normalize)
+        with torch.random.fork_rng():  # this process's generator stays as it was (the learner's, here)
+            self.model = PPO(spec.policy_class, venv, n_steps=spec.n_steps, batch_size=spec.n_steps,
+                             gamma=spec.gamma, gae_lambda=spec.gae_lambda, policy_kwargs=spec.policy_kwargs,
+                             device="cpu")
+            torch.manual_seed(spec.seed)
+            self.rng = torch.get_rng_state()
+        forward = lean_forward(self.model.policy)
+        if forward is not None:
+            self.model.policy.forward = forward
+        self.model.ep_info_buffer, self.model.ep_success_buffer = deque(maxlen=1), deque(maxlen=1)
+        self.recorder = _StepRecorder()
+        self.recorder.init_callback(self.model)
+        self.spec = spec
+
+    def collect(self, params: dict[str, np.ndarray], stats: tuple | None, start: tuple | None) -> Rollout:
+        """One rollout with the learner's ``params`` and statistics ``(obs_rms, ret_rms)``; ``start``:
+        ``(obs, episode_starts)`` of a fresh reset, else the rollout goes on from this host's last one."""
+        model, venv = self.model, self.model.env
+        model.policy.load_state_dict({k: torch.from_numpy(v) for k, v in params.items()})
+        normalizing = isinstance(venv, _RecordingNormalize)
+        if normalizing:  # a copy: in this process, ``stats`` are the learner's own
+            obs_rms, venv.ret_rms = copy.deepcopy(stats)
+            if venv.norm_obs:
+                venv.obs_rms = obs_rms
+            venv.start()
+        if start is not None:
+            model._last_obs, model._last_episode_starts = start
+            if normalizing:
+                venv.returns[:] = 0.0
+        learner_rng = torch.get_rng_state()
+        torch.set_rng_state(self.rng)
+        try:
+            model.collect_rollouts(venv, self.recorder, model.rollout_buffer, self.spec.n_steps)
+        finally:
+            self.rng = torch.get_rng_state()
+            torch.set_rng_state(learner_rng)
+        b = model.rollout_buffer
+        buffer = {k: getattr(b, k).copy() for k in _BUFFER}
+        seen = (np.concatenate(venv.seen_obs) if normalizing and venv.seen_obs else None,
+                np.concatenate(venv.seen_returns) if normalizing and venv.seen_returns else None)
+        return Rollout(buffer, self.recorder.steps, model._last_obs, model._last_episode_starts, *seen)
+
+
+_BUFFER = ("observations", "actions", "rewards", "returns", "episode_starts", "values", "log_probs", "advantages")
+
+
+def _configure(slot, spec: SamplerSpec) -> None:
+    slot.sampler = Sampler(slot, spec)
+
+
+def _collect(slot, params, stats, start) -> Rollout:
+    return slot.sampler.collect(params, stats, start)
+
+
+def _sampling_env(env: VecEnv):
+    """The :class:`HybridVecEnv` under ``env`` (through ``VecNormalize`` only), else None."""
+    from cbf_gym.rl.vec_env import HybridVecEnv
+
+    inner = env.venv if isinstance(env, VecNormalize) else env
+    return inner if isinstance(inner, HybridVecEnv) else None
+
+
+class SampledPPO(PPO):
+    """SB3's PPO, its rollouts sampled by the env hosts (the module's doc says what differs). On an env
+    that is not a :class:`~cbf_gym.rl.vec_env.HybridVecEnv` (under ``VecNormalize`` or not), or with
+    gSDE, it is SB3's PPO."""
+
+    _sampling = None  # the vector env whose hosts have this model's samplers
+    _fresh = True
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "_sampling", "_fresh"]
+
+    def _setup_learn(self, total_timesteps, callback=None, reset_num_timesteps=True, tb_log_name="run",
+                     progress_bar=False):
+        last = self._last_obs
+        out = super()._setup_learn(total_timesteps, callback, reset_num_timesteps, tb_log_name, progress_bar)
+        self._fresh = self._fresh or self._last_obs is not last  # the env was reset: the hosts start anew
+        return out
+
+    def _sampler_spec(self, env: VecEnv, k: int) -> SamplerSpec:
+        normalize = None
+        if isinstance(env, VecNormalize):
+            normalize = dict(norm_obs=env.norm_obs, norm_reward=env.norm_reward, clip_obs=env.clip_obs,
+                             clip_reward=env.clip_reward, gamma=env.gamma, epsilon=env.epsilon)
+        return SamplerSpec(self.policy_class, dict(self.policy_kwargs), self.n_steps, self.gamma, self.gae_lambda,
+                           host_seed(self.seed, k), normalize, torch.get_num_threads(),
+                           bool(torch.distributions.Distribution._validate_args))
+
+    def collect_rollouts(self, env: VecEnv, callback: BaseCallback, rollout_buffer, n_rollout_steps: int) -> bool:
+        vec = _sampling_env(env)
+        if vec is None or self.use_sde or n_rollout_steps != self.n_steps:
+            return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
+        n = env.num_envs
+        if self._sampling is not vec:  # the hosts get their samplers once
+            vec.run_each(_configure, [(self._sampler_spec(env, k),) for k in range(n)])
+            self._sampling = vec
+        self.policy.set_training_mode(False)
+        rollout_buffer.reset()
+        callback.on_rollout_start()
+        params = {k: v.detach().numpy().copy() for k, v in self.policy.state_dict().items()}
+        normalizing = isinstance(env, VecNormalize)
+        stats = (getattr(env, "obs_rms", None), env.ret_rms) if normalizing else None
+        starts = [((self._last_obs[k:k + 1], self._last_episode_starts[k:k + 1]) if self._fresh else None)
+                  for k in range(n)]
+        rollouts: list[Rollout] = vec.run_each(_collect, [(params, stats, s) for s in starts])
+        self._fresh = False
+        for name in _BUFFER:
+            getattr(rollout_buffer, name)[:] = np.concatenate([r.buffer[name] for r in rollouts], axis=1)
+        rollout_buffer.pos, rollout_buffer.full = rollout_buffer.buffer_size, True
+        if normalizing:  # every host's share in one update, in float64 (SB3 adds each step's in float64)
+            if env.norm_obs and rollouts[0].seen_obs is not None:
+                env.obs_rms.update(np.concatenate([r.seen_obs for r in rollouts], dtype=np.float64))
+            if rollouts[0].seen_returns is not None:
+                env.ret_rms.update(np.concatenate([r.seen_returns for r in rollouts], dtype=np.float64))
+        self._last_obs = np.concatenate([r.last_obs for r in rollouts])
+        self._last_episode_starts = np.concatenate([r.last_episode_starts for r in rollouts])
+        go_on = True
+        for t in range(n_rollout_steps):
+            infos = [info for r in rollouts for info in r.steps[t][0]]
+            dones = np.concatenate([r.steps[t][1] for r in rollouts])
+            rewards = np.concatenate([r.steps[t][2] for r in rollouts])
+            new_obs = rollout_buffer.observations[t + 1] if t + 1 < n_rollout_steps else self._last_obs
+            self.num_timesteps += n
+            callback.update_locals({"infos": infos, "dones": dones, "rewards": rewards, "new_obs": new_obs,
+                                    "actions": rollout_buffer.actions[t], "n_steps": t, "env": env,
+                                    "rollout_buffer": rollout_buffer})
+            if not callback.on_step():
+                go_on = False
+                break
+            self._update_info_buffer(infos, dones)
+        if not go_on:
+            return False
+        callback.update_locals({"rollout_buffer": rollout_buffer, "env": env})
+        callback.on_rollout_end()
+        return True

@@ -1,0 +1,197 @@
+"""cbf_gym.rl.sampling: rollouts sampled in the env hosts are SB3's rollouts on ``SubprocVecEnv``.
+
+The oracle is SB3 itself: plain ``PPO.collect_rollouts`` on a vector env of the same env, with the same
+weights and the host's generator, must fill the same buffer (observations, actions, rewards with the
+timeout bootstrap, values, log-probabilities, returns, advantages) bit for bit. The training env's case
+runs it on SB3's ``SubprocVecEnv``; the cheap env's on ``HybridVecEnv`` in this process (itself checked
+against ``SubprocVecEnv`` in ``test_vec_env.py``), to spare the worker start-ups.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.vec_env import SubprocVecEnv, VecNormalize
+
+import train
+from cbf_gym.rl import config as rc
+from cbf_gym.rl.sampling import SampledPPO, host_seed, lean_forward
+from cbf_gym.rl.vec_env import HybridVecEnv
+
+BUFFER = ("observations", "actions", "rewards", "returns", "episode_starts", "values", "log_probs", "advantages")
+N_STEPS = 40
+
+
+class Walk(gym.Env):
+    """A cheap env with episodes that end both ways (terminated at |x| > 2, truncated at 15 steps)."""
+
+    observation_space = gym.spaces.Box(-np.inf, np.inf, (5,), np.float32)
+    action_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.x, self.t = self.np_random.normal(size=5).astype(np.float32), 0
+        return self.x.copy(), {}
+
+    def step(self, action):
+        self.t += 1
+        self.x[:2] += action
+        self.x[2:] = self.np_random.normal(size=3)
+        return self.x.copy(), float(-np.abs(self.x).sum()), bool(np.abs(self.x[:2]).max() > 2), self.t >= 15, {}
+
+
+def _policy_kwargs(activation=torch.nn.Tanh):
+    return dict(net_arch=dict(pi=[16, 8], vf=[12]), log_std_init=-0.4, activation_fn=activation)
+
+
+@pytest.mark.parametrize("activation", [torch.nn.Tanh, torch.nn.ReLU])
+@pytest.mark.parametrize("batch", [1, 3])
+def test_lean_forward_is_sb3s_forward_bit_for_bit(activation, batch):
+    policy = PPO("MlpPolicy", Walk(), policy_kwargs=_policy_kwargs(activation), device="cpu", seed=1).policy
+    forward = lean_forward(policy)
+    obs = torch.as_tensor(np.random.default_rng(batch).normal(size=(batch, 5)).astype(np.float32))
+    for deterministic in (False, True):
+        with torch.no_grad():
+            torch.manual_seed(7)
+            expected = policy(obs, deterministic=deterministic)
+            state = torch.get_rng_state()
+            torch.manual_seed(7)
+            got = forward(obs, deterministic=deterministic)
+        assert torch.equal(torch.get_rng_state(), state)  # the same draws
+        for e, g in zip(expected, got, strict=True):
+            assert e.shape == g.shape and torch.equal(e, g)
+
+
+def test_lean_forward_declines_other_policies():
+    assert lean_forward(PPO("MlpPolicy", Walk(), policy_kwargs=_policy_kwargs(torch.nn.ELU), device="cpu").policy) is None
+    assert lean_forward(PPO("MlpPolicy", Walk(), use_sde=True, device="cpu").policy) is None
+
+
+def _reference(env_fn, weights, seed: int, host: int, normalize: bool, subproc: bool = False) -> PPO:
+    """SB3's own rollout of one env: plain PPO on a vector env of it, the host's generator."""
+    venv = SubprocVecEnv([env_fn]) if subproc else HybridVecEnv([env_fn], in_process=1)
+    if normalize:
+        venv = VecNormalize(venv, gamma=0.9)
+    ref = PPO("MlpPolicy", venv, n_steps=N_STEPS, batch_size=N_STEPS, gamma=0.9, gae_lambda=0.8,
+              policy_kwargs=_policy_kwargs(), device="cpu", seed=seed + host)  # env seed: seed + host
+    ref.policy.load_state_dict(weights)
+    _, callback = ref._setup_learn(N_STEPS, None)
+    torch.manual_seed(host_seed(seed, host))
+    ref.collect_rollouts(ref.env, callback, ref.rollout_buffer, N_STEPS)
+    return ref
+
+
+def _sampled(env_fns, in_process: int, normalize: bool) -> SampledPPO:
+    venv = HybridVecEnv(env_fns, in_process=in_process)
+    if normalize:
+        venv = VecNormalize(venv, gamma=0.9)
+    model = SampledPPO("MlpPolicy", venv, n_steps=N_STEPS, batch_size=N_STEPS, gamma=0.9, gae_lambda=0.8,
+                       policy_kwargs=_policy_kwargs(), device="cpu", seed=3)
+    return model
+
+
+def _collect(model) -> None:
+    _, callback = model._setup_learn(N_STEPS, None)
+    assert model.collect_rollouts(model.env, callback, model.rollout_buffer, N_STEPS)
+
+
+def _assert_column(model, k: int, ref: PPO) -> None:
+    for name in BUFFER:
+        got, expected = getattr(model.rollout_buffer, name)[:, k], getattr(ref.rollout_buffer, name)[:, 0]
+        np.testing.assert_array_equal(got, expected, err_msg=name)
+    np.testing.assert_array_equal(model._last_obs[k], ref._last_obs[0])
+
+
+@pytest.mark.parametrize("in_process", [0, 1])
+def test_a_sampled_rollout_with_normalisation_is_sb3s(in_process):
+    """One env, VecNormalize on: the buffer bit for bit, the statistics to rounding (merged once, not per step)."""
+    model = _sampled([Walk], in_process, normalize=True)
+    weights = model.policy.state_dict()
+    _collect(model)
+    ref = _reference(Walk, weights, 3, 0, normalize=True)
+    try:
+        assert model.rollout_buffer.episode_starts.sum() >= 3  # episodes ended inside the rollout
+        _assert_column(model, 0, ref)
+        for mine, theirs in ((model.env.obs_rms, ref.env.obs_rms), (model.env.ret_rms, ref.env.ret_rms)):
+            assert mine.count == theirs.count
+            np.testing.assert_allclose(mine.mean, theirs.mean, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(mine.var, theirs.var, rtol=1e-12, atol=1e-12)
+        assert model.num_timesteps == N_STEPS
+        assert [e["r"] for e in model.ep_info_buffer] == [e["r"] for e in ref.ep_info_buffer]
+    finally:
+        model.env.close()
+        ref.env.close()
+
+
+def test_each_env_samples_its_own_column():
+    """Two envs (one here, one in a worker), no normalisation: env k's column is SB3's rollout of env k."""
+    model = _sampled([Walk, Walk], 1, normalize=False)
+    weights = model.policy.state_dict()
+    _collect(model)
+    try:
+        for k in range(2):
+            ref = _reference(Walk, weights, 3, k, normalize=False)
+            try:
+                _assert_column(model, k, ref)
+            finally:
+                ref.env.close()
+    finally:
+        model.env.close()
+
+
+def test_the_shielded_training_env_samples_as_sb3_does():
+    """train.py's env (default shield, paper co-robot, short episodes): SB3's rollout on SubprocVecEnv."""
+    args = train.parse_args(["--max-steps", "12", "--seed", "0"])
+    env_fn = train.make_env(args, rc.train_seeds(args), None)
+    model = _sampled([env_fn], 1, normalize=True)
+    weights = model.policy.state_dict()
+    _collect(model)
+    ref = _reference(env_fn, weights, 3, 0, normalize=True, subproc=True)
+    try:
+        assert model.rollout_buffer.episode_starts.sum() >= 3
+        _assert_column(model, 0, ref)
+    finally:
+        model.env.close()
+        ref.env.close()
+
+
+def test_the_same_seed_learns_the_same_policy():
+    def learn():
+        model = _sampled([Walk, Walk], 2, normalize=True)
+        try:
+            model.learn(3 * 2 * N_STEPS)
+            return {k: v.clone() for k, v in model.policy.state_dict().items()}, model.env.obs_rms.mean.copy()
+        finally:
+            model.env.close()
+
+    (a, mean_a), (b, mean_b) = learn(), learn()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    np.testing.assert_array_equal(mean_a, mean_b)
+
+
+def test_callbacks_see_every_step_in_order():
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Steps(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.seen = []
+
+        def _on_step(self):
+            self.seen.append((self.num_timesteps, len(self.locals["infos"]), self.locals["new_obs"].shape,
+                              self.locals["actions"].shape))
+            return self.num_timesteps < 2 * N_STEPS + 10  # stops inside the second rollout
+
+    model = _sampled([Walk, Walk], 2, normalize=True)
+    steps = Steps()
+    try:
+        model.learn(10 * N_STEPS, callback=steps)
+    finally:
+        model.env.close()
+    assert [s[0] for s in steps.seen] == list(range(2, 2 * N_STEPS + 12, 2))
+    assert all(s[1:] == (2, (2, 5), (2, 2)) for s in steps.seen)
