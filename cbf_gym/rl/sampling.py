@@ -11,15 +11,19 @@ What differs from SB3's loop, and why (``docs/design.md``, "Rollouts in the env 
 
 - each host draws its actions' noise from a torch generator of its own (seeded from the model's seed and
   the env's index), not one generator for the batch: the hosts sample at the same time;
+- the hosts' policy runs in numpy (:func:`numpy_forward`): torch's small operations, run cold between
+  two env steps, cost more than the rest of SB3's loop; the numbers agree with torch's to float32 rounding;
 - within a rollout, a host normalises with the statistics of the rollout's start updated with its own
   env's observations and returns; at the rollout's end this process merges what every host saw into
   ``VecNormalize``'s statistics, so that after each rollout they are SB3's, to rounding;
-- callbacks see every step with SB3's locals (``infos``, ``dones``, ``actions``, ``rewards``), in step
-  order, after the rollout: one that stops training stops it at the rollout's end, and
-  :class:`~cbf_gym.rl.callbacks.HumanCurriculum` changes the cap at rollout boundaries.
+- callbacks see every step with SB3's locals (``infos``, ``dones``, ``actions``, ``rewards``, ``new_obs``),
+  in step order, after the rollout: one that stops training stops it at the rollout's end, one that reads
+  the env reads it as the rollout left it, and :class:`~cbf_gym.rl.callbacks.HumanCurriculum` changes the
+  cap at rollout boundaries.
 
-The learning problem is SB3's: the same policy, values, log-probabilities, timeout bootstrap, GAE and PPO
-update; ``tests/rl/test_sampling.py`` checks a rollout against SB3's loop on ``SubprocVecEnv``.
+Otherwise the learning problem is SB3's: the same policy, values, log-probabilities, timeout bootstrap,
+GAE and PPO update; ``tests/rl/test_sampling.py`` checks a rollout against SB3's loop on the same env
+(``SubprocVecEnv`` for the training env).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import copy
 import dataclasses
 import functools
 import math
+import time
 from collections import deque
 from typing import Any
 
@@ -35,9 +40,10 @@ import numpy as np
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.running_mean_std import RunningMeanStd
 from stable_baselines3.common.vec_env import VecEnv, VecNormalize
 
-__all__ = ["SampledPPO", "SamplerSpec", "Rollout", "host_seed", "lean_forward"]
+__all__ = ["SampledPPO", "SamplerSpec", "Rollout", "host_seed", "numpy_forward"]
 
 
 def host_seed(seed: int | None, k: int) -> int:
@@ -70,6 +76,8 @@ class Rollout:
     last_episode_starts: np.ndarray
     seen_obs: np.ndarray | None  # raw observations that updated the statistics
     seen_returns: np.ndarray | None
+    wall_s: float = 0.0  # the host's time in the loop (wall, CPU)
+    cpu_s: float = 0.0
 
 
 class _SlotVecEnv(VecEnv):
@@ -109,12 +117,24 @@ class _SlotVecEnv(VecEnv):
         return [self.slot.is_wrapped(wrapper_class)]
 
 
+def _update_by_rows(rms: RunningMeanStd, arr: np.ndarray) -> None:
+    """``RunningMeanStd.update`` with a one-row batch's moments taken as they are: the row and zeros, which
+    is what ``np.mean`` and ``np.var`` return for it (no reductions: a tenth of a host's loop)."""
+    if len(arr) == 1:
+        rms.update_from_moments(arr[0], np.zeros_like(arr[0]), 1)
+    else:
+        RunningMeanStd.update(rms, arr)
+
+
 class _RecordingNormalize(VecNormalize):
     """``VecNormalize`` that keeps what updated its statistics, for the learner's process to merge."""
 
     def start(self) -> None:
         self.seen_obs: list[np.ndarray] = []
         self.seen_returns: list[np.ndarray] = []
+        for rms in (getattr(self, "obs_rms", None), self.ret_rms):
+            if type(rms) is RunningMeanStd:  # not a fixed one (cbf_gym.rl.io.FixedRunningMeanStd)
+                rms.update = functools.partial(_update_by_rows, rms)
 
     def step_wait(self):
         out = super().step_wait()
@@ -138,15 +158,17 @@ class _StepRecorder(BaseCallback):
         return True
 
 
-_ACTIVATIONS = {torch.nn.Tanh: torch.tanh, torch.nn.ReLU: torch.relu}
+_ACTIVATIONS = {torch.nn.Tanh: np.tanh, torch.nn.ReLU: lambda z: np.maximum(z, np.float32(0.0))}
 
 
 def _layers(net: torch.nn.Module) -> list | None:
-    """``net`` (a ``Sequential`` of ``Linear`` and known activations) as a list of torch functions."""
+    """``net`` (a ``Sequential`` of ``Linear`` and known activations) as numpy functions on views of its
+    parameters (a ``load_state_dict`` copies into them, so the views follow)."""
     out = []
     for module in net.children() if isinstance(net, torch.nn.Sequential) else [net]:
         if type(module) is torch.nn.Linear:
-            out.append(functools.partial(torch.nn.functional.linear, weight=module.weight, bias=module.bias))
+            weight_t, bias = module.weight.detach().numpy().T, module.bias.detach().numpy()
+            out.append(lambda x, w=weight_t, b=bias: x @ w + b)
         elif type(module) in _ACTIVATIONS:
             out.append(_ACTIVATIONS[type(module)])
         else:
@@ -154,11 +176,14 @@ def _layers(net: torch.nn.Module) -> list | None:
     return out
 
 
-def lean_forward(policy) -> Any | None:
-    """``policy.forward`` (actions, values, log-probabilities) as the same torch operations without the
-    modules' and the distribution's Python layers, for an MLP ``ActorCriticPolicy`` with a diagonal
-    Gaussian (SB3's ``MlpPolicy`` on a Box): bit for bit SB3's, the same draws from the generator, at
-    about 0.6 of its cost at batch 1 (``tests/rl/test_sampling.py``). None for any other policy."""
+def numpy_forward(policy) -> Any | None:
+    """``policy.forward`` (actions, values, log-probabilities as tensors) in float32 numpy, for an MLP
+    ``ActorCriticPolicy`` with a diagonal Gaussian (SB3's ``MlpPolicy`` on a Box); None for any other.
+
+    The same draws from torch's generator as SB3's; the arithmetic agrees with torch's to float32
+    rounding, not bit for bit (``docs/design.md``, "Rollouts in the env hosts"). Why numpy: between two env
+    steps torch's twenty-odd small operations run cold, at 0.4 ms a step, numpy's at about a quarter of it
+    (``docs/benchmarks.md``, "Training")."""
     from stable_baselines3.common.distributions import DiagGaussianDistribution
     from stable_baselines3.common.policies import ActorCriticPolicy
     from stable_baselines3.common.torch_layers import FlattenExtractor
@@ -171,24 +196,26 @@ def lean_forward(policy) -> Any | None:
     head, value = _layers(policy.action_net), _layers(policy.value_net)
     if None in (pi, vf, head, value):
         return None
-    log_std, half_log_2pi = policy.log_std, math.log(math.sqrt(2 * math.pi))
+    log_std = policy.log_std.detach().numpy()
+    half_log_2pi = math.log(math.sqrt(2 * math.pi))
 
     def forward(obs: torch.Tensor, deterministic: bool = False):
-        x = torch.flatten(obs.float(), 1)
+        x = obs.numpy().reshape(len(obs), -1).astype(np.float32, copy=False)
         latent_pi, latent_vf = x, x
         for f in pi:
             latent_pi = f(latent_pi)
-        for f in vf:
-            latent_vf = f(latent_vf)
-        for f in value:
+        for f in (*vf, *value):
             latent_vf = f(latent_vf)
         mean = latent_pi
         for f in head:
             mean = f(mean)
-        std = torch.ones_like(mean) * log_std.exp()  # DiagGaussianDistribution, then torch's Normal
-        actions = mean if deterministic else mean + torch.empty(mean.shape).normal_() * std
-        log_prob = (-((actions - mean) ** 2) / (2 * std**2) - std.log() - half_log_2pi).sum(dim=1)
-        return actions, latent_vf, log_prob
+        std = np.exp(log_std)
+        if deterministic:
+            actions = mean
+        else:
+            actions = mean + torch.empty(mean.shape).normal_().numpy() * std
+        log_prob = (-((actions - mean) ** 2) / (2 * std**2) - np.log(std) - half_log_2pi).sum(axis=1)
+        return torch.from_numpy(actions), torch.from_numpy(latent_vf), torch.from_numpy(log_prob)
 
     return forward
 
@@ -209,7 +236,7 @@ class Sampler:
                              device="cpu")
             torch.manual_seed(spec.seed)
             self.rng = torch.get_rng_state()
-        forward = lean_forward(self.model.policy)
+        forward = numpy_forward(self.model.policy)
         if forward is not None:
             self.model.policy.forward = forward
         self.model.ep_info_buffer, self.model.ep_success_buffer = deque(maxlen=1), deque(maxlen=1)
@@ -234,16 +261,18 @@ class Sampler:
                 venv.returns[:] = 0.0
         learner_rng = torch.get_rng_state()
         torch.set_rng_state(self.rng)
+        wall, cpu = time.perf_counter(), time.process_time()
         try:
             model.collect_rollouts(venv, self.recorder, model.rollout_buffer, self.spec.n_steps)
         finally:
             self.rng = torch.get_rng_state()
             torch.set_rng_state(learner_rng)
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         b = model.rollout_buffer
         buffer = {k: getattr(b, k).copy() for k in _BUFFER}
         seen = (np.concatenate(venv.seen_obs) if normalizing and venv.seen_obs else None,
                 np.concatenate(venv.seen_returns) if normalizing and venv.seen_returns else None)
-        return Rollout(buffer, self.recorder.steps, model._last_obs, model._last_episode_starts, *seen)
+        return Rollout(buffer, self.recorder.steps, model._last_obs, model._last_episode_starts, *seen, wall, cpu)
 
 
 _BUFFER = ("observations", "actions", "rewards", "returns", "episode_starts", "values", "log_probs", "advantages")
@@ -272,9 +301,10 @@ class SampledPPO(PPO):
 
     _sampling = None  # the vector env whose hosts have this model's samplers
     _fresh = True
+    host_seconds: list[tuple[float, float]] = []  # the last rollout's (wall, CPU) s per host
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_sampling", "_fresh"]
+        return [*super()._excluded_save_params(), "_sampling", "_fresh", "host_seconds"]
 
     def _setup_learn(self, total_timesteps, callback=None, reset_num_timesteps=True, tb_log_name="run",
                      progress_bar=False):
@@ -310,6 +340,7 @@ class SampledPPO(PPO):
                   for k in range(n)]
         rollouts: list[Rollout] = vec.run_each(_collect, [(params, stats, s) for s in starts])
         self._fresh = False
+        self.host_seconds = [(r.wall_s, r.cpu_s) for r in rollouts]
         for name in _BUFFER:
             getattr(rollout_buffer, name)[:] = np.concatenate([r.buffer[name] for r in rollouts], axis=1)
         rollout_buffer.pos, rollout_buffer.full = rollout_buffer.buffer_size, True

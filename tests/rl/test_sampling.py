@@ -2,7 +2,8 @@
 
 The oracle is SB3 itself: plain ``PPO.collect_rollouts`` on a vector env of the same env, with the same
 weights and the host's generator, must fill the same buffer (observations, actions, rewards with the
-timeout bootstrap, values, log-probabilities, returns, advantages) bit for bit. The training env's case
+timeout bootstrap, values, log-probabilities, returns, advantages): the episode starts exactly, the
+numbers to float32 rounding (the hosts' policy runs in numpy). The training env's case
 runs it on SB3's ``SubprocVecEnv``; the cheap env's on ``HybridVecEnv`` in this process (itself checked
 against ``SubprocVecEnv`` in ``test_vec_env.py``), to spare the worker start-ups.
 """
@@ -20,7 +21,7 @@ from stable_baselines3.common.vec_env import SubprocVecEnv, VecNormalize
 
 import train
 from cbf_gym.rl import config as rc
-from cbf_gym.rl.sampling import SampledPPO, host_seed, lean_forward
+from cbf_gym.rl.sampling import SampledPPO, host_seed, numpy_forward
 from cbf_gym.rl.vec_env import HybridVecEnv
 
 BUFFER = ("observations", "actions", "rewards", "returns", "episode_starts", "values", "log_probs", "advantages")
@@ -51,10 +52,13 @@ def _policy_kwargs(activation=torch.nn.Tanh):
 
 @pytest.mark.parametrize("activation", [torch.nn.Tanh, torch.nn.ReLU])
 @pytest.mark.parametrize("batch", [1, 3])
-def test_lean_forward_is_sb3s_forward_bit_for_bit(activation, batch):
+def test_numpy_forward_is_sb3s_forward(activation, batch):
     policy = PPO("MlpPolicy", Walk(), policy_kwargs=_policy_kwargs(activation), device="cpu", seed=1).policy
-    forward = lean_forward(policy)
-    obs = torch.as_tensor(np.random.default_rng(batch).normal(size=(batch, 5)).astype(np.float32))
+    forward = numpy_forward(policy)
+    with torch.no_grad():  # the forward follows the weights it was built on
+        for p in policy.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    obs = torch.as_tensor(3 * np.random.default_rng(batch).normal(size=(batch, 5)).astype(np.float32))
     for deterministic in (False, True):
         with torch.no_grad():
             torch.manual_seed(7)
@@ -64,12 +68,13 @@ def test_lean_forward_is_sb3s_forward_bit_for_bit(activation, batch):
             got = forward(obs, deterministic=deterministic)
         assert torch.equal(torch.get_rng_state(), state)  # the same draws
         for e, g in zip(expected, got, strict=True):
-            assert e.shape == g.shape and torch.equal(e, g)
+            assert e.shape == g.shape and e.dtype == g.dtype
+            np.testing.assert_allclose(g.numpy(), e.numpy(), rtol=1e-5, atol=1e-6)
 
 
-def test_lean_forward_declines_other_policies():
-    assert lean_forward(PPO("MlpPolicy", Walk(), policy_kwargs=_policy_kwargs(torch.nn.ELU), device="cpu").policy) is None
-    assert lean_forward(PPO("MlpPolicy", Walk(), use_sde=True, device="cpu").policy) is None
+def test_numpy_forward_declines_other_policies():
+    assert numpy_forward(PPO("MlpPolicy", Walk(), policy_kwargs=_policy_kwargs(torch.nn.ELU), device="cpu").policy) is None
+    assert numpy_forward(PPO("MlpPolicy", Walk(), use_sde=True, device="cpu").policy) is None
 
 
 def _reference(env_fn, weights, seed: int, host: int, normalize: bool, subproc: bool = False) -> PPO:
@@ -103,13 +108,16 @@ def _collect(model) -> None:
 def _assert_column(model, k: int, ref: PPO) -> None:
     for name in BUFFER:
         got, expected = getattr(model.rollout_buffer, name)[:, k], getattr(ref.rollout_buffer, name)[:, 0]
-        np.testing.assert_array_equal(got, expected, err_msg=name)
-    np.testing.assert_array_equal(model._last_obs[k], ref._last_obs[0])
+        if name == "episode_starts":
+            np.testing.assert_array_equal(got, expected)
+        else:
+            np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-5, err_msg=name)
+    np.testing.assert_allclose(model._last_obs[k], ref._last_obs[0], rtol=1e-4, atol=1e-5)
 
 
 @pytest.mark.parametrize("in_process", [0, 1])
 def test_a_sampled_rollout_with_normalisation_is_sb3s(in_process):
-    """One env, VecNormalize on: the buffer bit for bit, the statistics to rounding (merged once, not per step)."""
+    """One env, VecNormalize on: the buffer, and the statistics (merged once, not per step)."""
     model = _sampled([Walk], in_process, normalize=True)
     weights = model.policy.state_dict()
     _collect(model)
@@ -119,10 +127,11 @@ def test_a_sampled_rollout_with_normalisation_is_sb3s(in_process):
         _assert_column(model, 0, ref)
         for mine, theirs in ((model.env.obs_rms, ref.env.obs_rms), (model.env.ret_rms, ref.env.ret_rms)):
             assert mine.count == theirs.count
-            np.testing.assert_allclose(mine.mean, theirs.mean, rtol=1e-12, atol=1e-12)
-            np.testing.assert_allclose(mine.var, theirs.var, rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(mine.mean, theirs.mean, rtol=1e-6, atol=1e-9)
+            np.testing.assert_allclose(mine.var, theirs.var, rtol=1e-6, atol=1e-9)
         assert model.num_timesteps == N_STEPS
-        assert [e["r"] for e in model.ep_info_buffer] == [e["r"] for e in ref.ep_info_buffer]
+        np.testing.assert_allclose([e["r"] for e in model.ep_info_buffer], [e["r"] for e in ref.ep_info_buffer],
+                                   rtol=1e-4)
     finally:
         model.env.close()
         ref.env.close()
@@ -195,3 +204,21 @@ def test_callbacks_see_every_step_in_order():
         model.env.close()
     assert [s[0] for s in steps.seen] == list(range(2, 2 * N_STEPS + 12, 2))
     assert all(s[1:] == (2, (2, 5), (2, 2)) for s in steps.seen)
+
+
+def test_one_row_statistics_update_is_sb3s_bit_for_bit():
+    from stable_baselines3.common.running_mean_std import RunningMeanStd
+
+    from cbf_gym.rl.sampling import _update_by_rows
+
+    rng = np.random.default_rng(0)
+    for shape, dtype in (((7,), np.float32), ((), np.float64)):
+        theirs, mine = RunningMeanStd(shape=shape), RunningMeanStd(shape=shape)
+        for k in range(300):
+            rows = 1 if k % 50 else 3  # and the general case
+            x = (rng.normal(size=(rows, *shape)) * rng.uniform(0, 100)).astype(dtype)
+            theirs.update(x)
+            _update_by_rows(mine, x)
+        assert theirs.count == mine.count
+        np.testing.assert_array_equal(mine.mean, theirs.mean)
+        np.testing.assert_array_equal(mine.var, theirs.var)
