@@ -16,11 +16,12 @@
    functions that do it: the world's step (robots' kinematics), the humans' poses, ground truth, the
    observation, the rest of the env's step (distances, rewards, infos), the learner's shield, the co-robot's
    agent (and its QP), the wrappers with the policy pipeline, SB3's rollout loop (policy forward, buffer,
-   VecNormalize) and the PPO update; per robot step of the learner (ms). Plus **vector-env transport**: SB3's
-   ``SubprocVecEnv`` and our ``HybridVecEnv`` (train.py's default) against ``DummyVecEnv`` on a constant-time
-   env with MobileCBF's spaces and an ``info`` like the training env's, per vector step; and **SB3 alone**:
-   train.py's PPO on two such free envs (robot steps/s, the rollout loop and the update per vector step),
-   the ceiling of training on the machine whatever the env costs.
+   VecNormalize; since ``cbf_gym.rl.sampling`` it runs in the env's host), the rollouts' merge with the
+   callbacks, and the PPO update; per robot step of the learner (ms). Plus **vector-env transport**: SB3's
+   ``SubprocVecEnv`` and our ``HybridVecEnv`` against ``DummyVecEnv`` on a constant-time env with MobileCBF's
+   spaces and an ``info`` like the training env's, per vector step; and **SB3 alone**: train.py's PPO on two
+   such free envs, with SB3's loop and with the rollouts sampled in the hosts (robot steps/s, the rollout
+   loop and the update per vector step), the ceiling of training on the machine whatever the env costs.
 
 On a shared VM the hypervisor takes CPU time from the guest at will (``steal``, printed per run): read the
 ratios of runs side by side, not the figures.
@@ -113,7 +114,7 @@ def parts(timesteps: int) -> dict[str, Any]:
     from stable_baselines3.common.vec_env import VecNormalize
 
     import train
-    from cbf_gym.rl import wrappers
+    from cbf_gym.rl import sampling, wrappers
     from cbf_gym.rl.vec_env import HybridVecEnv
     from envs.gym_env import MobileCBFEnv
     from envs.mobile_cbf_v0 import MobileCBFParallelEnv
@@ -136,6 +137,8 @@ def parts(timesteps: int) -> dict[str, Any]:
             (HybridVecEnv, "step_wait", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
             (VecNormalize, "step_wait", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
             (OnPolicyAlgorithm, "collect_rollouts", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
+            (sampling._SlotVecEnv, "step_wait", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
+            (sampling.SampledPPO, "collect_rollouts", "the rollouts' merge and the callbacks"),
             (PPO, "train", "PPO update")):
         timer.wrap(owner, name, label)
     try:
@@ -175,33 +178,42 @@ class FakeEnv(gym.Env):
         return self.np_random.standard_normal(459).astype(np.float32), 0.0, False, self.t >= 300, info
 
 
-def sb3_alone(timesteps: int) -> dict[str, float]:
+def sb3_alone(timesteps: int) -> dict[str, dict[str, float]]:
     """SB3 by itself: ``train.py``'s PPO (its :func:`train.build_model`, the same hyper-parameters) on two
-    :class:`FakeEnv` in ``DummyVecEnv`` + ``VecNormalize``, in this process: robot steps/s with free envs, and
-    ms per vector step of the rollout loop and of the update. The ceiling of training on this machine."""
+    :class:`FakeEnv` + ``VecNormalize``, robot steps/s with free envs and ms per vector step of the rollout
+    loop and of the update; ``sb3``: SB3's loop on ``DummyVecEnv`` in this process, ``hosts``: the rollouts
+    sampled in the env hosts (``HybridVecEnv``, one env here and one in a worker: train.py's default). The
+    ceiling of training on this machine whatever the env costs."""
     from stable_baselines3 import PPO
     from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     import train
+    from cbf_gym.rl.sampling import SampledPPO
+    from cbf_gym.rl.vec_env import HybridVecEnv
 
     args = train.parse_args(COMMAND)
-    venv = VecNormalize(DummyVecEnv([FakeEnv, FakeEnv]), norm_obs=args.normalize_obs,
-                        norm_reward=args.normalize_reward, gamma=args.gamma)  # as train.py wraps its envs
-    model = train.build_model(args, venv)
-    timer = PartTimer()
-    timer.wrap(OnPolicyAlgorithm, "collect_rollouts", "rollout loop")
-    timer.wrap(PPO, "train", "update")
-    try:
-        start = time.perf_counter()
-        with train.unchecked_distributions():  # as train.py learns
-            model.learn(timesteps)
-        wall = time.perf_counter() - start
-    finally:
-        timer.restore()
-    vec_steps = timesteps / venv.num_envs
-    return {"robot_steps_per_s": timesteps / wall,
-            **{f"{k} (ms per vector step)": 1e3 * v / vec_steps for k, v in timer.totals.items()}}
+    out = {}
+    for name, vec in (("sb3", DummyVecEnv), ("hosts", functools.partial(HybridVecEnv, in_process=1))):
+        venv = VecNormalize(vec([FakeEnv, FakeEnv]), norm_obs=args.normalize_obs,
+                            norm_reward=args.normalize_reward, gamma=args.gamma)  # as train.py wraps its envs
+        model = train.build_model(args, venv)
+        timer = PartTimer()
+        timer.wrap(OnPolicyAlgorithm, "collect_rollouts", "rollout loop")
+        timer.wrap(SampledPPO, "collect_rollouts", "rollout loop")
+        timer.wrap(PPO, "train", "update")
+        try:
+            start = time.perf_counter()
+            with train.unchecked_distributions():  # as train.py learns
+                model.learn(timesteps)
+            wall = time.perf_counter() - start
+        finally:
+            timer.restore()
+            venv.close()
+        vec_steps = timesteps / venv.num_envs
+        out[name] = {"robot_steps_per_s": timesteps / wall,
+                     **{f"{k} (ms per vector step)": 1e3 * v / vec_steps for k, v in timer.totals.items()}}
+    return out
 
 
 def transport_ms(steps: int) -> dict[str, float]:
@@ -272,8 +284,9 @@ def main() -> None:
     for label, ms in breakdown["ms_per_robot_step"].items():
         print(f"  {label:58s} {ms:6.3f}")
     alone = sb3_alone(8192)
-    print(f"  SB3 alone, two free envs: {alone['robot_steps_per_s']:.0f} robot steps/s; per vector step "
-          + ", ".join(f"{k} {v:.3f}" for k, v in alone.items() if k != "robot_steps_per_s"))
+    for name, figures in alone.items():
+        print(f"  SB3 alone ({name}), two free envs: {figures['robot_steps_per_s']:.0f} robot steps/s; per vector "
+              "step " + ", ".join(f"{k} {v:.3f}" for k, v in figures.items() if k != "robot_steps_per_s"))
     transport = transport_ms(2000)
     print(f"  {'vector-env transport (SubprocVecEnv - DummyVecEnv, per vector step)':58s} "
           f"{transport['transport']:6.3f}")
