@@ -115,7 +115,7 @@ def parts(timesteps: int) -> dict[str, Any]:
 
     import train
     from cbf_gym.rl import sampling, wrappers
-    from cbf_gym.rl.vec_env import HybridVecEnv
+    from cbf_gym.rl.vec_env import HybridVecEnv, _OneSlot
     from envs.gym_env import MobileCBFEnv
     from envs.mobile_cbf_v0 import MobileCBFParallelEnv
     from envs.world import World
@@ -137,7 +137,7 @@ def parts(timesteps: int) -> dict[str, Any]:
             (HybridVecEnv, "step_wait", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
             (VecNormalize, "step_wait", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
             (OnPolicyAlgorithm, "collect_rollouts", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
-            (sampling._SlotVecEnv, "step_wait", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
+            (_OneSlot, "step_wait", "SB3 rollout loop (policy forward, buffer, VecNormalize)"),
             (sampling.SampledPPO, "collect_rollouts", "the rollouts' merge and the callbacks"),
             (PPO, "train", "PPO update")):
         timer.wrap(owner, name, label)

@@ -1,6 +1,7 @@
 """PPO's rollouts sampled where the envs are: every env host of a :class:`~cbf_gym.rl.vec_env.HybridVecEnv`
-(this process for the first env, a worker for each other) runs SB3's own ``collect_rollouts`` on its env
-with a copy of the policy and of ``VecNormalize``'s statistics, and sends back its column of the rollout.
+or a :class:`~cbf_gym.rl.vec_env.SharedPolicyVecEnv` (this process for the first env, a worker for each
+other) runs SB3's own ``collect_rollouts`` on its env (its robots' slots, with parameter sharing) with a
+copy of the policy and of ``VecNormalize``'s statistics, and sends back its columns of the rollout.
 
 Why: in SB3's loop the policy's forward pass, ``VecNormalize`` and the buffer run in this process
 between two vector steps, while every worker waits; and each vector step waits for the slowest env.
@@ -32,6 +33,7 @@ import copy
 import dataclasses
 import functools
 import math
+import os
 import time
 from collections import deque
 from typing import Any
@@ -64,6 +66,8 @@ class SamplerSpec:
     normalize: dict | None  # VecNormalize's settings, or None without it
     torch_threads: int
     validate_args: bool
+    monitor_file: str | None = None  # where a host's vector env writes its episodes (parameter sharing's)
+    start: float = 0.0  # the episodes' times count from this
 
 
 @dataclasses.dataclass
@@ -78,43 +82,6 @@ class Rollout:
     seen_returns: np.ndarray | None
     wall_s: float = 0.0  # the host's time in the loop (wall, CPU)
     cpu_s: float = 0.0
-
-
-class _SlotVecEnv(VecEnv):
-    """One :class:`~cbf_gym.rl.vec_env._GymSlot` as a one-env VecEnv: the slot's step semantics, no copy."""
-
-    def __init__(self, slot) -> None:
-        self.slot = slot
-        self._action = None
-        super().__init__(1, *slot.spaces())
-
-    def reset(self):
-        obs, self.reset_infos[0] = self.slot.reset(None, None)
-        return obs[None]
-
-    def step_async(self, actions: np.ndarray) -> None:
-        self._action = actions[0]
-
-    def step_wait(self):
-        obs, reward, done, info, reset_info = self.slot.step(self._action)
-        if reset_info is not None:
-            self.reset_infos[0] = reset_info
-        return obs[None], np.array([reward]), np.array([done]), [info]
-
-    def close(self) -> None:
-        pass
-
-    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
-        return [self.slot.get_attr(attr_name)]
-
-    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
-        self.slot.set_attr(attr_name, value)
-
-    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
-        return [self.slot.env_method(method_name, method_args, method_kwargs)]
-
-    def env_is_wrapped(self, wrapper_class: type, indices=None) -> list[bool]:
-        return [self.slot.is_wrapped(wrapper_class)]
 
 
 def _update_by_rows(rms: RunningMeanStd, arr: np.ndarray) -> None:
@@ -227,7 +194,8 @@ class Sampler:
     def __init__(self, slot, spec: SamplerSpec) -> None:
         torch.set_num_threads(spec.torch_threads)
         torch.distributions.Distribution.set_default_validate_args(spec.validate_args)
-        venv: VecEnv = _SlotVecEnv(slot)
+        venv: VecEnv = slot.vec_env(spec.monitor_file, spec.start)
+        self.slots = venv
         if spec.normalize is not None:
             venv = _RecordingNormalize(venv, **spec.normalize)
         with torch.random.fork_rng():  # this process's generator stays as it was (the learner's, here)
@@ -257,6 +225,8 @@ class Sampler:
             venv.start()
         if start is not None:
             model._last_obs, model._last_episode_starts = start
+            if hasattr(self.slots, "restart"):
+                self.slots.restart()
             if normalizing:
                 venv.returns[:] = 0.0
         learner_rng = torch.get_rng_state()
@@ -287,11 +257,12 @@ def _collect(slot, params, stats, start) -> Rollout:
 
 
 def _sampling_env(env: VecEnv):
-    """The :class:`HybridVecEnv` under ``env`` (through ``VecNormalize`` only), else None."""
-    from cbf_gym.rl.vec_env import HybridVecEnv
+    """The :class:`HybridVecEnv` or :class:`SharedPolicyVecEnv` under ``env`` (through ``VecNormalize``
+    only), else None."""
+    from cbf_gym.rl.vec_env import HybridVecEnv, SharedPolicyVecEnv
 
     inner = env.venv if isinstance(env, VecNormalize) else env
-    return inner if isinstance(inner, HybridVecEnv) else None
+    return inner if isinstance(inner, (HybridVecEnv, SharedPolicyVecEnv)) else None
 
 
 class SampledPPO(PPO):
@@ -313,14 +284,16 @@ class SampledPPO(PPO):
         self._fresh = self._fresh or self._last_obs is not last  # the env was reset: the hosts start anew
         return out
 
-    def _sampler_spec(self, env: VecEnv, k: int) -> SamplerSpec:
+    def _sampler_spec(self, env: VecEnv, vec: VecEnv, k: int) -> SamplerSpec:
+        monitor = getattr(vec, "monitor_file", None)  # parameter sharing's: one file per host
+        monitor = monitor and os.path.join(os.path.dirname(monitor), f"env{k}")
         normalize = None
         if isinstance(env, VecNormalize):
             normalize = dict(norm_obs=env.norm_obs, norm_reward=env.norm_reward, clip_obs=env.clip_obs,
                              clip_reward=env.clip_reward, gamma=env.gamma, epsilon=env.epsilon)
         return SamplerSpec(self.policy_class, dict(self.policy_kwargs), self.n_steps, self.gamma, self.gae_lambda,
                            host_seed(self.seed, k), normalize, torch.get_num_threads(),
-                           bool(torch.distributions.Distribution._validate_args))
+                           bool(torch.distributions.Distribution._validate_args), monitor, getattr(vec, "_start", 0.0))
 
     def collect_rollouts(self, env: VecEnv, callback: BaseCallback, rollout_buffer, n_rollout_steps: int) -> bool:
         vec = _sampling_env(env)
@@ -328,7 +301,7 @@ class SampledPPO(PPO):
             return super().collect_rollouts(env, callback, rollout_buffer, n_rollout_steps)
         n = env.num_envs
         if self._sampling is not vec:  # the hosts get their samplers once
-            vec.run_each(_configure, [(self._sampler_spec(env, k),) for k in range(n)])
+            vec.run_each(_configure, [(self._sampler_spec(env, vec, e),) for e in range(len(vec.hosts))])
             self._sampling = vec
         self.policy.set_training_mode(False)
         rollout_buffer.reset()
@@ -336,8 +309,9 @@ class SampledPPO(PPO):
         params = {k: v.detach().numpy().copy() for k, v in self.policy.state_dict().items()}
         normalizing = isinstance(env, VecNormalize)
         stats = (getattr(env, "obs_rms", None), env.ret_rms) if normalizing else None
-        starts = [((self._last_obs[k:k + 1], self._last_episode_starts[k:k + 1]) if self._fresh else None)
-                  for k in range(n)]
+        per = n // len(vec.hosts)  # slots per host (robots per env with parameter sharing)
+        starts = [((self._last_obs[e * per:(e + 1) * per], self._last_episode_starts[e * per:(e + 1) * per])
+                   if self._fresh else None) for e in range(len(vec.hosts))]
         rollouts: list[Rollout] = vec.run_each(_collect, [(params, stats, s) for s in starts])
         self._fresh = False
         self.host_seconds = [(r.wall_s, r.cpu_s) for r in rollouts]

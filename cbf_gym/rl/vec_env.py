@@ -74,8 +74,50 @@ class _GymSlot:
         """``fn(self, *args)`` where this slot lives (``fn`` importable: it goes by name to a worker)."""
         return fn(self, *args)
 
+    def vec_env(self, monitor_file: str | None, start: float) -> VecEnv:
+        """This env as a one-env VecEnv of the same step semantics, where it lives (a sampler's; the env's
+        own Monitor writes its episodes)."""
+        return _OneSlot(self)
+
     def close(self) -> None:
         self.env.close()
+
+
+class _OneSlot(VecEnv):
+    """One :class:`_GymSlot` as a one-env VecEnv, stepped where the slot lives."""
+
+    def __init__(self, slot: _GymSlot) -> None:
+        self.slot = slot
+        self._action = None
+        super().__init__(1, *slot.spaces())
+
+    def reset(self):
+        obs, self.reset_infos[0] = self.slot.reset(None, None)
+        return obs[None]
+
+    def step_async(self, actions: np.ndarray) -> None:
+        self._action = actions[0]
+
+    def step_wait(self):
+        obs, reward, done, info, reset_info = self.slot.step(self._action)
+        if reset_info is not None:
+            self.reset_infos[0] = reset_info
+        return obs[None], np.array([reward]), np.array([done]), [info]
+
+    def close(self) -> None:
+        pass
+
+    def get_attr(self, attr_name: str, indices=None) -> list[Any]:
+        return [self.slot.get_attr(attr_name)]
+
+    def set_attr(self, attr_name: str, value: Any, indices=None) -> None:
+        self.slot.set_attr(attr_name, value)
+
+    def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
+        return [self.slot.env_method(method_name, method_args, method_kwargs)]
+
+    def env_is_wrapped(self, wrapper_class: type, indices=None) -> list[bool]:
+        return [self.slot.is_wrapped(wrapper_class)]
 
 
 class _HostedEnvs:
@@ -101,6 +143,13 @@ class _HostedEnvs:
 
     def env_method(self, method_name: str, *method_args, indices=None, **method_kwargs) -> list[Any]:
         return self._each("env_method", indices, method_name, method_args, method_kwargs)
+
+    def run_each(self, fn: Callable[..., Any], args: Sequence[tuple]) -> list[Any]:
+        """``fn(host_object, *args[e])`` on every host ``e`` at once (the workers start first, this process's
+        hosts run while they work); the values in host order. :mod:`cbf_gym.rl.sampling` runs its rollouts so."""
+        for h, a in zip(self.hosts, args, strict=True):
+            h.call_async("run", fn, *a)
+        return [h.result() for h in self.hosts]
 
 
 class HybridVecEnv(_HostedEnvs, VecEnv):
@@ -155,13 +204,6 @@ class HybridVecEnv(_HostedEnvs, VecEnv):
     def env_is_wrapped(self, wrapper_class: type, indices=None) -> list[bool]:
         return self._each("is_wrapped", indices, wrapper_class)
 
-    def run_each(self, fn: Callable[..., Any], args: Sequence[tuple]) -> list[Any]:
-        """``fn(slot, *args[k])`` on every env's slot ``k`` at once (the workers start first, this process's
-        slots run while they work); the values in slot order. :mod:`cbf_gym.rl.sampling` runs its rollouts so."""
-        for h, a in zip(self.hosts, args, strict=True):
-            h.call_async("run", fn, *a)
-        return [h.result() for h in self.hosts]
-
     def get_images(self) -> list[Any]:
         return self._each("render", None)
 
@@ -196,23 +238,41 @@ class SharedPolicyVecEnv(_HostedEnvs, VecEnv):
                  pipeline: Callable[[], PolicyPipeline] = PolicyPipeline,
                  cycle_seeds: Sequence[int] | None = None, monitor_dir: str | None = None,
                  in_process: int = 1) -> None:
+        slots = [functools.partial(_RobotSlots, fn, pipeline, intervention_penalty) for fn in env_fns]
+        self._setup(hosts(slots, in_process), cycle_seeds, monitor_dir and f"{monitor_dir}/0", time.time())
+
+    @classmethod
+    def of(cls, slots: _RobotSlots, monitor_file: str | None, start: float) -> SharedPolicyVecEnv:
+        """The vector env of one env's robot slots, stepped where they live (a sampler's,
+        :mod:`cbf_gym.rl.sampling`): the same bookkeeping, its episodes to ``monitor_file``, times from ``start``."""
+        self = cls.__new__(cls)
+        self._setup([InProcess.holding(slots)], None, monitor_file, start)
+        return self
+
+    def _setup(self, hosted: list, cycle_seeds, monitor_file: str | None, start: float) -> None:
         from stable_baselines3.common.monitor import ResultsWriter
 
-        slots = [functools.partial(_RobotSlots, fn, pipeline, intervention_penalty) for fn in env_fns]
-        self.hosts = hosts(slots, in_process)
+        self.hosts = hosted
+        self.monitor_file = monitor_file
         self.names, obs_space, n_actions = self.hosts[0].call("spaces")
         self.r = len(self.names)
         self.cycle = list(cycle_seeds) if cycle_seeds else None
         self.k = 0
-        super().__init__(len(env_fns) * self.r, obs_space, spaces.Box(-1.0, 1.0, n_actions, np.float32))
+        super().__init__(len(self.hosts) * self.r, obs_space, spaces.Box(-1.0, 1.0, n_actions, np.float32))
         self._obs = np.zeros((self.num_envs,) + obs_space.shape, np.float32)
         self._alive = np.zeros(self.num_envs, dtype=bool)
         self._ret = np.zeros(self.num_envs)
         self._len = np.zeros(self.num_envs, dtype=int)
         self._cost = np.zeros(self.num_envs)
-        self._start = time.time()
-        self.writer = (ResultsWriter(f"{monitor_dir}/0", header={"t_start": self._start}, extra_keys=INFO_KEYWORDS)
-                       if monitor_dir else None)
+        self._start = start
+        self.writer = (ResultsWriter(monitor_file, header={"t_start": self._start}, extra_keys=INFO_KEYWORDS)
+                       if monitor_file else None)
+
+    def restart(self) -> None:
+        """Every slot alive at the start of its episode (its env was just reset by another vector env)."""
+        self._obs[:] = 0.0
+        self._alive[:] = True
+        self._ret[:] = self._len[:] = self._cost[:] = 0
 
     @property
     def pipelines(self) -> list[PolicyPipeline]:
@@ -352,6 +412,14 @@ class _RobotSlots:
 
     def set_attr(self, name: str, value: Any) -> None:
         setattr(self.env.unwrapped, name, value)
+
+    def run(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """``fn(self, *args)`` where these slots live (``fn`` importable: it goes by name to a worker)."""
+        return fn(self, *args)
+
+    def vec_env(self, monitor_file: str | None, start: float) -> VecEnv:
+        """These slots as a :class:`SharedPolicyVecEnv` of their own, where they live (a sampler's)."""
+        return SharedPolicyVecEnv.of(self, monitor_file, start)
 
     def env_method(self, name: str, args: tuple, kwargs: dict) -> Any:
         # the wrapper's method if it has one (like SB3's get_wrapper_attr), else the env's

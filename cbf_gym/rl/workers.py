@@ -44,6 +44,11 @@ class InProcess:
         self.obj = factory()
         self._call: tuple[str, tuple] | None = None
 
+    @classmethod
+    def holding(cls, obj: Any) -> InProcess:
+        """A host of ``obj`` as it is."""
+        return cls(lambda: obj)
+
     def call_async(self, method: str, *args: Any) -> None:
         self._call = (method, args)
 

@@ -105,14 +105,15 @@ def _collect(model) -> None:
     assert model.collect_rollouts(model.env, callback, model.rollout_buffer, N_STEPS)
 
 
-def _assert_column(model, k: int, ref: PPO) -> None:
+def _assert_column(model, k: int, ref: PPO, j: int = 0) -> None:
+    """Column ``k`` of ``model``'s rollout is column ``j`` of ``ref``'s."""
     for name in BUFFER:
-        got, expected = getattr(model.rollout_buffer, name)[:, k], getattr(ref.rollout_buffer, name)[:, 0]
+        got, expected = getattr(model.rollout_buffer, name)[:, k], getattr(ref.rollout_buffer, name)[:, j]
         if name == "episode_starts":
             np.testing.assert_array_equal(got, expected)
         else:
             np.testing.assert_allclose(got, expected, rtol=1e-4, atol=1e-5, err_msg=name)
-    np.testing.assert_allclose(model._last_obs[k], ref._last_obs[0], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(model._last_obs[k], ref._last_obs[j], rtol=1e-4, atol=1e-5)
 
 
 @pytest.mark.parametrize("in_process", [0, 1])
@@ -222,3 +223,38 @@ def test_one_row_statistics_update_is_sb3s_bit_for_bit():
         assert theirs.count == mine.count
         np.testing.assert_array_equal(mine.mean, theirs.mean)
         np.testing.assert_array_equal(mine.var, theirs.var)
+
+
+def test_parameter_sharing_samples_as_sb3_does(tmp_path):
+    """Both robots of train.py's --multi-agent env (black death, short episodes): SB3's rollout of the same
+    SharedPolicyVecEnv, and each host's episodes in a monitor file of its own."""
+    from cbf_gym.rl.io import read_monitor
+    from cbf_gym.rl.vec_env import SharedPolicyVecEnv
+
+    args = train.parse_args(["--max-steps", "12", "--seed", "0", "--multi-agent"])
+    env_fn = functools.partial(train.make_parallel_env, args, rc.train_seeds(args))
+
+    def venv(monitor_dir=None):
+        return VecNormalize(SharedPolicyVecEnv([env_fn], pipeline=train.policy_pipeline(args), monitor_dir=monitor_dir,
+                                               in_process=1), gamma=0.9)
+
+    model = SampledPPO("MlpPolicy", venv(str(tmp_path)), n_steps=N_STEPS, batch_size=N_STEPS, gamma=0.9,
+                       gae_lambda=0.8, policy_kwargs=_policy_kwargs(), device="cpu", seed=3)
+    ref = PPO("MlpPolicy", venv(), n_steps=N_STEPS, batch_size=N_STEPS, gamma=0.9, gae_lambda=0.8,
+              policy_kwargs=_policy_kwargs(), device="cpu", seed=3)
+    ref.policy.load_state_dict(model.policy.state_dict())
+    try:
+        _collect(model)
+        _, callback = ref._setup_learn(N_STEPS, None)
+        torch.manual_seed(host_seed(3, 0))
+        ref.collect_rollouts(ref.env, callback, ref.rollout_buffer, N_STEPS)
+        assert model.rollout_buffer.episode_starts.sum() >= 6
+        for k in range(2):
+            _assert_column(model, k, ref, k)
+        episodes = read_monitor(tmp_path)
+        assert len(episodes["r"]) == sum(1 for e in ref.ep_info_buffer) > 0
+        np.testing.assert_allclose(np.sort(episodes["r"]), np.sort([e["r"] for e in ref.ep_info_buffer]), atol=1e-5)
+    finally:
+        model.env.close()
+        ref.env.close()
+
