@@ -21,6 +21,8 @@ or a validator.
   the others in workers: :class:`~cbf_gym.rl.vec_env.HybridVecEnv` (single-agent) and
   :class:`~cbf_gym.rl.vec_env.SharedPolicyVecEnv`, one policy shared by all robots of PettingZoo envs
   (parameter sharing), one pipeline per robot;
+- :mod:`cbf_gym.rl.sampling`: PPO whose rollouts are sampled in those vector envs' hosts, each with a copy
+  of the policy (``train.py``'s default, ``--sampling hosts``);
 - :mod:`cbf_gym.rl.callbacks`: SB3 callbacks (shield audit and its TensorBoard scalars, safety
   evaluation, checkpoints, human curriculum, progress bar);
 - :mod:`cbf_gym.rl.io`: models, observation statistics, monitor files and the learning curve;
