@@ -170,18 +170,20 @@ def test_the_shielded_training_env_samples_as_sb3_does():
         ref.env.close()
 
 
-def test_the_same_seed_learns_the_same_policy():
-    def learn():
-        model = _sampled([Walk, Walk], 2, normalize=True)
+def test_the_same_seed_learns_the_same_policy_wherever_the_envs_step():
+    """Run after run, and with the second env here or in a worker (each env's generator is its own)."""
+    def learn(in_process: int):
+        model = _sampled([Walk, Walk], in_process, normalize=True)
         try:
             model.learn(3 * 2 * N_STEPS)
             return {k: v.clone() for k, v in model.policy.state_dict().items()}, model.env.obs_rms.mean.copy()
         finally:
             model.env.close()
 
-    (a, mean_a), (b, mean_b) = learn(), learn()
-    assert all(torch.equal(a[k], b[k]) for k in a)
+    (a, mean_a), (b, mean_b), (c, mean_c) = learn(2), learn(2), learn(1)
+    assert all(torch.equal(a[k], b[k]) and torch.equal(a[k], c[k]) for k in a)
     np.testing.assert_array_equal(mean_a, mean_b)
+    np.testing.assert_array_equal(mean_a, mean_c)
 
 
 def test_callbacks_see_every_step_in_order():
