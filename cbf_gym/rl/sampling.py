@@ -267,8 +267,9 @@ def _sampling_env(env: VecEnv):
 
 class SampledPPO(PPO):
     """SB3's PPO, its rollouts sampled by the env hosts (the module's doc says what differs). On an env
-    that is not a :class:`~cbf_gym.rl.vec_env.HybridVecEnv` (under ``VecNormalize`` or not), or with
-    gSDE, it is SB3's PPO."""
+    that is neither a :class:`~cbf_gym.rl.vec_env.HybridVecEnv` nor a
+    :class:`~cbf_gym.rl.vec_env.SharedPolicyVecEnv` (under ``VecNormalize`` or not), or with gSDE, it is
+    SB3's PPO."""
 
     _sampling = None  # the vector env whose hosts have this model's samplers
     _fresh = True

@@ -270,9 +270,12 @@ class SharedPolicyVecEnv(_HostedEnvs, VecEnv):
 
     def restart(self) -> None:
         """Every slot alive at the start of its episode (its env was just reset by another vector env)."""
-        self._obs[:] = 0.0
-        self._alive[:] = True
-        self._ret[:] = self._len[:] = self._cost[:] = 0
+        self._start_episodes(slice(None), 0.0)
+
+    def _start_episodes(self, slots: slice, obs) -> None:
+        self._obs[slots] = obs
+        self._alive[slots] = True
+        self._ret[slots] = self._len[slots] = self._cost[slots] = 0
 
     @property
     def pipelines(self) -> list[PolicyPipeline]:
@@ -289,10 +292,8 @@ class SharedPolicyVecEnv(_HostedEnvs, VecEnv):
         for e in envs:
             obs, infos = self.hosts[e].result()
             slots = slice(e * self.r, (e + 1) * self.r)
-            self._obs[slots] = obs
-            self._alive[slots] = True
+            self._start_episodes(slots, obs)
             self.reset_infos[slots] = infos
-            self._ret[slots] = self._len[slots] = self._cost[slots] = 0
 
     def reset(self) -> np.ndarray:
         self._reset_envs(range(len(self.hosts)), [self._seeds[e * self.r] for e in range(len(self.hosts))])
