@@ -59,8 +59,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     g.add_argument("--vec-env", default="hybrid", choices=tuple(IN_PROCESS), help="with --n-envs > 1: 'hybrid' "
                    "steps the first env in this process and each other in a worker, side by side; 'subproc' every env "
                    "in a worker; 'dummy' all here, one after the other (cbf_gym.rl.vec_env)")
-    g.add_argument("--sampling", default="hosts", choices=("hosts", "sb3"), help="PPO on a single-agent vector "
-                   "env: 'hosts' samples each env's rollout where it steps, with a copy of the policy "
+    g.add_argument("--sampling", default="hosts", choices=("hosts", "sb3"), help="PPO (with --multi-agent too): "
+                   "'hosts' samples each env's rollout where it steps, with a copy of the policy "
                    "(cbf_gym.rl.sampling); 'sb3' runs SB3's loop here, the envs stepping between its forward passes")
     g.add_argument("--seed", type=int, default=0, help="seed of the model and the envs")
     g.add_argument("--scenario", default="random", help=f"one of {', '.join(SCENARIO_NAMES)}; the seeded families "

@@ -34,7 +34,6 @@ import dataclasses
 import functools
 import math
 import os
-import time
 from collections import deque
 from typing import Any
 
@@ -80,8 +79,6 @@ class Rollout:
     last_episode_starts: np.ndarray
     seen_obs: np.ndarray | None  # raw observations that updated the statistics
     seen_returns: np.ndarray | None
-    wall_s: float = 0.0  # the host's time in the loop (wall, CPU)
-    cpu_s: float = 0.0
 
 
 def _update_by_rows(rms: RunningMeanStd, arr: np.ndarray) -> None:
@@ -231,18 +228,16 @@ class Sampler:
                 venv.returns[:] = 0.0
         learner_rng = torch.get_rng_state()
         torch.set_rng_state(self.rng)
-        wall, cpu = time.perf_counter(), time.process_time()
         try:
             model.collect_rollouts(venv, self.recorder, model.rollout_buffer, self.spec.n_steps)
         finally:
             self.rng = torch.get_rng_state()
             torch.set_rng_state(learner_rng)
-        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
         b = model.rollout_buffer
         buffer = {k: getattr(b, k).copy() for k in _BUFFER}
         seen = (np.concatenate(venv.seen_obs) if normalizing and venv.seen_obs else None,
                 np.concatenate(venv.seen_returns) if normalizing and venv.seen_returns else None)
-        return Rollout(buffer, self.recorder.steps, model._last_obs, model._last_episode_starts, *seen, wall, cpu)
+        return Rollout(buffer, self.recorder.steps, model._last_obs, model._last_episode_starts, *seen)
 
 
 _BUFFER = ("observations", "actions", "rewards", "returns", "episode_starts", "values", "log_probs", "advantages")
@@ -273,10 +268,9 @@ class SampledPPO(PPO):
 
     _sampling = None  # the vector env whose hosts have this model's samplers
     _fresh = True
-    host_seconds: list[tuple[float, float]] = []  # the last rollout's (wall, CPU) s per host
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "_sampling", "_fresh", "host_seconds"]
+        return [*super()._excluded_save_params(), "_sampling", "_fresh"]
 
     def _setup_learn(self, total_timesteps, callback=None, reset_num_timesteps=True, tb_log_name="run",
                      progress_bar=False):
@@ -315,7 +309,6 @@ class SampledPPO(PPO):
                    if self._fresh else None) for e in range(len(vec.hosts))]
         rollouts: list[Rollout] = vec.run_each(_collect, [(params, stats, s) for s in starts])
         self._fresh = False
-        self.host_seconds = [(r.wall_s, r.cpu_s) for r in rollouts]
         for name in _BUFFER:
             getattr(rollout_buffer, name)[:] = np.concatenate([r.buffer[name] for r in rollouts], axis=1)
         rollout_buffer.pos, rollout_buffer.full = rollout_buffer.buffer_size, True
