@@ -270,6 +270,14 @@ def object_distances(keypoints, c, d):
     (:data:`OBJECT_SEGMENTS`). No obstacle: ``inf``; a NaN distance propagates
     (as ``np.min``).
 
+    A pair that cannot lower a robot segment's minimum so far is skipped: every point of a segment lies
+    within half its length of its midpoint, so two segments are at least the distance of their midpoints
+    less both half-lengths apart; a pair whose bound exceeds the minimum by more than a slack of
+    :math:`10^{-9}(1 + \text{bound})` m (far above the rounding of either computation) would not have won
+    it. So the minima are those of every pair, bit for bit, and a far obstacle costs a bound, not the
+    segment formulas (``tests/envs/test_env_kernels.py``). A NaN coordinate makes the bound NaN, which skips
+    nothing.
+
     Args:
         keypoints: Keypoints of R robots, (R, 8, 3) (m).
         c, d: Obstacle segments' endpoints, (M, 3) each (m).
@@ -279,6 +287,12 @@ def object_distances(keypoints, c, d):
     n_obj, width = OBJECT_SEGMENTS.shape
     out = np.empty((n_robots, n_obj))
     seg_min = np.empty(n_seg)
+    mid, half = np.empty((m, 3)), np.empty(m)  # each obstacle segment's midpoint and half-length
+    for n in range(m):
+        for x in range(3):
+            mid[n, x] = 0.5 * (c[n, x] + d[n, x])
+        vx, vy, vz = d[n, 0] - c[n, 0], d[n, 1] - c[n, 1], d[n, 2] - c[n, 2]
+        half[n] = 0.5 * math.sqrt(_dot3(vx, vy, vz, vx, vy, vz))
     for r in range(n_robots):
         for j in range(n_seg):
             seg_min[j] = np.inf
@@ -287,8 +301,15 @@ def object_distances(keypoints, c, d):
             ax, ay, az = keypoints[r, a, 0], keypoints[r, a, 1], keypoints[r, a, 2]
             ux, uy, uz = keypoints[r, b, 0] - ax, keypoints[r, b, 1] - ay, keypoints[r, b, 2] - az
             al = _dot3(ux, uy, uz, ux, uy, uz)
+            mx, my, mz, h = ax + 0.5 * ux, ay + 0.5 * uy, az + 0.5 * uz, 0.5 * math.sqrt(al)
             best = seg_min[j]
             for n in range(m):
+                if best < np.inf:  # skip a pair whose bound exceeds the minimum (see above)
+                    ex, ey, ez = mid[n, 0] - mx, mid[n, 1] - my, mid[n, 2] - mz
+                    limit = best + h + half[n]
+                    limit += 1e-9 * (1.0 + limit)
+                    if ex * ex + ey * ey + ez * ez > limit * limit:
+                        continue
                 cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
                 vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz
                 _, _, dist = segment_closest(ax, ay, az, ux, uy, uz, al, cx, cy, cz, vx, vy, vz,

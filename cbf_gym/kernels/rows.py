@@ -234,11 +234,13 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_mi
     """
     m = c.shape[0]
     n_obj, width = OBJECT_SEGMENTS.shape
-    distance = np.empty((n_obj, m))
-    segment = np.empty((n_obj, m), dtype=np.int64)
-    s_out, t_out = np.empty((n_obj, m)), np.empty((n_obj, m))
-    p_out, q_out, normal = np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3))
-    v_robot, v_obstacle, k = np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3)), np.empty((n_obj, m))
+    limited = reach < np.inf
+    # With a reach, the pairs left out keep these fills: distance inf, everything else 0 (no threat, no row).
+    distance = np.full((n_obj, m), np.inf) if limited else np.empty((n_obj, m))
+    segment = np.zeros((n_obj, m), dtype=np.int64)
+    s_out, t_out = np.zeros((n_obj, m)), np.zeros((n_obj, m))
+    p_out, q_out, normal = np.zeros((n_obj, m, 3)), np.zeros((n_obj, m, 3)), np.zeros((n_obj, m, 3))
+    v_robot, v_obstacle, k = np.zeros((n_obj, m, 3)), np.zeros((n_obj, m, 3)), np.zeros((n_obj, m))
     n_seg = _SEG_A.shape[0]
     u = np.empty((n_seg, 3))  # u = B - A of the robot segments, and alpha = u.u
     alpha = np.empty(n_seg)
@@ -248,15 +250,10 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_mi
         alpha[j] = _dot3(u[j, 0], u[j, 1], u[j, 2], u[j, 0], u[j, 1], u[j, 2])
     seg_d, seg_s, seg_t = np.empty(n_seg), np.empty(n_seg), np.empty(n_seg)
     finite = True
-    limited = reach < np.inf
     compute = _within_reach(keypoints, c, d, body, margin, reach) if limited else np.ones(1, dtype=np.bool_)
     for n in range(m):
         if limited and not compute[body[n]]:
-            for i in range(n_obj):  # out of reach: distance inf, everything else 0 (no threat, no row)
-                distance[i, n], segment[i, n], s_out[i, n], t_out[i, n], k[i, n] = np.inf, 0, 0.0, 0.0, 0.0
-                for x in range(3):
-                    p_out[i, n, x] = q_out[i, n, x] = normal[i, n, x] = v_robot[i, n, x] = v_obstacle[i, n, x] = 0.0
-            continue
+            continue  # out of reach: the fills
         cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
         vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz
         eps = _dot3(vx, vy, vz, vx, vy, vz)

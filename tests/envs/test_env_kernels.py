@@ -102,6 +102,30 @@ def test_object_distances_match_an_exact_brute_force() -> None:
             np.testing.assert_allclose(got[r], want, rtol=0, atol=1e-13)
 
 
+def test_object_distances_skip_no_pair_that_wins() -> None:
+    """Far segments (the kernel bounds them by their midpoints and skips them) among near ones, in every
+    order, and segments just beyond a minimum (ties within the slack): the minima are numpy's over every
+    pair, bit for bit where numpy's dot is not fused."""
+    rng = np.random.default_rng(12)
+    for trial in range(20):
+        keypoints = _keypoints(rng, 2)
+        near_c, near_d = _degenerate_segments(rng, keypoints)
+        direction = rng.normal(size=(40, 3))
+        far_c = direction / np.linalg.norm(direction, axis=1)[:, None] * rng.uniform(3, 40, (40, 1))
+        far_d = far_c + rng.normal(size=(40, 3)) * rng.uniform(0, 3, (40, 1))  # long ones reach back in
+        want = _object_distances_numpy(keypoints, near_c, near_d)
+        # a copy of each nearest segment moved out by a hair (1e-12 m to 1e-6 m): never the minimum's loss
+        shifted_c = near_c + rng.choice([1e-12, 1e-9, 1e-6], (len(near_c), 1)) * np.array([0.0, 0.0, 1.0])
+        c = np.concatenate([far_c, near_c, shifted_c])
+        d = np.concatenate([far_d, near_d, near_d + (shifted_c - near_c)])
+        order = rng.permutation(len(c)) if trial % 2 else np.arange(len(c))
+        got = rk.object_distances(keypoints, c[order], d[order])
+        _same(got, _object_distances_numpy(keypoints, c[order], d[order]))
+        assert (got <= want).all()
+        only_far = rk.object_distances(keypoints, far_c, far_d)
+        _same(only_far, _object_distances_numpy(keypoints, far_c, far_d))
+
+
 def kinematics_distance(keypoints: np.ndarray, segment: int, c: np.ndarray, d: np.ndarray) -> float:
     from cbf_gym.core.geometry import segment_distance
     a, b = keypoints[kinematics.SEGMENT_ENDPOINTS[segment]]
