@@ -275,8 +275,8 @@ def object_distances(keypoints, c, d):
     less both half-lengths apart; a pair whose bound exceeds the minimum by more than a slack of
     :math:`10^{-9}(1 + \text{bound})` m (far above the rounding of either computation) would not have won
     it. So the minima are those of every pair, bit for bit, and a far obstacle costs a bound, not the
-    segment formulas (``tests/envs/test_env_kernels.py``). A NaN coordinate makes the bound NaN, which skips
-    nothing.
+    segment formulas (``tests/envs/test_env_kernels.py``). A NaN or infinite coordinate skips nothing (its
+    bound is NaN or infinite), so it reaches the minimum as before.
 
     Args:
         keypoints: Keypoints of R robots, (R, 8, 3) (m).
@@ -308,7 +308,8 @@ def object_distances(keypoints, c, d):
                     ex, ey, ez = mid[n, 0] - mx, mid[n, 1] - my, mid[n, 2] - mz
                     limit = best + h + half[n]
                     limit += 1e-9 * (1.0 + limit)
-                    if ex * ex + ey * ey + ez * ez > limit * limit:
+                    gap = ex * ex + ey * ey + ez * ez
+                    if limit * limit < gap < np.inf:
                         continue
                 cx, cy, cz = c[n, 0], c[n, 1], c[n, 2]
                 vx, vy, vz = d[n, 0] - cx, d[n, 1] - cy, d[n, 2] - cz

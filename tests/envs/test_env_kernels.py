@@ -140,6 +140,9 @@ def test_object_distances_without_obstacles_and_with_nan() -> None:
     c, d = np.array([[0.0, 0.0, 1.0], [np.nan, 0.0, 0.0]]), np.array([[1.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
     assert np.isnan(rk.object_distances(keypoints, c, d)).all()  # NaN wins the minimum, as in numpy
     assert np.isnan(_object_distances_numpy(keypoints, c, d)).all()
+    for bad in (np.inf, -np.inf, np.nan):  # after a near segment (the pruning's bound is on): as numpy
+        c, d = np.array([[0.0, 0.0, 1.0], [bad, 0.0, 0.0]]), np.array([[1.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+        np.testing.assert_array_equal(rk.object_distances(keypoints, c, d), _object_distances_numpy(keypoints, c, d))
 
 
 def _episode(compiled: bool, scenario: str, seed: int, shield: bool, steps: int, **kwargs) -> list:
