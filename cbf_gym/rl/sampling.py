@@ -143,10 +143,18 @@ def _layers(net: torch.nn.Module) -> list | None:
     return out
 
 
+def draw_noise(shape: tuple[int, ...]) -> np.ndarray:
+    """One draw of SB3's Gaussian noise for actions of ``shape``, from torch's generator (what
+    ``Normal.rsample`` draws: ``torch.empty(shape).normal_()``)."""
+    return torch.empty(shape).normal_().numpy()
+
+
 def numpy_policy(policy) -> Any | None:
     """``policy.forward`` in float32 numpy, for an MLP ``ActorCriticPolicy`` with a diagonal Gaussian (SB3's
-    ``MlpPolicy`` on a Box), or None for any other: ``f(obs, deterministic)`` takes the observations
-    ``(n, ...)`` as an array and returns ``(actions (n, A), values (n, 1), log-probabilities (n,))``.
+    ``MlpPolicy`` on a Box), or None for any other: ``f(obs, deterministic, noise)`` takes the observations
+    ``(n, ...)`` as an array and returns ``(actions (n, A), values (n, 1), log-probabilities (n,))``;
+    ``noise`` (n, A) is the step's standard normal draw if drawn beforehand (:func:`draw_noise`), else the
+    forward draws it.
 
     The same draws from torch's generator as SB3's; the arithmetic agrees with torch's to float32
     rounding, not bit for bit (``docs/design.md``, "Rollouts in the env hosts"). Why numpy: between two env
@@ -167,7 +175,7 @@ def numpy_policy(policy) -> Any | None:
     log_std = policy.log_std.detach().numpy()
     half_log_2pi = math.log(math.sqrt(2 * math.pi))
 
-    def forward(obs: np.ndarray, deterministic: bool = False):
+    def forward(obs: np.ndarray, deterministic: bool = False, noise: np.ndarray | None = None):
         x = obs.reshape(len(obs), -1).astype(np.float32, copy=False)
         latent_pi, latent_vf = x, x
         for f in pi:
@@ -181,7 +189,7 @@ def numpy_policy(policy) -> Any | None:
         if deterministic:
             actions = mean
         else:
-            actions = mean + torch.empty(mean.shape).normal_().numpy() * std
+            actions = mean + (draw_noise(mean.shape) if noise is None else noise) * std
         log_prob = (-((actions - mean) ** 2) / (2 * std**2) - np.log(std) - half_log_2pi).sum(axis=1)
         return actions, latent_vf, log_prob
 
@@ -259,8 +267,11 @@ class Sampler:
         buffer.reset()
         steps = []
         obs, starts = model._last_obs, model._last_episode_starts
+        # The rollout's action noise, drawn first: the same draws from torch's generator in the same order (its
+        # only user in this loop), each a few us in a tight loop against about 0.1 ms after an env step
+        noise = [draw_noise((len(obs), self.model.action_space.shape[0])) for _ in range(n_steps)]
         for t in range(n_steps):
-            actions, values, log_probs = self.policy(obs)
+            actions, values, log_probs = self.policy(obs, False, noise[t])
             env.step_async(np.clip(actions, low, high))
             new_obs, rewards, dones, infos = env.step_wait()
             if normalize is not None:  # VecNormalize.step_wait, with _RecordingNormalize's records
@@ -290,10 +301,11 @@ class Sampler:
 
     @staticmethod
     def _normalized_rewards(venv: _RecordingNormalize, ret: RunningMeanStd, rewards: np.ndarray) -> np.ndarray:
-        """``VecNormalize._update_reward`` then ``normalize_reward`` for one or two float64 rewards (a host's
-        slots), in Python floats: the same IEEE double operations in numpy's order (numpy adds two numbers as
-        ``a + b``; from three on its sums start from zero), so the same returns, statistics and rewards bit
-        for bit, without a dozen array calls."""
+        """``VecNormalize._update_reward`` then ``normalize_reward`` for one or two rewards (a host's slots;
+        float64, or float32 from parameter sharing, which numpy widens exactly against the float64 returns and
+        statistics), in Python floats: the same IEEE double operations in numpy's order (numpy adds two
+        numbers as ``a + b``; from three on its sums start from zero), so the same returns, statistics and
+        rewards bit for bit, without a dozen array calls."""
         gamma, n = venv.gamma, len(rewards)
         returns = [g * gamma + r for g, r in zip(venv.returns.tolist(), rewards.tolist())]
         venv.returns = np.array(returns)
@@ -336,7 +348,7 @@ class Sampler:
             normalized = venv._normalize_obs(obs, rms).astype(np.float32) if venv.norm_obs else obs
         ret = venv.ret_rms
         if (venv.training and type(ret) is RunningMeanStd and np.ndim(ret.mean) == 0 and len(rewards) <= 2
-                and rewards.dtype == venv.returns.dtype == np.float64):
+                and rewards.dtype in (np.float64, np.float32) and venv.returns.dtype == np.float64):
             rewards = Sampler._normalized_rewards(venv, ret, rewards)
         else:
             if venv.training:

@@ -114,6 +114,11 @@ def _reference(env_fn, weights, seed: int, host: int, normalize: bool | dict, su
     return ref
 
 
+def _host_generator(slot) -> torch.Tensor:
+    """The state of the torch generator of the sampler on ``slot``."""
+    return slot.sampler.rng
+
+
 def _sampled(env_fns, in_process: int, normalize: bool | dict) -> SampledPPO:
     venv = HybridVecEnv(env_fns, in_process=in_process)
     if normalize:
@@ -186,6 +191,8 @@ def test_the_hosts_loop_is_sb3s_loop_bit_for_bit(normalize):
     ref = _reference(Wander, weights, 3, 0, normalize=normalize, numpy_forward=True, callback=ref_steps)
     seen, expected = steps.seen, ref_steps.seen
     try:
+        # the host drew its rollout's noise before the first step: the same draws, the generator left the same
+        assert torch.equal(model._sampling.run_each(_host_generator, [()])[0], torch.get_rng_state())
         assert model.rollout_buffer.episode_starts.sum() >= 3
         truncated = sum(i.get("TimeLimit.truncated", False) for _, _, infos in expected for i in infos)
         assert truncated >= 1 and model.rollout_buffer.episode_starts.sum() > truncated  # both endings
@@ -328,11 +335,13 @@ def test_the_compiled_normalisation_is_vecnormalizes_bit_for_bit(rows):
     assert count == theirs.count and clipped > 0 and np.isnan(got[0, 3])
 
 
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
 @pytest.mark.parametrize("slots", [1, 2])
-def test_the_hosts_reward_step_is_vecnormalizes_bit_for_bit(slots):
+def test_the_hosts_reward_step_is_vecnormalizes_bit_for_bit(slots, dtype):
     """``Sampler._normalized_rewards`` (Python floats) against ``VecNormalize._update_reward`` then
     ``normalize_reward`` (with the hosts' one-row update for one slot), step after step: the returns, the
-    statistics and the rewards, with rewards of every scale, clipped ones and episode ends."""
+    statistics and the rewards, with rewards of every scale, clipped ones and episode ends; the rewards in
+    float64 (a Gymnasium env's) and in float32 (parameter sharing's, as SB3's DummyVecEnv casts them)."""
     from stable_baselines3.common.vec_env import DummyVecEnv
 
     from cbf_gym.rl.sampling import Sampler, _RecordingNormalize
@@ -347,7 +356,7 @@ def test_the_hosts_reward_step_is_vecnormalizes_bit_for_bit(slots):
     rng = np.random.default_rng(slots)
     clipped = 0
     for k in range(2000):
-        rewards = rng.normal(size=slots) * 10.0 ** rng.uniform(-4, 4) * (1e6 if k % 97 == 96 else 1.0)
+        rewards = (rng.normal(size=slots) * 10.0 ** rng.uniform(-4, 4) * (1e6 if k % 97 == 96 else 1.0)).astype(dtype)
         dones = rng.random(slots) < 0.05
         theirs._update_reward(rewards.copy())
         expected = theirs.normalize_reward(rewards.copy())
