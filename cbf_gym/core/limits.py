@@ -29,7 +29,7 @@ import numpy as np
 
 from cbf_gym.config import RobotConfig
 
-__all__ = ["ActionBounds", "action_bounds", "action_weights"]
+__all__ = ["ActionBounds", "action_bounds", "action_weights", "bound_arrays"]
 
 
 class ActionBounds(NamedTuple):
@@ -59,7 +59,7 @@ _NO_WHEEL_ANGLES = np.zeros(4)
 
 
 @functools.lru_cache(maxsize=64)
-def _limits(cfg: RobotConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def bound_arrays(cfg: RobotConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(speed, -speed, q_lim, -q_lim)`` of the 11 action components, computed once per config (read-only).
 
     ``speed`` is ``cfg.action_limits``; ``q_lim`` is ``cfg.arm_position_limits``
@@ -92,7 +92,7 @@ def action_bounds(q_arm: np.ndarray, dt: float, robot_cfg: RobotConfig | None = 
         raise ValueError("q_arm contains NaN or inf")
     if not (isinstance(dt, (int, float, np.floating, np.integer)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt={dt!r}: must be a positive finite number (s)")
-    speed, neg_speed, q_lim, neg_q_lim = _limits(robot_cfg if robot_cfg is not None else _DEFAULT_ROBOT)  # (11,)
+    speed, neg_speed, q_lim, neg_q_lim = bound_arrays(robot_cfg if robot_cfg is not None else _DEFAULT_ROBOT)  # (11,)
     q_all = np.concatenate((_NO_WHEEL_ANGLES, q))  # the wheels' infinite position limits leave their speed limits
     lower = np.minimum(np.maximum(neg_speed, (neg_q_lim - q_all) / dt), 0.0)
     upper = np.maximum(np.minimum(speed, (q_lim - q_all) / dt), 0.0)

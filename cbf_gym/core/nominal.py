@@ -37,10 +37,14 @@ import numpy as np
 
 from cbf_gym.config import NominalConfig, RobotConfig
 from cbf_gym.core.kinematics import RobotState
-from cbf_gym.core.limits import action_bounds
+from cbf_gym.core.limits import action_bounds, bound_arrays
+from cbf_gym.kernels.nominal import nominal_step
 from cbf_gym.core.se3 import pose_from_rotvec_position, se3_inverse, se3_log
 
-__all__ = ["target_pose", "pose_error", "goal_distance", "nominal_action"]
+__all__ = ["target_pose", "pose_error", "goal_distance", "nominal_action", "BOUND_SLACK"]
+
+#: How far (a share of a joint's speed limit) a joint may pass its bound by rounding before it is clamped.
+BOUND_SLACK = 1e-12
 
 
 def _pose(name: str, value: object) -> np.ndarray:
@@ -79,7 +83,8 @@ def goal_distance(state: RobotState, target: np.ndarray) -> float:
 
 
 def nominal_action(state: RobotState, target: np.ndarray, robot_cfg: RobotConfig,
-                   cfg: NominalConfig = NominalConfig(), dt: float | None = None) -> np.ndarray:
+                   cfg: NominalConfig = NominalConfig(), dt: float | None = None, *,
+                   compiled: bool = True) -> np.ndarray:
     r"""Reference action :math:`\nu_{ref}` (eqs. 5-7) driving the flange to ``target``.
 
     Without ``dt`` this is eq. 7 as written: the damped weighted
@@ -102,11 +107,25 @@ def nominal_action(state: RobotState, target: np.ndarray, robot_cfg: RobotConfig
         robot_cfg: Supplies the action limits :math:`\bar\nu` and the arm position limits.
         cfg: Gain, damping and orientation weight.
         dt: Control period (s); ``None`` ignores the position limits.
+        compiled: One compiled call (:func:`cbf_gym.kernels.nominal.nominal_step`, the same formulas,
+            equal to rounding); False: the numpy code below, its reference.
+
+    A joint is clamped when it leaves its bounds by more than rounding (:data:`BOUND_SLACK` of its
+    limit): the uniform scaling puts the fastest joint at its limit to within an ulp either way, and
+    whether that ulp counts as leaving the bound must not decide which joints the task is re-solved
+    with.
 
     Returns:
         :math:`\nu = (u, w)`, shape (11,) (rad/s), within the speed limits
         and, given ``dt``, within the one-step position bounds.
     """
+    if compiled:
+        speed, _, q_lim, _ = bound_arrays(robot_cfg)
+        if dt is not None:
+            action_bounds(state.q[3:], dt, robot_cfg)  # its checks of q and dt
+        return nominal_step(state.ee_pose, _pose("target", target), state.ee_jacobian,
+                            np.asarray(state.q[3:], dtype=float), speed, q_lim, float(cfg.k_s), float(cfg.damping),
+                            float(cfg.orientation_weight), -1.0 if dt is None else float(dt), BOUND_SLACK)
     twist = cfg.k_s * pose_error(state, target)
     weight = np.array([1.0, 1.0, 1.0] + [cfg.orientation_weight] * 3)
     limits = robot_cfg.action_limits
@@ -124,7 +143,8 @@ def nominal_action(state: RobotState, target: np.ndarray, robot_cfg: RobotConfig
         nu = nu / max(1.0, float(np.max(np.abs(nu) / limits)))  # eq. 7 saturation, direction kept
         if dt is None:
             return nu
-        violated = free & ((nu < lower) | (nu > upper))
+        slack = BOUND_SLACK * limits
+        violated = free & ((nu < lower - slack) | (nu > upper + slack))
         if not violated.any():
             return nu
         # Uniform scaling shrinks towards 0, which is inside the bounds: clamped joints stay feasible.
