@@ -11,6 +11,7 @@ siblings). Nothing here imports the rest of the package but the plain-data table
 - :mod:`~cbf_gym.kernels.se3`: the rotation logarithm, inlined into the env's observation kernel;
 - :mod:`~cbf_gym.kernels.prediction`: the humans' predictor update and the route memory's replay;
 - :mod:`~cbf_gym.kernels.search`: the look-ahead's predicted axes and its space-time search;
+- :mod:`~cbf_gym.kernels.nominal`: the nominal end-effector controller (eqs. 5-7) of one robot;
 - :mod:`~cbf_gym.kernels.paths`: the scripted humans' path states at one time;
 - :mod:`~cbf_gym.kernels.statistics`: ``VecNormalize``'s observation step for one row (the rollout hosts');
 - :mod:`~cbf_gym.kernels.cache`: numba's disk cache, keyed on the kernels' callees too.
