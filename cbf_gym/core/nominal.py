@@ -38,8 +38,8 @@ import numpy as np
 from cbf_gym.config import NominalConfig, RobotConfig
 from cbf_gym.core.kinematics import RobotState
 from cbf_gym.core.limits import action_bounds, bound_arrays
-from cbf_gym.kernels.nominal import nominal_step
 from cbf_gym.core.se3 import pose_from_rotvec_position, se3_inverse, se3_log
+from cbf_gym.kernels.nominal import nominal_step
 
 __all__ = ["target_pose", "pose_error", "goal_distance", "nominal_action", "BOUND_SLACK"]
 

@@ -269,7 +269,7 @@ class Sampler:
         obs, starts = model._last_obs, model._last_episode_starts
         # The rollout's action noise, drawn first: the same draws from torch's generator in the same order (its
         # only user in this loop), each a few us in a tight loop against about 0.1 ms after an env step
-        noise = [draw_noise((len(obs), self.model.action_space.shape[0])) for _ in range(n_steps)]
+        noise = [draw_noise((len(obs), model.action_space.shape[0])) for _ in range(n_steps)]
         for t in range(n_steps):
             actions, values, log_probs = self.policy(obs, False, noise[t])
             env.step_async(np.clip(actions, low, high))
