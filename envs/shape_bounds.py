@@ -34,7 +34,20 @@ PyBullet call:
   :label: gate
 
   A bound at or below 0 says nothing about a penetration depth and is
-  reported as ``-inf`` (the pair is always queried). :func:`link_pair_bounds`
+  reported as ``-inf`` (the pair is always queried).
+- **Boxes.** A robot link whose collision shape is rigid in the platform
+  frame (the platform, the arm's base; found by the same sampling) also
+  has a box :math:`B_a` there holding its shape (the cores' box grown by
+  their radius and the margin). Any :math:`y \in S_b` lies within
+  :math:`\delta_b` of a feature :math:`g` of ``b``, so
+
+  .. math:: d(S_a, S_b) \ge \min_{g \in F_b} d(B_a, g) - \delta_b ,
+  :label: box
+
+  with :math:`d(B, g)` the exact segment-box distance in the platform frame
+  (:func:`_segment_box_distance`); the larger of eqs. (gate) and (box)
+  counts. The platform's features are its keypoints, up to 0.27 m from its
+  corners; its box is the shape itself. :func:`link_pair_bounds`
   evaluates eq. (gate) for all link pairs of a robot against N bodies in one
   compiled call; :func:`ordered_link_pairs` does it for every robot of a step
   and lists, robot by robot, the pairs within reach in the order the search
@@ -88,6 +101,9 @@ class LinkFeatures:
         deviation: :math:`\delta_l` of every link (m), shape (L,); ``inf`` for a link without a rigid keypoint.
         radius: Largest deviation (m; ``inf`` if a link has none): every shape point is within it of a
             feature, so within it of the keypoints' convex hull (the bounding-sphere test).
+        box: For a body with a platform frame (a pose ``(x, y, theta)`` in the floor plane), each link's
+            collision shape as a box in that frame where the shape is rigid in it, shape (L, 2, 3) (lower,
+            upper corner; m); NaN for the links that move in it and for a body without one (eq. box).
     """
 
     links: tuple[int, ...]
@@ -96,6 +112,7 @@ class LinkFeatures:
     members: np.ndarray
     deviation: np.ndarray
     radius: float
+    box: np.ndarray
 
 
 def _rotation(quaternion) -> np.ndarray:
@@ -179,23 +196,32 @@ def _core_deviation(vertices: np.ndarray, a: np.ndarray, b: np.ndarray, step: fl
 
 def link_features(client: int, body: int, links: tuple[int, ...], keypoints: Callable[[], np.ndarray],
                   set_random_pose: Callable[[np.random.Generator], None], samples: int = 6,
-                  step: float = GRID_STEP) -> LinkFeatures:
+                  step: float = GRID_STEP, platform: Callable[[], np.ndarray] | None = None) -> LinkFeatures:
     """The gate's features and deviations of a body (module docstring), from ``samples`` random poses.
 
     ``set_random_pose(rng)`` poses the PyBullet body at random joint values and ``keypoints()`` returns
     the body's keypoints (K, 3) at the current PyBullet pose, computed like the world computes them. The
     body is left in the last random pose (the caller re-poses it). The collision margin is measured as
     how far ``getAABB`` exceeds the box of the shapes' vertices and added to every deviation.
+    ``platform()``, if given, returns the body's platform pose ``(x, y, theta)`` at the current pose: the
+    links whose shapes are rigid in that frame get their box in it (:attr:`LinkFeatures.box`).
     """
     rng = np.random.default_rng(0)
     local = []  # per sample: (L, K, 3) keypoints in each link's inertial frame
     frames = []
+    in_platform = []  # per sample: per link, its shapes' core vertices in the platform frame
     for _ in range(samples):
         set_random_pose(rng)
         kp = np.asarray(keypoints(), dtype=float)
         poses = [_inertial_frame(client, body, link) for link in links]
         local.append(np.stack([(kp - pos) @ rot for pos, rot in poses]))
         frames.append(poses)
+        if platform is not None:
+            x, y, theta = np.asarray(platform(), dtype=float)
+            c, s_ = math.cos(theta), math.sin(theta)
+            to_platform = np.array([[c, s_, 0.0], [-s_, c, 0.0], [0.0, 0.0, 1.0]])  # R_z(theta)^T
+            in_platform.append([[((v @ rot.T + pos) - (x, y, 0.0)) @ to_platform.T
+                                 for v, _ in _shape_cores(client, body, link)] for link, (pos, rot) in zip(links, poses)])
     local = np.stack(local)
     spread = np.abs(local - local[0]).max(axis=(0, 3))  # (L, K)
     feature_index: dict[tuple[int, int], int] = {}
@@ -224,9 +250,25 @@ def link_features(client: int, body: int, links: tuple[int, ...], keypoints: Cal
         deviation.append(worst + margin + float(spread[li, rigid].max()))
     features = np.array(sorted(feature_index, key=feature_index.get), dtype=np.int64).reshape(-1, 2)
     deviation = np.array(deviation)
+    boxes = np.full((len(links), 2, 3), np.nan)
+    for li, link in enumerate(links if platform is not None else ()):
+        vertices = [np.concatenate(sample[li]) for sample in in_platform]  # (V, 3) per sample
+        moved = max(float(np.abs(v - vertices[0]).max()) for v in vertices)
+        if moved >= RIGID_TOLERANCE:
+            continue  # the shape moves in the platform frame (an arm link)
+        cores = _shape_cores(client, body, link)
+        box = np.asarray(p.getAABB(body, link, physicsClientId=client), dtype=float)
+        pos, rot = frames[-1][li]
+        world = np.concatenate([v @ rot.T + pos for v, _ in cores])
+        radii = max(r for _, r in cores)
+        margin = max(0.0, float(np.max(np.concatenate([world.min(axis=0) - radii - box[0],
+                                                       box[1] - world.max(axis=0) - radii]))))
+        grow = radii + margin + moved
+        boxes[li, 0] = np.min([v.min(axis=0) for v in vertices], axis=0) - grow
+        boxes[li, 1] = np.max([v.max(axis=0) for v in vertices], axis=0) + grow
     out = LinkFeatures(tuple(links), features, np.array(offsets, dtype=np.int64), np.array(members, dtype=np.int64),
-                       deviation, float(deviation.max()) if deviation.size else 0.0)
-    for arr in (out.features, out.offsets, out.members, out.deviation):
+                       deviation, float(deviation.max()) if deviation.size else 0.0, boxes)
+    for arr in (out.features, out.offsets, out.members, out.deviation, out.box):
         arr.setflags(write=False)
     return out
 
@@ -256,9 +298,50 @@ def _largest_finite(values):
     return top
 
 
+@njit(cache=True)
+def _segment_box_distance(x0, y0, z0, x1, y1, z1, box):
+    """Distance (m) of the segment (x0, y0, z0)-(x1, y1, z1) to the axis-aligned box ``box`` (2, 3): the
+    squared distance of the segment's point at t is a sum of one convex quadratic per axis on each interval
+    between the t where the point crosses a face plane, so its minimum is the least of the intervals'."""
+    p0 = (x0, y0, z0)
+    d = (x1 - x0, y1 - y0, z1 - z0)
+    ts = np.empty(8)
+    ts[0], ts[1] = 0.0, 1.0
+    n = 2
+    for i in range(3):
+        if d[i] != 0.0:
+            for face in (box[0, i], box[1, i]):
+                t = (face - p0[i]) / d[i]
+                if 0.0 < t < 1.0:
+                    ts[n] = t
+                    n += 1
+    ts = np.sort(ts[:n])
+    best = np.inf
+    for k in range(n - 1):
+        ta, tb = ts[k], ts[k + 1]
+        mid = 0.5 * (ta + tb)
+        cc = ce = ee = 0.0  # f(t) = sum (c_i + e_i t)^2 over the axes outside the box at mid
+        cs = np.zeros(3)
+        es = np.zeros(3)
+        for i in range(3):
+            at = p0[i] + mid * d[i]
+            if at < box[0, i]:
+                cs[i], es[i] = box[0, i] - p0[i], -d[i]
+            elif at > box[1, i]:
+                cs[i], es[i] = p0[i] - box[1, i], d[i]
+            ce += cs[i] * es[i]
+            ee += es[i] * es[i]
+        t = ta if ee == 0.0 else min(max(-ce / ee, ta), tb)
+        for i in range(3):
+            g = cs[i] + es[i] * t
+            cc += g * g
+        best = min(best, cc)
+    return math.sqrt(best)
+
+
 @njit_cached(depends=(_segment_kernel,))
-def _link_pair_bounds(kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, off_b, mem_b, dev_b, rad_b, cutoff,
-                      out):
+def _link_pair_bounds(kp_a, feat_a, off_a, mem_a, dev_a, rad_a, box_a, frame_a, kp_b, feat_b, off_b, mem_b, dev_b,
+                      rad_b, cutoff, out):
     la, lb, fa, fb = dev_a.size, dev_b.size, feat_a.shape[0], feat_b.shape[0]
     # Bounding sphere of robot a's keypoints: every shape point is within (max keypoint radius + rad_a).
     ax, ay, az, ra = bounding_ball(kp_a)
@@ -288,6 +371,7 @@ def _link_pair_bounds(kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, of
                 dist[i, j] = segment_distance(kp_a[a0, 0], kp_a[a0, 1], kp_a[a0, 2], kp_a[a1, 0], kp_a[a1, 1],
                                               kp_a[a1, 2], kp[b0, 0], kp[b0, 1], kp[b0, 2], kp[b1, 0],
                                               kp[b1, 1], kp[b1, 2])[2]
+        boxed = False  # body n's keypoints in a's platform frame, once a link with a box needs them
         for x in range(la):
             for y in range(lb):
                 best = np.inf
@@ -295,12 +379,33 @@ def _link_pair_bounds(kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, of
                     for v in range(off_b[y], off_b[y + 1]):
                         best = min(best, dist[mem_a[u], mem_b[v]])
                 bound = best - dev_a[x] - dev_b[y] - _ROUNDING
+                if bound < cutoff and not math.isnan(box_a[x, 0, 0]):  # eq. (box): maybe closer to the truth
+                    if not boxed:
+                        local = _in_platform(kp, frame_a)
+                        boxed = True
+                    near = np.inf
+                    for v in range(off_b[y], off_b[y + 1]):
+                        b0, b1 = feat_b[mem_b[v], 0], feat_b[mem_b[v], 1]
+                        near = min(near, _segment_box_distance(local[b0, 0], local[b0, 1], local[b0, 2],
+                                                               local[b1, 0], local[b1, 1], local[b1, 2], box_a[x]))
+                    bound = max(bound, near - dev_b[y] - _ROUNDING)
                 out[x, n * lb + y] = np.inf if bound >= cutoff else bound if bound > 0.0 else -np.inf
     return out
 
 
+@njit(cache=True)
+def _in_platform(kp, frame):
+    """Points ``kp`` (K, 3) in the platform frame ``frame`` = (x, y, theta): R_z(theta)^T (p - (x, y, 0))."""
+    c, s = math.cos(frame[2]), math.sin(frame[2])
+    out = np.empty_like(kp)
+    for k in range(kp.shape[0]):
+        dx, dy = kp[k, 0] - frame[0], kp[k, 1] - frame[1]
+        out[k, 0], out[k, 1], out[k, 2] = c * dx + s * dy, -s * dx + c * dy, kp[k, 2]
+    return out
+
+
 def link_pair_bounds(keypoints_a: np.ndarray, a: LinkFeatures, keypoints_b: np.ndarray, b: LinkFeatures,
-                     cutoff: float) -> np.ndarray:
+                     cutoff: float, frame_a: np.ndarray | None = None) -> np.ndarray:
     """Lower bounds (eq. gate) of the distance of every link of body ``a`` to every link of N bodies ``b``.
 
     Args:
@@ -312,6 +417,8 @@ def link_pair_bounds(keypoints_a: np.ndarray, a: LinkFeatures, keypoints_b: np.n
             needed: bodies whose bounding spheres are this far apart get ``inf`` everywhere without computing
             their features' distances, and two features whose balls (midpoint, half length) are far enough
             apart for every link pair of theirs to be out of reach get the balls' gap instead of their distance.
+        frame_a: Body a's platform pose ``(x, y, theta)``: its links with a box (:attr:`LinkFeatures.box`)
+            also get eq. (box), and the larger bound counts. None: eq. (gate) alone.
 
     Returns:
         Shape (La, N * Lb), column ``n * Lb + l`` for link ``l`` of body ``n``; ``-inf`` where the bound is
@@ -319,13 +426,21 @@ def link_pair_bounds(keypoints_a: np.ndarray, a: LinkFeatures, keypoints_b: np.n
         of at least ``cutoff``).
     """
     out = np.empty((a.deviation.size, keypoints_b.shape[0] * b.deviation.size))
-    return _link_pair_bounds(keypoints_a, a.features, a.offsets, a.members, a.deviation, a.radius, keypoints_b,
-                             b.features, b.offsets, b.members, b.deviation, b.radius, float(cutoff), out)
+    box, frame = _boxes(a, None if frame_a is None else np.asarray(frame_a, dtype=float).reshape(1, 3), 1)
+    return _link_pair_bounds(keypoints_a, a.features, a.offsets, a.members, a.deviation, a.radius, box, frame[0],
+                             keypoints_b, b.features, b.offsets, b.members, b.deviation, b.radius, float(cutoff), out)
+
+
+def _boxes(a: LinkFeatures, frames: np.ndarray | None, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Body a's boxes and its ``count`` platform frames for the kernels: without frames, no boxes."""
+    if frames is None:
+        return np.full_like(a.box, np.nan), np.zeros((count, 3))
+    return a.box, frames
 
 
 @njit_cached(depends=(_segment_kernel,))
-def _ordered_link_pairs(robots, kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, feat_b, off_b, mem_b, dev_b, rad_b,
-                        same, cutoff):
+def _ordered_link_pairs(robots, kp_a, feat_a, off_a, mem_a, dev_a, rad_a, box_a, frames_a, kp_b, feat_b, off_b,
+                        mem_b, dev_b, rad_b, same, cutoff):
     la, lb, n_b = dev_a.size, dev_b.size, kp_b.shape[0]
     n_other = n_b - 1 if same else n_b
     others = np.empty((n_other, kp_b.shape[1], 3))  # bodies b but robot i itself (same type)
@@ -346,8 +461,8 @@ def _ordered_link_pairs(robots, kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, 
                 others[m] = kp_b[j]
                 body[m] = j
                 m += 1
-        _link_pair_bounds(kp_a[i], feat_a, off_a, mem_a, dev_a, rad_a, others, feat_b, off_b, mem_b, dev_b, rad_b,
-                          cutoff, bounds)
+        _link_pair_bounds(kp_a[i], feat_a, off_a, mem_a, dev_a, rad_a, box_a, frames_a[i], others, feat_b, off_b,
+                          mem_b, dev_b, rad_b, cutoff, bounds)
         count = 0
         for x in range(la):
             for y in range(width):
@@ -368,7 +483,8 @@ def _ordered_link_pairs(robots, kp_a, feat_a, off_a, mem_a, dev_a, rad_a, kp_b, 
 
 
 def ordered_link_pairs(robots: np.ndarray, keypoints_a: np.ndarray, a: LinkFeatures, keypoints_b: np.ndarray,
-                       b: LinkFeatures, same: bool, cutoff: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                       b: LinkFeatures, same: bool, cutoff: float, frames_a: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The link pairs within reach of each robot in ``robots``, in the order of their bounds, one compiled call.
 
     For robot ``i`` (keypoints ``keypoints_a[i]``), eq. (gate) against the N bodies ``keypoints_b``
@@ -382,12 +498,15 @@ def ordered_link_pairs(robots: np.ndarray, keypoints_a: np.ndarray, a: LinkFeatu
         keypoints_b: Keypoints of the N bodies b, (N, Kb, 3) (m); ``b`` their features (Lb links).
         same: Whether the bodies b are the bodies a (a robot is not paired with itself).
         cutoff: Bound (m) from which a pair is out of reach.
+        frames_a: The platform poses ``(x, y, theta)`` of every body a, (R, 3): eq. (box) too
+            (:func:`link_pair_bounds`). None: eq. (gate) alone.
 
     Returns:
         ``(start, pairs, bounds)``: robot ``robots[k]``'s pairs are rows ``start[k]:start[k + 1]`` of
         ``pairs`` (n, 3) (index of the link in ``a.links``, body index into ``keypoints_b``, index of the link in
         ``b.links``) and of ``bounds`` (n,) (m; ``-inf`` where a contact is possible).
     """
-    return _ordered_link_pairs(robots, keypoints_a, a.features, a.offsets, a.members, a.deviation, a.radius,
-                               keypoints_b, b.features, b.offsets, b.members, b.deviation, b.radius, bool(same),
-                               float(cutoff))
+    box, frames = _boxes(a, frames_a, keypoints_a.shape[0])
+    return _ordered_link_pairs(robots, keypoints_a, a.features, a.offsets, a.members, a.deviation, a.radius, box,
+                               frames, keypoints_b, b.features, b.offsets, b.members, b.deviation, b.radius,
+                               bool(same), float(cutoff))

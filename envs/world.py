@@ -365,7 +365,7 @@ class World:
 
             features = _ROBOT_FEATURES[key] = link_features(self.client, body, self._robot_links[0],
                                                             lambda: self.model.forward(state["q"]).keypoints,
-                                                            random_pose)
+                                                            random_pose, platform=lambda: state["q"][:3])
             set_robot_state(self.client, body, self._start_q(self.scenario.robots[0]), self.robot_joints)
             self._robot_posed[0] = True  # back at its start pose, as loaded
         return features
@@ -621,15 +621,16 @@ class World:
         max_range = self.config.truth_range if max_range is None else float(max_range)
         cutoff = max_range + _BOUND_SLACK
         keypoints = np.stack([state.keypoints for state in self.states])
+        frames = np.ascontiguousarray(self.q[:, :3])  # the platforms' poses: eq. (box) of the gate
         to_human = to_robot = [np.inf] * robots.size
         if self.humans:
             found = ordered_link_pairs(robots, keypoints, self._robot_features, self._human_now,
-                                       self._human_features, False, cutoff)
+                                       self._human_features, False, cutoff, frames)
             to_human = self._search(robots, found, lambda n: self.humans[n].body, self._human_features.links,
                                     max_range)
         if self.n_robots > 1:
             found = ordered_link_pairs(robots, keypoints, self._robot_features, keypoints, self._robot_features,
-                                       True, cutoff)
+                                       True, cutoff, frames)
             to_robot = self._search(robots, found, self._pose_robot, self._robot_features.links, max_range)
         return np.array(to_human), np.array(to_robot)
 

@@ -32,16 +32,22 @@ def _through_env(max_steps: int = 60, **world_fields):
                         world_config=WorldConfig(max_steps=max_steps, collision_margin=-np.inf, **world_fields))
 
 
-def _check_bounds(world, slack_checked: list) -> None:
-    """Every link pair within reach: reported distance >= its bound (cutoff inf: nothing skipped)."""
+def _check_bounds(world, slack_checked: list, raised: list | None = None) -> None:
+    """Every link pair within reach: reported distance >= its bound, eq. (gate) with eq. (box) of the platform
+    links (cutoff inf: nothing skipped); ``raised`` counts the pairs whose bound eq. (box) raised."""
     rf, hf = world._robot_features, world._human_features
     bodies = world.robot_bodies
     for i, body in enumerate(bodies):
-        kp = world.states[i].keypoints
-        groups = [(link_pair_bounds(kp, rf, world._human_now, hf, np.inf), [h.body for h in world.humans], hf)]
+        kp, frame = world.states[i].keypoints, world.q[i][:3]
         others = [j for j in range(world.n_robots) if j != i]
-        groups.append((link_pair_bounds(kp, rf, np.stack([world.states[j].keypoints for j in others]), rf, np.inf),
-                       [bodies[j] for j in others], rf))
+        groups = []
+        for other_kp, other_bodies, features in ((world._human_now, [h.body for h in world.humans], hf),
+                                                 (np.stack([world.states[j].keypoints for j in others]),
+                                                  [bodies[j] for j in others], rf)):
+            bounds = link_pair_bounds(kp, rf, other_kp, features, np.inf, frame_a=frame)
+            if raised is not None:
+                raised.append(int(np.sum(bounds > link_pair_bounds(kp, rf, other_kp, features, np.inf))))
+            groups.append((bounds, other_bodies, features))
         for bounds, other_bodies, features in groups:
             n_links = len(features.links)
             for (a, col), bound in np.ndenumerate(bounds):
@@ -63,13 +69,39 @@ def test_features_cover_every_link():
             assert np.all(np.isfinite(features.deviation)) and np.all(features.deviation > 0)
             assert features.radius == features.deviation.max() < 0.3  # m: a useful bound
             assert features.features.shape[1] == 2 and features.offsets[-1] == features.members.size
+        # eq. (box): the platform and the arm's base are rigid in the platform frame, the arm's links are not
+        # (and a humanoid has no platform)
+        box = env.world._robot_features.box
+        np.testing.assert_allclose(box[0], [[-0.4, -0.3, 0.0], [0.4, 0.3, 0.3]], atol=1e-3)  # the 0.8 x 0.6 platform
+        assert np.all(np.isfinite(box[:2])) and np.all(np.isnan(box[2:]))
+        assert np.all(np.isnan(env.world._human_features.box))
     finally:
         env.close()
+
+
+def test_the_segment_box_distance_is_the_brute_force_one():
+    """:func:`envs.shape_bounds._segment_box_distance` against 20,001 points along the segment (each point's
+    distance to the box exactly), segments through, along, beside and far from the box."""
+    from envs.shape_bounds import _segment_box_distance
+
+    rng = np.random.default_rng(4)
+    box = np.array([[-0.4, -0.3, 0.0], [0.4, 0.3, 0.3]])
+    t = np.linspace(0.0, 1.0, 20001)[:, None]
+    for k in range(300):
+        a = rng.uniform(-1.2, 1.2, 3)
+        b = a + rng.normal(size=3) * rng.choice([0.05, 0.5, 2.0])
+        if k % 10 == 0:
+            b[rng.integers(3)] = a[rng.integers(3)] if k % 20 else b[0]  # some axis-parallel ones
+        points = a + t * (b - a)
+        brute = np.linalg.norm(np.maximum(np.maximum(box[0] - points, points - box[1]), 0.0), axis=1).min()
+        got = _segment_box_distance(*a, *b, box)
+        assert brute - np.linalg.norm(b - a) / 20000 - 1e-12 <= got <= brute + 1e-12, (k, got, brute)
 
 
 def test_bounds_hold_on_recorded_episodes():
     env = _through_env()
     gaps: list = []
+    raised: list = []
     rng = np.random.default_rng(0)
     try:
         for episode in range(2):
@@ -77,10 +109,11 @@ def test_bounds_hold_on_recorded_episodes():
             while env.agents:
                 env.step({a: rng.uniform(-1, 1, 11) * env.limits for a in env.agents})
                 if env.world.step_count % 3 == 0:
-                    _check_bounds(env.world, gaps)
+                    _check_bounds(env.world, gaps, raised)
     finally:
         env.close()
     assert len(gaps) > 500 and min(gaps) < 0.3  # many pairs checked, some of them close to their bound
+    assert sum(raised) > 100  # eq. (box) raised many bounds
 
 
 def test_bounds_hold_on_random_poses():
