@@ -44,8 +44,8 @@ PyBullet call:
   .. math:: d(S_a, S_b) \ge \min_{g \in F_b} d(B_a, g) - \delta_b ,
   :label: box
 
-  with :math:`d(B, g)` the exact segment-box distance in the platform frame
-  (:func:`_segment_box_distance`); the larger of eqs. (gate) and (box)
+  with :math:`d(B, g)` the segment-box distance in the platform frame, from
+  below to 1e-7 m (:func:`_segment_box_distance`); the larger of eqs. (gate) and (box)
   counts. The platform's features are its keypoints, up to 0.27 m from its
   corners; its box is the shape itself. :func:`link_pair_bounds`
   evaluates eq. (gate) for all link pairs of a robot against N bodies in one
@@ -300,43 +300,39 @@ def _largest_finite(values):
 
 @njit(cache=True)
 def _segment_box_distance(x0, y0, z0, x1, y1, z1, box):
-    """Distance (m) of the segment (x0, y0, z0)-(x1, y1, z1) to the axis-aligned box ``box`` (2, 3): the
-    squared distance of the segment's point at t is a sum of one convex quadratic per axis on each interval
-    between the t where the point crosses a face plane, so its minimum is the least of the intervals'."""
-    p0 = (x0, y0, z0)
-    d = (x1 - x0, y1 - y0, z1 - z0)
-    ts = np.empty(8)
-    ts[0], ts[1] = 0.0, 1.0
-    n = 2
-    for i in range(3):
-        if d[i] != 0.0:
-            for face in (box[0, i], box[1, i]):
-                t = (face - p0[i]) / d[i]
-                if 0.0 < t < 1.0:
-                    ts[n] = t
-                    n += 1
-    ts = np.sort(ts[:n])
-    best = np.inf
-    for k in range(n - 1):
-        ta, tb = ts[k], ts[k + 1]
-        mid = 0.5 * (ta + tb)
-        cc = ce = ee = 0.0  # f(t) = sum (c_i + e_i t)^2 over the axes outside the box at mid
-        cs = np.zeros(3)
-        es = np.zeros(3)
-        for i in range(3):
-            at = p0[i] + mid * d[i]
-            if at < box[0, i]:
-                cs[i], es[i] = box[0, i] - p0[i], -d[i]
-            elif at > box[1, i]:
-                cs[i], es[i] = p0[i] - box[1, i], d[i]
-            ce += cs[i] * es[i]
-            ee += es[i] * es[i]
-        t = ta if ee == 0.0 else min(max(-ce / ee, ta), tb)
-        for i in range(3):
-            g = cs[i] + es[i] * t
-            cc += g * g
-        best = min(best, cc)
-    return math.sqrt(best)
+    """A lower bound (m), within 1e-6 m of the distance, of the segment (x0, y0, z0)-(x1, y1, z1) to the
+    axis-aligned box ``box`` (2, 3). The distance of the segment's point at t is convex in t and
+    ``|p1 - p0|``-Lipschitz: a golden-section search keeps a minimiser in its bracket, so the least value
+    found, less the length times the last bracket, is below the minimum."""
+    dx, dy, dz = x1 - x0, y1 - y0, z1 - z0
+    length = math.sqrt(dx * dx + dy * dy + dz * dz)
+    lo, hi = 0.0, 1.0
+    ratio = 0.6180339887498949
+    a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+    fa = _point_box_distance(x0 + a * dx, y0 + a * dy, z0 + a * dz, box)
+    fb = _point_box_distance(x0 + b * dx, y0 + b * dy, z0 + b * dz, box)
+    best = min(fa, fb, _point_box_distance(x0, y0, z0, box), _point_box_distance(x1, y1, z1, box))
+    while (hi - lo) * length > 1e-7 and best > 0.0:
+        if fa <= fb:  # a minimiser lies in [lo, b]
+            hi, b, fb = b, a, fa
+            a = hi - ratio * (hi - lo)
+            fa = _point_box_distance(x0 + a * dx, y0 + a * dy, z0 + a * dz, box)
+            best = min(best, fa)
+        else:  # in [a, hi]
+            lo, a, fa = a, b, fb
+            b = lo + ratio * (hi - lo)
+            fb = _point_box_distance(x0 + b * dx, y0 + b * dy, z0 + b * dz, box)
+            best = min(best, fb)
+    return max(best - (hi - lo) * length, 0.0)
+
+
+@njit(cache=True)
+def _point_box_distance(x, y, z, box):
+    """Distance (m) of the point (x, y, z) to the axis-aligned box ``box`` (2, 3)."""
+    gx = max(box[0, 0] - x, x - box[1, 0], 0.0)
+    gy = max(box[0, 1] - y, y - box[1, 1], 0.0)
+    gz = max(box[0, 2] - z, z - box[1, 2], 0.0)
+    return math.sqrt(gx * gx + gy * gy + gz * gz)
 
 
 @njit_cached(depends=(_segment_kernel,))

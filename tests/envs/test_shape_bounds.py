@@ -81,7 +81,8 @@ def test_features_cover_every_link():
 
 def test_the_segment_box_distance_is_the_brute_force_one():
     """:func:`envs.shape_bounds._segment_box_distance` against 20,001 points along the segment (each point's
-    distance to the box exactly), segments through, along, beside and far from the box."""
+    distance to the box exactly): never above the least of them, and within 1e-6 m of the minimum (the
+    points' spacing aside), for segments through, along, beside and far from the box."""
     from envs.shape_bounds import _segment_box_distance
 
     rng = np.random.default_rng(4)
@@ -95,7 +96,7 @@ def test_the_segment_box_distance_is_the_brute_force_one():
         points = a + t * (b - a)
         brute = np.linalg.norm(np.maximum(np.maximum(box[0] - points, points - box[1]), 0.0), axis=1).min()
         got = _segment_box_distance(*a, *b, box)
-        assert brute - np.linalg.norm(b - a) / 20000 - 1e-12 <= got <= brute + 1e-12, (k, got, brute)
+        assert brute - np.linalg.norm(b - a) / 20000 - 1e-6 <= got <= brute + 1e-12, (k, got, brute)
 
 
 def test_bounds_hold_on_recorded_episodes():
