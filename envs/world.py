@@ -25,6 +25,7 @@ bodies) is left out of that episode (:attr:`World.suppressed_entries`).
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -146,7 +147,8 @@ class WorldSnapshot:
 
     def _check_humans(self) -> None:
         kp, vel = self.human_keypoints, self.human_velocity
-        if not (np.isfinite(kp).all() and np.isfinite(vel).all()):
+        # one sum finds NaN/inf (it only overflows past 1e308: then check exactly)
+        if not math.isfinite(kp.sum() + vel.sum()) and not (np.isfinite(kp).all() and np.isfinite(vel).all()):
             bad = np.flatnonzero(~(np.isfinite(kp).all(axis=(1, 2)) & np.isfinite(vel).all(axis=(1, 2)))).tolist()
             raise ValueError(f"human_obstacles: humans {bad} have NaN or inf keypoints or velocities (a lost "
                              "track); hold them with cbf_gym.shield.tracking.HumanTracker (the shields do) instead of "
@@ -182,7 +184,8 @@ class WorldSnapshot:
             return ObstacleSet.empty()
         points = points[0] if len(points) == 1 else np.concatenate(points)
         velocities = velocities[0] if len(velocities) == 1 else np.concatenate(velocities)
-        return ObstacleSet.trusted(points[a], points[b], velocities[a], velocities[b], body, kind, zeros, zeros)
+        return ObstacleSet.trusted(points.take(a, axis=0), points.take(b, axis=0), velocities.take(a, axis=0),
+                                   velocities.take(b, axis=0), body, kind, zeros, zeros)
 
     def robot_obstacles(self, robot_index: int) -> ObstacleSet:
         """The 7 segments of every robot other than ``robot_index``, with their velocities, a body each (cached)."""
