@@ -160,6 +160,17 @@ def _shape_cores(client: int, body: int, link: int) -> list[tuple[np.ndarray, fl
     return cores
 
 
+def _collision_margin(client: int, body: int, link: int, cores: list[tuple[np.ndarray, float]], pos: np.ndarray,
+                      rot: np.ndarray) -> float:
+    """PyBullet's collision margin of ``link`` (m): how far its ``getAABB`` exceeds the box of its shapes'
+    ``cores`` (inertial frame ``pos``, ``rot``) grown by their largest radius."""
+    box = np.asarray(p.getAABB(body, link, physicsClientId=client), dtype=float)
+    world = np.concatenate([v @ rot.T + pos for v, _ in cores])
+    radii = max(r for _, r in cores)
+    return max(0.0, float(np.max(np.concatenate([world.min(axis=0) - radii - box[0],
+                                                 box[1] - world.max(axis=0) - radii]))))
+
+
 def _distance_to_features(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """min over segments (a_i, b_i) of the distance of every point x (n, 3) (m)."""
     best = np.full(len(x), np.inf)
@@ -237,14 +248,9 @@ def link_features(client: int, body: int, links: tuple[int, ...], keypoints: Cal
             continue
         a = np.array([local[-1, li, i] for i, _ in pairs])
         b = np.array([local[-1, li, j] for _, j in pairs])
-        pos, rot = frames[-1][li]
         worst = 0.0
-        box = np.asarray(p.getAABB(body, link, physicsClientId=client), dtype=float)
         cores = _shape_cores(client, body, link)
-        world = np.concatenate([v @ rot.T + pos for v, _ in cores])
-        radii = max(r for _, r in cores)
-        margin = max(0.0, float(np.max(np.concatenate([world.min(axis=0) - radii - box[0],
-                                                       box[1] - world.max(axis=0) - radii]))))
+        margin = _collision_margin(client, body, link, cores, *frames[-1][li])
         for vertices, radius in cores:
             worst = max(worst, _core_deviation(vertices, a, b, step) + radius)
         deviation.append(worst + margin + float(spread[li, rigid].max()))
@@ -257,13 +263,7 @@ def link_features(client: int, body: int, links: tuple[int, ...], keypoints: Cal
         if moved >= RIGID_TOLERANCE:
             continue  # the shape moves in the platform frame (an arm link)
         cores = _shape_cores(client, body, link)
-        box = np.asarray(p.getAABB(body, link, physicsClientId=client), dtype=float)
-        pos, rot = frames[-1][li]
-        world = np.concatenate([v @ rot.T + pos for v, _ in cores])
-        radii = max(r for _, r in cores)
-        margin = max(0.0, float(np.max(np.concatenate([world.min(axis=0) - radii - box[0],
-                                                       box[1] - world.max(axis=0) - radii]))))
-        grow = radii + margin + moved
+        grow = max(r for _, r in cores) + _collision_margin(client, body, link, cores, *frames[-1][li]) + moved
         boxes[li, 0] = np.min([v.min(axis=0) for v in vertices], axis=0) - grow
         boxes[li, 1] = np.max([v.max(axis=0) for v in vertices], axis=0) + grow
     out = LinkFeatures(tuple(links), features, np.array(offsets, dtype=np.int64), np.array(members, dtype=np.int64),
@@ -300,7 +300,7 @@ def _largest_finite(values):
 
 @njit(cache=True)
 def _segment_box_distance(x0, y0, z0, x1, y1, z1, box):
-    """A lower bound (m), within 1e-6 m of the distance, of the segment (x0, y0, z0)-(x1, y1, z1) to the
+    """A lower bound (m), within 1e-7 m of the distance, of the segment (x0, y0, z0)-(x1, y1, z1) to the
     axis-aligned box ``box`` (2, 3). The distance of the segment's point at t is convex in t and
     ``|p1 - p0|``-Lipschitz: a golden-section search keeps a minimiser in its bracket, so the least value
     found, less the length times the last bracket, is below the minimum."""
