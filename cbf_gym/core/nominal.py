@@ -108,7 +108,7 @@ def nominal_action(state: RobotState, target: np.ndarray, robot_cfg: RobotConfig
         cfg: Gain, damping and orientation weight.
         dt: Control period (s); ``None`` ignores the position limits.
         compiled: One compiled call (:func:`cbf_gym.kernels.nominal.nominal_step`, the same formulas,
-            equal to rounding); False: the numpy code below, its reference.
+            equal to rounding; with a positive damping); False: the numpy code below, its reference.
 
     A joint is clamped when it leaves its bounds by more than rounding (:data:`BOUND_SLACK` of its
     limit): the uniform scaling puts the fastest joint at its limit to within an ulp either way, and
@@ -119,7 +119,7 @@ def nominal_action(state: RobotState, target: np.ndarray, robot_cfg: RobotConfig
         :math:`\nu = (u, w)`, shape (11,) (rad/s), within the speed limits
         and, given ``dt``, within the one-step position bounds.
     """
-    if compiled:
+    if compiled and cfg.damping > 0:  # the kernel's Cholesky needs the damping's lambda^2 I (SPD)
         speed, _, q_lim, _ = bound_arrays(robot_cfg)
         if dt is not None:
             action_bounds(state.q[3:], dt, robot_cfg)  # its checks of q and dt

@@ -101,3 +101,13 @@ def test_a_joint_at_its_bound_by_rounding_is_not_clamped(model):
             np.testing.assert_allclose(nominal_action(state, target, ROBOT, NOMINAL, dt=0.1, compiled=compiled),
                                        free, rtol=0, atol=1e-12)
     assert seen >= 5
+
+
+def test_without_damping_the_numpy_code_runs(model):
+    """Damping 0 (allowed) leaves the 6 x 6 system possibly singular, which the kernel's Cholesky does not
+    take: the numpy code answers (the same action as compiled=False)."""
+    cfg = NominalConfig(damping=0.0)
+    state = next(_states(model, np.random.default_rng(9), 1))
+    target = se3.se3_exp(np.array([0.3, -0.2, 0.1, 0.2, 0.1, -0.3]))
+    np.testing.assert_array_equal(nominal_action(state, target, ROBOT, cfg),
+                                  nominal_action(state, target, ROBOT, cfg, compiled=False))
