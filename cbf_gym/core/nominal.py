@@ -120,12 +120,12 @@ def nominal_action(state: RobotState, target: np.ndarray, robot_cfg: RobotConfig
         and, given ``dt``, within the one-step position bounds.
     """
     if compiled and cfg.damping > 0:  # the kernel's Cholesky needs the damping's lambda^2 I (SPD)
-        speed, _, q_lim, _ = bound_arrays(robot_cfg)
-        if dt is not None:
-            action_bounds(state.q[3:], dt, robot_cfg)  # its checks of q and dt
-        return nominal_step(state.ee_pose, _pose("target", target), state.ee_jacobian,
-                            np.asarray(state.q[3:], dtype=float), speed, q_lim, float(cfg.k_s), float(cfg.damping),
-                            float(cfg.orientation_weight), -1.0 if dt is None else float(dt), BOUND_SLACK)
+        speed = bound_arrays(robot_cfg)[0]
+        # the one-step bounds numpy's way (unread without a period)
+        lower, upper = action_bounds(state.q[3:], dt, robot_cfg) if dt is not None else (speed, speed)
+        return nominal_step(state.ee_pose, _pose("target", target), state.ee_jacobian, speed, lower, upper,
+                            float(cfg.k_s), float(cfg.damping), float(cfg.orientation_weight), dt is not None,
+                            BOUND_SLACK)
     twist = cfg.k_s * pose_error(state, target)
     weight = np.array([1.0, 1.0, 1.0] + [cfg.orientation_weight] * 3)
     limits = robot_cfg.action_limits

@@ -3,7 +3,7 @@ r"""The nominal end-effector controller (eqs. 5-7) of one robot in one compiled 
 :func:`nominal_step` is :func:`cbf_gym.core.nominal.nominal_action` after its checks: the body-frame pose
 error :math:`\log(a^{-1} a_d)^\vee` (the rotation logarithm of :mod:`cbf_gym.kernels.se3`, then
 :math:`v = V^{-1} p`), the damped weighted pseudo-inverse with the uniform scaling to the speed limits,
-and, given a control period, the clamping loop against the one-step position bounds. The same formulas
+and, given the one-step bounds (numpy's :func:`~cbf_gym.core.limits.action_bounds`), the clamping loop. The same formulas
 in the same order; the small products are summed in index order and the 6 x 6 system is solved by
 Cholesky (it is symmetric positive definite: :math:`\lambda^2 I` plus a Gram matrix) where numpy calls
 BLAS and LAPACK's LU, so the two agree to rounding (about 1e-15 relative), not bit for bit.
@@ -104,13 +104,13 @@ def _damped_solve(jf, task, damping2):
     return y
 
 
-@njit_cached(types.float64[::1](_F2, _F2, _F2, _F1, _F1, _F1, types.float64, types.float64, types.float64, types.float64,
-                                types.float64), depends=(_se3_kernel,))
-def nominal_step(ee_pose, target, jacobian, q_arm, limits, q_limits, k_s, damping, orientation_weight, dt, slack):
-    """Eqs. 5-7 for flange pose ``ee_pose`` (4, 4), ``target`` (4, 4), body Jacobian ``jacobian`` (6, n),
-    arm angles ``q_arm`` (7,), speed limits ``limits`` (n,) and position limits ``q_limits`` (n,) (``inf``
-    for the wheels); ``dt`` <= 0: no position bounds; a joint is clamped beyond its bound by more than
-    ``slack`` of its limit. Returns the action (n,) (rad/s)."""
+@njit_cached(types.float64[::1](_F2, _F2, _F2, _F1, _F1, _F1, types.float64, types.float64, types.float64,
+                                types.boolean, types.float64), depends=(_se3_kernel,))
+def nominal_step(ee_pose, target, jacobian, limits, lower, upper, k_s, damping, orientation_weight, bounded, slack):
+    """Eqs. 5-7 for flange pose ``ee_pose`` (4, 4), ``target`` (4, 4), body Jacobian ``jacobian`` (6, n) and
+    speed limits ``limits`` (n,); with ``bounded``, the clamping loop against the one-step bounds ``lower``,
+    ``upper`` (n,) (:func:`cbf_gym.core.limits.action_bounds`), a joint clamped beyond its bound by more
+    than ``slack`` of its limit. Returns the action (n,) (rad/s)."""
     n = limits.size
     twist = _pose_error(ee_pose, target)
     weight = np.empty(6)
@@ -123,14 +123,6 @@ def nominal_step(ee_pose, target, jacobian, q_arm, limits, q_limits, k_s, dampin
         for k in range(n):
             jac[i, k] = weight[i] * jacobian[i, k] * limits[k]
     damping2 = np.full(1, damping * damping)
-    lower = np.empty(n)
-    upper = np.empty(n)
-    if dt > 0.0:
-        wheels = n - q_arm.size
-        for k in range(n):
-            q = 0.0 if k < wheels else q_arm[k - wheels]
-            lower[k] = min(max(-limits[k], (-q_limits[k] - q) / dt), 0.0)
-            upper[k] = max(min(limits[k], (q_limits[k] - q) / dt), 0.0)
     free = np.ones(n, dtype=np.bool_)
     clamped = np.zeros(n)
     nu = np.zeros(n)
@@ -150,7 +142,7 @@ def nominal_step(ee_pose, target, jacobian, q_arm, limits, q_limits, k_s, dampin
             top = max(top, abs(nu[k]) / limits[k])
         for k in range(n):
             nu[k] /= top  # eq. 7 saturation, direction kept
-        if dt <= 0.0:
+        if not bounded:
             return nu
         violated = False
         for k in range(n):
