@@ -317,6 +317,11 @@ class WorldConfig:
     human_speed_std: float = 0.26  # m/s
     human_speed_range: tuple[float, float] = (0.5, 2.0)  # m/s
     human_radius: float = 0.3  # m, a reactive human's disc (CrowdNav's human radius)
+    # A crowd's level of detail (envs/crowd.py): a reactive human walking its way farther than far_human_distance
+    # from every robot's platform centre runs its behaviour every far_human_period control steps and holds the
+    # command in between, as a navground agent whose control period is that long. 1: every human every step (exact)
+    far_human_period: int = 1
+    far_human_distance: float = 10.0  # m (HuNavSim's view distance; beyond every reaction distance)
     # m, a recorded pedestrian whose track begins closer than d_min + this to a robot (ground truth, whole bodies)
     # is left out of the episode (envs.world.World.suppressed_entries): nobody appears in a robot's face
     entry_margin: float = 0.5
@@ -381,6 +386,12 @@ class WorldConfig:
         object.__setattr__(self, "human_speed_range", (low, high))
         _require(isinstance(self.human_radius, (int, float)) and math.isfinite(self.human_radius)
                  and self.human_radius > 0, "human_radius", self.human_radius, "must be a positive finite number (m)")
+        _require(isinstance(self.far_human_period, int) and not isinstance(self.far_human_period, bool)
+                 and self.far_human_period >= 1, "far_human_period", self.far_human_period,
+                 "must be an integer >= 1 (control steps; 1: every step)")
+        _require(isinstance(self.far_human_distance, (int, float)) and not isinstance(self.far_human_distance, bool)
+                 and math.isfinite(self.far_human_distance) and self.far_human_distance > 0, "far_human_distance",
+                 self.far_human_distance, "must be a positive finite number (m)")
 
     @classmethod
     def _behaviour_mix(cls, text: str) -> tuple[tuple[str, int | None], ...]:

@@ -66,6 +66,11 @@ the nearest robot (centre to centre, as HuNavSim measures) and walks like
     platform's x axis) at 2 m/s, round the robot if it must, slows as it
     arrives, stays there, and faces the robot once it is standing.
 
+A crowd's level of detail (``WorldConfig.far_human_period`` P, off at 1): a human walking its way farther
+than ``WorldConfig.far_human_distance`` from every robot's platform centre runs its behaviour once per P
+control steps and holds the command in between, as navground's ``sim.Agent`` does with a control period
+(the behaviour computes for the period it holds, :meth:`ReactiveCrowd._schedule`).
+
 HuNavSim's field of view (a robot behind a human is not seen) and its
 behaviour durations (30-40 s, once) are left out: the field of view makes a
 scared human who turns to flee forget the robot and turn back, and no
@@ -317,6 +322,11 @@ class ReactiveCrowd:
             (_SURPRISED, p.surprised_distance, _STOP_AND_LOOK), (_SCARED, p.scared_distance, _FLEE),
             (_CURIOUS, p.curious_distance, _APPROACH), (_CURIOUS, p.curious_stop_distance, _STOP_AND_LOOK),
             (_THREATENING, p.threatening_distance, _BLOCK)) if np.any(kind == behaviour))
+        # The level of detail (WorldConfig.far_human_period, far_human_distance; :meth:`_schedule`): the step at
+        # which each human runs its behaviour next, and the crowd's steps so far.
+        self._period, self._far = world.far_human_period, float(world.far_human_distance)
+        self._next_plan = np.zeros(n, dtype=np.int64)
+        self._steps = 0
 
     # ------------------------------------------------------------------ construction helpers
 
@@ -376,6 +386,35 @@ class ReactiveCrowd:
         wx, wy = wx + push * ax, wy + push * ay
         norm = math.hypot(wx, wy)
         return wx / norm, wy / norm
+
+    def _schedule(self, mode: np.ndarray, near: np.ndarray | None) -> np.ndarray:
+        """How many control steps each human holds the command its behaviour computes this step (N,) int; 0:
+        it does not run its behaviour this step and keeps the command it holds.
+
+        With ``far_human_period`` P > 1 (the crowd's level of detail), a human walking its way (no reaction)
+        whose nearest robot's platform centre is farther than ``far_human_distance`` (``near``, (N,) m; None:
+        no robots) runs its behaviour once per P steps and holds the command, as a navground agent with a
+        control period of P steps (``sim.Agent``: the behaviour computes for that period, the command holds);
+        the humans' first periods are staggered (human k's first lasts 1 + k mod P steps) so that about a
+        P-th of them run each step. Every other human runs it every step, and so does one that comes within
+        the distance (at once) or reaches its target (the next step). P = 1: every human every step.
+        """
+        n, period = self.n_humans, self._period
+        hold = np.ones(n, dtype=np.int64)
+        if period == 1:
+            return hold
+        t = self._steps
+        far = mode <= _WALK_STATIC
+        if near is not None:
+            far &= near > self._far
+        if t == 0:
+            hold[far] = 1 + self._rows[far] % period
+        else:
+            hold[far] = period
+        hold[far & (t < self._next_plan)] = 0
+        running = hold > 0
+        self._next_plan[running] = t + hold[running]
+        return hold
 
     # ------------------------------------------------------------------ state
 
@@ -444,24 +483,29 @@ class ReactiveCrowd:
 
         # Each human's mode this step: walking its way (not seeing the robots, seeing them moving, or static), or
         # a reaction to its nearest robot (centre to centre) within the behaviour's distance.
+        near = None  # each human's distance to its nearest robot's platform centre (m)
+        if n_robots and (self._reactions or self._period > 1):
+            offset = poses[None, :, :2] - position[:, None, :]  # (N, R, 2) human -> robot
+            gaps = np.hypot(offset[..., 0], offset[..., 1])
+            nearest = np.argmin(gaps, axis=1)
+            near = gaps[self._rows, nearest]
         if not n_robots:
             mode = self._walk_mode[0]
         elif not self._reactions:
             mode = self._walk_mode[1]
         else:
-            offset = poses[None, :, :2] - position[:, None, :]  # (N, R, 2) human -> robot
-            gaps = np.hypot(offset[..., 0], offset[..., 1])
-            nearest = np.argmin(gaps, axis=1)
-            near = gaps[self._rows, nearest]
             mode = self._walk_mode[1].copy()
             for kind, limit, reaction in self._reactions:
                 mode[kind & (near <= limit)] = reaction
         self._reacting = mode >= _STOP_AND_LOOK
 
-        modes = mode.tolist()
+        modes, holds = mode.tolist(), self._schedule(mode, near).tolist()
         commands = self._commands
         absolute = core.Frame.absolute
         for k in range(self.n_humans):
+            hold = holds[k]
+            if not hold:
+                continue  # the level of detail: it keeps the command it holds (commands[k])
             m = modes[k]
             if m == _STOP_AND_LOOK:
                 self._goal_set[k] = False
@@ -508,7 +552,7 @@ class ReactiveCrowd:
                     target.position_tolerance = p.threatening_tolerance
                     to_point = math.hypot(point[0] - position[k, 0], point[1] - position[k, 1])
                     target.speed = min(p.threatening_speed, to_point / p.arrival_time)
-            commands[k] = b.compute_cmd(dt, absolute).velocity
+            commands[k] = b.compute_cmd(dt if hold == 1 else hold * dt, absolute).velocity
         new_velocity = commands
         if self._reactions:
             flee = (mode == _FLEE).nonzero()[0]
@@ -538,4 +582,6 @@ class ReactiveCrowd:
         for k in (np.hypot(to_goal[:, 0], to_goal[:, 1]) <= p.target_tolerance).nonzero()[0]:
             self._goal[k] = self._draw_target(k, position[k])
             self._goal_set[k] = False
+            self._next_plan[k] = self._steps + 1  # it runs its behaviour for the new target next step
+        self._steps += 1
         return self.state()

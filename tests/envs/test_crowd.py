@@ -248,6 +248,97 @@ def test_the_heading_follows_the_velocity_and_the_distance_walked_integrates_the
     assert ReactiveCrowd(world, np.zeros((0, 2)), seed=0).step(ROBOT, STILL).position.shape == (0, 2)
 
 
+# --------------------------------------------------------------------------- the level of detail
+
+class _Logged:
+    """A navground behaviour that logs every ``compute_cmd`` (the step, the human, the period it was asked for)."""
+
+    def __init__(self, behaviour, log: list, k: int, clock: list) -> None:
+        object.__setattr__(self, "_parts", (behaviour, log, k, clock))
+
+    def __getattr__(self, name):
+        return getattr(self._parts[0], name)
+
+    def __setattr__(self, name, value):
+        setattr(self._parts[0], name, value)
+
+    def compute_cmd(self, dt, frame):
+        behaviour, log, k, clock = self._parts
+        log.append((clock[0], k, dt))
+        return behaviour.compute_cmd(dt, frame)
+
+
+def logged(crowd: ReactiveCrowd) -> tuple[list, list]:
+    log, clock = [], [0]
+    crowd._behaviour_objects = [_Logged(b, log, k, clock) for k, b in enumerate(crowd._behaviour_objects)]
+    return log, clock
+
+
+def test_with_every_human_near_a_robot_the_level_of_detail_changes_nothing():
+    def run(period):
+        world = reactive(robot_visibility=0.5, human_behaviour="scared:2,curious:1,regular", far_human_period=period,
+                         far_human_distance=50.0)
+        crowd = ReactiveCrowd(world, np.random.default_rng(1).uniform(-4, 4, (8, 2)), seed=3)
+        poses, out = np.array([[2.0, -1.0, 0.5], [-2.0, 2.0, -1.0]]), []
+        for _ in range(120):
+            poses[:, :2] += 0.05 * np.array([[1.0, 0.3], [-0.2, -1.0]])
+            s = crowd.step(poses, np.array([[0.5, 0.15], [-0.1, -0.5]]))
+            out.append(np.concatenate([s.position, s.velocity, s.heading[:, None]], axis=1))
+        return np.array(out)
+
+    assert np.array_equal(run(1), run(5))
+
+
+def test_a_far_human_runs_its_behaviour_once_per_period_and_holds_the_command():
+    period, steps, n = 4, 60, 6
+    world = reactive(human_speed=1.2, far_human_period=period, robot_visibility=1.0)
+    crowd = ReactiveCrowd(world, np.random.default_rng(2).uniform(-3, 3, (n, 2)), seed=4)
+    log, clock = logged(crowd)
+    far_robot, still = np.array([[40.0, 0.0, 0.0]]), np.zeros((1, 2))
+    states, draws = [crowd.state()], set()
+    for t in range(steps):
+        clock[0] = t
+        targets = crowd.targets
+        states.append(crowd.step(far_robot, still))
+        draws |= {(t, k) for k in np.flatnonzero(np.any(crowd.targets != targets, axis=1))}
+    for k in range(n):
+        expected, due = {}, 0  # the steps it runs its behaviour at -> the steps it holds the command
+        for t in range(steps):
+            if t >= due:
+                expected[t] = 1 + k % period if t == 0 else period
+                due = t + expected[t]
+            if (t, k) in draws:  # a new target: it runs again the next step
+                due = t + 1
+        ran = {step: dt for step, human, dt in log if human == k}
+        assert set(ran) == set(expected), k
+        assert all(ran[t] == pytest.approx(expected[t] * world.dt) for t in ran)
+        velocity = np.array([s.velocity[k] for s in states[1:]])
+        for t in range(1, steps):
+            if t not in ran:  # the command held: the same velocity, the position moved by it
+                assert np.array_equal(velocity[t], velocity[t - 1])
+                assert np.allclose(states[t + 1].position[k] - states[t].position[k], velocity[t] * world.dt,
+                                   atol=1e-12)
+    assert draws and len(log) < 0.4 * n * steps  # new targets were drawn; about a period's share of the steps
+
+
+def test_a_far_human_runs_its_behaviour_every_step_once_it_comes_within_the_distance():
+    world = reactive(human_speed=1.0, far_human_period=10, far_human_distance=4.0, robot_visibility=1.0)
+    crowd = ReactiveCrowd(world, [[-12.0, 0.3]], seed=0, targets=[[12.0, 0.3]], bounds=((-14, -5), (14, 5)))
+    log, clock = logged(crowd)
+    robot = np.array([[0.0, 0.0, 0.0]])
+    near_steps = []
+    for t in range(150):
+        clock[0] = t
+        if norms(crowd.state().position[0] - robot[0, :2]) <= 4.0:
+            near_steps.append(t)
+        crowd.step(robot, STILL)
+    ran = {step: dt for step, _, dt in log}
+    assert len(near_steps) > 20 and set(near_steps) <= set(ran)
+    assert all(ran[t] == pytest.approx(world.dt) for t in near_steps)
+    far_steps = set(range(150)) - set(near_steps)
+    assert len(set(ran) & far_steps) < 0.2 * len(far_steps)  # while far, once per 10 steps
+
+
 # --------------------------------------------------------------------------- options
 
 @pytest.mark.parametrize("fields, field", [
@@ -265,6 +356,11 @@ def test_the_heading_follows_the_velocity_and_the_distance_walked_integrates_the
     (dict(human_speed_range=(-0.5, 2.0)), "human_speed_range"),
     (dict(human_speed_range=(2.0, 0.5)), "human_speed_range"),
     (dict(human_radius=0.0), "human_radius"),
+    (dict(far_human_period=0), "far_human_period"),
+    (dict(far_human_period=2.5), "far_human_period"),
+    (dict(far_human_period=True), "far_human_period"),
+    (dict(far_human_distance=0.0), "far_human_distance"),
+    (dict(far_human_distance=math.inf), "far_human_distance"),
 ])
 def test_invalid_options_raise_value_errors_naming_the_field(fields, field):
     with pytest.raises(ValueError, match=f"^{field}="):
