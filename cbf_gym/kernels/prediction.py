@@ -100,9 +100,14 @@ def predictor_step(kp, vel, ages, velocity, measured, turn, new, gain, elapsed, 
     return v_new, m_new, t_new, centre, v_out, radius, top, oldest
 
 
-@njit(types.boolean[::1](_F3, _F3, types.int64, types.Array(types.int64, 1, "A", readonly=True), _F2, _F2,
+#: m, the slack of :func:`replay`'s skip: an update is skipped only when its lower bound clears ``match`` by this
+#: (the arc lengths' rounding is some 1e-13 m).
+SKIP_SLACK = 1e-6
+
+
+@njit(types.boolean[::1](_F3, _F3, types.float64[:, ::1], types.int64, types.Array(types.int64, 1, "A", readonly=True), _F2, _F2,
                          types.float64[:, :, ::1], types.int64, _f, _f, _f, _f, _f), cache=True)
-def replay(past_c, past_v, n, start, centre, velocity, axes, lag, dt, match, away, cos_min, min_speed):
+def replay(past_c, past_v, arc, n, start, centre, velocity, axes, lag, dt, match, away, cos_min, min_speed):
     r"""Replace in ``axes`` (T, H, 2) the look-ahead of each human that walked here before by its own past.
 
     ``past_c``, ``past_v``: the axis positions and velocities (as measured) recorded at the last ``n`` updates,
@@ -116,9 +121,26 @@ def replay(past_c, past_v, n, start, centre, velocity, axes, lag, dt, match, awa
     latest backward pass is retraced, :math:`c + p_{i-j} - p_i`, and beyond the recorded past goes straight
     on at the reverse of the first velocity. Humans slower than ``min_speed`` keep ``axes``. Returns which
     humans were replayed (H,).
+
+    ``arc`` (N, H) is each human's path length from the start of its record to each update (m, summed update to
+    update); this call writes its row of the last update, ``n - 1`` (0 where the record starts). The scan skips the updates that cannot match: after an update :math:`i` at distance :math:`d_i >`
+    ``match`` from ``centre`` (once the axis has gone farther than ``away``), an update :math:`k < i` is at least
+    :math:`d_i - (a_i - a_k)` away (the triangle inequality along the path), so the updates with
+    :math:`a_i - a_k < d_i - \text{match}` are passed over at once (a binary search on the non-decreasing
+    ``arc``, less :data:`SKIP_SLACK`). They are no matches, and the scan's state is what they would leave: a pass
+    already ended at :math:`i`, and the axis has gone. The same answer as the whole scan; the work grows with
+    the revisits, not with the record's length.
     """
     n_t, n_h = axes.shape[0], axes.shape[1]
     replayed = np.zeros(n_h, dtype=np.bool_)
+    if n < 1:
+        return replayed
+    for h in range(n_h):  # the path length to the last update
+        if start[h] >= n - 1:
+            arc[n - 1, h] = 0.0
+        else:
+            dx, dy = past_c[n - 1, h, 0] - past_c[n - 2, h, 0], past_c[n - 1, h, 1] - past_c[n - 2, h, 1]
+            arc[n - 1, h] = arc[n - 2, h] + math.sqrt(dx * dx + dy * dy)
     last = n - 1 - lag
     if last < 0:
         return replayed
@@ -133,7 +155,9 @@ def replay(past_c, past_v, n, start, centre, velocity, axes, lag, dt, match, awa
         run = 0  # the kind of the run of matches being walked: 1 forward, -1 backward, 0 none
         gone = False  # the axis was farther than `away` at some update after i (scanning i downwards)
         first = start[h]
-        for i in range(n - 1, first - 1, -1):
+        i = n
+        while i > first:
+            i -= 1
             px, py = past_c[i, h, 0], past_c[i, h, 1]
             dx, dy = px - cx, py - cy
             d2 = dx * dx + dy * dy
@@ -158,6 +182,17 @@ def replay(past_c, past_v, n, start, centre, velocity, axes, lag, dt, match, awa
                     backward, best_b = i, d2
             if d2 > away * away:
                 gone = True
+            if gone and d2 > match * match:  # skip the updates that cannot come within `match` (docstring)
+                gap = math.sqrt(d2) - match - SKIP_SLACK
+                if gap > 0.0:
+                    lo, hi, bound = first, i, arc[i, h] - gap  # the first k in [first, i) with arc[k] > bound
+                    while lo < hi:
+                        mid = (lo + hi) // 2
+                        if arc[mid, h] > bound:
+                            hi = mid
+                        else:
+                            lo = mid + 1
+                    i = lo  # the loop's next update is lo - 1
         if forward >= 0:
             i = forward
             for j in range(n_t):

@@ -47,6 +47,7 @@ class RouteMemory:
         """Forget the record (a new episode)."""
         self._centre = np.zeros((0, 0, 2))  # the axis and measured velocity of every update, (N, H, 2)
         self._velocity = np.zeros((0, 0, 2))
+        self._arc = np.zeros((0, 0))  # each human's path length from its record's start to every update (m)
         self._start = np.zeros(0, dtype=np.int64)  # the update each human's record starts at (it entered then)
         self._ids: np.ndarray | None = None
         self._n = 0
@@ -60,18 +61,20 @@ class RouteMemory:
             return
         if ids is None or self._ids is None or self._n == 0:
             self._n = 0
-            self._centre, self._velocity = np.zeros((0, h, 2)), np.zeros((0, h, 2))
+            self._centre, self._velocity, self._arc = np.zeros((0, h, 2)), np.zeros((0, h, 2)), np.zeros((0, h))
             self._start = np.zeros(h, dtype=np.int64)
             return
         size = self._centre.shape[0]
         centre, velocity = np.full((size, h, 2), np.nan), np.full((size, h, 2), np.nan)
+        arc = np.full((size, h), np.nan)
         start = np.full(h, self._n, dtype=np.int64)
         old = {int(i): col for col, i in enumerate(self._ids)}
         for col, i in enumerate(ids.tolist()):
             if i in old:
                 j = old[i]
                 centre[:, col], velocity[:, col], start[col] = self._centre[:, j], self._velocity[:, j], self._start[j]
-        self._centre, self._velocity, self._start = centre, velocity, start
+                arc[:, col] = self._arc[:, j]
+        self._centre, self._velocity, self._arc, self._start = centre, velocity, arc, start
 
     def future(self, prediction, measured: np.ndarray, regular: bool = True, ids: np.ndarray | None = None):
         """``prediction`` with its ``future`` (axes (T, H, 2), radii (T, H)), after recording this update.
@@ -90,11 +93,12 @@ class RouteMemory:
             size = max(2 * self._n, 64)
             self._centre = np.concatenate([self._centre, np.zeros((size - self._n, h, 2))])
             self._velocity = np.concatenate([self._velocity, np.zeros((size - self._n, h, 2))])
+            self._arc = np.concatenate([self._arc, np.zeros((size - self._n, h))])
         self._centre[self._n] = prediction.centre
         self._velocity[self._n] = measured
-        self._n += 1
+        self._n += 1  # replay() writes the path length to this update in self._arc
         axes, radii = prediction.at(self.times)
         cfg = self.config
-        replay(self._centre, self._velocity, self._n, self._start, prediction.centre, measured, axes, self.lag,
+        replay(self._centre, self._velocity, self._arc, self._n, self._start, prediction.centre, measured, axes, self.lag,
                self.dt, float(cfg.route_match), float(cfg.route_away), float(cfg.route_cos), float(cfg.route_speed))
         return replace(prediction, future=(axes, radii))

@@ -130,10 +130,12 @@ def _replay_by_definition(past_c, past_v, n, centre, velocity, axes, lag, dt, ma
         if speed < min_speed:
             continue
         kinds = np.zeros(n, dtype=int)  # 1 along, -1 against, 0 no match
+        distance = np.hypot(*(past_c[:n, h] - c).T)
+        gone_after = np.append(np.logical_or.accumulate((distance > away)[::-1])[::-1][1:], False)  # any k > i
         for i in range(0, n - lag):
-            if np.hypot(*(past_c[i, h] - c)) >= match:
+            if distance[i] >= match:
                 continue
-            if not any(np.hypot(*(past_c[k, h] - c)) > away for k in range(i + 1, n)):
+            if not gone_after[i]:
                 continue
             u = past_v[i, h]
             if np.hypot(*u) * speed <= 1e-9:
@@ -166,20 +168,47 @@ def _replay_by_definition(past_c, past_v, n, centre, velocity, axes, lag, dt, ma
     return out, mask
 
 
-def test_the_compiled_replay_matches_its_definition_on_random_revisiting_walks():
+def _path_lengths(places: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """(N, H) each human's path length from its record's start (NaN before it), as the route memory keeps it."""
+    steps = np.hypot(*np.diff(places, axis=0).transpose(2, 0, 1))  # (N - 1, H)
+    arc = np.full(places.shape[:2], np.nan)
+    for k, s in enumerate(start.tolist()):
+        arc[s:, k] = np.concatenate([[0.0], np.cumsum(steps[s:, k])])
+    return arc
+
+
+def _shuttles(rng: np.random.Generator, n: int, h: int) -> np.ndarray:
+    """(N, H, 2) walkers going back and forth along lines of 2-6 m at 1-1.5 m/s, with a little noise: long
+    stretches away from where they are at the end, then revisits (what :func:`replay` skips over)."""
+    t = DT * np.arange(n)[:, None]
+    length, speed = rng.uniform(2.0, 6.0, h), rng.uniform(1.0, 1.5, h)
+    phase = (speed * t + rng.uniform(0, 10, h)) % (2 * length)
+    along = np.where(phase < length, phase, 2 * length - phase)
+    heading = rng.uniform(-np.pi, np.pi, h)
+    return (np.stack([along * np.cos(heading), along * np.sin(heading)], axis=-1)
+            + rng.normal(0, 0.02, (n, h, 2)))
+
+
+@pytest.mark.parametrize("walks", ["grid", "shuttles"])
+def test_the_compiled_replay_matches_its_definition_on_random_revisiting_walks(walks):
     rng = np.random.default_rng(3)
     replayed = 0
     for trial in range(40):
         n, h, t = int(rng.integers(5, 90)), int(rng.integers(1, 4)), int(rng.integers(1, 12))
-        # random walks on a small grid of places, so that some revisit where they are now, both ways
-        places = rng.integers(0, 4, size=(n, h, 2)) * 0.25 + rng.normal(0, 0.05, (n, h, 2))
-        past_v = rng.normal(0, 1.0, (n, h, 2))
+        if walks == "grid":  # random walks on a small grid of places, so that some revisit where they are now
+            places = rng.integers(0, 4, size=(n, h, 2)) * 0.25 + rng.normal(0, 0.05, (n, h, 2))
+            past_v = rng.normal(0, 1.0, (n, h, 2))
+        else:  # long records of shuttle walkers, heading as they walk
+            n = int(rng.integers(50, 400))
+            places = _shuttles(rng, n, h)
+            past_v = np.gradient(places, DT, axis=0)
         past_v[-1] = np.where(rng.random((h, 1)) < 0.5, past_v[0], -past_v[0])  # along or against a past one
         centre, velocity = places[-1].copy(), past_v[-1].copy()
         axes = rng.normal(0, 1.0, (t, h, 2))
         args = (int(rng.integers(0, 10)), DT, 0.3, float(rng.choice([0.2, 0.5])), 0.9, 0.3)
         # each human's record starts where it entered: the definition on its own rows from there
         start = np.where(rng.random(h) < 0.5, 0, rng.integers(0, n, h)).astype(np.int64)
+        arc = _path_lengths(places, start)
         want, want_mask = axes.copy(), np.zeros(h, dtype=bool)
         for k in range(h):
             s = int(start[k])
@@ -187,11 +216,28 @@ def test_the_compiled_replay_matches_its_definition_on_random_revisiting_walks()
                                          velocity[k:k + 1], axes[:, k:k + 1], *args)
             want[:, k], want_mask[k] = w[:, 0], m[0]
         got = axes.copy()
-        mask = replay(places, past_v, n, start, centre, velocity, got, *args)
+        kept = arc.copy()
+        arc[-1] = -1.0  # replay writes the last update's path length
+        mask = replay(places, past_v, arc, n, start, centre, velocity, got, *args)
+        np.testing.assert_allclose(arc[-1], kept[-1], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-12, err_msg=f"trial {trial}")
         np.testing.assert_array_equal(mask, want_mask)
         replayed += int(mask.sum())
     assert replayed > 10  # the walks do revisit
+
+
+def test_the_replay_skips_no_update_that_makes_the_walker_gone():
+    # Newest to oldest: here, 0.2 m, 0.45 m (beyond match 0.3, within away 0.5), 0.55 m (beyond away), 0.1 m heading
+    # along. The skip after the 0.45 m update may not pass over the 0.55 m one: that one makes the oldest a match.
+    places = np.array([[0.1, 0.0], [0.55, 0.0], [0.45, 0.0], [0.2, 0.0], [0.0, 0.0]])[:, None]
+    past_v = np.tile([[1.0, 0.0]], (5, 1))[:, None]
+    start = np.zeros(1, dtype=np.int64)
+    args = (0, DT, 0.3, 0.5, 0.9, 0.3)
+    want, want_mask = _replay_by_definition(places, past_v, 5, places[-1], past_v[-1], np.zeros((3, 1, 2)), *args)
+    got = np.zeros((3, 1, 2))
+    mask = replay(places, past_v, _path_lengths(places, start), 5, start, places[-1], past_v[-1], got, *args)
+    assert want_mask[0] and mask[0]
+    np.testing.assert_allclose(got, want, atol=1e-12)
 
 
 def test_the_search_follows_the_future_a_prediction_carries():
