@@ -20,7 +20,6 @@ entry of :data:`ROW_FAMILIES`, plus its tests.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -45,9 +44,8 @@ _PLATFORM = 0  # object 0, the platform outline (cbf_gym.core.kinematics.OBJECT_
 _OBJECT_KEYPOINTS = np.array([np.resize(np.unique(SEGMENT_ENDPOINTS[OBJECT_SEGMENTS[o]]), 4) for o in range(N_OBJECTS)])
 
 
-@dataclass(frozen=True)
-class StepRows:
-    """What the row families of one robot's step read.
+class StepRows(NamedTuple):
+    """What the row families of one robot's step read (a named tuple: built at every step, read-only).
 
     ``pairs`` is the step's :class:`~cbf_gym.core.pairs.PairGeometry` as the rows see it (lost-track margins
     applied), ``None`` without obstacles; ``rows`` (R, 2) the (object, obstacle segment) pairs the mode
