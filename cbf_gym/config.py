@@ -321,7 +321,7 @@ class WorldConfig:
     # from every robot's platform centre runs its behaviour every far_human_period control steps and holds the
     # command in between, as a navground agent whose control period is that long. 1: every human every step (exact)
     far_human_period: int = 1
-    far_human_distance: float = 10.0  # m (HuNavSim's view distance; beyond every reaction distance)
+    far_human_distance: float = 10.0  # m (HuNavSim's view distance); a reacting human plans every step anyway
     # m, a recorded pedestrian whose track begins closer than d_min + this to a robot (ground truth, whole bodies)
     # is left out of the episode (envs.world.World.suppressed_entries): nobody appears in a robot's face
     entry_margin: float = 0.5

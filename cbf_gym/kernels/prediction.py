@@ -105,8 +105,8 @@ def predictor_step(kp, vel, ages, velocity, measured, turn, new, gain, elapsed, 
 SKIP_SLACK = 1e-6
 
 
-@njit(types.boolean[::1](_F3, _F3, types.float64[:, ::1], types.int64, types.Array(types.int64, 1, "A", readonly=True), _F2, _F2,
-                         types.float64[:, :, ::1], types.int64, _f, _f, _f, _f, _f), cache=True)
+@njit(types.boolean[::1](_F3, _F3, types.float64[:, ::1], types.int64, types.Array(types.int64, 1, "A", readonly=True),
+                         _F2, _F2, types.float64[:, :, ::1], types.int64, _f, _f, _f, _f, _f), cache=True)
 def replay(past_c, past_v, arc, n, start, centre, velocity, axes, lag, dt, match, away, cos_min, min_speed):
     r"""Replace in ``axes`` (T, H, 2) the look-ahead of each human that walked here before by its own past.
 
@@ -123,8 +123,9 @@ def replay(past_c, past_v, arc, n, start, centre, velocity, axes, lag, dt, match
     humans were replayed (H,).
 
     ``arc`` (N, H) is each human's path length from the start of its record to each update (m, summed update to
-    update); this call writes its row of the last update, ``n - 1`` (0 where the record starts). The scan skips the updates that cannot match: after an update :math:`i` at distance :math:`d_i >`
-    ``match`` from ``centre`` (once the axis has gone farther than ``away``), an update :math:`k < i` is at least
+    update); this call writes its row of the last update, ``n - 1`` (0 where the record starts). The scan
+    skips the updates that cannot match: after an update :math:`i` at distance :math:`d_i >` ``match`` from
+    ``centre`` (once the axis has gone farther than ``away``), an update :math:`k < i` is at least
     :math:`d_i - (a_i - a_k)` away (the triangle inequality along the path), so the updates with
     :math:`a_i - a_k < d_i - \text{match}` are passed over at once (a binary search on the non-decreasing
     ``arc``, less :data:`SKIP_SLACK`). They are no matches, and the scan's state is what they would leave: a pass

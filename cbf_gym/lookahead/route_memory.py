@@ -99,6 +99,7 @@ class RouteMemory:
         self._n += 1  # replay() writes the path length to this update in self._arc
         axes, radii = prediction.at(self.times)
         cfg = self.config
-        replay(self._centre, self._velocity, self._arc, self._n, self._start, prediction.centre, measured, axes, self.lag,
-               self.dt, float(cfg.route_match), float(cfg.route_away), float(cfg.route_cos), float(cfg.route_speed))
+        replay(self._centre, self._velocity, self._arc, self._n, self._start, prediction.centre, measured, axes,
+               self.lag, self.dt, float(cfg.route_match), float(cfg.route_away), float(cfg.route_cos),
+               float(cfg.route_speed))
         return replace(prediction, future=(axes, radii))
