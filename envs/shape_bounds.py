@@ -436,7 +436,7 @@ def _boxes(a: LinkFeatures, frames: np.ndarray | None, count: int) -> tuple[np.n
 
 @njit_cached(depends=(_segment_kernel,))
 def _ordered_link_pairs(robots, kp_a, feat_a, off_a, mem_a, dev_a, rad_a, box_a, frames_a, kp_b, feat_b, off_b,
-                        mem_b, dev_b, rad_b, same, cutoff):
+                        mem_b, dev_b, rad_b, same, cutoffs):
     la, lb, n_b = dev_a.size, dev_b.size, kp_b.shape[0]
     n_other = n_b - 1 if same else n_b
     others = np.empty((n_other, kp_b.shape[1], 3))  # bodies b but robot i itself (same type)
@@ -449,7 +449,7 @@ def _ordered_link_pairs(robots, kp_a, feat_a, off_a, mem_a, dev_a, rad_a, box_a,
     flat = np.empty(la * width, dtype=np.int64)
     n = 0
     for k in range(robots.size):
-        i = robots[k]
+        i, cutoff = robots[k], cutoffs[k]
         start[k] = n
         m = 0
         for j in range(n_b):
@@ -479,7 +479,7 @@ def _ordered_link_pairs(robots, kp_a, feat_a, off_a, mem_a, dev_a, rad_a, box_a,
 
 
 def ordered_link_pairs(robots: np.ndarray, keypoints_a: np.ndarray, a: LinkFeatures, keypoints_b: np.ndarray,
-                       b: LinkFeatures, same: bool, cutoff: float, frames_a: np.ndarray | None = None
+                       b: LinkFeatures, same: bool, cutoff: float | np.ndarray, frames_a: np.ndarray | None = None
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The link pairs within reach of each robot in ``robots``, in the order of their bounds, one compiled call.
 
@@ -493,7 +493,7 @@ def ordered_link_pairs(robots: np.ndarray, keypoints_a: np.ndarray, a: LinkFeatu
         keypoints_a: Keypoints of every body a, (R, Ka, 3) (m); ``a`` their features (La links).
         keypoints_b: Keypoints of the N bodies b, (N, Kb, 3) (m); ``b`` their features (Lb links).
         same: Whether the bodies b are the bodies a (a robot is not paired with itself).
-        cutoff: Bound (m) from which a pair is out of reach.
+        cutoff: Bound (m) from which a pair is out of reach: one for all, or one per robot of ``robots`` (Q,).
         frames_a: The platform poses ``(x, y, theta)`` of every body a, (R, 3): eq. (box) too
             (:func:`link_pair_bounds`). None: eq. (gate) alone.
 
@@ -505,4 +505,5 @@ def ordered_link_pairs(robots: np.ndarray, keypoints_a: np.ndarray, a: LinkFeatu
     box, frames = _boxes(a, frames_a, keypoints_a.shape[0])
     return _ordered_link_pairs(robots, keypoints_a, a.features, a.offsets, a.members, a.deviation, a.radius, box,
                                frames, keypoints_b, b.features, b.offsets, b.members, b.deviation, b.radius,
-                               bool(same), float(cutoff))
+                               bool(same), np.ascontiguousarray(np.broadcast_to(np.asarray(cutoff, dtype=float),
+                                                                                  robots.shape)))

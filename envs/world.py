@@ -50,6 +50,10 @@ __all__ = ["World", "WorldSnapshot", "HumanContact"]
 #: pruning never drops the minimum).
 _BOUND_SLACK = 0.01
 
+#: m, what the gate's first pass adds to each robot's last distance (:meth:`World._nearest`): about what a
+#: step can close between a robot's arm and a person's foot (a guess; the answer does not depend on it).
+_GUESS_MARGIN = 0.5
+
 #: Gate features of the robot body per (URDF, links) (:meth:`World._shape_features_of_robot`).
 _ROBOT_FEATURES: dict = {}
 
@@ -447,6 +451,8 @@ class World:
         self._suppressed = np.zeros(len(self.all_humans), dtype=bool)
         self._present = np.zeros(len(self.all_humans), dtype=bool)
         self._sync_robots()
+        # Each robot's last ground-truth distances, to the humans and to the robots: the gate's first guess.
+        self._truth_guess = (np.full(self.n_robots, np.inf), np.full(self.n_robots, np.inf))
         if self.reactive and self.all_humans:
             from envs.crowd import ReactiveCrowd
 
@@ -615,7 +621,9 @@ class World:
         whole-body query; a body is posed in PyBullet only when one of its pairs
         is queried, and a step with nothing within reach costs no PyBullet call.
         The bounds of every robot against the humans, and against the other
-        robots, are each one compiled call (:func:`envs.shape_bounds.ordered_link_pairs`).
+        robots, are each one compiled call (:func:`envs.shape_bounds.ordered_link_pairs`), first only out to
+        each robot's last distance plus :data:`_GUESS_MARGIN`, the whole way only when the search may go on
+        past that (:meth:`_nearest`).
         """
         return self._ground_truth(np.arange(self.n_robots, dtype=np.int64), max_range)
 
@@ -626,52 +634,86 @@ class World:
         keypoints = np.stack([state.keypoints for state in self.states])
         frames = np.ascontiguousarray(self.q[:, :3])  # the platforms' poses: eq. (box) of the gate
         to_human = to_robot = [np.inf] * robots.size
+        guess_human, guess_robot = self._truth_guess
         if self.humans:
-            found = ordered_link_pairs(robots, keypoints, self._robot_features, self._human_now,
-                                       self._human_features, False, cutoff, frames)
-            to_human = self._search(robots, found, lambda n: self.humans[n].body, self._human_features.links,
-                                    max_range)
+            to_human = self._nearest(robots, keypoints, frames, self._human_now, self._human_features, False,
+                                     lambda n: self.humans[n].body, cutoff, max_range, guess_human)
         if self.n_robots > 1:
-            found = ordered_link_pairs(robots, keypoints, self._robot_features, keypoints, self._robot_features,
-                                       True, cutoff, frames)
-            to_robot = self._search(robots, found, self._pose_robot, self._robot_features.links, max_range)
+            to_robot = self._nearest(robots, keypoints, frames, keypoints, self._robot_features, True,
+                                     self._pose_robot, cutoff, max_range, guess_robot)
         return np.array(to_human), np.array(to_robot)
 
+    def _nearest(self, robots: np.ndarray, keypoints: np.ndarray, frames: np.ndarray, keypoints_b: np.ndarray,
+                 features_b: LinkFeatures, same: bool, body: Callable[[int], int], cutoff: float, max_range: float,
+                 guess: np.ndarray) -> list[float]:
+        """Each of ``robots``' smallest distance to the bodies ``keypoints_b`` (:meth:`ground_truths`).
+
+        The gate first lists only the pairs whose bound is below each robot's last distance plus
+        :data:`_GUESS_MARGIN` (``guess``, updated here): in a crowd, most of the thousands within
+        ``max_range`` are then not bounded at all. A robot whose search could still go on past that
+        (every listed pair queried, the best distance not below the first cutoff) is searched again with the
+        whole cutoff. The pairs below a cutoff and their order are what the whole cutoff gives, so the
+        answer is the one-pass answer.
+        """
+        first = np.minimum(guess[robots] + _GUESS_MARGIN, cutoff)
+        found = ordered_link_pairs(robots, keypoints, self._robot_features, keypoints_b, features_b, same, first,
+                                   frames)
+        best = self._search(robots, found, body, features_b.links, max_range)
+        again = [k for k, value in enumerate(best) if first[k] < cutoff
+                 and first[k] - _BOUND_SLACK < min(value, max_range)]
+        if again:
+            rows = robots[again]
+            found = ordered_link_pairs(rows, keypoints, self._robot_features, keypoints_b, features_b, same,
+                                       cutoff, frames)
+            for k, value in zip(again, self._search(rows, found, body, features_b.links, max_range,
+                                                    [best[k] for k in again])):
+                best[k] = value
+        guess[robots] = best
+        return best
+
     def _search(self, robots: np.ndarray, found: tuple[np.ndarray, np.ndarray, np.ndarray],
-                body: Callable[[int], int], links: tuple[int, ...], max_range: float) -> list[float]:
+                body: Callable[[int], int], links: tuple[int, ...], max_range: float,
+                best: list[float] | None = None) -> list[float]:
         """The smallest ``getClosestPoints`` distance of each of ``robots`` to the bodies, by branch and bound.
 
         ``found`` are each robot's link pairs within reach in the order of their bounds
         (:func:`envs.shape_bounds.ordered_link_pairs`), ``links`` the links of each body; ``body(n)`` poses
-        body ``n`` and returns its id. (Raising the bounds to the links' AABB distances first cost one
-        ``getAABB`` per link of every body within reach and did not pay for itself: the same distances,
-        slower; docs/design.md.)
+        body ``n`` and returns its id; ``best`` the distances found so far (default ``inf``). (Raising the
+        bounds to the links' AABB distances first cost one ``getAABB`` per link of every body within reach and
+        did not pay for itself: the same distances, slower; docs/design.md.)
         """
         start, pairs, bounds = found
-        best = [np.inf] * robots.size
+        best = [np.inf] * robots.size if best is None else list(best)
         if not bounds.size:
             return best
-        start, pairs, bounds = start.tolist(), pairs.tolist(), bounds.tolist()
+        start = start.tolist()
         a_links = self._robot_features.links
         ids: dict[int, int] = {}  # body n -> its PyBullet id, posed at its first query
         for k, i in enumerate(robots.tolist()):
             if start[k] == start[k + 1]:
                 continue
             a = self._pose_robot(i)
-            nearest = reach = np.inf
-            for (link_a, other, link_b), lower in zip(pairs[start[k]:start[k + 1]], bounds[start[k]:start[k + 1]]):
-                reach = min(nearest, max_range)
-                if lower - _BOUND_SLACK >= reach:
-                    break
-                b = ids.get(other)
-                if b is None:
-                    b = ids[other] = body(other)
-                # Asked only as far as the best so far (0 after a penetration: deeper ones are still reported):
-                # a pair no closer cannot lower the minimum, and PyBullet answers it faster (GJK stops early).
-                for point in p.getClosestPoints(a, b, max(reach, 0.0), linkIndexA=a_links[link_a],
-                                                linkIndexB=links[link_b], physicsClientId=self.client):
-                    if point[8] < nearest:
-                        nearest = point[8]
+            nearest, reach = best[k], np.inf
+            # The search stops at its first pair out of reach, usually within a few of a crowd's thousands:
+            # the pairs become Python numbers in growing chunks, not all at once.
+            row, end, chunk, searching = start[k], start[k + 1], 8, True
+            while searching and row < end:
+                stop = min(row + chunk, end)
+                for (link_a, other, link_b), lower in zip(pairs[row:stop].tolist(), bounds[row:stop].tolist()):
+                    reach = min(nearest, max_range)
+                    if lower - _BOUND_SLACK >= reach:
+                        searching = False
+                        break
+                    b = ids.get(other)
+                    if b is None:
+                        b = ids[other] = body(other)
+                    # Asked only as far as the best so far (0 after a penetration: deeper ones are still
+                    # reported): a pair no closer cannot lower the minimum, and PyBullet answers it faster.
+                    for point in p.getClosestPoints(a, b, max(reach, 0.0), linkIndexA=a_links[link_a],
+                                                    linkIndexB=links[link_b], physicsClientId=self.client):
+                        if point[8] < nearest:
+                            nearest = point[8]
+                row, chunk = stop, 2 * chunk
             best[k] = nearest
         return best
 

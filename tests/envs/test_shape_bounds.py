@@ -166,12 +166,22 @@ def test_gated_ground_truth_is_the_whole_body_query(truth_range):
         env.reset(seed=0)
         while env.agents:
             env.step({a: rng.uniform(-1, 1, 11) * env.limits for a in env.agents})
-            truth = [world.ground_truth(i) for i in range(world.n_robots)]
+            truths = []
+            # The gate's first pass takes each robot's last distance as its guess (World._nearest): the answer
+            # is the same with the step's own guesses, with guesses too small for every pair (-inf: the
+            # second pass lists them all) and with 0 (a first pass out to 0.5 m).
+            for guess in (None, -np.inf, 0.0):
+                if guess is not None:
+                    for g in world._truth_guess:
+                        g[:] = guess
+                truths.append([world.ground_truth(i) for i in range(world.n_robots)])
             bodies = world.robot_bodies
             for i, body in enumerate(bodies):
                 expected = (min(whole_body(body, h.body) for h in world.humans),
                             min(whole_body(body, o) for j, o in enumerate(bodies) if j != i))
-                assert truth[i] == expected
+                for truth in truths:
+                    assert truth[i] == expected
+                truth = truths[0]
                 seen.update("neg" if t < 0 else "inf" if t == np.inf else "pos" for t in truth[i])
     finally:
         env.close()
