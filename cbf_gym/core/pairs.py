@@ -15,6 +15,7 @@ the numpy code here is the readable reference they are tested against (``tests/k
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -114,7 +115,8 @@ def _out_of_reach(pairs: PairGeometry, state: RobotState, obstacles: ObstacleSet
     radius = np.linalg.norm(kp - centre, axis=1).max()
     to_centre = segment_distance(centre[None], centre[None], obstacles.c, obstacles.d, check=False).distance
     lower = to_centre - radius - obstacles.margin - compiled_kernels().REACH_SLACK
-    upper = (np.linalg.norm(obstacles.c - centre, axis=1) + radius).min()  # >= the smallest distance
+    gap = obstacles.c[:, None, :] - kp[None]  # each segment's first point to each keypoint (a robot point)
+    upper = math.sqrt(((gap[..., 0] ** 2 + gap[..., 1] ** 2) + gap[..., 2] ** 2).min())  # >= the smallest distance
     out = np.zeros(obstacles.body.size, dtype=bool)
     for body in np.unique(obstacles.body):
         cols = obstacles.body == body

@@ -185,16 +185,22 @@ def _within_reach(keypoints, c, d, body, margin, reach):
     r"""Per body number: whether :func:`pair_geometry` computes its pairs (``reach`` finite).
 
     A body is left out when its bound (:func:`body_bounds`) is at least ``reach`` and at least an upper bound
-    of the smallest distance of all pairs: :math:`\min_n \|C_n - o\| + r`, with :math:`o`, :math:`r` the
-    ball round the robot's keypoints (a keypoint, on the robot, lies within :math:`r` of :math:`o`). So no
-    pair left out is closer than the closest pair, and none is within ``reach``. A NaN bound is computed.
+    of the smallest distance of all pairs: :math:`\min_{n, k} \|C_n - K_k\|`, the nearest of the obstacle
+    segments' first points to the robot's keypoints (a keypoint is a point of a robot segment, :math:`C_n` of
+    segment :math:`n`). A body's bound is below its distance (by :data:`REACH_SLACK` at least), so the body of
+    the closest pair is always computed: no pair left out is closer than the closest pair, and none is within
+    ``reach``. A NaN bound is computed.
     """
     ox, oy, oz, radius = bounding_ball(keypoints)
     bound = _body_bounds(c, d, body, margin, ox, oy, oz, radius)
     compute = np.ones(bound.size, dtype=np.bool_)
-    upper = np.inf
+    nearest = np.inf  # the smallest squared distance of a segment's first point to a keypoint
     for n in range(c.shape[0]):
-        upper = min(upper, math.sqrt((c[n, 0] - ox) ** 2 + (c[n, 1] - oy) ** 2 + (c[n, 2] - oz) ** 2) + radius)
+        for k in range(keypoints.shape[0]):
+            d2 = (c[n, 0] - keypoints[k, 0]) ** 2 + (c[n, 1] - keypoints[k, 1]) ** 2 + (c[n, 2] - keypoints[k, 2]) ** 2
+            if d2 < nearest:
+                nearest = d2
+    upper = math.sqrt(nearest)
     for b in range(bound.size):
         compute[b] = not (bound[b] >= reach and bound[b] >= upper)
     return compute
