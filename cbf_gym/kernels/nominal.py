@@ -34,15 +34,15 @@ def _pose_error(ee_pose, target):
     """The body-frame twist (v, w) (6,) from flange pose ``ee_pose`` to ``target`` (4 x 4 each)."""
     rel = np.empty((3, 4))
     for i in range(3):  # a^{-1} a_d: R^T R_d and R^T (p_d - p)
-        for j in range(4):
+        for j in range(3):
             acc = 0.0
             for k in range(3):
                 acc += ee_pose[k, i] * target[k, j]
-            if j == 3:
-                acc = 0.0
-                for k in range(3):
-                    acc += ee_pose[k, i] * (target[k, 3] - ee_pose[k, 3])
             rel[i, j] = acc
+        acc = 0.0
+        for k in range(3):
+            acc += ee_pose[k, i] * (target[k, 3] - ee_pose[k, 3])
+        rel[i, 3] = acc
     wx, wy, wz = matrix_to_rotvec(rel[:, :3])
     theta = math.sqrt(wx * wx + wy * wy + wz * wz)
     if theta < _SMALL_ANGLE:
@@ -72,7 +72,7 @@ def _damped_solve(jf, task, damping2):
             acc = 0.0
             for k in range(n):
                 acc += jf[i, k] * jf[j, k]
-            a[i, j] = acc + (damping2[0] if i == j else 0.0)
+            a[i, j] = acc + (damping2 if i == j else 0.0)
     low = np.zeros((m, m))
     for i in range(m):
         for j in range(i + 1):
@@ -122,7 +122,7 @@ def nominal_step(ee_pose, target, jacobian, limits, lower, upper, k_s, damping, 
     for i in range(6):
         for k in range(n):
             jac[i, k] = weight[i] * jacobian[i, k] * limits[k]
-    damping2 = np.full(1, damping * damping)
+    damping2 = damping * damping
     free = np.ones(n, dtype=np.bool_)
     clamped = np.zeros(n)
     nu = np.zeros(n)
