@@ -55,7 +55,6 @@ class ActionBounds(NamedTuple):
 
 
 _DEFAULT_ROBOT = RobotConfig()
-_NO_WHEEL_ANGLES = np.zeros(4)
 
 
 @functools.lru_cache(maxsize=64)
@@ -73,6 +72,13 @@ def bound_arrays(cfg: RobotConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
     return arrays
 
 
+@functools.lru_cache(maxsize=64)
+def _bound_lists(cfg: RobotConfig) -> tuple[list[float], list[float]]:
+    """The 11 speed limits and the 7 arm position limits of ``cfg``, as Python floats (once per config)."""
+    speed, _, q_lim, _ = bound_arrays(cfg)
+    return speed.tolist(), cfg.arm_position_limits.tolist()
+
+
 def action_bounds(q_arm: np.ndarray, dt: float, robot_cfg: RobotConfig | None = None) -> ActionBounds:
     r"""Bounds on :math:`\nu = (u, w)` for one step of ``dt`` seconds from arm angles ``q_arm``.
 
@@ -87,16 +93,24 @@ def action_bounds(q_arm: np.ndarray, dt: float, robot_cfg: RobotConfig | None = 
     q = np.asarray(q_arm, dtype=float)
     if q.shape != (7,):
         raise ValueError(f"q_arm must have shape (7,), got {q.shape}")
-    # one dot product finds NaN/inf (it only overflows for |q| > 1e154: then check exactly)
-    if not math.isfinite(q @ q) and not np.isfinite(q).all():
+    q_arm = q.tolist()
+    if not all(map(math.isfinite, q_arm)):
         raise ValueError("q_arm contains NaN or inf")
     if not (isinstance(dt, (int, float, np.floating, np.integer)) and math.isfinite(dt) and dt > 0):
         raise ValueError(f"dt={dt!r}: must be a positive finite number (s)")
-    speed, neg_speed, q_lim, neg_q_lim = bound_arrays(robot_cfg if robot_cfg is not None else _DEFAULT_ROBOT)  # (11,)
-    q_all = np.concatenate((_NO_WHEEL_ANGLES, q))  # the wheels' infinite position limits leave their speed limits
-    lower = np.minimum(np.maximum(neg_speed, (neg_q_lim - q_all) / dt), 0.0)
-    upper = np.maximum(np.minimum(speed, (q_lim - q_all) / dt), 0.0)
-    return ActionBounds(lower, upper)
+    dt = float(dt)
+    speed, q_lim = _bound_lists(robot_cfg if robot_cfg is not None else _DEFAULT_ROBOT)
+    # 11 numbers, in Python floats (a numpy call costs more than the arithmetic): the same IEEE operations as
+    # np.maximum / np.minimum (the first argument on a tie). The wheels have no position limit.
+    wheels = len(speed) - len(q_lim)
+    lower, upper = [-s for s in speed[:wheels]], speed[:wheels]
+    for s, lim, angle in zip(speed[wheels:], q_lim, q_arm):
+        low, high = (-lim - angle) / dt, (lim - angle) / dt
+        low = low if low > -s else -s
+        high = high if high < s else s
+        lower.append(0.0 if 0.0 < low else low)
+        upper.append(0.0 if 0.0 > high else high)
+    return ActionBounds(np.array(lower), np.array(upper))
 
 
 def action_weights(robot_cfg: RobotConfig | None = None) -> np.ndarray:

@@ -183,6 +183,7 @@ class SafetyFilter:
         self.weights = 1.0 / self.limits
         #: The speed limits a reference may reach before it counts as clipped (the env's float32 Box rounding aside).
         self.speed_bound = np.maximum(self.limits, self.limits.astype(np.float32))
+        self.speed_bound_list = self.speed_bound.tolist()
         self.compiled = bool(compiled)
         self.families = tuple(families)
         #: Bodies provably this far (m) cannot get a row: the pair selections with a detection distance keep
@@ -239,8 +240,13 @@ class SafetyFilter:
         predicted ahead, :class:`~cbf_gym.shield.step.Shield` builds it) is what a look-ahead mode searches.
         ``nu_ref`` must be finite (the shield replaces a non-finite policy action by the safe stop first).
         """
+        return self.solve(state, obstacles, self._check(nu_ref), target, prediction)
+
+    def solve(self, state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray,
+              target: np.ndarray | None = None, prediction: HumanPrediction | None = None) -> FilterResult:
+        """:meth:`__call__` of a ``nu_ref`` its caller has checked: float, shape (11,), finite
+        (:meth:`~cbf_gym.shield.step.Shield.step` has)."""
         start = time.perf_counter()
-        nu_ref = self._check(nu_ref)
         reference, search = self.reference(state, nu_ref, prediction)
         c = self.constraints(state, obstacles, reference, target)
         bounds = action_bounds(state.q[3:], self.dt, self.robot)

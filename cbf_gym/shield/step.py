@@ -34,6 +34,7 @@ gives the same report); ``report_timing=True`` adds ``solve_time`` (s, the whole
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
@@ -215,9 +216,10 @@ class Shield:
         nu_ref = np.asarray(action, dtype=float)
         if nu_ref.shape != (size,):
             raise ValueError(f"action of {who}: expected shape ({size},), got {nu_ref.shape}")
-        invalid = not np.isfinite(nu_ref).all()
+        values = nu_ref.tolist()  # 11 numbers: Python floats beat a numpy call each
+        invalid = not all(map(math.isfinite, values))
         # Beyond the limits (float32 rounding of the env's Box bounds aside); the QP brings it within them.
-        clipped = not invalid and bool(np.any(np.abs(nu_ref) > filt.speed_bound))
+        clipped = not invalid and any(abs(v) > bound for v, bound in zip(values, filt.speed_bound_list))
         if invalid or tracks["unknown_humans"]:
             nu_ref = np.zeros(size)  # the safe stop as the QP's reference (it may still evade the others)
         prediction = self.predict(view)
@@ -228,6 +230,6 @@ class Shield:
         if prediction is not None and prediction.timed_out:  # a track lost past the timeout: the protective stop
             result = filt.stop(state, obstacles, target, prediction)
         else:
-            result = filt(state, obstacles, nu_ref, target, prediction)
+            result = filt.solve(state, obstacles, nu_ref, target, prediction)
         return ShieldStep(result.action, shield_report(result, invalid, clipped, tracks, self.report_timing),
                           result)
