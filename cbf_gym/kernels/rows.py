@@ -16,6 +16,7 @@ arithmetic in compiled loops, one call per stage:
   (:func:`cbf_gym.shield.filter.with_margin`);
 - :func:`select_rows`: the pairs that get a DCBF row in each shield mode
   (eqs. 24, 28-31 and their per-body form, :mod:`cbf_gym.shield.selection`);
+- :func:`step_pairs`: the three above in one call, as the safety filter runs them;
 - :func:`dcbf_rows`: the rows :math:`G \nu \le h` of eqs. 36-37, blended
   (eqs. 32, 35) or tightened per row (:class:`cbf_gym.core.barriers.TightenedBarrier`).
 
@@ -58,7 +59,7 @@ from cbf_gym.kernels.segment import _dot3, bounding_ball, segment_closest
 from cbf_gym import modes as _modes
 from cbf_gym.modes import BARRIER_CODES, MARGIN_CODES, PAIR_CODES
 
-__all__ = ["pair_geometry", "body_bounds", "with_margin", "select_rows", "dcbf_rows"]
+__all__ = ["pair_geometry", "body_bounds", "with_margin", "select_rows", "step_pairs", "dcbf_rows"]
 
 # The codes of a mode's entry (cbf_gym.modes.MODES): its pair selection, barrier and margin. The kernels
 # branch on these, never on a mode's name, so the numpy reference and this path read the same entry.
@@ -206,38 +207,9 @@ def _within_reach(keypoints, c, d, body, margin, reach):
     return compute
 
 
-@njit_cached((_F2, _F2, _F2, _F2, _F2, _F2, _I1, _F1, _f, _f, _f, _f), depends=_DEPENDS)
-def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_min, dt, k_max, reach):
-    r"""All (robot object, obstacle segment) pairs of one step: distances, closest points, velocities, threat.
-
-    For every obstacle segment :math:`n` and robot segment :math:`j`, the
-    closest points of eqs. 14-24 (:func:`cbf_gym.kernels.segment.segment_closest`,
-    the formulas of :func:`cbf_gym.core.geometry.segment_distance`); per robot object the member
-    segment of the smallest distance (ties to the first, as ``argmin``); then
-    the normal :math:`(P - Q)/\max(d, 10^{-12})`, the velocities
-    :math:`V_r(P) = (1 - s) V_A + s V_B` and :math:`V_h(Q) = (1 - t) V_C + t V_D`,
-    and the threat index (eqs. 25-27).
-
-    A body out of reach is left out (:func:`_within_reach`, ``reach``): its pairs get distance ``inf`` and
-    zeros; it is no closer than the closest pair, so the smallest distance is exact.
-
-    Args:
-        keypoints: Robot keypoints (8, 3) (m).
-        keypoint_velocity: Their velocities under the reference action (8, 3) (m/s).
-        c, d: Obstacle segments' endpoints (M, 3) (m).
-        vc, vd: Their velocities (M, 3) (m/s).
-        body: Body number of every obstacle segment (M,), ints >= 0.
-        margin: Lost-track margin of every obstacle segment (M,) (m).
-        d_min, dt, k_max: :math:`D_{min}` (m), the control period (s), the cap of :math:`k`.
-        reach: Bodies whose bound is at least this far are out of reach (m); ``inf``: every pair.
-
-    Returns:
-        ``(distance, segment, s, t, p, q, normal, v_robot, v_obstacle, k)``, the
-        fields of :class:`~cbf_gym.shield.filter.PairGeometry`, shapes (4, M) and (4, M, 3).
-
-    Raises:
-        ValueError: an object's distance is NaN or inf (a non-finite obstacle coordinate).
-    """
+@njit
+def _pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_min, dt, k_max, reach):
+    """:func:`pair_geometry`'s body, for it and :func:`step_pairs`."""
     m = c.shape[0]
     n_obj, width = OBJECT_SEGMENTS.shape
     limited = reach < np.inf
@@ -300,16 +272,44 @@ def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_mi
     return distance, segment, s_out, t_out, p_out, q_out, normal, v_robot, v_obstacle, k
 
 
-@njit_cached((_F3, _F3, _F3, _F3, _F3, _F2, _F1, _F1, _f, _f, _f), depends=_DEPENDS)
-def with_margin(p, q, normal, v_robot, v_obstacle, distance, margin, margin_rate, d_min, dt, k_max):
-    r"""The worst case of obstacles with a lost-track margin (:func:`cbf_gym.shield.filter.with_margin`).
+@njit_cached((_F2, _F2, _F2, _F2, _F2, _F2, _I1, _F1, _f, _f, _f, _f), depends=_DEPENDS)
+def pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_min, dt, k_max, reach):
+    r"""All (robot object, obstacle segment) pairs of one step: distances, closest points, velocities, threat.
 
-    :math:`m = \min(m_n, d)`, :math:`d' = d - m`, :math:`q' = q + m\,n`,
-    :math:`V_h' = V_h + \dot m_n\, n`, and the threat index of the worst case.
+    For every obstacle segment :math:`n` and robot segment :math:`j`, the
+    closest points of eqs. 14-24 (:func:`cbf_gym.kernels.segment.segment_closest`,
+    the formulas of :func:`cbf_gym.core.geometry.segment_distance`); per robot object the member
+    segment of the smallest distance (ties to the first, as ``argmin``); then
+    the normal :math:`(P - Q)/\max(d, 10^{-12})`, the velocities
+    :math:`V_r(P) = (1 - s) V_A + s V_B` and :math:`V_h(Q) = (1 - t) V_C + t V_D`,
+    and the threat index (eqs. 25-27).
+
+    A body out of reach is left out (:func:`_within_reach`, ``reach``): its pairs get distance ``inf`` and
+    zeros; it is no closer than the closest pair, so the smallest distance is exact.
+
+    Args:
+        keypoints: Robot keypoints (8, 3) (m).
+        keypoint_velocity: Their velocities under the reference action (8, 3) (m/s).
+        c, d: Obstacle segments' endpoints (M, 3) (m).
+        vc, vd: Their velocities (M, 3) (m/s).
+        body: Body number of every obstacle segment (M,), ints >= 0.
+        margin: Lost-track margin of every obstacle segment (M,) (m).
+        d_min, dt, k_max: :math:`D_{min}` (m), the control period (s), the cap of :math:`k`.
+        reach: Bodies whose bound is at least this far are out of reach (m); ``inf``: every pair.
 
     Returns:
-        ``(distance, q, v_obstacle, k)`` of the worst case, shapes (4, M) and (4, M, 3).
+        ``(distance, segment, s, t, p, q, normal, v_robot, v_obstacle, k)``, the
+        fields of :class:`~cbf_gym.shield.filter.PairGeometry`, shapes (4, M) and (4, M, 3).
+
+    Raises:
+        ValueError: an object's distance is NaN or inf (a non-finite obstacle coordinate).
     """
+    return _pair_geometry(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_min, dt, k_max, reach)
+
+
+@njit
+def _with_margin(p, q, normal, v_robot, v_obstacle, distance, margin, margin_rate, d_min, dt, k_max):
+    """:func:`with_margin`'s body, for it and :func:`step_pairs`."""
     n_obj, m = distance.shape
     d_out, k_out = np.empty((n_obj, m)), np.empty((n_obj, m))
     q_out, v_out = np.empty((n_obj, m, 3)), np.empty((n_obj, m, 3))
@@ -325,6 +325,19 @@ def with_margin(p, q, normal, v_robot, v_obstacle, distance, margin, margin_rate
                                   v_robot[i, n, 0], v_robot[i, n, 1], v_robot[i, n, 2],
                                   v_out[i, n, 0], v_out[i, n, 1], v_out[i, n, 2], d_min, dt, k_max)
     return d_out, q_out, v_out, k_out
+
+
+@njit_cached((_F3, _F3, _F3, _F3, _F3, _F2, _F1, _F1, _f, _f, _f), depends=_DEPENDS)
+def with_margin(p, q, normal, v_robot, v_obstacle, distance, margin, margin_rate, d_min, dt, k_max):
+    r"""The worst case of obstacles with a lost-track margin (:func:`cbf_gym.shield.filter.with_margin`).
+
+    :math:`m = \min(m_n, d)`, :math:`d' = d - m`, :math:`q' = q + m\,n`,
+    :math:`V_h' = V_h + \dot m_n\, n`, and the threat index of the worst case.
+
+    Returns:
+        ``(distance, q, v_obstacle, k)`` of the worst case, shapes (4, M) and (4, M, 3).
+    """
+    return _with_margin(p, q, normal, v_robot, v_obstacle, distance, margin, margin_rate, d_min, dt, k_max)
 
 
 @njit(inline="always")
@@ -345,18 +358,9 @@ def _closest_and_threatened(distance, k, i, columns, count):
     return closest, threatened
 
 
-@njit_cached((_F2, _F2, _I1, _i, _f), depends=_DEPENDS)
-def select_rows(distance, k, body, pairs, detection_distance):
-    """(R, 2) (object, obstacle segment) pairs that get a DCBF row (:func:`cbf_gym.shield.selection.select_rows`).
-
-    ``pairs`` is a mode's pair-selection code (:data:`cbf_gym.modes.PAIR_CODES`);
-    ``distance`` and ``k`` are (4, M) and finite, ``body`` (M,) the obstacle
-    bodies. The rows come in the reference's order: ``closest_threatened``: the
-    closest pair of every object, then the threatened pairs that differ;
-    ``per_body``: per object, the closest pair of every body within
-    ``detection_distance`` (bodies in increasing order), then the threatened
-    pairs that differ; ``near``: row-major.
-    """
+@njit
+def _select_rows(distance, k, body, pairs, detection_distance):
+    """:func:`select_rows`' body, for it and :func:`step_pairs`."""
     n_obj, m = distance.shape
     if pairs == _NEAR:
         rows = np.empty((n_obj * m, 2), dtype=np.int64)
@@ -405,6 +409,57 @@ def select_rows(distance, k, body, pairs, detection_distance):
                 rows[r, 0], rows[r, 1] = i, threatened[i]
                 r += 1
     return rows[:r].copy()
+
+
+@njit_cached((_F2, _F2, _I1, _i, _f), depends=_DEPENDS)
+def select_rows(distance, k, body, pairs, detection_distance):
+    """(R, 2) (object, obstacle segment) pairs that get a DCBF row (:func:`cbf_gym.shield.selection.select_rows`).
+
+    ``pairs`` is a mode's pair-selection code (:data:`cbf_gym.modes.PAIR_CODES`);
+    ``distance`` and ``k`` are (4, M) and finite, ``body`` (M,) the obstacle
+    bodies. The rows come in the reference's order: ``closest_threatened``: the
+    closest pair of every object, then the threatened pairs that differ;
+    ``per_body``: per object, the closest pair of every body within
+    ``detection_distance`` (bodies in increasing order), then the threatened
+    pairs that differ; ``near``: row-major.
+    """
+    return _select_rows(distance, k, body, pairs, detection_distance)
+
+
+@njit_cached((_F2, _F2, _F2, _F2, _F2, _F2, _I1, _F1, _F1, types.boolean, _f, _f, _f, _f, _i, _f), depends=_DEPENDS)
+def step_pairs(keypoints, keypoint_velocity, c, d, vc, vd, body, margin, margin_rate, has_margin, d_min, dt, k_max,
+               reach, pairs, detection_distance):
+    """One robot step's pairs in one call: :func:`pair_geometry`, then (``has_margin``) :func:`with_margin`,
+    then :func:`select_rows` (``SafetyFilter.constraints``' compiled path), the same arithmetic.
+
+    Returns:
+        The 10 fields of :class:`~cbf_gym.core.pairs.PairGeometry` as the rows see them (after the margins),
+        the selected ``rows`` (R, 2), each object's smallest distance before the margins (4,) (``inf``
+        without obstacle segments), its largest threat index after them (4,) (0 without segments), and the
+        smallest distance of all pairs after the margins (``inf`` without segments).
+    """
+    distance, segment, s, t, p, q, normal, v_robot, v_obstacle, k = _pair_geometry(
+        keypoints, keypoint_velocity, c, d, vc, vd, body, margin, d_min, dt, k_max, reach)
+    n_obj, m = distance.shape
+    object_distance, k_bar = np.full(n_obj, np.inf), np.zeros(n_obj)
+    for i in range(n_obj):  # ndarray.min(axis=1) of finite distances (inf where left out)
+        for n in range(m):
+            if distance[i, n] < object_distance[i]:
+                object_distance[i] = distance[i, n]
+    if has_margin:
+        distance, q, v_obstacle, k = _with_margin(p, q, normal, v_robot, v_obstacle, distance, margin, margin_rate,
+                                                  d_min, dt, k_max)
+    nearest = np.inf
+    for i in range(n_obj):
+        if m:
+            k_bar[i] = k[i, 0]
+        for n in range(m):
+            if k[i, n] > k_bar[i]:
+                k_bar[i] = k[i, n]
+            if distance[i, n] < nearest:
+                nearest = distance[i, n]
+    rows = _select_rows(distance, k, body, pairs, detection_distance)
+    return distance, segment, s, t, p, q, normal, v_robot, v_obstacle, k, rows, object_distance, k_bar, nearest
 
 
 @njit(inline="always")

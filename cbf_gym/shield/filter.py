@@ -37,7 +37,7 @@ from cbf_gym.core.barriers import LinearConstraint
 from cbf_gym.core.kinematics import RobotState
 from cbf_gym.core.limits import action_bounds
 from cbf_gym.core.obstacles import ObstacleSet
-from cbf_gym.core.pairs import N_OBJECTS, PairGeometry, pair_geometry, with_margin
+from cbf_gym.core.pairs import N_OBJECTS, PairGeometry, compiled_kernels, pair_geometry, with_margin
 from cbf_gym.core.qp import QPResult, solve_safety_qp
 from cbf_gym.lookahead.prediction import HumanPrediction
 from cbf_gym.lookahead.search import SearchResult, search_reference
@@ -211,18 +211,26 @@ class SafetyFilter:
                     target: np.ndarray | None = None) -> StepConstraints:
         """Pair geometry, the pairs the mode selects and every row family's rows, stacked by how they relax."""
         cfg = self.config
-        pairs, rows = None, np.zeros((0, 2), dtype=int)
+        pairs, rows, nearest = None, np.zeros((0, 2), dtype=int), np.inf
         object_distance, k_bar = np.full(N_OBJECTS, np.inf), np.zeros(N_OBJECTS)
-        if obstacles.size:
-            pairs = pair_geometry(state, obstacles, reference, self.d_min, self.dt, cfg.k_max, compiled=self.compiled,
-                                  reach=self.reach)
+        if obstacles.size and self.compiled:  # the four lines below in one call
+            f64, o = np.float64, obstacles  # the kernel's one signature: float64 and int64 (no copy when they are)
+            *fields, rows, object_distance, k_bar, nearest = compiled_kernels().step_pairs(
+                np.asarray(state.keypoints, f64), state.keypoint_jacobians @ reference, np.asarray(o.c, f64),
+                np.asarray(o.d, f64), np.asarray(o.vc, f64), np.asarray(o.vd, f64), np.asarray(o.body, np.int64),
+                np.asarray(o.margin, f64), np.asarray(o.margin_rate, f64), o.has_margin, self.d_min, self.dt,
+                float(cfg.k_max), self.reach, self.mode.pair_code, float(cfg.detection_distance))
+            pairs = PairGeometry(*fields)
+        elif obstacles.size:
+            pairs = pair_geometry(state, obstacles, reference, self.d_min, self.dt, cfg.k_max, reach=self.reach)
             object_distance = pairs.distance.min(axis=1)  # the segment model, before any lost-track margin
             if obstacles.has_margin:
-                pairs = with_margin(pairs, obstacles, self.d_min, self.dt, cfg.k_max, compiled=self.compiled)
-            rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg, compiled=self.compiled)
+                pairs = with_margin(pairs, obstacles, self.d_min, self.dt, cfg.k_max)
+            rows = select_rows(pairs.distance, pairs.k, obstacles.body, cfg)
             k_bar = pairs.k.max(axis=1)
+            nearest = float(pairs.distance.min())
         step = StepRows(state, obstacles, pairs, rows, reference, target, cfg, self.mode, self.d_min, self.dt,
-                        self.compiled)
+                        self.compiled, nearest)
         stacked: dict[str, list[LinearConstraint]] = {"slack": [], "never": [], "goal": []}
         for family in self.families:
             built = family.rows(step)

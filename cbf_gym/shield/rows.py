@@ -50,7 +50,8 @@ class StepRows(NamedTuple):
     ``pairs`` is the step's :class:`~cbf_gym.core.pairs.PairGeometry` as the rows see it (lost-track margins
     applied), ``None`` without obstacles; ``rows`` (R, 2) the (object, obstacle segment) pairs the mode
     selected; ``reference`` the action the rows are linearised for (the robot velocity of the threat index);
-    ``target`` the end-effector target (4x4) or None.
+    ``target`` the end-effector target (4x4) or None; ``nearest`` the smallest distance of the pairs as the
+    rows see them (m; ``inf`` without pairs; a lower bound of it will do, the default ``-inf`` among them).
     """
 
     state: RobotState
@@ -64,6 +65,7 @@ class StepRows(NamedTuple):
     d_min: float
     dt: float
     compiled: bool
+    nearest: float = -np.inf
 
 
 class RowFamily(NamedTuple):
@@ -141,7 +143,7 @@ def passive_rows(step: StepRows) -> LinearConstraint | None:
     human close the gap. Small (pairs within :math:`D_{min}`), built with numpy on both paths.
     """
     pairs = step.pairs
-    if pairs is None or not step.config.passive:
+    if pairs is None or not step.config.passive or step.nearest >= step.d_min:
         return None
     close = (pairs.distance < step.d_min) & (step.obstacles.kind == BODY_HUMAN)[None, :]
     if not close.any():

@@ -36,7 +36,7 @@ from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
 from cbf_gym.core.pairs import PairGeometry, pair_geometry, with_margin
 from cbf_gym.lookahead.prediction import HumanPrediction
 from cbf_gym.shield.filter import SafetyFilter
-from cbf_gym.shield.rows import StepRows, dcbf_rows
+from cbf_gym.shield.rows import StepRows, dcbf_rows, passive_rows
 from cbf_gym.shield.selection import select_rows
 
 ROBOT = RobotConfig()
@@ -402,6 +402,45 @@ def test_static_human_rows_match_the_reference_to_rounding(mode):
     assert built
 
 
+@pytest.mark.parametrize("mode", SHIELD_MODES)
+@pytest.mark.parametrize("margins", [False, True])
+@pytest.mark.parametrize("reach", [np.inf, 0.5])
+def test_step_pairs_is_the_three_kernels_in_one_call(mode, margins, reach):
+    # The filter's one call: pair geometry, the margins, the selection, and the reductions numpy made of them.
+    cfg = ShieldConfig(mode=mode)
+    code, detection = MODES[mode].pair_code, float(cfg.detection_distance)
+    close = 0
+    for state, obstacles, nu_ref in _scenes(25, seed=21 + margins, margins=margins):
+        velocity = state.keypoint_jacobians @ nu_ref
+        o = obstacles
+        want = PairGeometry(*K.pair_geometry(state.keypoints, velocity, o.c, o.d, o.vc, o.vd, o.body, o.margin,
+                                             D_MIN, DT, K_MAX, reach))
+        object_distance = want.distance.min(axis=1)
+        if margins:
+            distance, q, v_obstacle, k = K.with_margin(want.p, want.q, want.normal, want.v_robot, want.v_obstacle,
+                                                       want.distance, o.margin, o.margin_rate, D_MIN, DT, K_MAX)
+            want = PairGeometry(distance, want.segment, want.s, want.t, want.p, q, want.normal, want.v_robot,
+                                v_obstacle, k)
+        rows = K.select_rows(want.distance, want.k, o.body, code, detection)
+        *fields, got_rows, got_distance, got_k_bar, nearest = K.step_pairs(
+            state.keypoints, velocity, o.c, o.d, o.vc, o.vd, o.body, o.margin, o.margin_rate, o.has_margin, D_MIN,
+            DT, K_MAX, reach, code, detection)
+        for name, got in zip(PairGeometry.__dataclass_fields__, fields):
+            np.testing.assert_array_equal(got, getattr(want, name), err_msg=name)
+        np.testing.assert_array_equal(got_rows, rows)
+        np.testing.assert_array_equal(got_distance, object_distance)
+        np.testing.assert_array_equal(got_k_bar, want.k.max(axis=1))
+        assert nearest == want.distance.min()
+        # The passive rows skip a step whose nearest pair is at least D_min away: the same rows as without.
+        step = StepRows(state, o, want, rows, nu_ref, None, cfg, MODES[mode], D_MIN, DT, True)
+        given, unknown = passive_rows(step._replace(nearest=nearest)), passive_rows(step)
+        assert (given is None) == (unknown is None)
+        if given is not None:
+            np.testing.assert_array_equal(given.G, unknown.G)
+            close += 1
+    assert close  # some scenes had a human within D_min
+
+
 # -- the whole filter ----------------------------------------------------------------------------------
 
 
@@ -505,7 +544,7 @@ def test_filter_is_deterministic_and_keeps_one_signature_per_kernel():
                                         obstacles.margin_rate), nu_ref)
         np.testing.assert_array_equal(again.action, first.action)
         np.testing.assert_array_equal(again.rows, first.rows)
-    for kernel in (K.pair_geometry, K.with_margin, K.select_rows, K.dcbf_rows):
+    for kernel in (K.pair_geometry, K.with_margin, K.select_rows, K.step_pairs, K.dcbf_rows):
         assert len(kernel.signatures) == 1, kernel
 
 
