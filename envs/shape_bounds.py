@@ -503,7 +503,9 @@ def ordered_link_pairs(robots: np.ndarray, keypoints_a: np.ndarray, a: LinkFeatu
         ``b.links``) and of ``bounds`` (n,) (m; ``-inf`` where a contact is possible).
     """
     box, frames = _boxes(a, frames_a, keypoints_a.shape[0])
+    cutoffs = np.asarray(cutoff, dtype=float)
+    if cutoffs.shape != robots.shape:  # one for all (the world's cutoffs come one per robot already)
+        cutoffs = np.broadcast_to(cutoffs, robots.shape)
     return _ordered_link_pairs(robots, keypoints_a, a.features, a.offsets, a.members, a.deviation, a.radius, box,
                                frames, keypoints_b, b.features, b.offsets, b.members, b.deviation, b.radius,
-                               bool(same), np.ascontiguousarray(np.broadcast_to(np.asarray(cutoff, dtype=float),
-                                                                                  robots.shape)))
+                               bool(same), np.ascontiguousarray(cutoffs))

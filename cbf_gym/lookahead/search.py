@@ -103,7 +103,8 @@ def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.
         tolerance: Ends this close (m) to the best worst clearance count as equally safe.
     """
     nu_ref = np.asarray(nu_ref, dtype=float)
-    centre = state.keypoints[:4, :2].mean(axis=0)
+    corners = state.keypoints[:4, :2]
+    centre = (corners[0] + corners[1] + corners[2] + corners[3]) / 4  # .mean(axis=0), without its overhead
     theta = float(state.q[2])
     cell = robot.wheel_speed_limit * robot.wheel_radius * dt
     frame = (float(centre[0]), float(centre[1]), theta, cell)

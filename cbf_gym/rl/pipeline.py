@@ -77,6 +77,7 @@ class PolicyPipeline:
         self._nominal: np.ndarray | None = None
         self._goal_distance = math.inf
         self._limits: np.ndarray | None = None
+        self._limits_of: RobotConfig | None = None  # the config _limits are of
 
     @property
     def extra_size(self) -> int:
@@ -93,7 +94,7 @@ class PolicyPipeline:
         """Start an episode (forgets the residual's tracks and resets its base controller)."""
         if self.residual is not None:
             self.residual.reset()
-        self._nominal, self._limits, self._goal_distance = None, None, math.inf
+        self._nominal, self._limits, self._goal_distance, self._limits_of = None, None, math.inf, None
 
     def observe(self, observation: np.ndarray, world: Any, robot_index: int) -> np.ndarray:
         """The policy's input (float32) for robot ``robot_index``'s ``observation`` of snapshot ``world``.
@@ -114,7 +115,8 @@ class PolicyPipeline:
                 obs = egocentric_observation(obs, world, robot_index)
         if self.residual is None:
             robot = world_parameter("robot", self._robot, getattr(world, "robot_config", None)) or RobotConfig()
-            self._limits = robot.action_limits
+            if robot is not self._limits_of:  # the limits of a config, computed once
+                self._limits, self._limits_of = robot.action_limits, robot
             return obs
         self._nominal = self.residual.nominal(world, robot_index)
         self._goal_distance = self.residual.goal_distance
