@@ -147,9 +147,16 @@ class WorldSnapshot:
         return self._cached(("humans", 0.0), lambda: self._gathered(None))
 
     def _stale(self, lost_track_speed: float) -> bool:
-        return lost_track_speed > 0 and bool(self.age.any())
+        if not lost_track_speed > 0:
+            return False
+        aged = self.__dict__.get("_aged")  # once per snapshot (its arrays are not changed)
+        if aged is None:
+            aged = self.__dict__["_aged"] = bool(self.age.any())
+        return aged
 
     def _check_humans(self) -> None:
+        if self.__dict__.get("_humans_checked"):  # once per snapshot (its arrays are not changed)
+            return
         kp, vel = self.human_keypoints, self.human_velocity
         # one sum finds NaN/inf (it only overflows past 1e308: then check exactly)
         if not math.isfinite(kp.sum() + vel.sum()) and not (np.isfinite(kp).all() and np.isfinite(vel).all()):
@@ -157,6 +164,7 @@ class WorldSnapshot:
             raise ValueError(f"human_obstacles: humans {bad} have NaN or inf keypoints or velocities (a lost "
                              "track); hold them with cbf_gym.shield.tracking.HumanTracker (the shields do) instead of "
                              "reading them as free space")
+        self.__dict__["_humans_checked"] = True
 
     def _human_obstacles(self, lost_track_speed: float) -> ObstacleSet:
         """The humans' segments with the margins of their stale endpoints (a lost track)."""
@@ -189,7 +197,7 @@ class WorldSnapshot:
         points = points[0] if len(points) == 1 else np.concatenate(points)
         velocities = velocities[0] if len(velocities) == 1 else np.concatenate(velocities)
         return ObstacleSet.trusted(points.take(a, axis=0), points.take(b, axis=0), velocities.take(a, axis=0),
-                                   velocities.take(b, axis=0), body, kind, zeros, zeros)
+                                   velocities.take(b, axis=0), body, kind, zeros, zeros, has_margin=False)
 
     def robot_obstacles(self, robot_index: int) -> ObstacleSet:
         """The 7 segments of every robot other than ``robot_index``, with their velocities, a body each (cached)."""

@@ -66,13 +66,14 @@ class ObstacleSet:
     @classmethod
     def trusted(cls, c: np.ndarray, d: np.ndarray, vc: np.ndarray, vd: np.ndarray, body: np.ndarray,
                 kind: np.ndarray, margin: np.ndarray | None = None,
-                margin_rate: np.ndarray | None = None) -> ObstacleSet:
+                margin_rate: np.ndarray | None = None, *, has_margin: bool | None = None) -> ObstacleSet:
         """A set from arrays the caller built itself, without :meth:`__post_init__`'s checks.
 
         For the per-step hot path (``envs.world.WorldSnapshot``), whose arrays
         have the right shapes, dtypes and signs by construction; anything else
         builds an ``ObstacleSet(...)`` and is validated. ``margin`` and
-        ``margin_rate`` default to zeros like the checked constructor.
+        ``margin_rate`` default to zeros like the checked constructor; ``has_margin``, when the caller
+        knows it, is :attr:`has_margin` (read-only arrays: it stays true).
         """
         m = c.shape[0]
         out = object.__new__(cls)
@@ -80,6 +81,8 @@ class ObstacleSet:
                             ("margin", np.zeros(m) if margin is None else margin),
                             ("margin_rate", np.zeros(m) if margin_rate is None else margin_rate)):
             object.__setattr__(out, name, value)
+        if has_margin is not None:
+            out.__dict__["_has_margin"] = bool(has_margin)
         return out
 
     @property
@@ -89,7 +92,8 @@ class ObstacleSet:
     @property
     def has_margin(self) -> bool:
         """Whether any segment has a margin or a margin rate (a lost track)."""
-        return bool(self.margin.any() or self.margin_rate.any())
+        known = self.__dict__.get("_has_margin")  # given to trusted()
+        return known if known is not None else bool(self.margin.any() or self.margin_rate.any())
 
     @property
     def n_bodies(self) -> int:

@@ -35,6 +35,7 @@ walker who walked here before is predicted to walk on as it did then; every pred
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -142,10 +143,12 @@ class HumanPredictor:
         if self.memory is not None:
             self.memory.reset()
 
-    def _state(self, h: int, ids: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _state(self, h: int, ids: np.ndarray | None, same_ids: bool
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The filter's state in the rows of this update's humans and which of them are new: (velocity, measured,
         turn, new). Humans are their ``ids`` (a new identity starts afresh, one who left is forgotten); without
-        ids, their index (a new count starts every estimate afresh)."""
+        ids, their index (a new count starts every estimate afresh). ``same_ids``: ``ids`` are the last
+        update's (both None, or equal)."""
         fresh = (np.zeros((h, 2)), np.zeros((h, 2)), np.zeros(h), np.ones(h, dtype=bool))
         if self._velocity is None:
             return fresh
@@ -153,7 +156,7 @@ class HumanPredictor:
             if self._velocity.shape[0] != h or (ids is None) != (self._ids is None):
                 return fresh
             return self._velocity, self._measured, self._turn, np.zeros(h, dtype=bool)
-        if np.array_equal(ids, self._ids):
+        if same_ids:
             return self._velocity, self._measured, self._turn, np.zeros(h, dtype=bool)
         velocity, measured, turn, new = fresh
         old = {int(i): row for row, i in enumerate(self._ids)}
@@ -176,7 +179,8 @@ class HumanPredictor:
         vel = np.asarray(velocity, dtype=float)
         if kp.ndim != 3 or kp.shape[-1] != 3 or vel.shape != kp.shape:
             raise ValueError(f"keypoints and velocity must have the same shape (H, K, 3), got {kp.shape}, {vel.shape}")
-        if not (np.isfinite(kp).all() and np.isfinite(vel).all()):
+        # one sum finds NaN/inf (it only overflows past 1e308: then check exactly)
+        if not math.isfinite(kp.sum() + vel.sum()) and not (np.isfinite(kp).all() and np.isfinite(vel).all()):
             raise ValueError("HumanPredictor.update: keypoints or velocities contain NaN or inf (hold lost tracks "
                              "with cbf_gym.shield.tracking.TrackedWorld first)")
         h = kp.shape[0]
@@ -192,17 +196,20 @@ class HumanPredictor:
         if self._last is not None and self._time == time and self._last.size == h and same_ids:
             return self._last
         cfg = self.config
-        *state, new = self._state(h, ids)
+        *state, new = self._state(h, ids, same_ids)
         elapsed = time - self._time if self._time is not None else 0.0
         (self._velocity, self._measured, self._turn, centre, velocity, radius, top, oldest) = predictor_step(
             kp, vel, ages, *state, new, self.gain, float(elapsed), float(cfg.max_turn_rate),
             float(cfg.heading_speed), float(cfg.limb_swing), self.lost_track_speed, float(cfg.velocity_tau), PELVIS)
         regular = not new.all() and abs(elapsed - self.dt) <= 1e-6 * self.dt  # the memory's clock: one update per dt
+        memory_ids = self.memory is not None and self.memory._ids is self._ids  # the memory's last ids are ours
         self._ids = ids
         self._time = time
-        self._last = HumanPrediction(centre, velocity, radius, top, oldest, float(cfg.envelope_growth),
-                                     float(cfg.lost_track_timeout),
-                                     self._turn.copy() if cfg.max_turn_rate > 0 else None)
+        growth, turn = float(cfg.envelope_growth), self._turn.copy() if cfg.max_turn_rate > 0 else None
+        future = None
         if self.memory is not None:
-            self._last = self.memory.future(self._last, self._measured, regular, ids)
+            future = self.memory.future(centre, velocity, turn if turn is not None else np.zeros(h), radius, growth,
+                                        self._measured, regular, ids, same_ids if memory_ids else None)
+        self._last = HumanPrediction(centre, velocity, radius, top, oldest, growth, float(cfg.lost_track_timeout),
+                                     turn, future)
         return self._last

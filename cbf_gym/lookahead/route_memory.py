@@ -18,12 +18,11 @@ predicted through their turns and turnarounds; one who never repeats is the mode
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 
 from cbf_gym.config import LookaheadConfig
 from cbf_gym.kernels.prediction import replay
+from cbf_gym.kernels.search import predict_axes
 
 __all__ = ["RouteMemory"]
 
@@ -52,11 +51,14 @@ class RouteMemory:
         self._ids: np.ndarray | None = None
         self._n = 0
 
-    def _columns(self, h: int, ids: np.ndarray | None) -> None:
+    def _columns(self, h: int, ids: np.ndarray | None, same_ids: bool | None = None) -> None:
         """The record's columns for this update's humans: by identity (a human who left is forgotten, one who
-        entered starts its record now); without ids, by index (a new count starts the record afresh)."""
-        same = self._centre.shape[1] == h and ((ids is None and self._ids is None) or (
-            ids is not None and self._ids is not None and np.array_equal(ids, self._ids)))
+        entered starts its record now); without ids, by index (a new count starts the record afresh).
+        ``same_ids``: whether ``ids`` are the last update's (None: compared here)."""
+        if same_ids is None:
+            same_ids = (ids is None and self._ids is None) or (
+                ids is not None and self._ids is not None and np.array_equal(ids, self._ids))
+        same = self._centre.shape[1] == h and same_ids
         if same:
             return
         if ids is None or self._ids is None or self._n == 0:
@@ -76,30 +78,35 @@ class RouteMemory:
                 arc[:, col] = self._arc[:, j]
         self._centre, self._velocity, self._arc, self._start = centre, velocity, arc, start
 
-    def future(self, prediction, measured: np.ndarray, regular: bool = True, ids: np.ndarray | None = None):
-        """``prediction`` with its ``future`` (axes (T, H, 2), radii (T, H)), after recording this update.
+    def future(self, centre: np.ndarray, velocity: np.ndarray, turn: np.ndarray, radius: np.ndarray,
+               growth: float, measured: np.ndarray, regular: bool = True, ids: np.ndarray | None = None,
+               same_ids: bool | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The prediction's ``future`` (axes (T, H, 2), radii (T, H)), after recording this update.
 
+        ``centre``, ``velocity``, ``turn``, ``radius`` (H, ...) and ``growth`` are the predictor's model now
+        (:class:`~cbf_gym.lookahead.prediction.HumanPrediction`'s fields; the replay starts from its axes);
         ``measured`` (H, 2) is each human's measured pelvis velocity now; ``regular``: this update is one
         control period after the last one recorded (otherwise the record starts afresh); ``ids`` (H,): the
-        humans' identities (their records follow them when humans come and go).
+        humans' identities (their records follow them when humans come and go); ``same_ids``: whether they
+        are the last update's (None: compared here).
         """
-        h = prediction.size
+        h = centre.shape[0]
         if not regular:
             self._n = 0
             self._start = np.zeros(self._centre.shape[1], dtype=np.int64)
-        self._columns(h, ids)
+        self._columns(h, ids, same_ids)
         self._ids = ids
         if self._n == self._centre.shape[0]:  # grow the record (doubling)
             size = max(2 * self._n, 64)
             self._centre = np.concatenate([self._centre, np.zeros((size - self._n, h, 2))])
             self._velocity = np.concatenate([self._velocity, np.zeros((size - self._n, h, 2))])
             self._arc = np.concatenate([self._arc, np.zeros((size - self._n, h))])
-        self._centre[self._n] = prediction.centre
+        self._centre[self._n] = centre
         self._velocity[self._n] = measured
         self._n += 1  # replay() writes the path length to this update in self._arc
-        axes, radii = prediction.at(self.times)
+        axes, radii = predict_axes(centre, velocity, turn, radius, float(growth), self.times)  # HumanPrediction.at
         cfg = self.config
-        replay(self._centre, self._velocity, self._arc, self._n, self._start, prediction.centre, measured, axes,
+        replay(self._centre, self._velocity, self._arc, self._n, self._start, centre, measured, axes,
                self.lag, self.dt, float(cfg.route_match), float(cfg.route_away), float(cfg.route_cos),
                float(cfg.route_speed))
-        return replace(prediction, future=(axes, radii))
+        return axes, radii

@@ -106,7 +106,7 @@ class FilterResult:
 
     @property
     def min_distance(self) -> float:
-        return float(self.object_distance.min()) if self.object_distance.size else float("inf")
+        return min(self.object_distance.tolist(), default=math.inf)  # 4 numbers: no numpy reduction
 
     @property
     def steered(self) -> bool:

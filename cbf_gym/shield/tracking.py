@@ -30,6 +30,7 @@ robot more, never less, the longer it stays lost
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -206,8 +207,10 @@ class TrackedWorld:
         if world is self._source and self._view is not None:
             return self._view
         ids = getattr(world, "human_ids", None)
-        if (world.valid.all() and np.isfinite(world.human_keypoints).all()
-                and np.isfinite(world.human_velocity).all()):
+        kp, vel = world.human_keypoints, world.human_velocity
+        # one sum finds NaN/inf (it only overflows past 1e308: then check exactly)
+        if world.valid.all() and (math.isfinite(kp.sum() + vel.sum())
+                                  or (np.isfinite(kp).all() and np.isfinite(vel).all())):
             # Everything observed (the usual step): the view is the snapshot, nothing is stale or unknown.
             self.tracker.observe_all(world.time, world.human_keypoints, ids)
             self._source, self._view = world, (world, {"lost_tracks": 0, "unknown_humans": 0, "max_track_age": 0.0})
