@@ -392,16 +392,17 @@ class MobileCBFParallelEnv(ParallelEnv):
         cfg = self.world_config
         rewards, terminations, truncations, observations, infos = {}, {}, {}, {}, {}
         truncate = self.world.step_count >= cfg.max_steps
+        # Python floats, once: the same IEEE double arithmetic as on numpy's scalars, without their overhead
+        goal, prev, cost = self._goal_distance.tolist(), self._prev_goal.tolist(), self._cost.tolist()
         for agent in list(self.agents):
             i = self._agent_index[agent]
-            reached = bool(self._goal_distance[i] < cfg.goal_tolerance)
+            reached = goal[i] < cfg.goal_tolerance
             collision = bool(self._collision[i])
             r = cfg.reward
-            reward = r.progress * (self._prev_goal[i] - self._goal_distance[i]) + r.time
+            reward = r.progress * (prev[i] - goal[i]) + r.time
             if r.precision:
-                reward += r.precision * math.log((self._prev_goal[i] + cfg.goal_tolerance)
-                                                 / (self._goal_distance[i] + cfg.goal_tolerance))
-            reward += r.success * reached + r.collision * collision + r.cost * float(self._cost[i])
+                reward += r.precision * math.log((prev[i] + cfg.goal_tolerance) / (goal[i] + cfg.goal_tolerance))
+            reward += r.success * reached + r.collision * collision + r.cost * cost[i]
             rewards[agent] = float(reward)
             terminations[agent] = reached or collision
             truncations[agent] = bool(truncate and not (reached or collision))
