@@ -38,7 +38,7 @@ from cbf_gym.core.kinematics import (N_KEYPOINTS, N_NU, SEGMENT_ENDPOINTS, Mobil
                                      mecanum_jacobian, set_robot_state)
 from cbf_gym.core.nominal import target_pose
 from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
-from cbf_gym.kernels.robot import integrate_robots
+from cbf_gym.kernels.robot import gather_segments, integrate_robots
 from cbf_gym.scenarios import Scenario
 from envs.humans import KEYPOINT_NAMES, SPEC_KEYPOINTS, HumanPoses, MocapHuman, skeleton_segments
 from envs.shape_bounds import LinkFeatures, link_features, ordered_link_pairs
@@ -58,6 +58,8 @@ _GUESS_MARGIN = 0.5
 _ROBOT_FEATURES: dict = {}
 
 _R_A = SEGMENT_ENDPOINTS[:, 0]
+_EMPTY_POINTS = np.zeros((0, 3))  # no human or no other robot: no rows of them
+_EMPTY_POINTS.setflags(write=False)
 _R_B = SEGMENT_ENDPOINTS[:, 1]
 
 
@@ -183,21 +185,23 @@ class WorldSnapshot:
         other robots': one stack of points and one of velocities, each segment end one take of rows fixed per
         layout (:func:`_layout`)."""
         others = [] if robot_index is None else [j for j in range(len(self.robots)) if j != robot_index]
-        points, velocities = [], []
         h = k = 0
         if humans:
             self._check_humans()
             h, k = self.human_keypoints.shape[:2]
-            points, velocities = [self.human_keypoints.reshape(-1, 3)], [self.human_velocity.reshape(-1, 3)]
         a, b, body, kind, zeros = _layout(h, k, len(others))
-        points += [self.robots[j].keypoints for j in others]
-        velocities += [self.robots[j].keypoint_jacobians @ self.robot_velocity[j] for j in others]
-        if not points:
+        if not a.size:
             return ObstacleSet.empty()
-        points = points[0] if len(points) == 1 else np.concatenate(points)
-        velocities = velocities[0] if len(velocities) == 1 else np.concatenate(velocities)
-        return ObstacleSet.trusted(points.take(a, axis=0), points.take(b, axis=0), velocities.take(a, axis=0),
-                                   velocities.take(b, axis=0), body, kind, zeros, zeros, has_margin=False)
+        points = [self.robots[j].keypoints for j in others]
+        velocities = [self.robots[j].keypoint_jacobians @ self.robot_velocity[j] for j in others]
+        points, velocities = (_EMPTY_POINTS if not p else p[0] if len(p) == 1 else np.concatenate(p)
+                              for p in (points, velocities))
+        f64 = np.float64
+        human_points, human_velocity = (np.asarray(x, f64).reshape(-1, 3) if humans else _EMPTY_POINTS
+                                        for x in (self.human_keypoints, self.human_velocity))
+        c, d, vc, vd = gather_segments(human_points, human_velocity, np.asarray(points, f64),
+                                       np.asarray(velocities, f64), a, b)  # rows a, b of the humans' then the robots'
+        return ObstacleSet.trusted(c, d, vc, vd, body, kind, zeros, zeros, has_margin=False)
 
     def robot_obstacles(self, robot_index: int) -> ObstacleSet:
         """The 7 segments of every robot other than ``robot_index``, with their velocities, a body each (cached)."""

@@ -54,7 +54,8 @@ from cbf_gym.kernels import segment as _segment_kernel
 from cbf_gym.kernels.cache import njit_cached
 from cbf_gym.kernels.segment import _dot3, segment_closest
 
-__all__ = ["forward_kinematics", "forward_kinematics_many", "integrate_robots", "object_distances", "N_Q", "N_NU",
+__all__ = ["forward_kinematics", "forward_kinematics_many", "integrate_robots", "object_distances", "gather_segments",
+           "N_Q", "N_NU",
            "N_KEYPOINTS", "KEYPOINT_DEPENDS_ON",
            "KEYPOINT_FRAMES"]
 
@@ -74,6 +75,7 @@ def _array(ndim: int) -> types.Array:
 
 
 _F1, _F2, _F3 = _array(1), _array(2), _array(3)
+_I1 = types.Array(types.int64, 1, "A", readonly=True)
 _OUT = types.Tuple((types.float64[:, ::1], types.float64[:, :, ::1], types.float64[:, ::1], types.float64[:, ::1]))
 
 
@@ -330,3 +332,23 @@ def object_distances(keypoints, c, d):
                         break
             out[r, i] = best  # NaN wins every minimum, as in np.min
     return out
+
+
+@njit_cached(types.UniTuple(types.float64[:, ::1], 4)(_F2, _F2, _F2, _F2, _I1, _I1), depends=())
+def gather_segments(human_points, human_velocity, robot_points, robot_velocity, a, b):
+    """Obstacle segments' ends and their ends' velocities, (M, 3) each: rows ``a`` and ``b`` of the humans'
+    points (and velocities) stacked on the robots' (a row below ``len(human_points)`` is a human keypoint,
+    the others a robot's). ``np.concatenate`` then four ``take``\ s, without the stacked copies
+    (``envs.world.WorldSnapshot``'s obstacle sets); the rows must be in range."""
+    n_h, m = human_points.shape[0], a.shape[0]
+    c, d, vc, vd = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3))
+    for n in range(m):
+        for rows, points, velocities in ((a, c, vc), (b, d, vd)):
+            row = rows[n]
+            for x in range(3):
+                if row < n_h:
+                    points[n, x], velocities[n, x] = human_points[row, x], human_velocity[row, x]
+                else:
+                    points[n, x], velocities[n, x] = robot_points[row - n_h, x], robot_velocity[row - n_h, x]
+    return c, d, vc, vd
+

@@ -91,7 +91,7 @@ class HumanPrediction:
     @property
     def timed_out(self) -> bool:
         """Whether some human has been lost for longer than the timeout (the caller stops)."""
-        return bool(self.size and self.age.max() > self.timeout)
+        return self.size > 0 and max(self.age.tolist()) > self.timeout  # a few numbers: no numpy reduction
 
     def at(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r"""Axes :math:`c(t)` (T, H, 2) and radii :math:`r(t)` (T, H) at look-ahead times ``times`` (T,) (s)."""

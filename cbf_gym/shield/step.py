@@ -76,7 +76,7 @@ def shield_report(result: FilterResult, invalid: bool = False, clipped: bool = F
                   tracks: dict[str, Any] | None = None, timing: bool = False) -> dict[str, Any]:
     """``info["shield"]`` of one step (the keys listed in this module's docstring)."""
     qp = result.qp
-    slack = float(qp.row_slack.max()) if qp.row_slack.size else 0.0
+    slack = max(qp.row_slack.tolist(), default=0.0)  # a few rows: no numpy reduction
     tracks = tracks or _NO_TRACK_LOSS
     report = {
         "intervened": bool(result.intervened or invalid or tracks["unknown_humans"]),

@@ -127,7 +127,8 @@ def test_kernels_share_one_segment_distance_and_its_helpers():
     assert _kernels.segment_closest is _robot_kernels.segment_closest is _segment_kernel.segment_closest
     assert shape_bounds.segment_distance is _segment_kernel.segment_distance
     assert _kernels._dot3 is _robot_kernels._dot3 is _segment_kernel._dot3
-    for kernel in (_kernels.pair_geometry, _kernels.with_margin, _kernels.dcbf_rows, _robot_kernels.object_distances,
+    for kernel in (_kernels.pair_geometry, _kernels.with_margin, _kernels.step_pairs, _kernels.dcbf_rows,
+                   _robot_kernels.object_distances,
                    shape_bounds._link_pair_bounds, shape_bounds._ordered_link_pairs):
         stamp = kernel._cache._impl.locator.get_source_stamp()
         assert hashlib.sha256(open(_segment_kernel.__file__, "rb").read()).digest() in stamp[1], kernel
@@ -169,3 +170,17 @@ def test_forward_many_is_forward_row_by_row(compiled: bool) -> None:
         model.forward_many(qs[:, :9])
     with pytest.raises(ValueError, match="finite"):
         model.forward_many(np.full((2, 10), np.nan))
+
+
+@pytest.mark.parametrize("humans, robots", [(3, 1), (0, 2), (5, 0), (1, 3)])
+def test_gather_segments_is_concatenate_then_take(humans, robots):
+    rng = np.random.default_rng(humans + 10 * robots)
+    human_points, human_velocity = rng.normal(size=(2, humans * 15, 3))
+    robot_points, robot_velocity = rng.normal(size=(2, robots * 8, 3))
+    rows = humans * 15 + robots * 8
+    a, b = rng.integers(0, rows, (2, 40))
+    got = rk.gather_segments(human_points, human_velocity, robot_points, robot_velocity, a, b)
+    points, velocity = np.concatenate([human_points, robot_points]), np.concatenate([human_velocity, robot_velocity])
+    for value, want in zip(got, (points.take(a, axis=0), points.take(b, axis=0), velocity.take(a, axis=0),
+                                 velocity.take(b, axis=0))):
+        np.testing.assert_array_equal(value, want)
