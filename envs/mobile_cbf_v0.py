@@ -508,8 +508,7 @@ class MobileCBFParallelEnv(ParallelEnv):
     # -- measurements -------------------------------------------------------------
     def _measure(self) -> None:
         snap = self._snapshot
-        keypoints = np.stack([state.keypoints for state in snap.robots])  # (R, 8, 3)
-        self._ee_poses = np.stack([state.ee_pose for state in snap.robots])  # (R, 4, 4), for the observations too
+        _, keypoints, _, self._ee_poses = snap.robot_arrays()  # (R, 8, 3), (R, 4, 4) (for the observations too)
         # Every robot's segments against every human skeleton segment (the segments of
         # WorldSnapshot.human_obstacles, without the velocities and margins that only shields read), in one
         # compiled call (inf without humans).
@@ -559,9 +558,9 @@ class MobileCBFParallelEnv(ParallelEnv):
         """Every robot's observation (R, n) with the humans of rows ``humans`` of the snapshot (indices, or
         ``slice(None)`` for all of them: views, no copies), one compiled call."""
         snap = self._snapshot
+        q, _, jacobians, _ = snap.robot_arrays()
         return _observations(
-            np.stack([s.q for s in snap.robots]), self._ee_poses, snap.targets, self._goal_distance,
-            snap.robot_velocity, np.stack([s.keypoint_jacobians[:4] for s in snap.robots]),
+            q, self._ee_poses, snap.targets, self._goal_distance, snap.robot_velocity, jacobians[:, :4],
             snap.human_keypoints[humans, :N_KEYPOINTS], snap.human_velocity[humans, _PELVIS], self._object_distance,
             self.limits, self._arm_position_limits, self.max_humans, DISTANCE_CAP)
 

@@ -94,6 +94,9 @@ class WorldSnapshot:
     config: WorldConfig | None = None  # the world's parameters (dt, d_min, ...): what shields and agents run by
     robot_config: RobotConfig | None = None  # the robots' dimensions and limits
     human_ids: np.ndarray = field(default=None)  # type: ignore[assignment]  # (H,) stable identities (0..H-1 default)
+    #: The robots' q, keypoints, keypoint Jacobians and flange poses stacked ((R, ...) each) when the world has
+    #: them (the states are views of them), else None: :meth:`robot_arrays` stacks them.
+    stacks: tuple[np.ndarray, ...] | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
         shape = np.shape(self.human_keypoints)[:2]
@@ -116,6 +119,22 @@ class WorldSnapshot:
     @property
     def n_robots(self) -> int:
         return len(self.robots)
+
+    def robot_arrays(self) -> tuple[np.ndarray, ...]:
+        """The robots' ``(q (R, 10), keypoints (R, 8, 3), keypoint_jacobians (R, 8, 3, 11), ee_pose (R, 4, 4))``,
+        stacked once per snapshot (read-only; the world's own stacks when it has them)."""
+        arrays = self.__dict__.get("_stacked")
+        if arrays is None:
+            arrays = self.stacks
+            # the world's stacks, if the states are still their views (not a copy's other robots)
+            if arrays is None or len(arrays[1]) != len(self.robots) \
+                    or not all(s.keypoints.base is arrays[1] for s in self.robots):
+                arrays = tuple(np.stack([getattr(s, name) for s in self.robots])
+                               for name in ("q", "keypoints", "keypoint_jacobians", "ee_pose"))
+                for a in arrays:
+                    a.setflags(write=False)
+            self.__dict__["_stacked"] = arrays
+        return arrays
 
     @property
     def n_humans(self) -> int:
@@ -561,13 +580,15 @@ class World:
     def _sync_robots(self, previous: np.ndarray | None = None) -> None:
         """Robot states at :attr:`q`; a robot whose q equals ``previous`` (it did not move) keeps its state,
         and its PyBullet pose."""
-        fresh = self.model.forward_many(self.q)  # every robot in one compiled call
+        fresh, stacks = self.model.forward_many(self.q, stacked=True)  # every robot in one compiled call
         if previous is None:
             moved = [True] * self.n_robots
             self.states = fresh
         else:
             moved = (self.q != previous).any(axis=1).tolist()  # np.array_equal, row by row
             self.states = tuple(new if move else old for new, old, move in zip(fresh, self.states, moved))
+        #: The states' arrays stacked (the kernel's, when every state is fresh), or None (stacked when read).
+        self._stacks = stacks if all(moved) else None
         for j, move in enumerate(moved):
             if move:
                 self._robot_posed[j] = False  # posed in PyBullet when needed (robot_bodies)
@@ -604,7 +625,7 @@ class World:
         valid = np.ones(self._human_now.shape[:2], dtype=bool)
         return WorldSnapshot(self.step_count, self.time, self.config.dt, self.states, self.targets,
                              self.nu.copy(), self._human_now.copy(), velocity, valid, config=self.config,
-                             robot_config=self.robot_config, human_ids=self.human_ids.copy())
+                             robot_config=self.robot_config, human_ids=self.human_ids.copy(), stacks=self._stacks)
 
     # -- ground truth ---------------------------------------------------------
     def ground_truth(self, robot_index: int, max_range: float | None = None) -> tuple[float, float]:
@@ -643,7 +664,7 @@ class World:
         """:meth:`ground_truths` of ``robots`` (indices, (Q,) int64)."""
         max_range = self.config.truth_range if max_range is None else float(max_range)
         cutoff = max_range + _BOUND_SLACK
-        keypoints = np.stack([state.keypoints for state in self.states])
+        keypoints = self._stacks[1] if self._stacks is not None else np.stack([s.keypoints for s in self.states])
         frames = np.ascontiguousarray(self.q[:, :3])  # the platforms' poses: eq. (box) of the gate
         to_human = to_robot = [np.inf] * robots.size
         guess_human, guess_robot = self._truth_guess
