@@ -338,7 +338,7 @@ def object_distances(keypoints, c, d):
 def gather_segments(human_points, human_velocity, robot_points, robot_velocity, a, b):
     """Obstacle segments' ends and their ends' velocities, (M, 3) each: rows ``a`` and ``b`` of the humans'
     points (and velocities) stacked on the robots' (a row below ``len(human_points)`` is a human keypoint,
-    the others a robot's). ``np.concatenate`` then four ``take``\ s, without the stacked copies
+    the others a robot's). ``np.concatenate`` then four ``take`` calls, without the stacked copies
     (``envs.world.WorldSnapshot``'s obstacle sets); the rows must be in range."""
     n_h, m = human_points.shape[0], a.shape[0]
     c, d, vc, vd = np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3)), np.empty((m, 3))

@@ -248,13 +248,8 @@ class SafetyFilter:
         predicted ahead, :class:`~cbf_gym.shield.step.Shield` builds it) is what a look-ahead mode searches.
         ``nu_ref`` must be finite (the shield replaces a non-finite policy action by the safe stop first).
         """
-        return self.solve(state, obstacles, self._check(nu_ref), target, prediction)
-
-    def solve(self, state: RobotState, obstacles: ObstacleSet, nu_ref: np.ndarray,
-              target: np.ndarray | None = None, prediction: HumanPrediction | None = None) -> FilterResult:
-        """:meth:`__call__` of a ``nu_ref`` its caller has checked: float, shape (11,), finite
-        (:meth:`~cbf_gym.shield.step.Shield.step` has)."""
         start = time.perf_counter()
+        nu_ref = self._check(nu_ref)
         reference, search = self.reference(state, nu_ref, prediction)
         c = self.constraints(state, obstacles, reference, target)
         bounds = action_bounds(state.q[3:], self.dt, self.robot)
@@ -283,7 +278,7 @@ class SafetyFilter:
         nu_ref = np.asarray(nu_ref, dtype=float)
         if nu_ref.shape != (self.limits.size,):
             raise ValueError(f"nu_ref must have shape ({self.limits.size},), got {nu_ref.shape}")
-        if not np.isfinite(nu_ref).all():
+        if not all(map(math.isfinite, nu_ref.tolist())):  # 11 numbers: Python floats beat numpy's calls
             raise ValueError(f"nu_ref contains NaN or inf: {nu_ref}")
         return nu_ref
 

@@ -230,6 +230,6 @@ class Shield:
         if prediction is not None and prediction.timed_out:  # a track lost past the timeout: the protective stop
             result = filt.stop(state, obstacles, target, prediction)
         else:
-            result = filt.solve(state, obstacles, nu_ref, target, prediction)
+            result = filt(state, obstacles, nu_ref, target, prediction)
         return ShieldStep(result.action, shield_report(result, invalid, clipped, tracks, self.report_timing),
                           result)
