@@ -140,6 +140,7 @@ class HumanPredictor:
         self._ids: np.ndarray | None = None
         self._time: float | None = None
         self._last: HumanPrediction | None = None
+        self._inputs: tuple = (None,) * 4  # the arrays _last was predicted from
         if self.memory is not None:
             self.memory.reset()
 
@@ -175,6 +176,9 @@ class HumanPredictor:
         observed (its estimate starts from its measured velocity), one who left is forgotten. Keypoints must
         be finite (a tracker holds lost ones, :class:`cbf_gym.shield.tracking.TrackedWorld`).
         """
+        inputs = (keypoints, velocity, age, ids)
+        if self._last is not None and self._time == time and all(a is b for a, b in zip(inputs, self._inputs)):
+            return self._last  # the same arrays again (the other robots of the step): checked and predicted
         kp = np.asarray(keypoints, dtype=float)
         vel = np.asarray(velocity, dtype=float)
         if kp.ndim != 3 or kp.shape[-1] != 3 or vel.shape != kp.shape:
@@ -212,4 +216,5 @@ class HumanPredictor:
                                         self._measured, regular, ids, same_ids if memory_ids else None)
         self._last = HumanPrediction(centre, velocity, radius, top, oldest, growth, float(cfg.lost_track_timeout),
                                      turn, future)
+        self._inputs = inputs
         return self._last

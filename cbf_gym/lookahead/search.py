@@ -45,6 +45,9 @@ from cbf_gym.lookahead.prediction import HumanPrediction
 
 __all__ = ["SearchResult", "maximin_layers", "search_reference"]
 
+_NO_WAY = np.zeros((1, 2), dtype=np.int64)  # the cells of a search that kept the reference (read-only)
+_NO_WAY.setflags(write=False)
+
 
 class SearchResult(NamedTuple):
     """What :func:`search_reference` decided (for the report and the overlays)."""
@@ -103,12 +106,12 @@ def search_reference(state: RobotState, prediction: HumanPrediction, nu_ref: np.
         tolerance: Ends this close (m) to the best worst clearance count as equally safe.
     """
     nu_ref = np.asarray(nu_ref, dtype=float)
-    corners = state.keypoints[:4, :2]
-    centre = (corners[0] + corners[1] + corners[2] + corners[3]) / 4  # .mean(axis=0), without its overhead
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = state.keypoints[:4, :2].tolist()
     theta = float(state.q[2])
     cell = robot.wheel_speed_limit * robot.wheel_radius * dt
-    frame = (float(centre[0]), float(centre[1]), theta, cell)
-    none = SearchResult(False, separation, np.full((1, 2), 0, dtype=np.int64), frame, separation)
+    # the platform centre, the corners' .mean(axis=0) (its sums in its order), in Python floats
+    frame = ((x0 + x1 + x2 + x3) / 4, (y0 + y1 + y2 + y3) / 4, theta, cell)
+    none = SearchResult(False, separation, _NO_WAY, frame, separation)
     if prediction.size == 0:
         return nu_ref, none
     half = (0.5 * robot.platform_length, 0.5 * robot.platform_width)
