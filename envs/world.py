@@ -242,6 +242,12 @@ class WorldSnapshot:
         return self._cached(("all", robot_index, 0.0), lambda: self._gathered(robot_index))
 
 
+def _readonly(array: np.ndarray) -> np.ndarray:
+    """``array``, read-only: the kinematics kernel's stacks are, so the gate's kernel sees one array type."""
+    array.setflags(write=False)
+    return array
+
+
 @functools.lru_cache(maxsize=None)
 def _layout(n_humans: int, n_keypoints: int, n_robots: int) -> tuple[np.ndarray, ...]:
     """The obstacle set's layout of ``n_humans`` humans (``n_keypoints`` each) and ``n_robots`` other robots, over
@@ -664,7 +670,7 @@ class World:
         """:meth:`ground_truths` of ``robots`` (indices, (Q,) int64)."""
         max_range = self.config.truth_range if max_range is None else float(max_range)
         cutoff = max_range + _BOUND_SLACK
-        keypoints = self._stacks[1] if self._stacks is not None else np.stack([s.keypoints for s in self.states])
+        keypoints = self._stacks[1] if self._stacks is not None else _readonly(np.stack([s.keypoints for s in self.states]))
         frames = np.ascontiguousarray(self.q[:, :3])  # the platforms' poses: eq. (box) of the gate
         to_human = to_robot = [np.inf] * robots.size
         guess_human, guess_robot = self._truth_guess
