@@ -58,9 +58,9 @@ _GUESS_MARGIN = 0.5
 _ROBOT_FEATURES: dict = {}
 
 _R_A = SEGMENT_ENDPOINTS[:, 0]
+_R_B = SEGMENT_ENDPOINTS[:, 1]
 _EMPTY_POINTS = np.zeros((0, 3))  # no human or no other robot: no rows of them
 _EMPTY_POINTS.setflags(write=False)
-_R_B = SEGMENT_ENDPOINTS[:, 1]
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,12 +240,6 @@ class WorldSnapshot:
             return self._cached(("all", robot_index, float(lost_track_speed)),
                                 lambda: ObstacleSet.concatenate([humans, self.robot_obstacles(robot_index)]))
         return self._cached(("all", robot_index, 0.0), lambda: self._gathered(robot_index))
-
-
-def _readonly(array: np.ndarray) -> np.ndarray:
-    """``array``, read-only: the kinematics kernel's stacks are, so the gate's kernel sees one array type."""
-    array.setflags(write=False)
-    return array
 
 
 @functools.lru_cache(maxsize=None)
@@ -670,7 +664,11 @@ class World:
         """:meth:`ground_truths` of ``robots`` (indices, (Q,) int64)."""
         max_range = self.config.truth_range if max_range is None else float(max_range)
         cutoff = max_range + _BOUND_SLACK
-        keypoints = self._stacks[1] if self._stacks is not None else _readonly(np.stack([s.keypoints for s in self.states]))
+        if self._stacks is not None:
+            keypoints = self._stacks[1]
+        else:  # read-only like the kernel's stacks, so the gate's kernel sees one array type
+            keypoints = np.stack([s.keypoints for s in self.states])
+            keypoints.setflags(write=False)
         frames = np.ascontiguousarray(self.q[:, :3])  # the platforms' poses: eq. (box) of the gate
         to_human = to_robot = [np.inf] * robots.size
         guess_human, guess_robot = self._truth_guess

@@ -75,8 +75,7 @@ def bound_arrays(cfg: RobotConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, 
 @functools.lru_cache(maxsize=64)
 def _bound_lists(cfg: RobotConfig) -> tuple[list[float], list[float]]:
     """The 11 speed limits and the 7 arm position limits of ``cfg``, as Python floats (once per config)."""
-    speed, _, q_lim, _ = bound_arrays(cfg)
-    return speed.tolist(), cfg.arm_position_limits.tolist()
+    return bound_arrays(cfg)[0].tolist(), cfg.arm_position_limits.tolist()
 
 
 def action_bounds(q_arm: np.ndarray, dt: float, robot_cfg: RobotConfig | None = None) -> ActionBounds:
