@@ -25,7 +25,6 @@ bodies) is left out of that episode (:attr:`World.suppressed_entries`).
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass, field, replace
 from typing import Callable
 
@@ -37,7 +36,7 @@ from cbf_gym.config import RobotConfig, WorldConfig
 from cbf_gym.core.kinematics import (N_KEYPOINTS, N_NU, SEGMENT_ENDPOINTS, MobileManipulator, RobotState, load_robot,
                                      mecanum_jacobian, set_robot_state)
 from cbf_gym.core.nominal import target_pose
-from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet
+from cbf_gym.core.obstacles import BODY_HUMAN, BODY_ROBOT, ObstacleSet, all_finite
 from cbf_gym.kernels.robot import gather_segments, integrate_robots
 from cbf_gym.scenarios import Scenario
 from envs.humans import KEYPOINT_NAMES, SPEC_KEYPOINTS, HumanPoses, MocapHuman, skeleton_segments
@@ -179,8 +178,7 @@ class WorldSnapshot:
         if self.__dict__.get("_humans_checked"):  # once per snapshot (its arrays are not changed)
             return
         kp, vel = self.human_keypoints, self.human_velocity
-        # one sum finds NaN/inf (it only overflows past 1e308: then check exactly)
-        if not math.isfinite(kp.sum() + vel.sum()) and not (np.isfinite(kp).all() and np.isfinite(vel).all()):
+        if not all_finite(kp, vel):
             bad = np.flatnonzero(~(np.isfinite(kp).all(axis=(1, 2)) & np.isfinite(vel).all(axis=(1, 2)))).tolist()
             raise ValueError(f"human_obstacles: humans {bad} have NaN or inf keypoints or velocities (a lost "
                              "track); hold them with cbf_gym.shield.tracking.HumanTracker (the shields do) instead of "

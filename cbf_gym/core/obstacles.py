@@ -8,15 +8,23 @@ from past observations only).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["ObstacleSet", "BODY_HUMAN", "BODY_ROBOT"]
+__all__ = ["ObstacleSet", "BODY_HUMAN", "BODY_ROBOT", "all_finite"]
 
 #: Kinds of obstacle bodies.
 BODY_HUMAN = 0
 BODY_ROBOT = 1
+
+
+def all_finite(*arrays: np.ndarray) -> bool:
+    """Whether every element of ``arrays`` (float arrays: keypoints, velocities) is finite, with one sum each
+    in the usual case: a finite sum has no NaN or inf in it; only an infinite or NaN sum (which overflow past
+    1e308 also gives) is checked element by element."""
+    return math.isfinite(sum(float(a.sum()) for a in arrays)) or all(bool(np.isfinite(a).all()) for a in arrays)
 
 
 @dataclass(frozen=True)

@@ -35,12 +35,12 @@ walker who walked here before is predicted to walk on as it did then; every pred
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from cbf_gym.config import LookaheadConfig
+from cbf_gym.core.obstacles import all_finite
 from cbf_gym.kernels.prediction import predictor_step
 from cbf_gym.lookahead.route_memory import RouteMemory
 from cbf_gym.kernels.search import predict_axes
@@ -183,8 +183,7 @@ class HumanPredictor:
         vel = np.asarray(velocity, dtype=float)
         if kp.ndim != 3 or kp.shape[-1] != 3 or vel.shape != kp.shape:
             raise ValueError(f"keypoints and velocity must have the same shape (H, K, 3), got {kp.shape}, {vel.shape}")
-        # one sum finds NaN/inf (it only overflows past 1e308: then check exactly)
-        if not math.isfinite(kp.sum() + vel.sum()) and not (np.isfinite(kp).all() and np.isfinite(vel).all()):
+        if not all_finite(kp, vel):
             raise ValueError("HumanPredictor.update: keypoints or velocities contain NaN or inf (hold lost tracks "
                              "with cbf_gym.shield.tracking.TrackedWorld first)")
         h = kp.shape[0]

@@ -30,11 +30,12 @@ robot more, never less, the longer it stays lost
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
+
+from cbf_gym.core.obstacles import all_finite
 
 __all__ = ["Tracks", "HumanTracker", "TrackedWorld"]
 
@@ -207,10 +208,7 @@ class TrackedWorld:
         if world is self._source and self._view is not None:
             return self._view
         ids = getattr(world, "human_ids", None)
-        kp, vel = world.human_keypoints, world.human_velocity
-        # one sum finds NaN/inf (it only overflows past 1e308: then check exactly)
-        if world.valid.all() and (math.isfinite(kp.sum() + vel.sum())
-                                  or (np.isfinite(kp).all() and np.isfinite(vel).all())):
+        if world.valid.all() and all_finite(world.human_keypoints, world.human_velocity):
             # Everything observed (the usual step): the view is the snapshot, nothing is stale or unknown.
             self.tracker.observe_all(world.time, world.human_keypoints, ids)
             self._source, self._view = world, (world, {"lost_tracks": 0, "unknown_humans": 0, "max_track_age": 0.0})

@@ -423,3 +423,19 @@ def test_property_minimal_symmetric_reversible(seg, s_other, t_other):
     assert float(segment_distance(c, d, a, b).distance) == pytest.approx(dist, abs=tol)
     assert float(segment_distance(b, a, c, d).distance) == pytest.approx(dist, abs=tol)
     assert float(segment_distance(a, b, d, c).distance) == pytest.approx(dist, abs=tol)
+
+
+def test_all_finite_takes_one_sum_and_checks_an_overflow_exactly():
+    from cbf_gym.core.obstacles import all_finite
+
+    rng = np.random.default_rng(0)
+    kp, vel = rng.normal(size=(3, 15, 3)), rng.normal(size=(3, 15, 3))
+    assert all_finite(kp, vel) and all_finite(np.zeros((0, 15, 3)))
+    huge = np.full((2, 3), 1e308)  # finite, its sum overflows to inf
+    assert all_finite(huge, vel)
+    for bad in (np.nan, np.inf, -np.inf):
+        spoiled = vel.copy()
+        spoiled[1, 4, 2] = bad
+        assert not all_finite(kp, spoiled) and not all_finite(huge, spoiled)
+    opposite = np.array([np.inf, -np.inf])  # sums to NaN
+    assert not all_finite(opposite)
