@@ -576,17 +576,10 @@ class World:
         return close
 
     def _sync_robots(self, previous: np.ndarray | None = None) -> None:
-        """Robot states at :attr:`q`; a robot whose q equals ``previous`` (it did not move) keeps its state,
-        and its PyBullet pose."""
-        fresh, stacks = self.model.forward_many(self.q, stacked=True)  # every robot in one compiled call
-        if previous is None:
-            moved = [True] * self.n_robots
-            self.states = fresh
-        else:
-            moved = (self.q != previous).any(axis=1).tolist()  # np.array_equal, row by row
-            self.states = tuple(new if move else old for new, old, move in zip(fresh, self.states, moved))
-        #: The states' arrays stacked (the kernel's, when every state is fresh), or None (stacked when read).
-        self._stacks = stacks if all(moved) else None
+        """Robot states at :attr:`q`, every robot's in one compiled call; a robot whose q equals ``previous``
+        (it did not move) keeps its PyBullet pose."""
+        self.states, self._stacks = self.model.forward_many(self.q, stacked=True)  # states: views of the stacks
+        moved = [True] * self.n_robots if previous is None else (self.q != previous).any(axis=1).tolist()
         for j, move in enumerate(moved):
             if move:
                 self._robot_posed[j] = False  # posed in PyBullet when needed (robot_bodies)
@@ -664,7 +657,7 @@ class World:
         cutoff = max_range + _BOUND_SLACK
         if self._stacks is not None:
             keypoints = self._stacks[1]
-        else:  # read-only like the kernel's stacks, so the gate's kernel sees one array type
+        else:  # kinematics in numpy (no stacks): read-only like the kernel's, so the gate's kernel sees one type
             keypoints = np.stack([s.keypoints for s in self.states])
             keypoints.setflags(write=False)
         frames = np.ascontiguousarray(self.q[:, :3])  # the platforms' poses: eq. (box) of the gate
