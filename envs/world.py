@@ -655,11 +655,7 @@ class World:
         """:meth:`ground_truths` of ``robots`` (indices, (Q,) int64)."""
         max_range = self.config.truth_range if max_range is None else float(max_range)
         cutoff = max_range + _BOUND_SLACK
-        if self._stacks is not None:
-            keypoints = self._stacks[1]
-        else:  # kinematics in numpy (no stacks): read-only like the kernel's, so the gate's kernel sees one type
-            keypoints = np.stack([s.keypoints for s in self.states])
-            keypoints.setflags(write=False)
+        keypoints = self._stacks[1]  # the kinematics' (R, 8, 3), read-only
         frames = np.ascontiguousarray(self.q[:, :3])  # the platforms' poses: eq. (box) of the gate
         to_human = to_robot = [np.inf] * robots.size
         guess_human, guess_robot = self._truth_guess

@@ -611,17 +611,19 @@ class MobileManipulator:
     def forward_many(self, q: np.ndarray, *, stacked: bool = False):
         """:meth:`forward` of every row of ``q`` (R, 10): one compiled call for all robots (the world's step).
 
-        The states' arrays are read-only views of stacked (R, ...) arrays, bit for bit those of :meth:`forward`.
-        ``stacked=True`` returns ``(states, stacks)`` with those arrays, ``(q, keypoints, keypoint_jacobians,
-        ee_pose)`` ((R, 10), (R, 8, 3), (R, 8, 3, 11), (R, 4, 4); None on the numpy path).
+        The states' arrays are read-only views of stacked (R, ...) arrays, bit for bit those of :meth:`forward`
+        (on the numpy path its rows, stacked). ``stacked=True`` returns ``(states, stacks)`` with those arrays,
+        ``(q, keypoints, keypoint_jacobians, ee_pose)`` ((R, 10), (R, 8, 3), (R, 8, 3, 11), (R, 4, 4)).
         """
         q = np.array(q, dtype=float)
         if q.ndim != 2 or q.shape[1] != N_Q or not np.isfinite(q).all():
             raise ValueError(f"q must be finite, shape (R, {N_Q}); got {q.shape}")
-        if not self.compiled:
-            states = tuple(self._forward_numpy(row.copy()) for row in q)
-            return (states, None) if stacked else states
-        keypoints, kp_jac, ee, ee_jac = self._many_kernel(q, *self._kernel_args)
+        if self.compiled:
+            keypoints, kp_jac, ee, ee_jac = self._many_kernel(q, *self._kernel_args)
+        else:
+            rows = [self._forward_numpy(row.copy()) for row in q]
+            keypoints, kp_jac, ee, ee_jac = (np.stack([getattr(r, name) for r in rows]) for name in (
+                "keypoints", "keypoint_jacobians", "ee_pose", "ee_jacobian"))
         _readonly(q, keypoints, kp_jac, ee, ee_jac)
         states = tuple(RobotState(q[j], keypoints[j], kp_jac[j], ee[j], ee_jac[j], kp_jac[j, 7]) for j in range(len(q)))
         return (states, (q, keypoints, kp_jac, ee)) if stacked else states
