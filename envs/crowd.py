@@ -306,6 +306,7 @@ class ReactiveCrowd:
         self._set_orientation = world.human_model == "social_force"
         self._human_neighbours = [core.Neighbor(self._position[k], world.human_radius, (0.0, 0.0), 0)
                                   for k in range(n)]
+        self._neighbour_velocity = np.zeros((n, 2))  # the velocities the neighbours hold (set when they change)
         self._others = [[nb for j, nb in enumerate(self._human_neighbours) if j != k] for k in range(n)]
         self._states = [b.environment_state for b in self._behaviour_objects]  # the behaviours' own (by reference)
         self._rows = np.arange(n)
@@ -477,9 +478,14 @@ class ReactiveCrowd:
                 self._robot_neighbours[n_robots + a].velocity = arm_velocity[a]
                 if discs:
                     self._robot_discs[n_robots + a].position = flat[a]
-        for k, nb in enumerate(self._human_neighbours):
+        neighbours = self._human_neighbours
+        for k, nb in enumerate(neighbours):
             nb.position = position[k]
-            nb.velocity = velocity[k]
+        # A velocity only where its bits changed: a far human holding its command (the level of detail) keeps it.
+        changed = (velocity.view(np.int64) != self._neighbour_velocity.view(np.int64)).any(axis=1).nonzero()[0]
+        for k in changed.tolist():
+            neighbours[k].velocity = velocity[k]
+        self._neighbour_velocity[changed] = velocity[changed]
 
         # Each human's mode this step: walking its way (not seeing the robots, seeing them moving, or static), or
         # a reaction to its nearest robot (centre to centre) within the behaviour's distance.

@@ -321,6 +321,25 @@ def test_a_far_human_runs_its_behaviour_once_per_period_and_holds_the_command():
     assert draws and len(log) < 0.4 * n * steps  # new targets were drawn; about a period's share of the steps
 
 
+@pytest.mark.parametrize("period", [1, 4])
+def test_each_step_the_others_see_every_human_where_it_is_and_as_it_moves(period):
+    # The neighbours' velocities are set only where they changed (a held command keeps its velocity): at
+    # every step navground gets each human's position and velocity as they are (in its float32).
+    world = reactive(human_speed=1.2, far_human_period=period, far_human_distance=3.0, robot_visibility=1.0)
+    crowd = ReactiveCrowd(world, np.random.default_rng(5).uniform(-4, 4, (7, 2)), seed=2)
+    robot = np.array([[0.0, 0.0, 0.0]])
+    held = 0
+    for t in range(80):
+        robot[0, 0] = -6.0 + 0.15 * t  # walks through the crowd: humans go from far to near and back
+        before = crowd.state()
+        after = crowd.step(robot, np.array([[1.5, 0.0]]))
+        held += int(np.sum(np.all(after.velocity == before.velocity, axis=1) & np.any(after.velocity != 0, axis=1)))
+        for k, neighbour in enumerate(crowd._human_neighbours):  # set at the step's start, from `before`
+            assert np.array_equal(np.asarray(neighbour.velocity), before.velocity[k].astype(np.float32)), (t, k)
+            assert np.array_equal(np.asarray(neighbour.position), before.position[k].astype(np.float32)), (t, k)
+    assert held > 0 or period == 1  # with the level of detail, commands were held (the skipped updates ran)
+
+
 def test_a_far_human_runs_its_behaviour_every_step_once_it_comes_within_the_distance():
     world = reactive(human_speed=1.0, far_human_period=10, far_human_distance=4.0, robot_visibility=1.0)
     crowd = ReactiveCrowd(world, [[-12.0, 0.3]], seed=0, targets=[[12.0, 0.3]], bounds=((-14, -5), (14, 5)))
