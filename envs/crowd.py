@@ -98,6 +98,7 @@ except ImportError as exc:  # pragma: no cover (the extra is missing)
     raise ImportError("envs.crowd needs navground, the 'crowd' extra: pip install -e '.[crowd]'") from exc
 
 from cbf_gym.config import RobotConfig, WorldConfig
+from cbf_gym.kernels.crowd import neighbours_in_reach
 from cbf_gym.scenarios import ARENA_HALF_SIZE
 
 __all__ = ["NAVGROUND_BEHAVIOURS", "PeopleConfig", "CrowdState", "ReactiveCrowd", "visible_humans",
@@ -310,6 +311,13 @@ class ReactiveCrowd:
         self._others = [[nb for j, nb in enumerate(self._human_neighbours) if j != k] for k in range(n)]
         self._states = [b.environment_state for b in self._behaviour_objects]  # the behaviours' own (by reference)
         self._rows = np.arange(n)
+        # HL humans are given only the neighbours within their reach (:meth:`_reachable`): HL's horizon and the
+        # margin it adds to the two radii, as navground's behaviours hold them.
+        self._cut = world.human_model == "hl" and n > 0
+        if self._cut:
+            b = self._behaviour_objects[0]
+            self._horizon = float(b.horizon)
+            self._margin = float(b.safety_margin) + float(b.social_margin.max_value)
         self._commands = np.zeros((n, 2))  # each step's commanded velocities
         self._robot_shape: tuple[int, int] | None = None  # (robots, arm points) the neighbour lists are built for
         self._static_set = [False] * n  # whether a human's static obstacles are non-empty
@@ -360,6 +368,32 @@ class ReactiveCrowd:
                              + [core.Disc((0.0, 0.0), arm_radius) for _ in range(n_robots * n_arm)])
         self._seeing = [others + self._robot_neighbours for others in self._others]
         self._robot_shape = (n_robots, n_arm)
+        if self._cut:  # every neighbour in one array (the humans, then the robots' discs), for the cut lists
+            self._objects = np.empty(self.n_humans + len(self._robot_neighbours), dtype=object)
+            self._objects[:] = self._human_neighbours + self._robot_neighbours
+            # the gap to each neighbour leaves off both radii and HL's margins
+            self._object_margin = self.world.human_radius + self._margin + np.array(
+                [nb.radius for nb in self._objects.tolist()], dtype=float)
+
+    def _reachable(self, points: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        r"""Which neighbours can change each HL human's command this step: ``reach`` (N, N + M) bool (the humans,
+        then the robots' discs; a human is not its own neighbour), and how many humans and how many neighbours
+        in all each keeps, (N,) int each (:func:`cbf_gym.kernels.crowd.neighbours_in_reach`).
+
+        navground's HL (``HLBehavior``) takes from a neighbour j only its free distance along each heading: how far
+        the human walks at its target speed :math:`s` before their discs (radii and margins :math:`m_j`) touch,
+        capped at the horizon :math:`H`, and the same for the neighbour standing (for the speed it picks). The gap
+        :math:`g_j = \lVert p_j - p \rVert - m_j` closes at most at :math:`s + \lVert v_j \rVert`, so the human
+        walks at least :math:`s\, g_j / (s + \lVert v_j \rVert)` first, and the standing distance is at least
+        :math:`g_j`. A neighbour with :math:`s\, g_j / (s + \lVert v_j \rVert) > H` changes no heading's value
+        (each is a ``fmin`` that starts at the horizon), so the command is the same bit for bit without it: the
+        cut navground's ``CollisionComputation::dynamic_may_collide`` states and, in 0.7, leaves off. Kept with a
+        1e-3 relative and 1 cm absolute slack for navground's float32. ``points`` (N + M, 2) m and ``velocity``
+        (N + M, 2) m/s are the neighbours' (the humans first); the target speed of a human walking its way is its
+        optimal speed.
+        """
+        return neighbours_in_reach(points, velocity, self.speeds, self._object_margin,
+                                   self._horizon * (1.0 + 1e-3) + 0.01)
 
     def _flee_direction(self, to_goal: np.ndarray, away: np.ndarray, distance: float) -> tuple[float, float]:
         r"""A scared human's unit direction: its way with the part towards the robot removed, plus a push away.
@@ -486,6 +520,16 @@ class ReactiveCrowd:
         for k in changed.tolist():
             neighbours[k].velocity = velocity[k]
         self._neighbour_velocity[changed] = velocity[changed]
+        reach = None  # HL: which neighbours can change each human's command (:meth:`_reachable`)
+        if self._cut:
+            points, moving = [position, poses[:, :2]], [velocity, velocities]
+            if n_arm:
+                points.append(flat)
+                moving.append(arm_velocity)
+            reach, in_reach, kept = self._reachable(np.concatenate(points), np.concatenate(moving))
+            in_reach, kept = in_reach.tolist(), kept.tolist()
+            humans, objects = self._objects[:self.n_humans], self._objects
+            every_human, every_neighbour = self.n_humans - 1, len(self._objects) - 1
 
         # Each human's mode this step: walking its way (not seeing the robots, seeing them moving, or static), or
         # a reaction to its nearest robot (centre to centre) within the behaviour's distance.
@@ -522,15 +566,20 @@ class ReactiveCrowd:
             b.velocity = velocity[k]
             if self._set_orientation:
                 b.orientation = heading[k]
+            # HL walking its way: the neighbours within its reach (a list of its own only where some are out).
+            if m == _WALK or m == _WALK_STATIC:
+                state.neighbors = (self._others[k] if reach is None or in_reach[k] == every_human
+                                   else humans[reach[k, :self.n_humans]].tolist())
+            elif m == _WALK_SEEING and reach is not None and kept[k] < every_neighbour:
+                state.neighbors = objects[reach[k]].tolist()
+            else:  # every neighbour within reach, or a reaction (it keeps them all)
+                state.neighbors = self._seeing[k]
             if m == _WALK_STATIC:
-                state.neighbors = self._others[k]
                 state.static_obstacles = self._robot_discs
                 self._static_set[k] = True
-            else:
-                state.neighbors = self._others[k] if m == _WALK else self._seeing[k]
-                if self._static_set[k]:
-                    state.static_obstacles = []
-                    self._static_set[k] = False
+            elif self._static_set[k]:
+                state.static_obstacles = []
+                self._static_set[k] = False
             if m <= _WALK_STATIC:
                 if not self._goal_set[k]:
                     target.direction = None

@@ -13,6 +13,7 @@ siblings). Nothing here imports the rest of the package but the plain-data table
 - :mod:`~cbf_gym.kernels.search`: the look-ahead's predicted axes and its space-time search;
 - :mod:`~cbf_gym.kernels.nominal`: the nominal end-effector controller (eqs. 5-7) of one robot;
 - :mod:`~cbf_gym.kernels.paths`: the scripted humans' path states at one time;
+- :mod:`~cbf_gym.kernels.crowd`: which neighbours a reactive crowd's HL humans can meet within their horizon;
 - :mod:`~cbf_gym.kernels.statistics`: ``VecNormalize``'s observation step for one row (the rollout hosts');
 - :mod:`~cbf_gym.kernels.cache`: numba's disk cache, keyed on the kernels' callees too.
 """

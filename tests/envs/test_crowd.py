@@ -358,6 +358,92 @@ def test_a_far_human_runs_its_behaviour_every_step_once_it_comes_within_the_dist
     assert len(set(ran) & far_steps) < 0.2 * len(far_steps)  # while far, once per 10 steps
 
 
+# --------------------------------------------------------------------------- HL's neighbours within reach
+
+def free_distances(behaviour, position, speed, neighbours) -> np.ndarray:
+    """navground's own free distance of an HL human at ``position`` walking at ``speed``, all round it."""
+    behaviour.position = position
+    behaviour.environment_state.neighbors = neighbours
+    return np.asarray(behaviour.get_collision_distance(False, speed))
+
+
+def test_hl_sees_the_same_free_distances_without_the_neighbours_out_of_its_reach():
+    # Neighbours placed about the reach s g / (s + |v|) = H (1 + u), u in [-0.05, 0.05], moving head-on or any way:
+    # navground's free distances (every heading, the human walking at its speed) with every neighbour and with
+    # those ReactiveCrowd._reachable keeps are the same bit for bit; a head-on one just inside the reach is met
+    # within the horizon (the reach is tight).
+    rng = np.random.default_rng(4)
+    crowd = ReactiveCrowd(reactive(), rng.uniform(-3, 3, (6, 2)), seed=1, bounds=((-40, -40), (40, 40)))
+    crowd.step(ROBOT, STILL)  # builds the neighbour arrays (6 humans, 1 robot)
+    horizon = crowd._horizon
+    checked = tight = 0
+    for trial in range(60):
+        points = np.zeros((7, 2))
+        velocities = np.zeros((7, 2))
+        neighbours = []
+        k = trial % 6
+        s = float(crowd.speeds[k])
+        points[k] = rng.uniform(-5, 5, 2)
+        u = rng.uniform(-0.05, 0.05, 7)
+        for j in range(7):
+            if j == k:
+                continue
+            v = rng.uniform(0.0, 2.0)
+            radius = crowd._objects[j].radius
+            gap = horizon * (1 + u[j]) * (s + v) / s
+            bearing = rng.uniform(-math.pi, math.pi)
+            points[j] = points[k] + (gap + crowd.world.human_radius + radius) * np.array([math.cos(bearing),
+                                                                                       math.sin(bearing)])
+            heading = bearing + math.pi if j % 2 else rng.uniform(-math.pi, math.pi)  # head-on or any way
+            velocity = v * np.array([math.cos(heading), math.sin(heading)])
+            velocities[j] = velocity
+            neighbours.append((j, core.Neighbor(points[j], radius, velocity, 0), j % 2 == 1))
+        reach = crowd._reachable(points, velocities)[0][k]
+        behaviour = crowd._behaviour_objects[k]
+        every = free_distances(behaviour, points[k], s, [nb for _, nb, _ in neighbours])
+        kept = free_distances(behaviour, points[k], s, [nb for j, nb, _ in neighbours if reach[j]])
+        assert np.array_equal(every, kept), (trial, k)
+        checked += int(np.sum(~reach)) - 1  # not itself
+        for j, nb, head_on in neighbours:
+            if head_on and u[j] < -0.01:
+                assert reach[j]
+                assert free_distances(behaviour, points[k], s, [nb]).min() < horizon
+                tight += 1
+    assert checked > 100 and tight > 50
+
+
+def test_the_cut_changes_no_crowd_and_drops_most_far_neighbours():
+    # The same crowd bit for bit with HL given every neighbour and only those within reach: humans near and far
+    # from two moving robots, some seeing them as moving neighbours, some as static discs, some not at all.
+    def run(cut):
+        world = reactive(robot_visibility=0.5, human_behaviour="impassive:3,scared:1,regular")
+        rng = np.random.default_rng(2)
+        starts = np.concatenate([rng.uniform(-4, 4, (8, 2)), rng.uniform(-4, 4, (8, 2)) + (20.0, 0.0)])
+        crowd = ReactiveCrowd(world, starts, seed=5, bounds=((-6, -6), (26, 6)))
+        crowd._cut = cut
+        kept, every = [0], [0]
+        reachable = crowd._reachable
+
+        def counted(points, velocity):
+            out = reachable(points, velocity)
+            every[0] += out[0].size - len(out[0])  # each human and the others
+            kept[0] += int(out[0].sum())
+            return out
+
+        crowd._reachable = counted
+        poses, out = np.array([[2.0, -1.0, 0.5], [-2.0, 2.0, -1.0]]), []
+        arm = np.zeros((2, 2, 2))
+        for _ in range(150):
+            poses[:, :2] += 0.05 * np.array([[1.0, 0.3], [-0.2, -1.0]])
+            arm[:] = poses[:, None, :2] + np.array([[0.4, 0.0], [0.7, 0.1]])
+            s = crowd.step(poses, np.array([[0.5, 0.15], [-0.1, -0.5]]), arm_points=arm)
+            out.append(np.concatenate([s.position, s.velocity, s.heading[:, None], s.reacting[:, None]], axis=1))
+        return np.array(out), kept[0] / max(every[0], 1)
+
+    (with_cut, share), (without, _) = run(True), run(False)
+    assert np.array_equal(with_cut.view(np.int64), without.view(np.int64))
+    assert share < 0.6  # the far group and the near one out of each other's reach (most of the time)
+
 # --------------------------------------------------------------------------- options
 
 @pytest.mark.parametrize("fields, field", [
