@@ -8,7 +8,7 @@ episodes), with ``max_humans_obs`` left at its default: a scene with more humans
 limits, timed in interleaved blocks (the order rotates, so a slow spell of the shared machine hits every
 configuration alike). Then the cost of a human beyond every robot's detection distance (:func:`far_humans`:
 3 humans against 3 + 32 far ones, scripted, then reactive ones who see the robots, :data:`REACTIVE`, then with
-the crowd's level of detail, :data:`REACTIVE_LOD`). Then one
+the crowd's level of detail, :data:`REACTIVE_LOD2` and :data:`REACTIVE_LOD`). Then one
 profiled pass per H splits the shielded step into its parts: the world's step (robots and humans), ground
 truth, observations, the shield's prediction, search, rows and QP.
 
@@ -38,8 +38,10 @@ FAR = 32
 #: Reactive humans at their costliest: navground's HL pedestrians who all see the robots (every human has the
 #: robots' discs among its neighbours).
 REACTIVE = {"human_motion": "reactive", "robot_visibility": 1.0}
-#: The same with the crowd's level of detail: a far human runs its behaviour once per 5 steps (``docs/crowds.md``).
+#: The same with the crowd's level of detail: a far human runs its behaviour once per 5 steps (``docs/crowds.md``),
+#: and once per 2.
 REACTIVE_LOD = {**REACTIVE, "far_human_period": 5}
+REACTIVE_LOD2 = {**REACTIVE, "far_human_period": 2}
 #: The parts of a shielded step: (label, file suffix, function name) of the functions whose cumulative time is it.
 PARTS = (
     ("world step (robots, humans)", "envs/world.py", "step"),
@@ -134,8 +136,10 @@ def main() -> None:
         print(f"{name:24s} {row['median_us']:10.0f} {row['ratio_to_3_humans']:11.2f}")
     far = far_humans(blocks, block)
     far_reactive = far_humans(blocks, block, **REACTIVE)
+    far_lod2 = far_humans(blocks, block, **REACTIVE_LOD2)
     far_lod = far_humans(blocks, block, **REACTIVE_LOD)
     for kind, figures in (("scripted", far), ("reactive, seeing the robots", far_reactive),
+                          ("reactive, seeing the robots, far_human_period 2", far_lod2),
                           ("reactive, seeing the robots, far_human_period 5", far_lod)):
         print(f"\nhumans beyond every robot's detection distance ({kind}; target at most 20 us each per step):")
         for name, value in figures.items():
@@ -147,6 +151,7 @@ def main() -> None:
         print(f"{label:46s}" + "".join(f"{breakdown[h][label]:10.0f}" for h in HUMANS))
     path = write_json("bench_crowd_scale", {"machine": machine(), "blocks": blocks, "block": block, "steps": rows,
                                             "far_humans": far, "far_humans_reactive": far_reactive,
+                                            "far_humans_reactive_period_2": far_lod2,
                                             "far_humans_reactive_period_5": far_lod,
                                             "parts_us_per_step": {str(h): v for h, v in breakdown.items()},
                                             "seconds": time.time() - started})

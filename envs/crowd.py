@@ -305,6 +305,9 @@ class ReactiveCrowd:
         # Only the social force reads the human's orientation (its field of view); HL (aperture pi) and the
         # velocity obstacles of a holonomic agent do not.
         self._set_orientation = world.human_model == "social_force"
+        # HL does not read the human's own velocity either: it relaxes from the command it gave last
+        # (navground's actuated twist), and its free distances use the target speed (tested).
+        self._set_velocity = world.human_model != "hl"
         self._human_neighbours = [core.Neighbor(self._position[k], world.human_radius, (0.0, 0.0), 0)
                                   for k in range(n)]
         self._neighbour_velocity = np.zeros((n, 2))  # the velocities the neighbours hold (set when they change)
@@ -563,7 +566,8 @@ class ReactiveCrowd:
                 continue
             b, target, state = self._behaviour_objects[k], self._targets[k], self._states[k]
             b.position = position[k]
-            b.velocity = velocity[k]
+            if self._set_velocity:
+                b.velocity = velocity[k]
             if self._set_orientation:
                 b.orientation = heading[k]
             # HL walking its way: the neighbours within its reach (a list of its own only where some are out).

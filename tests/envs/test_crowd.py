@@ -444,6 +444,25 @@ def test_the_cut_changes_no_crowd_and_drops_most_far_neighbours():
     assert np.array_equal(with_cut.view(np.int64), without.view(np.int64))
     assert share < 0.6  # the far group and the near one out of each other's reach (most of the time)
 
+
+def test_hl_humans_walk_the_same_whether_navground_is_told_their_velocity_or_not():
+    # The crowd leaves an HL human's own velocity unset (HL relaxes from its last command): the same crowd bit
+    # for bit as when it is set each step, with scared humans (whose velocity is not their command) and held
+    # commands (the level of detail).
+    def run(set_velocity):
+        world = reactive(robot_visibility=0.5, human_behaviour="scared:3,impassive:2,regular", far_human_period=3,
+                         far_human_distance=4.0)
+        crowd = ReactiveCrowd(world, np.random.default_rng(7).uniform(-5, 5, (10, 2)), seed=4)
+        crowd._set_velocity = set_velocity
+        poses, out = np.array([[-3.0, 0.0, 0.0]]), []
+        for _ in range(150):
+            poses[0, 0] += 0.04
+            s = crowd.step(poses, np.array([[0.4, 0.0]]))
+            out.append(np.concatenate([s.position, s.velocity, s.heading[:, None]], axis=1))
+        return np.array(out)
+
+    assert np.array_equal(run(False).view(np.int64), run(True).view(np.int64))
+
 # --------------------------------------------------------------------------- options
 
 @pytest.mark.parametrize("fields, field", [
