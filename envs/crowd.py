@@ -378,10 +378,12 @@ class ReactiveCrowd:
             self._object_margin = self.world.human_radius + self._margin + np.array(
                 [nb.radius for nb in self._objects.tolist()], dtype=float)
 
-    def _reachable(self, points: np.ndarray, velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _reachable(self, position: np.ndarray, velocity: np.ndarray, robots: np.ndarray,
+                   robot_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
         r"""Which neighbours can change each HL human's command this step: ``reach`` (N, N + M) bool (the humans,
-        then the robots' discs; a human is not its own neighbour), and how many humans and how many neighbours
-        in all each keeps, (N,) int each (:func:`cbf_gym.kernels.crowd.neighbours_in_reach`).
+        then the robots' discs; a human is not its own neighbour), how many humans and how many neighbours in
+        all each keeps, (N,) int each, and whether any is left out
+        (:func:`cbf_gym.kernels.crowd.neighbours_in_reach`).
 
         navground's HL (``HLBehavior``) takes from a neighbour j only its free distance along each heading: how far
         the human walks at its target speed :math:`s` before their discs (radii and margins :math:`m_j`) touch,
@@ -391,11 +393,11 @@ class ReactiveCrowd:
         :math:`g_j`. A neighbour with :math:`s\, g_j / (s + \lVert v_j \rVert) > H` changes no heading's value
         (each is a ``fmin`` that starts at the horizon), so the command is the same bit for bit without it: the
         cut navground's ``CollisionComputation::dynamic_may_collide`` states and, in 0.7, leaves off. Kept with a
-        1e-3 relative and 1 cm absolute slack for navground's float32. ``points`` (N + M, 2) m and ``velocity``
-        (N + M, 2) m/s are the neighbours' (the humans first); the target speed of a human walking its way is its
-        optimal speed.
+        1e-3 relative and 1 cm absolute slack for navground's float32. ``position`` and ``velocity`` (N, 2) are
+        the humans', ``robots`` and ``robot_velocity`` (M, 2) the robots' discs' (m, m/s); the target speed of a
+        human walking its way is its optimal speed.
         """
-        return neighbours_in_reach(points, velocity, self.speeds, self._object_margin,
+        return neighbours_in_reach(position, velocity, robots, robot_velocity, self.speeds, self._object_margin,
                                    self._horizon * (1.0 + 1e-3) + 0.01)
 
     def _flee_direction(self, to_goal: np.ndarray, away: np.ndarray, distance: float) -> tuple[float, float]:
@@ -525,14 +527,15 @@ class ReactiveCrowd:
         self._neighbour_velocity[changed] = velocity[changed]
         reach = None  # HL: which neighbours can change each human's command (:meth:`_reachable`)
         if self._cut:
-            points, moving = [position, poses[:, :2]], [velocity, velocities]
-            if n_arm:
-                points.append(flat)
-                moving.append(arm_velocity)
-            reach, in_reach, kept = self._reachable(np.concatenate(points), np.concatenate(moving))
-            in_reach, kept = in_reach.tolist(), kept.tolist()
-            humans, objects = self._objects[:self.n_humans], self._objects
-            every_human, every_neighbour = self.n_humans - 1, len(self._objects) - 1
+            robots, robot_velocity = ((np.concatenate([poses[:, :2], flat]), np.concatenate([velocities, arm_velocity]))
+                                      if n_arm else (poses[:, :2], velocities))
+            reach, in_reach, kept, cut = self._reachable(position, velocity, robots, robot_velocity)
+            if cut:  # else every human keeps every neighbour: the lists built once
+                in_reach, kept = in_reach.tolist(), kept.tolist()
+                humans, objects = self._objects[:self.n_humans], self._objects
+                every_human, every_neighbour = self.n_humans - 1, len(self._objects) - 1
+            else:
+                reach = None
 
         # Each human's mode this step: walking its way (not seeing the robots, seeing them moving, or static), or
         # a reaction to its nearest robot (centre to centre) within the behaviour's distance.

@@ -398,7 +398,7 @@ def test_hl_sees_the_same_free_distances_without_the_neighbours_out_of_its_reach
             velocity = v * np.array([math.cos(heading), math.sin(heading)])
             velocities[j] = velocity
             neighbours.append((j, core.Neighbor(points[j], radius, velocity, 0), j % 2 == 1))
-        reach = crowd._reachable(points, velocities)[0][k]
+        reach = crowd._reachable(points[:6], velocities[:6], points[6:], velocities[6:])[0][k]
         behaviour = crowd._behaviour_objects[k]
         every = free_distances(behaviour, points[k], s, [nb for _, nb, _ in neighbours])
         kept = free_distances(behaviour, points[k], s, [nb for j, nb, _ in neighbours if reach[j]])
@@ -424,8 +424,8 @@ def test_the_cut_changes_no_crowd_and_drops_most_far_neighbours():
         kept, every = [0], [0]
         reachable = crowd._reachable
 
-        def counted(points, velocity):
-            out = reachable(points, velocity)
+        def counted(*args):
+            out = reachable(*args)
             every[0] += out[0].size - len(out[0])  # each human and the others
             kept[0] += int(out[0].sum())
             return out
