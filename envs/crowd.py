@@ -116,6 +116,9 @@ _VISIBILITY, _SPEED, _TARGETS = 0, 1, 2
 # Behaviours, in WorldConfig.HUMAN_BEHAVIOURS' order.
 _REGULAR, _IMPASSIVE, _SURPRISED, _SCARED, _CURIOUS, _THREATENING = range(6)
 assert len(WorldConfig.HUMAN_BEHAVIOURS) == 6 and WorldConfig.HUMAN_BEHAVIOURS[_THREATENING] == "threatening"
+#: rad, how far from the direction to its target navground's HL tries headings (``HLBehavior::
+#: desired_velocity_towards_point``'s ``max_angle``).
+_HL_MAX_ANGLE = 1.6
 # Per-step modes of a human: walking to its own target (not seeing the robots, seeing them as moving neighbours, as
 # static obstacles), then the reactions.
 _WALK, _WALK_SEEING, _WALK_STATIC, _STOP_AND_LOOK, _FLEE, _APPROACH, _BLOCK = range(7)
@@ -321,6 +324,7 @@ class ReactiveCrowd:
             b = self._behaviour_objects[0]
             self._horizon = float(b.horizon)
             self._margin = float(b.safety_margin) + float(b.social_margin.max_value)
+            self._stopping = self.speeds * float(b.eta) * (1.0 + 1e-3) + 0.01  # HL slows for what is nearer
         self._commands = np.zeros((n, 2))  # each step's commanded velocities
         self._robot_shape: tuple[int, int] | None = None  # (robots, arm points) the neighbour lists are built for
         self._static_set = [False] * n  # whether a human's static obstacles are non-empty
@@ -380,25 +384,32 @@ class ReactiveCrowd:
 
     def _reachable(self, position: np.ndarray, velocity: np.ndarray, robots: np.ndarray,
                    robot_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
-        r"""Which neighbours can change each HL human's command this step: ``reach`` (N, N + M) bool (the humans,
-        then the robots' discs; a human is not its own neighbour), how many humans and how many neighbours in
-        all each keeps, (N,) int each, and whether any is left out
+        r"""Which neighbours can change the command of each HL human walking its way this step: ``reach``
+        (N, N + M) bool (the humans, then the robots' discs; a human is not its own neighbour), how many humans
+        and how many neighbours in all each keeps, (N,) int each, and whether any is left out
         (:func:`cbf_gym.kernels.crowd.neighbours_in_reach`).
 
-        navground's HL (``HLBehavior``) takes from a neighbour j only its free distance along each heading: how far
-        the human walks at its target speed :math:`s` before their discs (radii and margins :math:`m_j`) touch,
-        capped at the horizon :math:`H`, and the same for the neighbour standing (for the speed it picks). The gap
-        :math:`g_j = \lVert p_j - p \rVert - m_j` closes at most at :math:`s + \lVert v_j \rVert`, so the human
-        walks at least :math:`s\, g_j / (s + \lVert v_j \rVert)` first, and the standing distance is at least
-        :math:`g_j`. A neighbour with :math:`s\, g_j / (s + \lVert v_j \rVert) > H` changes no heading's value
-        (each is a ``fmin`` that starts at the horizon), so the command is the same bit for bit without it: the
-        cut navground's ``CollisionComputation::dynamic_may_collide`` states and, in 0.7, leaves off. Kept with a
-        1e-3 relative and 1 cm absolute slack for navground's float32. ``position`` and ``velocity`` (N, 2) are
-        the humans', ``robots`` and ``robot_velocity`` (M, 2) the robots' discs' (m, m/s); the target speed of a
-        human walking its way is its optimal speed.
+        navground's HL (``HLBehavior::desired_velocity_towards_point``) tries headings :math:`e` within 1.6 rad
+        of the direction to the target, at the target speed :math:`s`, and takes from a neighbour j two
+        things: its free distance along each heading (how far the human walks before their discs touch, each
+        heading's an ``fmin`` over the neighbours that starts at the horizon :math:`H`), and, along the heading
+        it picks, the distance to the neighbour's disc standing, which sets the speed
+        :math:`\min(s, d / \eta)`. With :math:`u` the unit vector to j and :math:`g` the gap (centres'
+        distance less the radii and HL's margins), the centres' distance at time :math:`t` is at least
+        :math:`g + m - t\,u \cdot (s e - v_j)`, so the discs touch no earlier than :math:`g / c` with
+        :math:`c = s \max_e u \cdot e - u \cdot v_j` the fastest the gap can close over the cone, after the
+        human walks :math:`s g / c`; if :math:`c \le 0` never. The standing distance is at least :math:`g`.
+        So a neighbour with :math:`g > s \eta` and :math:`s g > H c` changes no free distance and no speed:
+        the command is the same bit for bit without it. (navground 0.7 writes the cruder
+        :math:`c = s + \lVert v_j \rVert` in ``CollisionComputation::dynamic_may_collide`` and leaves it
+        off.) Slack for navground's float32: 1e-3 relative and 1 cm on :math:`H` and :math:`s\eta`, 0.01 rad
+        on the cone. ``position`` and ``velocity`` (N, 2) are the humans', ``robots`` and ``robot_velocity``
+        (M, 2) the robots' discs' (m, m/s); a human walking its way heads for its own target at its optimal
+        speed.
         """
-        return neighbours_in_reach(position, velocity, robots, robot_velocity, self.speeds, self._object_margin,
-                                   self._horizon * (1.0 + 1e-3) + 0.01)
+        return neighbours_in_reach(position, velocity, self._goal, robots, robot_velocity, self.speeds,
+                                   self._object_margin, self._horizon * (1.0 + 1e-3) + 0.01, self._stopping,
+                                   _HL_MAX_ANGLE + 0.01)
 
     def _flee_direction(self, to_goal: np.ndarray, away: np.ndarray, distance: float) -> tuple[float, float]:
         r"""A scared human's unit direction: its way with the part towards the robot removed, plus a push away.

@@ -361,55 +361,79 @@ def test_a_far_human_runs_its_behaviour_every_step_once_it_comes_within_the_dist
 # --------------------------------------------------------------------------- HL's neighbours within reach
 
 def free_distances(behaviour, position, speed, neighbours) -> np.ndarray:
-    """navground's own free distance of an HL human at ``position`` walking at ``speed``, all round it."""
+    """navground's own free distance of an HL human at ``position`` walking at ``speed``, all round it (the
+    headings -pi + i 2 pi / resolution)."""
     behaviour.position = position
     behaviour.environment_state.neighbors = neighbours
     return np.asarray(behaviour.get_collision_distance(False, speed))
 
 
-def test_hl_sees_the_same_free_distances_without_the_neighbours_out_of_its_reach():
-    # Neighbours placed about the reach s g / (s + |v|) = H (1 + u), u in [-0.05, 0.05], moving head-on or any way:
-    # navground's free distances (every heading, the human walking at its speed) with every neighbour and with
-    # those ReactiveCrowd._reachable keeps are the same bit for bit; a head-on one just inside the reach is met
-    # within the horizon (the reach is tight).
+def command(behaviour, position, neighbours) -> np.ndarray:
+    """HL's command for a human at ``position`` among ``neighbours``, from rest."""
+    behaviour.position = position
+    behaviour.environment_state.neighbors = neighbours
+    behaviour.actuated_twist = core.Twist2((0.0, 0.0), 0.0, core.Frame.absolute)
+    return np.asarray(behaviour.compute_cmd(0.1, core.Frame.absolute).velocity)
+
+
+def test_hl_walks_the_same_without_the_neighbours_out_of_its_reach():
+    # Neighbours placed about the reach, s g = H c (1 + u) with u in [-0.05, 0.05] (c the fastest the gap can close
+    # over the headings HL tries, within 1.6 rad of the way to the target), moving any way or straight at the
+    # human, some in front and some behind: HL's command and navground's free distances along the headings it
+    # tries are the same bit for bit with every neighbour and with those ReactiveCrowd._reachable keeps. One
+    # coming straight at the human along a heading in the cone, just inside the reach, is met within the
+    # horizon there (the reach is tight); one whose gap cannot close is left out at any distance.
     rng = np.random.default_rng(4)
     crowd = ReactiveCrowd(reactive(), rng.uniform(-3, 3, (6, 2)), seed=1, bounds=((-40, -40), (40, 40)))
     crowd.step(ROBOT, STILL)  # builds the neighbour arrays (6 humans, 1 robot)
-    horizon = crowd._horizon
-    checked = tight = 0
-    for trial in range(60):
-        points = np.zeros((7, 2))
-        velocities = np.zeros((7, 2))
-        neighbours = []
+    horizon, cone = crowd._horizon, 1.6
+    behaviours = crowd._behaviour_objects
+    b = behaviours[0]  # where free_distances samples: the sector round the orientation (0), resolution + 1 values
+    headings = -b.aperture + np.arange(b.resolution + 1) * (2 * b.aperture / b.resolution)
+    dropped = tight = never = 0
+    for trial in range(80):
+        points, velocities, neighbours = np.zeros((7, 2)), np.zeros((7, 2)), []
         k = trial % 6
         s = float(crowd.speeds[k])
-        points[k] = rng.uniform(-5, 5, 2)
+        points[k] = crowd.targets[k] + rng.uniform(3.0, 20.0) * np.array([math.cos(a := rng.uniform(-3, 3)),
+                                                                         math.sin(a)])
+        to_goal = crowd.targets[k] - points[k]
+        way = math.atan2(to_goal[1], to_goal[0])
+        in_cone = headings[np.abs((headings - way + math.pi) % (2 * math.pi) - math.pi) < cone]
         u = rng.uniform(-0.05, 0.05, 7)
         for j in range(7):
             if j == k:
                 continue
-            v = rng.uniform(0.0, 2.0)
+            straight = j % 2 == 1
+            bearing = rng.choice(in_cone) if straight else rng.uniform(-math.pi, math.pi)
+            e = np.array([math.cos(bearing), math.sin(bearing)])
+            speed = rng.uniform(0.0, 2.0)
+            velocity = -speed * e if straight else speed * np.array([math.cos(b := rng.uniform(-3, 3)), math.sin(b)])
+            off = abs((bearing - way + math.pi) % (2 * math.pi) - math.pi)  # angle from the way to the goal
+            nearest = 1.0 if off <= cone else math.cos(off - cone)
+            closing = s * nearest - e @ velocity
+            gap = horizon * (1 + u[j]) * closing / s if closing > 0.05 else rng.uniform(1.0, 12.0)
             radius = crowd._objects[j].radius
-            gap = horizon * (1 + u[j]) * (s + v) / s
-            bearing = rng.uniform(-math.pi, math.pi)
-            points[j] = points[k] + (gap + crowd.world.human_radius + radius) * np.array([math.cos(bearing),
-                                                                                       math.sin(bearing)])
-            heading = bearing + math.pi if j % 2 else rng.uniform(-math.pi, math.pi)  # head-on or any way
-            velocity = v * np.array([math.cos(heading), math.sin(heading)])
+            points[j] = points[k] + (gap + crowd.world.human_radius + radius) * e
             velocities[j] = velocity
-            neighbours.append((j, core.Neighbor(points[j], radius, velocity, 0), j % 2 == 1))
+            neighbours.append((j, core.Neighbor(points[j], radius, velocity, 0), straight, closing, bearing))
         reach = crowd._reachable(points[:6], velocities[:6], points[6:], velocities[6:])[0][k]
-        behaviour = crowd._behaviour_objects[k]
-        every = free_distances(behaviour, points[k], s, [nb for _, nb, _ in neighbours])
-        kept = free_distances(behaviour, points[k], s, [nb for j, nb, _ in neighbours if reach[j]])
-        assert np.array_equal(every, kept), (trial, k)
-        checked += int(np.sum(~reach)) - 1  # not itself
-        for j, nb, head_on in neighbours:
-            if head_on and u[j] < -0.01:
+        behaviour = behaviours[k]
+        every, kept = [nb for _, nb, *_ in neighbours], [nb for j, nb, *_ in neighbours if reach[j]]
+        assert np.array_equal(command(behaviour, points[k], every), command(behaviour, points[k], kept)), trial
+        tried = np.abs((headings - way + math.pi) % (2 * math.pi) - math.pi) < cone
+        assert np.array_equal(free_distances(behaviour, points[k], s, every)[tried],
+                              free_distances(behaviour, points[k], s, kept)[tried]), trial
+        for j, nb, straight, closing, bearing in neighbours:
+            dropped += int(not reach[j])
+            if closing <= 0.05:
+                never += int(not reach[j])
+            elif straight and u[j] < -0.01:
                 assert reach[j]
-                assert free_distances(behaviour, points[k], s, [nb]).min() < horizon
+                alone = free_distances(behaviour, points[k], s, [nb])
+                assert alone[np.argmin(np.abs(headings - bearing))] < horizon
                 tight += 1
-    assert checked > 100 and tight > 50
+    assert dropped > 100 and tight > 50 and never > 15
 
 
 def test_the_cut_changes_no_crowd_and_drops_most_far_neighbours():
