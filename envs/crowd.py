@@ -317,8 +317,8 @@ class ReactiveCrowd:
         self._others = [[nb for j, nb in enumerate(self._human_neighbours) if j != k] for k in range(n)]
         self._states = [b.environment_state for b in self._behaviour_objects]  # the behaviours' own (by reference)
         self._rows = np.arange(n)
-        # HL humans are given only the neighbours within their reach (:meth:`_reachable`): HL's horizon and the
-        # margin it adds to the two radii, as navground's behaviours hold them.
+        # HL humans are given only the neighbours within their reach (:meth:`_reachable`): HL's horizon, the
+        # margin it adds to the two radii and its eta, as navground's behaviours hold them.
         self._cut = world.human_model == "hl" and n > 0
         if self._cut:
             b = self._behaviour_objects[0]
