@@ -324,7 +324,10 @@ class ReactiveCrowd:
             b = self._behaviour_objects[0]
             self._horizon = float(b.horizon)
             self._margin = float(b.safety_margin) + float(b.social_margin.max_value)
-            self._stopping = self.speeds * float(b.eta) * (1.0 + 1e-3) + 0.01  # HL slows for what is nearer
+            # with the slack of :meth:`_reachable`: the horizon, the gap HL slows for, the cone of headings
+            self._reach_horizon = self._horizon * (1.0 + 1e-3) + 0.01
+            self._stopping = self.speeds * float(b.eta) * (1.0 + 1e-3) + 0.01
+            self._cone = _HL_MAX_ANGLE + 0.01
         self._commands = np.zeros((n, 2))  # each step's commanded velocities
         self._robot_shape: tuple[int, int] | None = None  # (robots, arm points) the neighbour lists are built for
         self._static_set = [False] * n  # whether a human's static obstacles are non-empty
@@ -408,8 +411,7 @@ class ReactiveCrowd:
         speed.
         """
         return neighbours_in_reach(position, velocity, self._goal, robots, robot_velocity, self.speeds,
-                                   self._object_margin, self._horizon * (1.0 + 1e-3) + 0.01, self._stopping,
-                                   _HL_MAX_ANGLE + 0.01)
+                                   self._object_margin, self._reach_horizon, self._stopping, self._cone)
 
     def _flee_direction(self, to_goal: np.ndarray, away: np.ndarray, distance: float) -> tuple[float, float]:
         r"""A scared human's unit direction: its way with the part towards the robot removed, plus a push away.
