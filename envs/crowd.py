@@ -314,6 +314,9 @@ class ReactiveCrowd:
         self._human_neighbours = [core.Neighbor(self._position[k], world.human_radius, (0.0, 0.0), 0)
                                   for k in range(n)]
         self._neighbour_velocity = np.zeros((n, 2))  # the velocities the neighbours hold (set when they change)
+        # Each human's position and velocity as a row view, made once: the arrays are updated in place, and a
+        # view per setter call would be made afresh every step.
+        self._position_rows, self._velocity_rows = list(self._position), list(self._velocity)
         self._others = [[nb for j, nb in enumerate(self._human_neighbours) if j != k] for k in range(n)]
         self._states = [b.environment_state for b in self._behaviour_objects]  # the behaviours' own (by reference)
         self._rows = np.arange(n)
@@ -530,13 +533,13 @@ class ReactiveCrowd:
                 self._robot_neighbours[n_robots + a].velocity = arm_velocity[a]
                 if discs:
                     self._robot_discs[n_robots + a].position = flat[a]
-        neighbours = self._human_neighbours
-        for k, nb in enumerate(neighbours):
-            nb.position = position[k]
+        neighbours, position_rows, velocity_rows = self._human_neighbours, self._position_rows, self._velocity_rows
+        for nb, row in zip(neighbours, position_rows):
+            nb.position = row
         # A velocity only where its bits changed: a far human holding its command (the level of detail) keeps it.
         changed = (velocity.view(np.int64) != self._neighbour_velocity.view(np.int64)).any(axis=1).nonzero()[0]
         for k in changed.tolist():
-            neighbours[k].velocity = velocity[k]
+            neighbours[k].velocity = velocity_rows[k]
         self._neighbour_velocity[changed] = velocity[changed]
         reach = None  # HL: which neighbours can change each human's command (:meth:`_reachable`)
         if self._cut:
@@ -581,9 +584,9 @@ class ReactiveCrowd:
                 commands[k] = 0.0  # stands; faces the robot below
                 continue
             b, target, state = self._behaviour_objects[k], self._targets[k], self._states[k]
-            b.position = position[k]
+            b.position = position_rows[k]
             if self._set_velocity:
-                b.velocity = velocity[k]
+                b.velocity = velocity_rows[k]
             if self._set_orientation:
                 b.orientation = heading[k]
             # HL walking its way: the neighbours within its reach (a list of its own only where some are out).
