@@ -17,6 +17,21 @@ __all__ = ["neighbours_in_reach"]
 
 
 @njit(cache=True)
+def _may_touch(dx, dy, vx, vy, radius, speed, duration):
+    r"""Whether a walker at ``speed`` (any heading) can come within ``radius`` of a point at ``(dx, dy)`` moving at
+    ``(vx, vy)`` within ``duration``: :math:`\lVert d + v t\rVert \le R + s t` for some :math:`t \in [0, T]`,
+    i.e. :math:`f(t) = (\lVert v\rVert^2 - s^2) t^2 + 2 (d \cdot v - R s) t + \lVert d\rVert^2 - R^2 \le 0` there
+    (a necessary condition for every heading: the walker is within :math:`s t` of its start)."""
+    a = vx * vx + vy * vy - speed * speed
+    b = 2.0 * (dx * vx + dy * vy - radius * speed)
+    c = dx * dx + dy * dy - radius * radius
+    lowest = min(c, (a * duration + b) * duration + c)
+    if a > 0.0 and 0.0 < -b < 2.0 * a * duration:  # the vertex inside (0, T)
+        lowest = min(lowest, c - b * b / (4.0 * a))
+    return lowest <= 0.0
+
+
+@njit(cache=True)
 def neighbours_in_reach(position, velocity, goal, others, other_velocity, speed, margin, horizon, stopping, cone):
     """Which neighbours each of the N humans walking at ``speed`` towards ``goal`` may meet within ``horizon``.
 
@@ -34,10 +49,12 @@ def neighbours_in_reach(position, velocity, goal, others, other_velocity, speed,
         cone: rad, the headings tried lie within this of the direction to the goal (with slack).
 
     Returns:
-        ``reach`` (N, N + M) bool: neighbour j of human i unless its gap g exceeds ``stopping[i]`` and
+        ``reach`` (N, N + M) bool: neighbour j of human i unless its gap g exceeds ``stopping[i]`` and either
         ``s g > horizon * c``, c the fastest the gap can close, ``s max(u . e) - u . v_j`` over headings e in the
-        cone (u the unit vector to j); never itself; ``humans`` (N,) int, how many humans each keeps; ``kept``
-        (N,) int, how many in all; ``cut``, whether any human leaves any neighbour out.
+        cone (u the unit vector to j), or the discs cannot touch within ``horizon / s`` whichever way the human
+        walks (:func:`_may_touch`, 1 cm of slack on the radii); never itself; ``humans`` (N,) int, how many
+        humans each keeps; ``kept`` (N,) int, how many in all; ``cut``, whether any human leaves any neighbour
+        out.
     """
     n, m = position.shape[0], others.shape[0]
     points = np.empty((n + m, 2))
@@ -77,6 +94,8 @@ def neighbours_in_reach(position, velocity, goal, others, other_velocity, speed,
                     nearest = c * cos_cone + math.sqrt(max(1.0 - c * c, 0.0)) * sin_cone
                 closing = s * nearest - (ux * moving[j, 0] + uy * moving[j, 1])
                 keep = s * gap <= horizon * closing
+                if keep and s > 0.0:  # and the discs can touch within the horizon, walking any way at s
+                    keep = _may_touch(dx, dy, moving[j, 0], moving[j, 1], margin[j] + 0.01, s, horizon / s)
             if keep:
                 reach[i, j] = True
                 kept[i] += 1

@@ -382,7 +382,8 @@ def test_hl_walks_the_same_without_the_neighbours_out_of_its_reach():
     # human, some in front and some behind: HL's command and navground's free distances along the headings it
     # tries are the same bit for bit with every neighbour and with those ReactiveCrowd._reachable keeps. One
     # coming straight at the human along a heading in the cone, just inside the reach, is met within the
-    # horizon there (the reach is tight); one whose gap cannot close is left out at any distance.
+    # horizon there (the reach is tight); one whose gap cannot close is left out at any distance; some inside that
+    # reach are left out as they cannot be met walking any way (kernels.crowd._may_touch).
     rng = np.random.default_rng(4)
     crowd = ReactiveCrowd(reactive(), rng.uniform(-3, 3, (6, 2)), seed=1, bounds=((-40, -40), (40, 40)))
     crowd.step(ROBOT, STILL)  # builds the neighbour arrays (6 humans, 1 robot)
@@ -390,7 +391,7 @@ def test_hl_walks_the_same_without_the_neighbours_out_of_its_reach():
     behaviours = crowd._behaviour_objects
     b = behaviours[0]  # where free_distances samples: the sector round the orientation (0), resolution + 1 values
     headings = -b.aperture + np.arange(b.resolution + 1) * (2 * b.aperture / b.resolution)
-    dropped = tight = never = 0
+    dropped = tight = never = sideways = 0
     for trial in range(80):
         points, velocities, neighbours = np.zeros((7, 2)), np.zeros((7, 2)), []
         k = trial % 6
@@ -428,12 +429,14 @@ def test_hl_walks_the_same_without_the_neighbours_out_of_its_reach():
             dropped += int(not reach[j])
             if closing <= 0.05:
                 never += int(not reach[j])
+            elif not straight and u[j] < -0.01:
+                sideways += int(not reach[j])
             elif straight and u[j] < -0.01:
                 assert reach[j]
                 alone = free_distances(behaviour, points[k], s, [nb])
                 assert alone[np.argmin(np.abs(headings - bearing))] < horizon
                 tight += 1
-    assert dropped > 100 and tight > 50 and never > 15
+    assert dropped > 100 and tight > 50 and never > 15 and sideways > 10
 
 
 def test_the_cut_changes_no_crowd_and_drops_most_far_neighbours():
