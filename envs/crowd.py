@@ -387,6 +387,7 @@ class ReactiveCrowd:
             # the gap to each neighbour leaves off both radii and HL's margins
             self._object_margin = self.world.human_radius + self._margin + np.array(
                 [nb.radius for nb in self._objects.tolist()], dtype=float)
+            self._touching = self._object_margin + 0.01  # the radius the discs touch at, with the reach's slack
 
     def _reachable(self, position: np.ndarray, velocity: np.ndarray, robots: np.ndarray,
                    robot_velocity: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, bool]:
@@ -417,7 +418,8 @@ class ReactiveCrowd:
         heads for its own target at its optimal speed.
         """
         return neighbours_in_reach(position, velocity, self._goal, robots, robot_velocity, self.speeds,
-                                   self._object_margin, self._reach_horizon, self._stopping, self._cone)
+                                   self._object_margin, self._touching, self._reach_horizon, self._stopping,
+                                   self._cone)
 
     def _flee_direction(self, to_goal: np.ndarray, away: np.ndarray, distance: float) -> tuple[float, float]:
         r"""A scared human's unit direction: its way with the part towards the robot removed, plus a push away.

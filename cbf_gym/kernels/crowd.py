@@ -32,7 +32,8 @@ def _may_touch(dx, dy, vx, vy, radius, speed, duration):
 
 
 @njit(cache=True)
-def neighbours_in_reach(position, velocity, goal, others, other_velocity, speed, margin, horizon, stopping, cone):
+def neighbours_in_reach(position, velocity, goal, others, other_velocity, speed, margin, touching, horizon,
+                        stopping, cone):
     """Which neighbours each of the N humans walking at ``speed`` towards ``goal`` may meet within ``horizon``.
 
     Args:
@@ -44,6 +45,7 @@ def neighbours_in_reach(position, velocity, goal, others, other_velocity, speed,
         speed: (N,) m/s, each human's target speed.
         margin: (N + M,) m, what the gap to each neighbour (the humans, then the others) leaves off the centres'
             distance (the radii, HL's margins).
+        touching: (N + M,) m, the centres' distance the discs touch at, with the float slack.
         horizon: m, HL's horizon with the float slack.
         stopping: (N,) m, a neighbour this near (gap) is kept whatever its motion (HL's speed rule, with slack).
         cone: rad, the headings tried lie within this of the direction to the goal (with slack).
@@ -52,7 +54,7 @@ def neighbours_in_reach(position, velocity, goal, others, other_velocity, speed,
         ``reach`` (N, N + M) bool: neighbour j of human i unless its gap g exceeds ``stopping[i]`` and either
         ``s g > horizon * c``, c the fastest the gap can close, ``s max(u . e) - u . v_j`` over headings e in the
         cone (u the unit vector to j), or the discs cannot touch within ``horizon / s`` whichever way the human
-        walks (:func:`_may_touch`, 1 cm of slack on the radii); never itself; ``humans`` (N,) int, how many
+        walks (:func:`_may_touch`, at ``touching``); never itself; ``humans`` (N,) int, how many
         humans each keeps; ``kept`` (N,) int, how many in all; ``cut``, whether any human leaves any neighbour
         out.
     """
@@ -73,6 +75,7 @@ def neighbours_in_reach(position, velocity, goal, others, other_velocity, speed,
     cut = False
     for i in range(n):
         s = speed[i]
+        duration = horizon / s if s > 0.0 else 0.0
         gx, gy = goal[i, 0] - points[i, 0], goal[i, 1] - points[i, 1]
         to_goal = math.hypot(gx, gy)
         aimed = to_goal > 1e-6  # else keep every neighbour (HL stands at its target anyway)
@@ -95,7 +98,7 @@ def neighbours_in_reach(position, velocity, goal, others, other_velocity, speed,
                 closing = s * nearest - (ux * moving[j, 0] + uy * moving[j, 1])
                 keep = s * gap <= horizon * closing
                 if keep and s > 0.0:  # and the discs can touch within the horizon, walking any way at s
-                    keep = _may_touch(dx, dy, moving[j, 0], moving[j, 1], margin[j] + 0.01, s, horizon / s)
+                    keep = _may_touch(dx, dy, moving[j, 0], moving[j, 1], touching[j], s, duration)
             if keep:
                 reach[i, j] = True
                 kept[i] += 1
