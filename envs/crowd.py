@@ -409,13 +409,13 @@ class ReactiveCrowd:
         So a neighbour with :math:`g > s \eta` and :math:`s g > H c` changes no free distance and no speed:
         the command is the same bit for bit without it. (navground 0.7 writes the cruder
         :math:`c = s + \lVert v_j \rVert` in ``CollisionComputation::dynamic_may_collide`` and leaves it
-        off.) Nor does one with :math:`g > s \eta` whose disc the human cannot reach within :math:`H / s`
-        walking any way at :math:`s`: :math:`\lVert d + v_j t\rVert > R + s t` on :math:`[0, H / s]`
-        (:math:`d` to j's centre, :math:`R` the radii and margins plus 1 cm, ``kernels.crowd._may_touch``),
-        which drops neighbours walking alongside. Slack for navground's float32: 1e-3 relative and 1 cm on
-        :math:`H` and :math:`s\eta`, 0.01 rad on the cone. ``position`` and ``velocity`` (N, 2) are the
-        humans', ``robots`` and ``robot_velocity`` (M, 2) the robots' discs' (m, m/s); a human walking its way
-        heads for its own target at its optimal speed.
+        off.) Nor does one with :math:`g > s \eta` that the human cannot meet within :math:`H / s` along any
+        heading in the cone: :math:`\lVert d + v_j t - s t e\rVert > R` for every such :math:`e` and
+        :math:`t \in [0, H / s]` (:math:`d` to j's centre, :math:`R` the radii and margins plus 1 cm;
+        ``kernels.crowd._may_meet`` decides it exactly), which drops neighbours walking alongside or behind.
+        Slack for navground's float32: 1e-3 relative and 1 cm on :math:`H` and :math:`s\eta`, 0.01 rad on the
+        cone. ``position`` and ``velocity`` (N, 2) are the humans', ``robots`` and ``robot_velocity`` (M, 2) the
+        robots' discs' (m, m/s); a human walking its way heads for its own target at its optimal speed.
         """
         return neighbours_in_reach(position, velocity, self._goal, robots, robot_velocity, self.speeds,
                                    self._object_margin, self._touching, self._reach_horizon, self._stopping,

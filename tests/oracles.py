@@ -1,4 +1,5 @@
-"""Independent oracles of the segment distance (eqs. 14-24) for the tests of the compiled kernels.
+"""Independent oracles for the tests of the compiled kernels: the segment distance (eqs. 14-24) and a walker's
+closest approach to a moving point over a fan of headings (HL's reach).
 
 - :func:`exact_distance_sq`: the minimum of program (16) in exact rational
   arithmetic. A convex quadratic on the box :math:`[0, 1]^2` takes its
@@ -10,6 +11,7 @@
 - :func:`grid_distance_sq`: brute force, :math:`f` on a grid of
   :math:`(s, t)` with a few zooms around the best point (an upper bound of
   the minimum, within the grid's resolution).
+- :func:`fan_approach`: brute force over a fan's sampled headings, each one's closest approach in closed form.
 """
 
 from __future__ import annotations
@@ -101,3 +103,14 @@ def scipy_distance_sq(a, b, c, d, target: float, tol: float) -> float:
         if best - target <= tol:
             break
     return float(best)
+
+
+def fan_approach(d, v, speed: float, duration: float, headings) -> float:
+    """The smallest distance (m) between a point at ``d + v t`` and a walker from the origin at ``speed`` along any
+    of ``headings`` (rad, absolute) for t in [0, ``duration``]: each heading's closest approach of a point to a
+    segment, in closed form. Every value it returns is a distance the two reach; the fan's true minimum lies at
+    most ``speed * duration`` times half the headings' spacing below it."""
+    d, v, headings = np.asarray(d, dtype=float), np.asarray(v, dtype=float), np.asarray(headings, dtype=float)
+    w = speed * np.stack([np.cos(headings), np.sin(headings)], axis=1) - v  # the walker relative to the point
+    t = np.clip((w @ d) / np.maximum(np.einsum("hk,hk->h", w, w), 1e-300), 0.0, duration)
+    return float(np.hypot(*(d[None] - w * t[:, None]).T).min())

@@ -21,6 +21,7 @@ from navground import core  # noqa: E402
 from cbf_gym.config import WorldConfig  # noqa: E402
 from cbf_gym.overrides import parse_overrides  # noqa: E402
 from envs.crowd import PeopleConfig, ReactiveCrowd, desired_speeds, visible_humans  # noqa: E402
+from tests.oracles import fan_approach  # noqa: E402
 
 ROBOT = np.array([[0.0, 0.0, 0.0]])  # standing at the origin, heading +x
 STILL = np.zeros((1, 2))
@@ -383,7 +384,7 @@ def test_hl_walks_the_same_without_the_neighbours_out_of_its_reach():
     # tries are the same bit for bit with every neighbour and with those ReactiveCrowd._reachable keeps. One
     # coming straight at the human along a heading in the cone, just inside the reach, is met within the
     # horizon there (the reach is tight); one whose gap cannot close is left out at any distance; some inside that
-    # reach are left out as they cannot be met walking any way (kernels.crowd._may_touch).
+    # reach are left out as they cannot be met along any heading in the cone (kernels.crowd._may_meet).
     rng = np.random.default_rng(4)
     crowd = ReactiveCrowd(reactive(), rng.uniform(-3, 3, (6, 2)), seed=1, bounds=((-40, -40), (40, 40)))
     crowd.step(ROBOT, STILL)  # builds the neighbour arrays (6 humans, 1 robot)
@@ -437,6 +438,65 @@ def test_hl_walks_the_same_without_the_neighbours_out_of_its_reach():
                 assert alone[np.argmin(np.abs(headings - bearing))] < horizon
                 tight += 1
     assert dropped > 100 and tight > 50 and never > 15 and sideways > 10
+
+
+def test_hl_walks_the_same_without_the_neighbours_it_cannot_meet_along_a_heading_it_tries():
+    # Neighbours placed about the fan's bound: moving any way, at the distance along a random bearing where their
+    # closest approach to the human walking within H / s along a heading in the cone is the touching distance plus
+    # u in [-5, 5] cm, over the headings HL tries (navground's bound) or over the whole cone (the kernel's).
+    # HL's command and free distances are the same bit for bit with every neighbour and with those kept; a
+    # neighbour HL's headings meet by more than 1 cm is kept and met there; most of those the cone misses by
+    # more than 3 cm are left out (the bound is tight).
+    rng = np.random.default_rng(8)
+    crowd = ReactiveCrowd(reactive(), rng.uniform(-3, 3, (6, 2)), seed=1, bounds=((-40, -40), (40, 40)))
+    crowd.step(ROBOT, STILL)
+    horizon, cone = crowd._horizon, 1.6
+    behaviours = crowd._behaviour_objects
+    b = behaviours[0]
+    headings = -b.aperture + np.arange(b.resolution + 1) * (2 * b.aperture / b.resolution)
+    kept_met = tight = loose = 0
+    for trial in range(120):
+        points, velocities, neighbours = np.zeros((7, 2)), np.zeros((7, 2)), []
+        k = trial % 6
+        s = float(crowd.speeds[k])
+        points[k] = crowd.targets[k] + rng.uniform(3.0, 20.0) * np.array([math.cos(a := rng.uniform(-3, 3)),
+                                                                         math.sin(a)])
+        to_goal = crowd.targets[k] - points[k]
+        way = math.atan2(to_goal[1], to_goal[0])
+        tried = np.abs((headings - way + math.pi) % (2 * math.pi) - math.pi) < cone
+        fan = headings[tried] if trial % 2 else way + np.linspace(-cone, cone, 1601)
+        duration = horizon / s
+        for j in range(7):
+            if j == k:
+                continue
+            touching = crowd._object_margin[j]
+            bearing, u = rng.uniform(-math.pi, math.pi), rng.uniform(-0.05, 0.05)
+            e = np.array([math.cos(bearing), math.sin(bearing)])
+            velocity = rng.uniform(0.0, 2.0) * np.array([math.cos(c := rng.uniform(-3, 3)), math.sin(c)])
+            near, far = touching + crowd._stopping[k] + 0.05, touching + (s + 2.0) * duration + 1.0
+            if fan_approach(near * e, velocity, s, duration, fan) > touching + u:
+                continue  # not met even at the stopping gap: no bound along this bearing
+            for _ in range(50):  # the distance at which the closest approach is touching + u
+                mid = (near + far) / 2
+                near, far = (mid, far) if fan_approach(mid * e, velocity, s, duration, fan) <= touching + u else (
+                    near, mid)
+            points[j], velocities[j] = points[k] + near * e, velocity
+            neighbours.append((j, core.Neighbor(points[j], crowd._objects[j].radius, velocity, 0), u))
+        reach = crowd._reachable(points[:6], velocities[:6], points[6:], velocities[6:])[0][k]
+        behaviour = behaviours[k]
+        every, kept = [nb for _, nb, _ in neighbours], [nb for j, nb, _ in neighbours if reach[j]]
+        assert np.array_equal(command(behaviour, points[k], every), command(behaviour, points[k], kept)), trial
+        assert np.array_equal(free_distances(behaviour, points[k], s, every)[tried],
+                              free_distances(behaviour, points[k], s, kept)[tried]), trial
+        for j, nb, u in neighbours:
+            if trial % 2 and u < -0.01:  # met along a heading HL tries
+                assert reach[j], trial
+                assert free_distances(behaviour, points[k], s, [nb])[tried].min() < horizon
+                kept_met += 1
+            elif not trial % 2 and u > 0.03:
+                tight += int(not reach[j])
+                loose += int(reach[j])
+    assert kept_met > 80 and tight > 30 and loose < tight / 4
 
 
 def test_the_cut_changes_no_crowd_and_drops_most_far_neighbours():
