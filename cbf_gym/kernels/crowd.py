@@ -44,7 +44,7 @@ def _passes(dx, dy, wx, wy, radius, duration):
 def _in_cone(dx, dy, vx, vy, t, gx, gy, cos_cone):
     """Whether ``d + v t`` lies within the cone round the unit ``(gx, gy)`` (its half-angle's cosine ``cos_cone``)."""
     px, py = dx + vx * t, dy + vy * t
-    return px * gx + py * gy >= cos_cone * math.hypot(px, py)
+    return px * gx + py * gy >= cos_cone * math.sqrt(px * px + py * py)
 
 
 @njit(cache=True)
@@ -156,7 +156,7 @@ def neighbours_in_reach(position, velocity, goal, others, other_velocity, speed,
         s = speed[i]
         duration = horizon / s if s > 0.0 else 0.0
         gx, gy = goal[i, 0] - points[i, 0], goal[i, 1] - points[i, 1]
-        to_goal = math.hypot(gx, gy)
+        to_goal = math.sqrt(gx * gx + gy * gy)
         aimed = to_goal > 1e-6  # else keep every neighbour (HL stands at its target anyway)
         if aimed:
             gx, gy = gx / to_goal, gy / to_goal
@@ -164,11 +164,12 @@ def neighbours_in_reach(position, velocity, goal, others, other_velocity, speed,
             if j == i:
                 continue
             dx, dy = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1]
-            distance = math.hypot(dx, dy)
+            distance = math.sqrt(dx * dx + dy * dy)
             gap = distance - margin[j]
             keep = True
             if aimed and gap > stopping[i]:
-                ux, uy = dx / distance, dy / distance
+                inverse = 1.0 / distance
+                ux, uy = dx * inverse, dy * inverse
                 c = ux * gx + uy * gy  # cos of the angle between u and the way to the goal
                 if c >= cos_cone:
                     nearest = 1.0  # a heading in the cone points at j
