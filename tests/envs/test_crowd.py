@@ -377,6 +377,26 @@ def command(behaviour, position, neighbours) -> np.ndarray:
     return np.asarray(behaviour.compute_cmd(0.1, core.Frame.absolute).velocity)
 
 
+def reach_scene(seed: int):
+    """A random generator, six HL humans and the standing robot (the neighbour arrays built by a first step),
+    and the headings navground's free distances sample (the sector round the orientation, 0: resolution + 1)."""
+    rng = np.random.default_rng(seed)
+    crowd = ReactiveCrowd(reactive(), rng.uniform(-3, 3, (6, 2)), seed=1, bounds=((-40, -40), (40, 40)))
+    crowd.step(ROBOT, STILL)
+    b = crowd._behaviour_objects[0]
+    return rng, crowd, -b.aperture + np.arange(b.resolution + 1) * (2 * b.aperture / b.resolution)
+
+
+def placed_walker(crowd, rng, k: int, headings):
+    """Human k placed 3-20 m from its target any way round: its position, the way to its target (rad) and which
+    of ``headings`` HL tries (within 1.6 rad of that way)."""
+    position = crowd.targets[k] + rng.uniform(3.0, 20.0) * np.array([math.cos(a := rng.uniform(-3, 3)),
+                                                                    math.sin(a)])
+    to_goal = crowd.targets[k] - position
+    way = math.atan2(to_goal[1], to_goal[0])
+    return position, way, np.abs((headings - way + math.pi) % (2 * math.pi) - math.pi) < 1.6
+
+
 def test_hl_walks_the_same_without_the_neighbours_out_of_its_reach():
     # Neighbours placed about the reach, s g = H c (1 + u) with u in [-0.05, 0.05] (c the fastest the gap can close
     # over the headings HL tries, within 1.6 rad of the way to the target), moving any way or straight at the
@@ -385,23 +405,16 @@ def test_hl_walks_the_same_without_the_neighbours_out_of_its_reach():
     # coming straight at the human along a heading in the cone, just inside the reach, is met within the
     # horizon there (the reach is tight); one whose gap cannot close is left out at any distance; some inside that
     # reach are left out as they cannot be met along any heading in the cone (kernels.crowd._may_meet).
-    rng = np.random.default_rng(4)
-    crowd = ReactiveCrowd(reactive(), rng.uniform(-3, 3, (6, 2)), seed=1, bounds=((-40, -40), (40, 40)))
-    crowd.step(ROBOT, STILL)  # builds the neighbour arrays (6 humans, 1 robot)
+    rng, crowd, headings = reach_scene(4)
     horizon, cone = crowd._horizon, 1.6
     behaviours = crowd._behaviour_objects
-    b = behaviours[0]  # where free_distances samples: the sector round the orientation (0), resolution + 1 values
-    headings = -b.aperture + np.arange(b.resolution + 1) * (2 * b.aperture / b.resolution)
     dropped = tight = never = sideways = 0
     for trial in range(80):
         points, velocities, neighbours = np.zeros((7, 2)), np.zeros((7, 2)), []
         k = trial % 6
         s = float(crowd.speeds[k])
-        points[k] = crowd.targets[k] + rng.uniform(3.0, 20.0) * np.array([math.cos(a := rng.uniform(-3, 3)),
-                                                                         math.sin(a)])
-        to_goal = crowd.targets[k] - points[k]
-        way = math.atan2(to_goal[1], to_goal[0])
-        in_cone = headings[np.abs((headings - way + math.pi) % (2 * math.pi) - math.pi) < cone]
+        points[k], way, tried = placed_walker(crowd, rng, k, headings)
+        in_cone = headings[tried]
         u = rng.uniform(-0.05, 0.05, 7)
         for j in range(7):
             if j == k:
@@ -423,7 +436,6 @@ def test_hl_walks_the_same_without_the_neighbours_out_of_its_reach():
         behaviour = behaviours[k]
         every, kept = [nb for _, nb, *_ in neighbours], [nb for j, nb, *_ in neighbours if reach[j]]
         assert np.array_equal(command(behaviour, points[k], every), command(behaviour, points[k], kept)), trial
-        tried = np.abs((headings - way + math.pi) % (2 * math.pi) - math.pi) < cone
         assert np.array_equal(free_distances(behaviour, points[k], s, every)[tried],
                               free_distances(behaviour, points[k], s, kept)[tried]), trial
         for j, nb, straight, closing, bearing in neighbours:
@@ -447,23 +459,15 @@ def test_hl_walks_the_same_without_the_neighbours_it_cannot_meet_along_a_heading
     # HL's command and free distances are the same bit for bit with every neighbour and with those kept; a
     # neighbour HL's headings meet by more than 1 cm is kept and met there; most of those the cone misses by
     # more than 3 cm are left out (the bound is tight).
-    rng = np.random.default_rng(8)
-    crowd = ReactiveCrowd(reactive(), rng.uniform(-3, 3, (6, 2)), seed=1, bounds=((-40, -40), (40, 40)))
-    crowd.step(ROBOT, STILL)
+    rng, crowd, headings = reach_scene(8)
     horizon, cone = crowd._horizon, 1.6
     behaviours = crowd._behaviour_objects
-    b = behaviours[0]
-    headings = -b.aperture + np.arange(b.resolution + 1) * (2 * b.aperture / b.resolution)
     kept_met = tight = loose = 0
     for trial in range(120):
         points, velocities, neighbours = np.zeros((7, 2)), np.zeros((7, 2)), []
         k = trial % 6
         s = float(crowd.speeds[k])
-        points[k] = crowd.targets[k] + rng.uniform(3.0, 20.0) * np.array([math.cos(a := rng.uniform(-3, 3)),
-                                                                         math.sin(a)])
-        to_goal = crowd.targets[k] - points[k]
-        way = math.atan2(to_goal[1], to_goal[0])
-        tried = np.abs((headings - way + math.pi) % (2 * math.pi) - math.pi) < cone
+        points[k], way, tried = placed_walker(crowd, rng, k, headings)
         fan = headings[tried] if trial % 2 else way + np.linspace(-cone, cone, 1601)
         duration = horizon / s
         for j in range(7):
