@@ -93,12 +93,12 @@ def _may_meet(dx, dy, vx, vy, radius, speed, duration, gx, gy, cos_cone, sin_con
     inside, outside = math.inf, -math.inf
     after = max(first, radius / speed)
     if last > after:
-        b = 2.0 * (dx * vx + dy * vy + radius * speed)
+        bh = 2.0 * (dx * vx + dy * vy + radius * speed)  # h's
         if a == 0.0:
-            if b < 0.0:
-                inside, outside = -c / b, math.inf
+            if bh < 0.0:
+                inside, outside = -c / bh, math.inf
         else:
-            low, high = _roots(a, b, c)
+            low, high = _roots(a, bh, c)
             if not math.isnan(low):
                 inside, outside = (low, high) if a > 0.0 else (high, math.inf)
         inside, outside = max(inside, after), min(outside, last)
