@@ -134,8 +134,7 @@ def neighbours_in_reach(position, velocity, goal, others, other_velocity, speed,
         ``s g > horizon * c``, c the fastest the gap can close, ``s max(u . e) - u . v_j`` over headings e in the
         cone (u the unit vector to j), or the discs cannot touch within ``horizon / s`` along any heading in the
         cone (:func:`_may_meet`, at ``touching``); never itself; ``humans`` (N,) int, how many humans each keeps;
-        ``kept`` (N,) int, how many in all; ``cut``, whether any human leaves any neighbour
-        out.
+        ``kept`` (N,) int, how many in all; ``cut``, whether any human leaves any neighbour out.
     """
     n, m = position.shape[0], others.shape[0]
     points = np.empty((n + m, 2))
